@@ -1,0 +1,69 @@
+"""The ``drod`` command line: ``drod continue``, ``drod relax``, ``drod ramp``.
+
+Each subcommand lives in its own ``drod/cmd_*.py`` module exposing ``add_arguments(parser)`` and
+``run(args) -> int``; they are imported lazily so that ``drod --help`` stays fast.
+
+Bad input (a ``ValueError`` raised anywhere while validating arguments or scenarios) is reported as
+one line ``drod: error: ...`` with exit status 2, never as a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+# subcommand name -> (module, one-line help)
+_COMMANDS = {
+    "continue": ("drod.cmd_continue", "reference branch by pseudo-arclength continuation, with its folds"),
+    "relax": ("drod.cmd_relax", "one discrete-elastic-rod equilibrium by dynamic relaxation"),
+    "ramp": ("drod.cmd_ramp", "quasi-static load ramp of a scenario: jumps at folds, rerun log, figures"),
+}
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str):  # argparse's own errors: one line, exit 2
+        self.exit(2, f"drod: error: {message}\n")
+
+
+def _build_parser() -> argparse.ArgumentParser:
+    from drod import __version__
+
+    parser = _Parser(prog="drod", description=__doc__.splitlines()[0])
+    parser.add_argument("--version", action="version", version=f"drod {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    for name, (module, help_) in _COMMANDS.items():
+        p = sub.add_parser(name, help=help_, description=help_)
+        try:
+            mod = importlib.import_module(module)
+        except ModuleNotFoundError as exc:
+            if exc.name != module:
+                raise
+            p.set_defaults(_missing=name)
+            continue
+        mod.add_arguments(p)
+        p.set_defaults(_run=mod.run)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = _build_parser()
+    args = parser.parse_args(argv)
+    if args.command is None:
+        parser.print_help()
+        return 2
+    if getattr(args, "_missing", None):
+        print(f"drod: error: '{args._missing}' is not available in this build", file=sys.stderr)
+        return 2
+    try:
+        return int(args._run(args) or 0)
+    except ValueError as exc:
+        print(f"drod: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("drod: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
