@@ -1,0 +1,368 @@
+"""Equilibria of the edge-angle discrete elastic rod by dynamic relaxation in Warp CPU kernels.
+
+The static problem grad E(phi) = 0 (drod/model.py, eq. (3)) is solved as the steady state of damped
+fictitious dynamics M phi'' = -grad E - c M phi' integrated by leapfrog inside one Warp kernel launch
+(drod/kernels.py, ``relax_kernel``), one rod per thread, a whole batch of rods per launch.
+
+Numerics (all nondimensional; pseudo-time has no physical meaning):
+  * fictitious masses M_j = Gershgorin bound of row j of the tridiagonal Hessian for ANY phi
+    (bending rows 4/h, 2/h at the tip, plus |alpha| h W_j), so every eigenvalue of M^-1 H lies in
+    [-1, 1] and leapfrog is stable for dt < 2; the automatic step is dt = dt_factor * 2.
+  * "viscous": drag c = 2 * damping * sqrt(lam), lam = lowest eigenvalue of M^-1 H at the start
+    state (critical damping of the slowest mode when damping = 1). With lam ~ (pi/2)^2 h^2/4 the
+    slowest mode decays at rate ~ h: O(N) steps, not O(N^2), because the edge-angle Hessian's
+    condition number is O(N^2).
+  * "kinetic": undamped leapfrog, velocities zeroed at every kinetic-energy peak, with phi moved
+    back half a drift to the peak estimate (without this correction it blows up at dt near 2).
+  * convergence: residual r = max(||H^-1 g||_inf, ||dt v||_inf) [rad] below ``tol``. The Newton step
+    H^-1 g (Thomas solve in the kernel) estimates the distance of the current angles to the
+    equilibrium; unlike max |g_j| it needs no force scale and means the same thing at every N. If H
+    is not positive definite at a check, ||M^-1 g||_inf / lam is used instead (see kernels).
+  * divergence: non-finite energy, or E + KE above E_0 + divergence_factor (|E_0| + kappa0^2/2 +
+    |alpha|). Damped dynamics never raises E + KE, so this only trips on instability.
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+import time
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import numpy as np
+import warp as wp
+
+from drod import kernels as K
+from drod.model import (
+    RodModel,
+    _check_alpha,
+    hessian,
+    nodes,
+    observables,
+    rest_angles,
+    stable,
+    tangent,
+    tridiagonal_min_eigenvalue,
+)
+from drod.warp_runtime import DEVICE, init
+
+__all__ = ["RelaxParams", "RelaxResult", "RodProblem", "relax", "relax_batch", "relax_from_rest", "METHODS"]
+
+# FIRE was tried too and dropped: with dt capped at the stability bound its mixing gives no
+# acceleration here and it needed O(N^2) steps (820k steps at N = 400 versus 7k for "viscous").
+METHODS = {"viscous": K.METHOD_VISCOUS, "kinetic": K.METHOD_KINETIC}
+_STATUS = {
+    K.STATUS_CONVERGED: "converged",
+    K.STATUS_MAX_ITERATIONS: "max_iterations",
+    K.STATUS_DIVERGED: "diverged",
+}
+
+# Leapfrog on M^-1 H with spectrum in [-1, 1] (Gershgorin masses) is stable for dt < 2.
+STABILITY_DT = 2.0
+
+
+def _positive(name, value, *, integer=False, allow_none=False):
+    if value is None and allow_none:
+        return
+    if isinstance(value, bool):
+        raise ValueError(f"{name} must be a positive number, got {value!r}")
+    if integer:
+        if not isinstance(value, numbers.Integral) or value < 1:
+            raise ValueError(f"{name} must be a positive integer, got {value!r}")
+    elif not isinstance(value, numbers.Real) or not math.isfinite(value) or value <= 0:
+        raise ValueError(f"{name} must be a finite positive number, got {value!r}")
+
+
+@dataclass(frozen=True)
+class RelaxParams:
+    """Numerics of the dynamic relaxation (validated, immutable)."""
+
+    # Damping scheme: "viscous" (the default; see results/relax/bench.md) or "kinetic".
+    method: str = "viscous"
+    # Absolute pseudo-time step; None = automatic dt_factor * 2 (the Gershgorin stability bound).
+    dt: float | None = None
+    # Fraction of the stability bound: 0.9 leaves a 10 % margin for the Gershgorin bound being
+    # nearly attained by the highest bending mode (its M^-1 H eigenvalue is 1 - O(h^2)).
+    dt_factor: float = 0.9
+    # Multiple of critical damping of the slowest mode for "viscous": 1 = critical (fastest decay of
+    # that mode; a larger value overdamps it, a smaller one makes it ring).
+    damping: float = 1.0
+    # Residual tolerance [rad] on max(||H^-1 g||_inf, ||dt v||_inf). The float64 rounding floor of the
+    # Newton step is ~ N * 1e-16 * |kappa0| ~ 1e-12 at N = 400, n = 2 (measured in the benchmark), so
+    # 1e-10 is reachable at every N <= 400 while far below the O(h^2) discretisation error.
+    tol: float = 1e-10
+    # Hard cap on pseudo-time steps per rod: the slowest viscous case of the benchmark (N = 400)
+    # needs ~1e4 steps, kinetic damping a few times more; 10^6 only bites on stalls.
+    max_iterations: int = 1_000_000
+    # Steps between residual/divergence checks: a check costs about one step (Thomas solve + energy),
+    # so 10 keeps the overhead ~10 % while overshooting convergence by at most 10 steps.
+    check_interval: int = 10
+    # E + KE rising above E_0 by this many energy scales means blow-up (damped dynamics cannot do it).
+    divergence_factor: float = 1.0
+
+    def __post_init__(self):
+        if self.method not in METHODS:
+            raise ValueError(f"method must be one of {sorted(METHODS)}, got {self.method!r}")
+        _positive("dt", self.dt, allow_none=True)
+        _positive("dt_factor", self.dt_factor)
+        _positive("damping", self.damping)
+        _positive("tol", self.tol)
+        _positive("max_iterations", self.max_iterations, integer=True)
+        _positive("check_interval", self.check_interval, integer=True)
+        _positive("divergence_factor", self.divergence_factor)
+        if self.max_iterations > 2**31 - 1:
+            raise ValueError("max_iterations must fit in a 32-bit integer")
+
+    @property
+    def time_step(self) -> float:
+        """The pseudo-time step actually used."""
+        return float(self.dt) if self.dt is not None else self.dt_factor * STABILITY_DT
+
+
+@dataclass(frozen=True)
+class RodProblem:
+    """One rod to relax: ``n`` windings, load ``alpha``, ``segments`` edges, optional start angles (N,)."""
+
+    n: float
+    alpha: float
+    segments: int
+    phi0: np.ndarray | None = None
+
+    def __post_init__(self):
+        model = RodModel(self.n, self.segments)  # validates n and segments
+        _check_alpha(self.alpha)
+        if self.phi0 is not None:
+            model.state(self.phi0)  # validates shape and finiteness
+
+
+@dataclass
+class RelaxResult:
+    """Outcome of one relaxation. Only ``status == "converged"`` is an equilibrium.
+
+    phi (N,) [rad], nodes (N+1, 2) [L]; observables (see drod.model.observables) are NaN when
+    diverged. ``wall_s`` is the wall time of the kernel launch that relaxed this rod (shared by a
+    batch); ``iterations`` counts pseudo-time steps; ``residual`` [rad] is the last convergence
+    measure; ``energy``/``kinetic_energy`` [K/L] at the end; ``stable`` = Hessian positive definite.
+    """
+
+    status: str
+    converged: bool
+    iterations: int
+    residual: float
+    energy: float
+    kinetic_energy: float
+    wall_s: float
+    phi: np.ndarray
+    nodes: np.ndarray
+    clamp_curvature: float
+    tip_x: float
+    tip_y: float
+    tip_angle: float
+    hamiltonian_spread: float
+    n: float
+    alpha: float
+    segments: int
+    method: str
+    stable: bool = False
+    message: str = ""
+    dt: float = float("nan")
+
+    def as_dict(self) -> dict:
+        """JSON-ready scalars (no arrays)."""
+        keys = (
+            "status converged iterations residual energy kinetic_energy wall_s clamp_curvature tip_x tip_y "
+            "tip_angle hamiltonian_spread n alpha segments method stable message dt"
+        ).split()
+        return {k: getattr(self, k) for k in keys}
+
+
+def _scaled_min_eigenvalue(model: RodModel, phi: np.ndarray, alpha: float, mass: np.ndarray) -> float:
+    """Lowest eigenvalue of M^-1 H (= of M^-1/2 H M^-1/2, symmetric tridiagonal) at ``phi``."""
+    diag, off = hessian(model, phi, alpha)
+    r = 1.0 / np.sqrt(mass)
+    return tridiagonal_min_eigenvalue(diag * r * r, off * r[:-1] * r[1:])
+
+
+def _lam_estimate(model: RodModel, phi: np.ndarray, alpha: float, mass: np.ndarray) -> float:
+    lam = _scaled_min_eigenvalue(model, phi, alpha, mass)
+    if not lam > 0.0:
+        # Start state not a minimum: use the (phi-independent) bending-only lowest mode instead.
+        lam = _scaled_min_eigenvalue(model, phi, 0.0, mass)
+    return lam
+
+
+def relax_batch(problems: Sequence[RodProblem], *, params: RelaxParams | None = None) -> list[RelaxResult]:
+    """Relax independent rods (any mix of n, alpha, N) in ONE kernel launch, one rod per thread.
+
+    Each rod's arithmetic is independent of the others, so the results are bit-identical to relaxing
+    the rods one by one. Returns one :class:`RelaxResult` per problem, in order.
+    """
+    params = RelaxParams() if params is None else params
+    if not isinstance(params, RelaxParams):
+        raise ValueError("params must be a RelaxParams")
+    problems = list(problems)
+    if not problems:
+        raise ValueError("problems must not be empty")
+    for p in problems:
+        if not isinstance(p, RodProblem):
+            raise ValueError(f"problems must be RodProblem instances, got {type(p).__name__}")
+    init()
+    B = len(problems)
+    models = [RodModel(p.n, p.segments) for p in problems]
+    sizes = np.array([m.segments for m in models], dtype=np.int64)
+    offsets = np.zeros(B + 1, dtype=np.int32)
+    offsets[1:] = np.cumsum(sizes)
+    total = int(offsets[-1])
+    phi = np.empty(total)
+    mass = np.empty(total)
+    lam = np.empty(B)
+    damping = np.empty(B)
+    dt = params.time_step
+    for b, (p, m) in enumerate(zip(problems, models)):
+        sl = slice(offsets[b], offsets[b + 1])
+        phi[sl] = rest_angles(m) if p.phi0 is None else np.asarray(p.phi0, dtype=np.float64)
+        mass[sl] = m.gershgorin(p.alpha)
+        lam[b] = _lam_estimate(m, phi[sl], float(p.alpha), mass[sl])
+        damping[b] = 2.0 * params.damping * math.sqrt(lam[b]) if params.method == "viscous" else 0.0
+
+    def arr(x, dtype=wp.float64):
+        return wp.array(np.ascontiguousarray(x), dtype=dtype, device=DEVICE)
+
+    w_phi = arr(phi)
+    w_vel = wp.zeros(total, dtype=wp.float64, device=DEVICE)
+    w_grad, w_cp, w_dp = (wp.zeros(total, dtype=wp.float64, device=DEVICE) for _ in range(3))
+    out_status = wp.zeros(B, dtype=wp.int32, device=DEVICE)
+    out_iter = wp.zeros(B, dtype=wp.int32, device=DEVICE)
+    out_res, out_e, out_ke = (wp.zeros(B, dtype=wp.float64, device=DEVICE) for _ in range(3))
+    inputs = [
+        arr(offsets, wp.int32),
+        arr([m.kappa0 for m in models]),
+        arr([float(p.alpha) for p in problems]),
+        arr(np.full(B, dt)),
+        arr(damping),
+        arr(lam),
+        arr(mass),
+        w_phi,
+        w_vel,
+        w_grad,
+        w_cp,
+        w_dp,
+        METHODS[params.method],
+        float(params.tol),
+        int(params.max_iterations),
+        int(params.check_interval),
+        float(params.divergence_factor),
+    ]
+    # Compile/load the kernel module before the clock starts (a no-op after the first call).
+    wp.load_module(K, device=DEVICE)
+    t0 = time.perf_counter()
+    wp.launch(K.relax_kernel, dim=B, inputs=inputs, outputs=[out_status, out_iter, out_res, out_e, out_ke], device=DEVICE)
+    wp.synchronize_device(DEVICE)
+    wall = time.perf_counter() - t0
+
+    phi_out = w_phi.numpy()
+    status = out_status.numpy()
+    iters = out_iter.numpy()
+    res, e, ke = out_res.numpy(), out_e.numpy(), out_ke.numpy()
+    results = []
+    for b, (p, m) in enumerate(zip(problems, models)):
+        ph = phi_out[offsets[b] : offsets[b + 1]].copy()
+        st = _STATUS.get(int(status[b]), "diverged")
+        finite = bool(np.all(np.isfinite(ph)))
+        if st != "diverged" and not finite:
+            st = "diverged"
+        if st == "diverged":
+            obs = dict.fromkeys(("clamp_curvature", "tip_x", "tip_y", "tip_angle", "hamiltonian_spread"), math.nan)
+            xy = np.full((m.segments + 1, 2), math.nan)
+            is_stable = False
+            msg = "diverged: energy blew up or became non-finite (time step too large?)"
+        else:
+            obs = observables(m, ph, float(p.alpha))
+            xy = nodes(ph)
+            is_stable = stable(m, ph, float(p.alpha))
+            msg = (
+                f"converged in {int(iters[b])} steps"
+                if st == "converged"
+                else f"not converged after {int(iters[b])} steps (residual {float(res[b]):.3g} rad)"
+            )
+        results.append(
+            RelaxResult(
+                status=st,
+                converged=st == "converged",
+                iterations=int(iters[b]),
+                residual=float(res[b]),
+                energy=float(e[b]),
+                kinetic_energy=float(ke[b]),
+                wall_s=wall,
+                phi=ph,
+                nodes=xy,
+                clamp_curvature=obs["clamp_curvature"],
+                tip_x=obs["tip_x"],
+                tip_y=obs["tip_y"],
+                tip_angle=obs["tip_angle"],
+                hamiltonian_spread=obs["hamiltonian_spread"],
+                n=float(m.n),
+                alpha=float(p.alpha),
+                segments=m.segments,
+                method=params.method,
+                stable=is_stable,
+                message=msg,
+                dt=dt,
+            )
+        )
+    return results
+
+
+def relax(n, alpha, segments, *, phi0=None, params: RelaxParams | None = None) -> RelaxResult:
+    """Relax one rod from ``phi0`` (N,) [rad] (default: the rest shape) at load ``alpha``."""
+    return relax_batch([RodProblem(n, alpha, segments, phi0)], params=params)[0]
+
+
+# Default ramp increment in alpha for relax_from_rest. The n = 2 primary branch's first fold lies
+# near alpha ~ 180 and the equilibrium angles change by O(1e-2) rad per unit alpha there (measured
+# with drod.model.tangent); 10 keeps the tangent predictor's O(step^2) error ~1e-2 rad, deep inside
+# the basin of the branch, while costing only alpha/10 relaxations.
+DEFAULT_ALPHA_STEP = 10.0
+
+
+def relax_from_rest(n, alpha, segments, *, params: RelaxParams | None = None, alpha_step=None) -> RelaxResult:
+    """Equilibrium at ``alpha`` on the branch connected to the rest shape (alpha = 0).
+
+    Ramps the load 0 -> alpha in ceil(|alpha| / alpha_step) equal increments (``alpha_step`` default
+    :data:`DEFAULT_ALPHA_STEP`), each relaxed from the previous equilibrium moved along the branch
+    tangent d phi/d alpha (predictor). Past a fold the branch has no nearby equilibrium and the
+    relaxation snaps elsewhere; this is flagged in ``message`` (the jump from the predictor exceeds
+    0.5 rad). ``iterations`` and ``wall_s`` are summed over the ramp.
+    """
+    alpha = _check_alpha(alpha)
+    step = DEFAULT_ALPHA_STEP if alpha_step is None else alpha_step
+    _positive("alpha_step", step)
+    model = RodModel(n, segments)
+    k = max(1, math.ceil(abs(alpha) / step))
+    phi = rest_angles(model)
+    a_prev = 0.0
+    iters = 0
+    wall = 0.0
+    jumps = []
+    result = None
+    for i in range(1, k + 1):
+        a = alpha if i == k else alpha * i / k
+        t = tangent(model, phi, a_prev)
+        pred = phi + (a - a_prev) * t if t is not None else phi
+        result = relax(n, a, segments, phi0=pred, params=params)
+        iters += result.iterations
+        wall += result.wall_s
+        if not result.converged:
+            break
+        if np.max(np.abs(result.phi - pred)) > 0.5:
+            jumps.append(a)
+        phi = result.phi
+        a_prev = a
+    result.iterations = iters
+    result.wall_s = wall
+    if result.converged:
+        result.message = f"converged: {k} ramp increments, {iters} steps in all"
+    if jumps:
+        result.message += f"; left the rest-shape branch (snap) near alpha = {jumps[0]:g}"
+    return result
