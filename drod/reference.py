@@ -1,0 +1,503 @@
+"""Spectral reference solver: the branch of hanging naturally-curved filaments, with its folds.
+
+Equilibria of the clamped-free planar Kirchhoff rod (unit length, rest curvature -2*pi*n, load
+alpha = rho g L^3 / K) solve
+
+    theta'' = alpha (1 - s) cos theta,   theta(0) = 0,   theta'(1) = -2 pi n          (1)
+
+with x' = cos theta, y' = sin theta, x(0) = y(0) = 0. (1) is discretised by Chebyshev collocation
+on the M + 1 Chebyshev-Lobatto points s_j = (1 - cos(pi j / M)) / 2, j = 0..M (unknowns theta_j;
+row 0 is the clamp, rows 1..M-1 the ODE, row M the natural condition) and followed in alpha by the
+generic pseudo-arclength engine :mod:`drod.continuation` from the analytic rest shape
+theta = -2 pi n s at alpha = 0. Shooting is not used: its sensitivity grows like
+exp((2/3) sqrt(alpha)) and alpha reaches thousands for n >= 5.
+
+Derived quantities (all spectral): clamp curvature theta'(0) = (D theta)_0, tip angle theta(1)
+(unwrapped: the accumulated turning), x(s), y(s) by exact integration of the Chebyshev interpolant
+of cos/sin theta, the energy
+
+    E = int_0^1 [ 1/2 (theta' + 2 pi n)^2 + alpha (1 - s) sin theta ] ds                (2)
+
+by Clenshaw-Curtis quadrature (the same integration matrix), the Hamiltonian
+
+    H(s) = n3 + theta'^2 / 2 - alpha y,   n3 = -alpha (1 - s) sin theta                   (3)
+
+(dH/ds = 0 on solutions of (1)), and stability: the smallest eigenvalue of
+
+    L = -d^2/ds^2 - alpha (1 - s) sin theta,   v(0) = 0,  v'(1) = 0                       (4)
+
+computed on the grid with the two boundary rows eliminated (v_0 = 0, v_M from the row-M
+derivative condition). L is minus the linearisation of (1), so its lowest eigenvalue crosses zero
+exactly where the continuation Jacobian is singular, i.e. at folds.
+
+Resolution: the solution develops layers of width ~ alpha^(-1/3) (the Airy scale of (1)), so the
+default number of intervals grows like alpha_max^(1/3) (see :func:`auto_nodes`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from functools import cached_property
+from typing import Callable
+
+import numpy as np
+from numpy.polynomial import chebyshev as C
+
+from drod.continuation import ContinuationParams, continue_branch, newton_fixed_p
+
+__all__ = [
+    "ReferenceParams",
+    "Solution",
+    "Fold",
+    "Branch",
+    "compute_branch",
+    "equilibrium",
+    "stable_solutions",
+    "auto_nodes",
+]
+
+
+def _check_n(n) -> float:
+    if isinstance(n, bool) or not isinstance(n, (int, float, np.integer, np.floating)):
+        raise ValueError(f"n (number of windings) must be a real number > 0, got {n!r}")
+    n = float(n)
+    if not (n > 0 and math.isfinite(n)):
+        raise ValueError(f"n (number of windings) must be a finite number > 0, got {n!r}")
+    return n
+
+
+def _check_alpha(alpha, name="alpha", allow_zero=True) -> float:
+    if isinstance(alpha, bool) or not isinstance(alpha, (int, float, np.integer, np.floating)):
+        raise ValueError(f"{name} must be a real number, got {alpha!r}")
+    alpha = float(alpha)
+    if not math.isfinite(alpha) or alpha < 0 or (alpha == 0 and not allow_zero):
+        raise ValueError(f"{name} must be a finite number {'>=' if allow_zero else '>'} 0, got {alpha!r}")
+    return alpha
+
+
+def auto_nodes(n: float, alpha_max: float) -> int:
+    """Default number of Chebyshev intervals M for windings ``n`` up to load ``alpha_max``.
+
+    M = 48 + 6 * (alpha_max^(1/3) + 2 n), rounded up to a multiple of 8, capped at 400. The
+    alpha^(1/3) term resolves the Airy-scale layer of (1), the n term the rest curvature's
+    oscillation (n full turns of cos theta). The constants were fitted so that doubling M changes
+    every fold of n = 2..7 by < 1e-10 relative (tests/test_reference.py checks < 1e-8) -
+    Chebyshev coefficients of theta then decay to ~1e-14 before the last mode.
+    """
+    m = 48 + 6.0 * (max(alpha_max, 0.0) ** (1.0 / 3.0) + 2.0 * n)
+    return int(min(400, 8 * math.ceil(m / 8)))
+
+
+@dataclasses.dataclass(frozen=True)
+class ReferenceParams:
+    """Discretisation and continuation controls of the reference solver."""
+
+    # Chebyshev intervals M (M + 1 nodes); None = auto_nodes(n, alpha_max).
+    n_nodes: int | None = None
+    # Arclength weight: alpha_scale is the change in alpha counting like an RMS change of 1 rad
+    # in theta (p_scale of drod.continuation). None = alpha_max / (2 pi n): over the whole run alpha
+    # sweeps alpha_max while theta changes by O(2 pi n), so both parts weigh alike.
+    alpha_scale: float | None = None
+    # Initial / maximal step in that weighted arclength. The whole branch has length
+    # ~ 2 pi n * sqrt(2) * (1 + number of folds); ds_max = 0.4 gives >= ~20 points per fold
+    # loop for n = 2..7 while the guards (angle, distance, Newton count) keep it honest.
+    ds: float = 0.05
+    ds_max: float = 0.4
+    # Floor: below this the run fails with status "step_too_small" (never silently).
+    ds_min: float = 1e-8
+    max_steps: int = 5000
+    # Newton on the W-norm of the update (see drod.continuation); quadratic convergence puts the
+    # remaining error at ~1e-18, i.e. round-off. Not smaller: the round-off floor of an update
+    # with the Chebyshev D2 (entries ~M^4) is ~1e-11 (M = 112) to ~3e-10 (M = 400).
+    newton_tol: float = 1e-9
+    newton_max_iter: int = 8
+    # max angle between successive tangents (rad) and corrector distance ratio: see
+    # ContinuationParams (same defaults, same reasoning).
+    max_angle: float = 0.3
+    max_distance_ratio: float = 0.25
+    # relative bracket in arclength at which fold location stops; p is quadratic in arclength at
+    # a fold, so the fold alpha is then exact to round-off (<< the 1e-10 relative asked for).
+    fold_tol: float = 1e-10
+
+    def __post_init__(self):
+        if self.n_nodes is not None and (not isinstance(self.n_nodes, int) or isinstance(self.n_nodes, bool)
+                                         or not 8 <= self.n_nodes <= 2000):
+            raise ValueError(f"n_nodes must be None or an integer in [8, 2000], got {self.n_nodes!r}")
+        if self.alpha_scale is not None and not (isinstance(self.alpha_scale, (int, float))
+                                                 and 0 < self.alpha_scale < math.inf):
+            raise ValueError(f"alpha_scale must be None or a positive number, got {self.alpha_scale!r}")
+        # remaining fields are validated by ContinuationParams (same names and rules)
+        self.continuation(p_scale=1.0, p_max=1.0)
+
+    def continuation(self, *, p_scale: float, p_max: float, max_folds=None) -> ContinuationParams:
+        return ContinuationParams(
+            ds=self.ds, ds_min=self.ds_min, ds_max=self.ds_max, p_min=0.0, p_max=p_max,
+            max_steps=self.max_steps, u_weight=1.0, p_scale=p_scale, newton_tol=self.newton_tol,
+            newton_max_iter=self.newton_max_iter, max_angle=self.max_angle,
+            max_distance_ratio=self.max_distance_ratio, fold_tol=self.fold_tol, max_folds=max_folds)
+
+
+class _Grid:
+    """Chebyshev-Lobatto grid on [0, 1] with M intervals: nodes s (M+1,), d/ds matrix D, D2,
+    integration-from-0 matrix Q (exact for the interpolant), Clenshaw-Curtis weights."""
+
+    _cache: dict[int, "_Grid"] = {}
+
+    @classmethod
+    def get(cls, m: int) -> "_Grid":
+        if m not in cls._cache:
+            cls._cache[m] = cls(m)
+        return cls._cache[m]
+
+    def __init__(self, m: int):
+        self.m = m
+        j = np.arange(m + 1)
+        x = np.cos(np.pi * j / m)  # 1 .. -1 (Trefethen, Spectral Methods in MATLAB, cheb.m)
+        c = np.where((j == 0) | (j == m), 2.0, 1.0) * (-1.0) ** j
+        # x_i - x_j via the trigonometric identity (Don & Solomonoff): no cancellation
+        jj = j[:, None]
+        dX = 2.0 * np.sin(np.pi * (jj + j) / (2 * m)) * np.sin(np.pi * (j - jj) / (2 * m))
+        Dx = np.outer(c, 1.0 / c) / (dX + np.eye(m + 1))
+        Dx -= np.diag(Dx.sum(axis=1))  # negative-sum trick: exact derivative of constants
+        self.s = (1.0 - x) / 2.0  # 0 .. 1
+        self.s[0], self.s[-1] = 0.0, 1.0
+        self.D = -2.0 * Dx  # ds = -dx / 2
+        self.D2 = self.D @ self.D
+        t = 2.0 * self.s - 1.0  # Chebyshev variable of numpy's series, ascending
+        self.V_inv = np.linalg.inv(C.chebvander(t, m))  # values -> coefficients
+        cint = np.zeros((m + 2, m + 1))
+        for k in range(m + 1):
+            e = np.zeros(m + 1)
+            e[k] = 1.0
+            cint[:, k] = C.chebint(e, lbnd=-1.0)
+        self.Q = 0.5 * C.chebvander(t, m + 1) @ cint @ self.V_inv
+        self.Q[0] = 0.0
+        self.w = self.Q[-1].copy()  # Clenshaw-Curtis weights on [0, 1]
+        # elimination of the eigenproblem's boundary rows: v = P v_int, v_0 = 0,
+        # D[m] v = 0  =>  v_m = -D[m, 1:m] v_int / D[m, m]
+        P = np.zeros((m + 1, m - 1))
+        P[1:m, :] = np.eye(m - 1)
+        P[m, :] = -self.D[m, 1:m] / self.D[m, m]
+        self.P = P
+
+    def coefficients(self, values: np.ndarray) -> np.ndarray:
+        return self.V_inv @ values
+
+    def interpolant(self, values: np.ndarray) -> Callable:
+        coef = self.coefficients(values)
+
+        def f(s):
+            return C.chebval(2.0 * np.asarray(s, dtype=float) - 1.0, coef)
+
+        return f
+
+
+class _RodProblem:
+    """F(theta, alpha) of (1) on the grid, with dF/dtheta and dF/dalpha (continuation protocol)."""
+
+    def __init__(self, n: float, grid: _Grid):
+        self.n, self.g = n, grid
+        self.k0 = 2.0 * math.pi * n
+        self.one_minus_s = 1.0 - grid.s
+
+    def residual(self, th, alpha):
+        g = self.g
+        r = g.D2 @ th - alpha * self.one_minus_s * np.cos(th)
+        r[0] = th[0]
+        r[-1] = g.D[-1] @ th + self.k0
+        return r
+
+    def jacobian(self, th, alpha):
+        g = self.g
+        J = g.D2 + np.diag(alpha * self.one_minus_s * np.sin(th))
+        J[0] = 0.0
+        J[0, 0] = 1.0
+        J[-1] = g.D[-1]
+        return J
+
+    def jacobian_p(self, th, alpha):
+        jp = -self.one_minus_s * np.cos(th)
+        jp[0] = 0.0
+        jp[-1] = 0.0
+        return jp
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Solution:
+    """One equilibrium: node values ``theta_nodes`` (M+1,) on the Chebyshev grid, windings n, load
+    alpha. ``theta(s)``, ``x(s)``, ``y(s)``, ``hamiltonian(s)`` are vectorised spectral
+    interpolants (s in [0, 1], any shape). Lengths in units of L, angles in radians."""
+
+    n: float
+    alpha: float
+    theta_nodes: np.ndarray
+    _grid: _Grid = dataclasses.field(repr=False)
+
+    @property
+    def s_nodes(self) -> np.ndarray:
+        return self._grid.s
+
+    @cached_property
+    def _derived(self):
+        g, th, a = self._grid, self.theta_nodes, self.alpha
+        dth = g.D @ th
+        xs = g.Q @ np.cos(th)
+        ys = g.Q @ np.sin(th)
+        integrand = 0.5 * (dth + 2.0 * math.pi * self.n) ** 2 + a * (1.0 - g.s) * np.sin(th)  # (2)
+        energy = float(g.w @ integrand)
+        h = -a * (1.0 - g.s) * np.sin(th) + 0.5 * dth**2 - a * ys  # (3)
+        L = -g.D2 - np.diag(a * (1.0 - g.s) * np.sin(th))  # (4)
+        A = (L @ g.P)[1:-1]
+        ev = np.linalg.eigvals(A)
+        lam = float(np.min(ev.real))
+        return dth, xs, ys, energy, h, lam
+
+    @property
+    def clamp_curvature(self) -> float:
+        return float(self._derived[0][0])
+
+    @property
+    def tip_angle(self) -> float:
+        return float(self.theta_nodes[-1])
+
+    @property
+    def tip_x(self) -> float:
+        return float(self._derived[1][-1])
+
+    @property
+    def tip_y(self) -> float:
+        return float(self._derived[2][-1])
+
+    @property
+    def energy(self) -> float:
+        return self._derived[3]
+
+    @property
+    def min_eigenvalue(self) -> float:
+        return self._derived[5]
+
+    @property
+    def stable(self) -> bool:
+        return self.min_eigenvalue > 0.0
+
+    @property
+    def hamiltonian_nodes(self) -> np.ndarray:
+        return self._derived[4]
+
+    @property
+    def hamiltonian_spread(self) -> float:
+        h = self._derived[4]
+        return float(h.max() - h.min())
+
+    def theta(self, s):
+        return self._grid.interpolant(self.theta_nodes)(s)
+
+    def x(self, s):
+        return self._grid.interpolant(self._derived[1])(s)
+
+    def y(self, s):
+        return self._grid.interpolant(self._derived[2])(s)
+
+    def hamiltonian(self, s):
+        return self._grid.interpolant(self._derived[4])(s)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Fold:
+    """A fold of the branch: ``kind`` "upper" (alpha local max along the branch: an up-ramp jumps
+    here) or "lower" (local min); ``bracket`` = (alpha at branch point ``index``, alpha at
+    ``index + 1``), the accepted points on either side along the branch. The fold lies between
+    them in arclength, so its alpha is >= both (upper) or <= both (lower)."""
+
+    solution: Solution
+    kind: str
+    bracket: tuple[float, float]
+    index: int
+    located: bool = True
+
+    @property
+    def alpha(self) -> float:
+        return self.solution.alpha
+
+    @property
+    def clamp_curvature(self) -> float:
+        return self.solution.clamp_curvature
+
+    @property
+    def tip_angle(self) -> float:
+        return self.solution.tip_angle
+
+    @property
+    def tip_x(self) -> float:
+        return self.solution.tip_x
+
+    @property
+    def tip_y(self) -> float:
+        return self.solution.tip_y
+
+
+_COLUMNS = ("alpha", "clamp_curvature", "tip_angle", "tip_x", "tip_y", "energy", "min_eigenvalue",
+            "stable", "hamiltonian_spread")
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Branch:
+    """The branch from the rest shape: K points in branch order. Arrays have shape (K,)."""
+
+    n: float
+    alpha_max: float
+    n_nodes: int
+    alpha: np.ndarray
+    clamp_curvature: np.ndarray
+    tip_angle: np.ndarray
+    tip_x: np.ndarray
+    tip_y: np.ndarray
+    energy: np.ndarray
+    min_eigenvalue: np.ndarray
+    stable: np.ndarray
+    hamiltonian_spread: np.ndarray
+    folds: list[Fold]
+    status: str
+    message: str
+    n_rejected: int
+    theta_nodes: np.ndarray = dataclasses.field(repr=False)  # (K, M+1)
+    _grid: _Grid = dataclasses.field(repr=False)
+
+    @property
+    def success(self) -> bool:
+        return self.status in ("left_domain", "max_folds")
+
+    def __len__(self) -> int:
+        return self.alpha.size
+
+    def solution(self, k: int) -> Solution:
+        return Solution(self.n, float(self.alpha[k]), self.theta_nodes[k], self._grid)
+
+    def to_rows(self) -> list[dict]:
+        rows = []
+        for k in range(len(self)):
+            row = {c: getattr(self, c)[k].item() for c in _COLUMNS}
+            row["stable"] = "true" if self.stable[k] else "false"
+            rows.append(row)
+        return rows
+
+
+def _make_branch(n, alpha_max, grid, res) -> Branch:
+    sols = [Solution(n, pt.p, pt.u, grid) for pt in res.points]
+    arr = lambda name: np.array([getattr(s, name) for s in sols], dtype=float)  # noqa: E731
+    folds = [Fold(Solution(n, f.point.p, f.point.u, grid), f.kind, f.bracket, f.index, f.located)
+             for f in res.folds]
+    lam = arr("min_eigenvalue")
+    theta = np.array([s.theta_nodes for s in sols]) if sols else np.zeros((0, grid.m + 1))
+    return Branch(n=n, alpha_max=alpha_max, n_nodes=grid.m, alpha=arr("alpha"),
+                  clamp_curvature=arr("clamp_curvature"), tip_angle=arr("tip_angle"),
+                  tip_x=arr("tip_x"), tip_y=arr("tip_y"), energy=arr("energy"),
+                  min_eigenvalue=lam, stable=lam > 0, hamiltonian_spread=arr("hamiltonian_spread"),
+                  folds=folds, status=res.status, message=res.message, n_rejected=res.n_rejected,
+                  theta_nodes=theta, _grid=grid)
+
+
+def _setup(n, alpha_max, params):
+    prm = params if params is not None else ReferenceParams()
+    if not isinstance(prm, ReferenceParams):
+        raise ValueError(f"params must be a ReferenceParams, got {type(prm).__name__}")
+    m = prm.n_nodes if prm.n_nodes is not None else auto_nodes(n, alpha_max)
+    grid = _Grid.get(m)
+    scale = prm.alpha_scale if prm.alpha_scale is not None else max(alpha_max, 1.0) / (2 * math.pi * n)
+    return prm, grid, scale
+
+
+def compute_branch(n, *, alpha_max, params: ReferenceParams | None = None,
+                   observer: Callable[[str, dict], None] | None = None,
+                   _max_folds: int | None = None) -> Branch:
+    """Follow the branch from the rest shape (alpha = 0) until alpha leaves [0, alpha_max].
+
+    ``n`` windings (> 0, any real), ``alpha_max`` > 0. ``observer(event, info)`` gets the
+    continuation engine's "step"/"reject"/"fold" events. Never raises on non-convergence: check
+    ``Branch.status`` ("left_domain" = success, "step_too_small", "max_steps", ...).
+    """
+    n = _check_n(n)
+    alpha_max = _check_alpha(alpha_max, "alpha_max", allow_zero=False)
+    prm, grid, scale = _setup(n, alpha_max, params)
+    problem = _RodProblem(n, grid)
+    theta0 = -2.0 * math.pi * n * grid.s  # analytic rest shape, exact at alpha = 0
+    res = continue_branch(problem, theta0, 0.0,
+                          params=prm.continuation(p_scale=scale, p_max=alpha_max, max_folds=_max_folds),
+                          observer=observer)
+    return _make_branch(n, alpha_max, grid, res)
+
+
+def _refine(branch: Branch, guess: np.ndarray, alpha: float) -> Solution | None:
+    problem = _RodProblem(branch.n, branch._grid)
+    th = newton_fixed_p(problem, guess, alpha, tol=1e-9, max_iter=40)  # tol: as newton_tol
+    if th is None:
+        return None
+    return Solution(branch.n, alpha, th, branch._grid)
+
+
+def equilibrium(n, alpha, *, params: ReferenceParams | None = None) -> Solution:
+    """The equilibrium at load ``alpha`` on the stable piece connected to the rest shape.
+
+    Continues from alpha = 0; raises ValueError if ``alpha`` lies beyond the first (upper) fold,
+    naming that fold's alpha. Returns a :class:`Solution`.
+    """
+    n = _check_n(n)
+    alpha = _check_alpha(alpha)
+    if alpha == 0.0:
+        prm, grid, _ = _setup(n, 1.0, params)
+        return Solution(n, 0.0, -2.0 * math.pi * n * grid.s, grid)
+    branch = compute_branch(n, alpha_max=alpha, params=params, _max_folds=1)
+    if branch.folds:
+        f = branch.folds[0]
+        raise ValueError(f"alpha = {alpha:g} lies beyond the first upper fold of n = {n:g} at "
+                         f"alpha = {f.alpha:.10g}: no equilibrium connected to the rest shape")
+    if branch.status != "left_domain":
+        raise RuntimeError(f"reference continuation failed for n = {n:g}: {branch.message}")
+    a = branch.alpha
+    k = int(np.searchsorted(a, alpha))  # a increasing before the first fold; a[k-1] < alpha <= a[k]
+    k = min(max(k, 1), a.size - 1)
+    lam = (alpha - a[k - 1]) / (a[k] - a[k - 1])
+    guess = (1 - lam) * branch.theta_nodes[k - 1] + lam * branch.theta_nodes[k]
+    sol = _refine(branch, guess, alpha)
+    if sol is None:
+        raise RuntimeError(f"Newton refinement at alpha = {alpha:g} failed for n = {n:g}")
+    return sol
+
+
+def stable_solutions(n, alpha, *, branch: Branch | None = None,
+                     params: ReferenceParams | None = None) -> list[Solution]:
+    """Every stable equilibrium on the branch at load ``alpha``, in branch order.
+
+    Each is refined by Newton at fixed alpha from the linear interpolation between the bracketing
+    branch points (fold points are inserted as extra nodes, so solutions between a fold and its
+    neighbours are found too). ``branch`` defaults to compute_branch(n, alpha_max=1.25 * alpha).
+    """
+    n = _check_n(n)
+    alpha = _check_alpha(alpha)
+    if branch is None:
+        branch = compute_branch(n, alpha_max=max(1.25 * alpha, 1.0), params=params)
+    elif abs(branch.n - n) > 0:
+        raise ValueError(f"branch was computed for n = {branch.n:g}, not n = {n:g}")
+    nodes_a = list(branch.alpha)
+    nodes_u = list(branch.theta_nodes)
+    for f in reversed(branch.folds):  # insert after index (reverse keeps earlier indices valid)
+        nodes_a.insert(f.index + 1, f.alpha)
+        nodes_u.insert(f.index + 1, f.solution.theta_nodes)
+    out: list[Solution] = []
+    last_key = None
+    for k in range(len(nodes_a) - 1):
+        a0, a1 = nodes_a[k], nodes_a[k + 1]
+        if not (min(a0, a1) <= alpha <= max(a0, a1)) or a0 == a1:
+            continue
+        lam = (alpha - a0) / (a1 - a0)
+        guess = (1 - lam) * nodes_u[k] + lam * nodes_u[k + 1]
+        sol = _refine(branch, guess, alpha)
+        if sol is None or not sol.stable:
+            continue
+        key = sol.clamp_curvature
+        if last_key is not None and abs(key - last_key) <= 1e-8 * max(1.0, abs(key)):
+            continue  # alpha hit a shared node of two intervals
+        last_key = key
+        out.append(sol)
+    return out
