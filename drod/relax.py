@@ -354,6 +354,7 @@ def relax_from_rest(n, alpha, segments, *, params: RelaxParams | None = None, al
         iters += result.iterations
         wall += result.wall_s
         if not result.converged:
+            result.message += f" (ramp stopped at increment {i} of {k}, alpha = {a:g} of {alpha:g})"
             break
         if np.max(np.abs(result.phi - pred)) > 0.5:
             jumps.append(a)

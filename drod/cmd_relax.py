@@ -1,0 +1,71 @@
+"""``drod relax``: one discrete-elastic-rod equilibrium by dynamic relaxation from the rest shape.
+
+Exit status 0 for a converged equilibrium, 1 when the relaxation did not converge or diverged (the
+printed state is then NOT an equilibrium); bad arguments raise ValueError (exit 2 via drod.cli).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+
+_SCALARS = (
+    "n",
+    "alpha",
+    "segments",
+    "method",
+    "status",
+    "converged",
+    "iterations",
+    "residual",
+    "clamp_curvature",
+    "tip_x",
+    "tip_y",
+    "tip_angle",
+    "energy",
+    "hamiltonian_spread",
+    "stable",
+    "wall_s",
+    "message",
+)
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("--n", type=float, required=True, help="number of windings of the rest circle (> 0)")
+    parser.add_argument("--alpha", type=float, required=True, help="load alpha = rho g L^3 / K")
+    parser.add_argument("--segments", type=int, required=True, help="number of edges N (>= 2)")
+    parser.add_argument("--method", default="viscous", help="damping scheme: viscous (default) or kinetic")
+    parser.add_argument("--tol", type=float, default=None, help="residual tolerance [rad] (default 1e-10)")
+    parser.add_argument("--max-iterations", type=int, default=None, help="cap on pseudo-time steps per ramp increment")
+    parser.add_argument("--alpha-step", type=float, default=None, help="load increment of the ramp from rest (default 10)")
+    parser.add_argument("--json", action="store_true", help="print one JSON object instead of text")
+
+
+def _json_value(v):
+    if isinstance(v, float) and not math.isfinite(v):
+        return None  # JSON has no NaN; diverged observables become null
+    return v
+
+
+def run(args) -> int:
+    from drod.relax import RelaxParams, relax_from_rest
+
+    kw = {"method": args.method}
+    if args.tol is not None:
+        kw["tol"] = args.tol
+    if args.max_iterations is not None:
+        kw["max_iterations"] = args.max_iterations
+    params = RelaxParams(**kw)
+    result = relax_from_rest(args.n, args.alpha, args.segments, params=params, alpha_step=args.alpha_step)
+    if args.json:
+        print(json.dumps({k: _json_value(getattr(result, k)) for k in _SCALARS}))
+    else:
+        head = "equilibrium" if result.converged else f"NOT AN EQUILIBRIUM ({result.status})"
+        print(f"drod relax: n = {result.n:g}, alpha = {result.alpha:g}, N = {result.segments}, method = {result.method}: {head}")
+        print(f"  {result.message}")
+        for k in ("clamp_curvature", "tip_x", "tip_y", "tip_angle", "energy", "hamiltonian_spread", "residual"):
+            print(f"  {k:<20s} {getattr(result, k): .12g}")
+        print(f"  {'stable':<20s} {result.stable}")
+        print(f"  {'iterations':<20s} {result.iterations}")
+        print(f"  {'wall_s':<20s} {result.wall_s:.4g}")
+    return 0 if result.converged else 1
