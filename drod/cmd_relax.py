@@ -37,7 +37,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--method", default="viscous", help="damping scheme: viscous (default) or kinetic")
     parser.add_argument("--tol", type=float, default=None, help="residual tolerance [rad] (default 1e-10)")
     parser.add_argument("--max-iterations", type=int, default=None, help="cap on pseudo-time steps per ramp increment")
-    parser.add_argument("--alpha-step", type=float, default=None, help="load increment of the ramp from rest (default 10)")
+    parser.add_argument("--alpha-step", type=float, default=None, help="load increment of the ramp from rest (default 50, halved automatically where the branch turns)")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of text")
 
 

@@ -88,9 +88,10 @@ class RelaxParams:
     # Multiple of critical damping of the slowest mode for "viscous": 1 = critical (fastest decay of
     # that mode; a larger value overdamps it, a smaller one makes it ring).
     damping: float = 1.0
-    # Residual tolerance [rad] on max(||H^-1 g||_inf, ||dt v||_inf). The float64 rounding floor of the
-    # Newton step is ~ N * 1e-16 * |kappa0| ~ 1e-12 at N = 400, n = 2 (measured in the benchmark), so
-    # 1e-10 is reachable at every N <= 400 while far below the O(h^2) discretisation error.
+    # Residual tolerance [rad] on max(||H^-1 g||_inf, ||dt v||_inf). The float64 floor of the Newton
+    # step is ~1e-15 rad at N = 25..400 (n = 2, alpha = 100; results/relax/bench.md), and the O(h^2)
+    # discretisation error is >= 1e-6 rad at N = 400: 1e-10 is reached at every N with a wide margin
+    # and is 1e4 below the finest discretisation error.
     tol: float = 1e-10
     # Hard cap on pseudo-time steps per rod: the slowest viscous case of the benchmark (N = 400)
     # needs ~1e4 steps, kinetic damping a few times more; 10^6 only bites on stalls.
@@ -319,51 +320,74 @@ def relax(n, alpha, segments, *, phi0=None, params: RelaxParams | None = None) -
     return relax_batch([RodProblem(n, alpha, segments, phi0)], params=params)[0]
 
 
-# Default ramp increment in alpha for relax_from_rest. The n = 2 primary branch's first fold lies
-# near alpha ~ 180 and the equilibrium angles change by O(1e-2) rad per unit alpha there (measured
-# with drod.model.tangent); 10 keeps the tangent predictor's O(step^2) error ~1e-2 rad, deep inside
-# the basin of the branch, while costing only alpha/10 relaxations.
-DEFAULT_ALPHA_STEP = 10.0
+# Ramp numerics of relax_from_rest.
+# Largest load increment. A ramp increment costs about as many steps as a relaxation from the rest
+# shape (the count depends only logarithmically on the start error), so few, large increments are
+# cheapest; 50 reaches n = 2's first fold (alpha ~ 180) in 4 increments and the step control below
+# shrinks it where the branch turns.
+DEFAULT_ALPHA_STEP = 50.0
+# An increment is accepted when the relaxed angles stay within this distance [rad] of the tangent
+# predictor. On a smooth branch the predictor error is O(step^2) and measured <= 0.1 rad for n = 2, 5
+# up to 10 units of alpha before the first fold; a snap moves the angles by O(1) rad or more.
+RAMP_MAX_DEVIATION = 0.25
+# Rejected increments are halved, at most this many times; an increment still rejected at
+# step / 2^RAMP_MAX_HALVINGS (< 0.2 units of alpha for the default) is a genuine jump off the branch:
+# a snap past a fold, reported in the message.
+RAMP_MAX_HALVINGS = 8
 
 
 def relax_from_rest(n, alpha, segments, *, params: RelaxParams | None = None, alpha_step=None) -> RelaxResult:
     """Equilibrium at ``alpha`` on the branch connected to the rest shape (alpha = 0).
 
-    Ramps the load 0 -> alpha in ceil(|alpha| / alpha_step) equal increments (``alpha_step`` default
+    Ramps the load 0 -> alpha in increments of at most ``alpha_step`` (default
     :data:`DEFAULT_ALPHA_STEP`), each relaxed from the previous equilibrium moved along the branch
-    tangent d phi/d alpha (predictor). Past a fold the branch has no nearby equilibrium and the
-    relaxation snaps elsewhere; this is flagged in ``message`` (the jump from the predictor exceeds
-    0.5 rad). ``iterations`` and ``wall_s`` are summed over the ramp.
+    tangent d phi/d alpha (predictor; drod.model.tangent). An increment whose equilibrium lies more
+    than :data:`RAMP_MAX_DEVIATION` rad from its predictor is retried at half the increment; the
+    increment grows back by doubling after each success. Past an upper fold no nearby equilibrium
+    exists: once the increment has been halved :data:`RAMP_MAX_HALVINGS` times the jump is accepted
+    and flagged in ``message`` ("left the rest-shape branch (snap) near alpha = ..."), and the
+    result is an equilibrium of another branch. ``iterations`` and ``wall_s`` are summed over the
+    ramp, rejected increments included.
     """
     alpha = _check_alpha(alpha)
-    step = DEFAULT_ALPHA_STEP if alpha_step is None else alpha_step
-    _positive("alpha_step", step)
+    step_max = DEFAULT_ALPHA_STEP if alpha_step is None else alpha_step
+    _positive("alpha_step", step_max)
     model = RodModel(n, segments)
-    k = max(1, math.ceil(abs(alpha) / step))
     phi = rest_angles(model)
     a_prev = 0.0
     iters = 0
     wall = 0.0
+    accepted = rejected = 0
     jumps = []
-    result = None
-    for i in range(1, k + 1):
-        a = alpha if i == k else alpha * i / k
+    step = step_max
+    halvings = 0
+    result = relax(n, 0.0, segments, phi0=phi, params=params) if alpha == 0.0 else None
+    sign = 1.0 if alpha >= 0.0 else -1.0
+    while a_prev != alpha:
+        a = alpha if abs(alpha - a_prev) <= step * (1.0 + 1e-12) else a_prev + sign * step
         t = tangent(model, phi, a_prev)
         pred = phi + (a - a_prev) * t if t is not None else phi
         result = relax(n, a, segments, phi0=pred, params=params)
         iters += result.iterations
         wall += result.wall_s
         if not result.converged:
-            result.message += f" (ramp stopped at increment {i} of {k}, alpha = {a:g} of {alpha:g})"
+            result.message += f" (ramp stopped at alpha = {a:g} of {alpha:g})"
             break
-        if np.max(np.abs(result.phi - pred)) > 0.5:
+        if np.max(np.abs(result.phi - pred)) > RAMP_MAX_DEVIATION and halvings < RAMP_MAX_HALVINGS:
+            step *= 0.5
+            halvings += 1
+            rejected += 1
+            continue
+        if halvings == RAMP_MAX_HALVINGS and np.max(np.abs(result.phi - pred)) > RAMP_MAX_DEVIATION:
             jumps.append(a)
-        phi = result.phi
-        a_prev = a
+        phi, a_prev = result.phi, a
+        accepted += 1
+        halvings = max(0, halvings - 1)
+        step = min(step_max, 2.0 * step)
     result.iterations = iters
     result.wall_s = wall
     if result.converged:
-        result.message = f"converged: {k} ramp increments, {iters} steps in all"
+        result.message = f"converged: ramp of {accepted} increments ({rejected} rejected), {iters} steps in all"
     if jumps:
         result.message += f"; left the rest-shape branch (snap) near alpha = {jumps[0]:g}"
     return result

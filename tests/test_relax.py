@@ -11,7 +11,7 @@ import pytest
 from drod.cli import main
 from drod.model import RodModel, gradient, hessian, rest_angles, thomas_solve
 from drod.reference import equilibrium
-from drod.relax import RelaxParams, RelaxResult, RodProblem, relax, relax_batch, relax_from_rest
+from drod.relax import DEFAULT_ALPHA_STEP, RelaxParams, RelaxResult, RodProblem, relax, relax_batch, relax_from_rest
 
 METHODS = ["viscous", "kinetic"]
 RESOLUTIONS = [25, 50, 100, 200]
@@ -121,12 +121,20 @@ def test_relax_from_rest_matches_direct_warm_start():
 
 
 def test_ramp_past_the_fold_reports_the_snap():
-    # n = 2's primary branch folds near alpha ~ 180 (reference); ramping to 220 must jump
+    # n = 2's primary branch folds near alpha ~ 181 (drod.reference); ramping to 220 must jump there
     r = relax_from_rest(2, 220.0, 30)
     assert r.converged
     assert "left the rest-shape branch" in r.message
-    quiet = relax_from_rest(2, 150.0, 30)
+    snap_alpha = float(r.message.rsplit("alpha = ", 1)[1])
+    assert 170.0 < snap_alpha < 190.0  # N = 30 shifts the fold by O(h^2), well inside this window
+    quiet = relax_from_rest(2, 175.0, 30)  # just below the fold: no false alarm
     assert "left" not in quiet.message
+
+
+def test_ramp_step_size_does_not_change_the_equilibrium():
+    fine = relax_from_rest(2, 170.0, 30, alpha_step=5.0)
+    coarse = relax_from_rest(2, 170.0, 30)
+    assert np.abs(fine.phi - coarse.phi).max() < 1e-9  # both within tol = 1e-10 rad of the same state
 
 
 # ----------------------------------------------------------------------------- failure modes
@@ -156,7 +164,7 @@ def test_too_few_iterations_is_not_converged(method):
 def test_ramp_stops_at_first_unconverged_increment():
     r = relax_from_rest(2, 100.0, 30, params=RelaxParams(max_iterations=5))
     assert r.status == "max_iterations"
-    assert "ramp stopped" in r.message and r.alpha == pytest.approx(10.0)
+    assert "ramp stopped" in r.message and r.alpha == pytest.approx(DEFAULT_ALPHA_STEP)
 
 
 @pytest.mark.parametrize(
