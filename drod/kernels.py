@@ -90,11 +90,17 @@ def rod_gradient(
     """grad_j = m_j - m_{j+1} + alpha h W_j cos phi_j (3), written to grad[start + j]."""
     h = f64(1.0) / f64(n_edges)
     inv_h = f64(n_edges)
-    m_left = clamp_moment(phi[start], inv_h, kappa0)
-    for j in range(n_edges):
-        m_right = moment_at(phi, start, n_edges, j + 1, inv_h, kappa0)
-        grad[start + j] = m_left - m_right + alpha * h * edge_weight(j, h) * wp.cos(phi[start + j])
+    ah = alpha * h
+    phi_left = phi[start]
+    m_left = clamp_moment(phi_left, inv_h, kappa0)
+    # the hot loop of the relaxation: interior edges branch-free, the free end (m_N = 0) after it
+    for j in range(n_edges - 1):
+        phi_right = phi[start + j + 1]
+        m_right = node_moment(phi_left, phi_right, inv_h, kappa0)
+        grad[start + j] = m_left - m_right + ah * edge_weight(j, h) * wp.cos(phi_left)
         m_left = m_right
+        phi_left = phi_right
+    grad[start + n_edges - 1] = m_left + ah * edge_weight(n_edges - 1, h) * wp.cos(phi_left)
 
 
 @wp.func
@@ -213,6 +219,7 @@ def relax_kernel(
     damping: wp.array(dtype=f64),
     lam: wp.array(dtype=f64),
     mass: wp.array(dtype=f64),
+    inv_mass: wp.array(dtype=f64),
     phi: wp.array(dtype=f64),
     vel: wp.array(dtype=f64),
     grad: wp.array(dtype=f64),
@@ -246,8 +253,9 @@ def relax_kernel(
     step = dt[b]
     c = damping[b]
     lam_b = lam[b]
-    drag_minus = f64(1.0) - f64(0.5) * c * step
-    drag_plus = f64(1.0) + f64(0.5) * c * step
+    # semi-implicit drag: v <- ((1 - c dt/2) v - dt M^-1 g) / (1 + c dt/2), factored
+    drag_keep = (f64(1.0) - f64(0.5) * c * step) / (f64(1.0) + f64(0.5) * c * step)
+    drag_kick = step / (f64(1.0) + f64(0.5) * c * step)
 
     rod_gradient(phi, start, n_edges, k0, a, grad)
     e0 = rod_energy(phi, start, n_edges, k0, a) + rod_kinetic(vel, mass, start, n_edges)
@@ -266,7 +274,7 @@ def relax_kernel(
         if method == METHOD_VISCOUS:
             for j in range(n_edges):
                 i = start + j
-                v = (drag_minus * vel[i] - step * grad[i] / mass[i]) / drag_plus
+                v = drag_keep * vel[i] - drag_kick * grad[i] * inv_mass[i]
                 vel[i] = v
                 phi[i] = phi[i] + step * v
         else:
@@ -274,7 +282,7 @@ def relax_kernel(
             ke = f64(0.0)
             for j in range(n_edges):
                 i = start + j
-                v = vel[i] - step * grad[i] / mass[i]
+                v = vel[i] - step * grad[i] * inv_mass[i]
                 ke += f64(0.5) * mass[i] * v * v
             if ke < ke_prev:
                 # A kinetic-energy peak was passed during the last drift: restart from rest at the
@@ -288,7 +296,7 @@ def relax_kernel(
             else:
                 for j in range(n_edges):
                     i = start + j
-                    v = vel[i] - step * grad[i] / mass[i]
+                    v = vel[i] - step * grad[i] * inv_mass[i]
                     vel[i] = v
                     phi[i] = phi[i] + step * v
                 ke_prev = ke

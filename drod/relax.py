@@ -244,6 +244,7 @@ def relax_batch(problems: Sequence[RodProblem], *, params: RelaxParams | None = 
         arr(damping),
         arr(lam),
         arr(mass),
+        arr(1.0 / mass),
         w_phi,
         w_vel,
         w_grad,
