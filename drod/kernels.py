@@ -373,6 +373,28 @@ def newton_step_kernel(
 
 
 @wp.kernel
+def residual_kernel(
+    offsets: wp.array(dtype=wp.int32),
+    kappa0: wp.array(dtype=f64),
+    alpha: wp.array(dtype=f64),
+    dt: f64,
+    lam: f64,
+    phi: wp.array(dtype=f64),
+    vel: wp.array(dtype=f64),
+    mass: wp.array(dtype=f64),
+    grad: wp.array(dtype=f64),
+    cp: wp.array(dtype=f64),
+    dp: wp.array(dtype=f64),
+    out: wp.array(dtype=f64),
+):
+    b = wp.tid()
+    start = int(offsets[b])
+    n_edges = int(offsets[b + 1]) - start
+    rod_gradient(phi, start, n_edges, kappa0[b], alpha[b], grad)
+    out[b] = rod_residual(phi, vel, grad, mass, start, n_edges, alpha[b], dt, lam, cp, dp)
+
+
+@wp.kernel
 def kinetic_kernel(
     offsets: wp.array(dtype=wp.int32), vel: wp.array(dtype=f64), mass: wp.array(dtype=f64), out: wp.array(dtype=f64)
 ):
@@ -453,6 +475,24 @@ def eval_newton_step(model: RodModel, state: State, alpha: float) -> tuple[float
     out = wp.zeros(1, dtype=wp.float64, device=DEVICE)
     wp.launch(newton_step_kernel, dim=1, inputs=[off, k0, al, _arr(state.phi), grad, cp, dp], outputs=[out], device=DEVICE)
     return float(out.numpy()[0]), dp.numpy()
+
+
+def eval_residual(model: RodModel, state: State, alpha: float, *, mass, dt: float, lam: float) -> float:
+    """The relaxation's convergence measure (rod_residual) of ``state`` with masses ``mass`` (N,),
+    step ``dt`` and lowest-eigenvalue estimate ``lam`` of M^-1 H (used only where H is indefinite)."""
+    init()
+    off, k0, al = _single(model, alpha)
+    N = model.segments
+    grad, cp, dp = (wp.zeros(N, dtype=wp.float64, device=DEVICE) for _ in range(3))
+    out = wp.zeros(1, dtype=wp.float64, device=DEVICE)
+    wp.launch(
+        residual_kernel,
+        dim=1,
+        inputs=[off, k0, al, float(dt), float(lam), _arr(state.phi), _arr(state.velocity), _arr(mass), grad, cp, dp],
+        outputs=[out],
+        device=DEVICE,
+    )
+    return float(out.numpy()[0])
 
 
 def eval_kinetic(model: RodModel, state: State, mass) -> float:

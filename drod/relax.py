@@ -337,7 +337,9 @@ RAMP_MAX_DEVIATION = 0.25
 RAMP_MAX_HALVINGS = 8
 
 
-def relax_from_rest(n, alpha, segments, *, params: RelaxParams | None = None, alpha_step=None) -> RelaxResult:
+def relax_from_rest(
+    n, alpha, segments, *, params: RelaxParams | None = None, alpha_step=None, observer=None
+) -> RelaxResult:
     """Equilibrium at ``alpha`` on the branch connected to the rest shape (alpha = 0).
 
     Ramps the load 0 -> alpha in increments of at most ``alpha_step`` (default
@@ -348,8 +350,11 @@ def relax_from_rest(n, alpha, segments, *, params: RelaxParams | None = None, al
     exists: once the increment has been halved :data:`RAMP_MAX_HALVINGS` times the jump is accepted
     and flagged in ``message`` ("left the rest-shape branch (snap) near alpha = ..."), and the
     result is an equilibrium of another branch. ``iterations`` and ``wall_s`` are summed over the
-    ramp, rejected increments included.
+    ramp, rejected increments included. ``observer``, if given, is called as
+    ``observer(result, accepted)`` after every increment's relaxation (accepted: bool).
     """
+    if observer is not None and not callable(observer):
+        raise ValueError("observer must be callable")
     alpha = _check_alpha(alpha)
     step_max = DEFAULT_ALPHA_STEP if alpha_step is None else alpha_step
     _positive("alpha_step", step_max)
@@ -374,7 +379,10 @@ def relax_from_rest(n, alpha, segments, *, params: RelaxParams | None = None, al
         if not result.converged:
             result.message += f" (ramp stopped at alpha = {a:g} of {alpha:g})"
             break
-        if np.max(np.abs(result.phi - pred)) > RAMP_MAX_DEVIATION and halvings < RAMP_MAX_HALVINGS:
+        reject = np.max(np.abs(result.phi - pred)) > RAMP_MAX_DEVIATION and halvings < RAMP_MAX_HALVINGS
+        if observer is not None:
+            observer(result, not reject)
+        if reject:
             step *= 0.5
             halvings += 1
             rejected += 1

@@ -295,3 +295,23 @@ def test_kernel_kinetic_energy():
     v = np.linspace(-1, 1, 9)
     mass = m.gershgorin(10.0)
     assert K.eval_kinetic(m, m.state(velocity=v), mass) == pytest.approx(0.5 * np.sum(mass * v * v), rel=1e-14)
+
+
+def test_kernel_residual_is_newton_step_or_motion_with_documented_fallback():
+    m = RodModel(2, 40)
+    a, dt, lam = 10.0, 1.8, 0.01
+    mass = m.gershgorin(a)
+    phi = rest_angles(m)
+    assert stable(m, phi, a)
+    g = gradient(m, phi, a)
+    newton = np.abs(thomas_solve(*hessian(m, phi, a), g)).max()
+    # at rest: the Newton step; with fast motion: the next drift dt |v|
+    assert K.eval_residual(m, m.state(phi), a, mass=mass, dt=dt, lam=lam) == pytest.approx(newton, rel=1e-12)
+    v = np.full(40, 10.0 * newton / dt)
+    assert K.eval_residual(m, m.state(phi, v), a, mass=mass, dt=dt, lam=lam) == pytest.approx(10.0 * newton, rel=1e-12)
+    # indefinite Hessian: ||M^-1 g||_inf / lam
+    bad = perturbed(m, seed=0)
+    assert not stable(m, bad, 100.0)
+    mass = m.gershgorin(100.0)
+    ref = np.abs(gradient(m, bad, 100.0) / mass).max() / lam
+    assert K.eval_residual(m, m.state(bad), 100.0, mass=mass, dt=dt, lam=lam) == pytest.approx(ref, rel=1e-12)

@@ -131,6 +131,17 @@ def test_ramp_past_the_fold_reports_the_snap():
     assert "left" not in quiet.message
 
 
+def test_ramp_observer_sees_every_increment():
+    seen = []
+    r = relax_from_rest(2, 120.0, 20, observer=lambda res, ok: seen.append((res.alpha, ok)))
+    assert seen[-1] == (120.0, True)
+    accepted = [a for a, ok in seen if ok]
+    assert accepted == sorted(accepted) and np.all(np.diff(accepted) <= DEFAULT_ALPHA_STEP + 1e-9)
+    assert f"ramp of {len(accepted)} increments ({len(seen) - len(accepted)} rejected)" in r.message
+    with pytest.raises(ValueError, match="observer"):
+        relax_from_rest(2, 10.0, 10, observer=3)
+
+
 def test_ramp_step_size_does_not_change_the_equilibrium():
     fine = relax_from_rest(2, 170.0, 30, alpha_step=5.0)
     coarse = relax_from_rest(2, 170.0, 30)
