@@ -266,9 +266,10 @@ def negative_count(model: RodModel, phi, alpha: float) -> int:
     return _sturm_count(diag.tolist(), (off**2).tolist(), 0.0)
 
 
-def tridiagonal_min_eigenvalue(diag, off) -> float:
+def tridiagonal_min_eigenvalue(diag, off, *, rtol: float = 0.0) -> float:
     """Smallest eigenvalue of the symmetric tridiagonal (diag (N,), off (N-1,)) by Sturm-count
-    bisection inside the Gershgorin interval, down to 4 ulps of the interval's scale (float64 floor)."""
+    bisection inside the Gershgorin interval, down to 4 ulps of the interval's scale (float64 floor),
+    or earlier once the bracket is within ``rtol`` of the eigenvalue (relative)."""
     diag = np.asarray(diag, dtype=np.float64)
     off = np.asarray(off, dtype=np.float64)
     radius = 2.0 * np.abs(off).max() if off.size else 0.0
@@ -277,6 +278,8 @@ def tridiagonal_min_eigenvalue(diag, off) -> float:
     scale = max(abs(lo), abs(hi), np.finfo(float).tiny)
     d, e2 = diag.tolist(), (off**2).tolist()
     while hi - lo > 4.0 * np.finfo(float).eps * scale:
+        if lo * hi > 0.0 and hi - lo <= rtol * min(abs(lo), abs(hi)):
+            break
         mid = 0.5 * (lo + hi)
         if mid <= lo or mid >= hi:
             break

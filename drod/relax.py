@@ -182,7 +182,9 @@ def _scaled_min_eigenvalue(model: RodModel, phi: np.ndarray, alpha: float, mass:
     """Lowest eigenvalue of M^-1 H (= of M^-1/2 H M^-1/2, symmetric tridiagonal) at ``phi``."""
     diag, off = hessian(model, phi, alpha)
     r = 1.0 / np.sqrt(mass)
-    return tridiagonal_min_eigenvalue(diag * r * r, off * r[:-1] * r[1:])
+    # 1e-3 relative: the drag 2 sqrt(lam) then sits within 0.05 % of critical, far inside the
+    # accuracy that matters for the decay rate, at half the bisection cost of full precision
+    return tridiagonal_min_eigenvalue(diag * r * r, off * r[:-1] * r[1:], rtol=1e-3)
 
 
 def _lam_estimate(model: RodModel, phi: np.ndarray, alpha: float, mass: np.ndarray) -> float:

@@ -156,6 +156,15 @@ def test_eigen_stability_tangent_against_dense_linear_algebra(N):
         np.testing.assert_allclose(t, ref, rtol=1e-8, atol=1e-12 * np.abs(ref).max())
 
 
+def test_min_eigenvalue_relative_tolerance():
+    m = RodModel(2, 50)
+    d, o = hessian(m, rest_angles(m), 30.0)
+    exact = np.linalg.eigvalsh(dense(d, o))[0]
+    from drod.model import tridiagonal_min_eigenvalue
+
+    assert tridiagonal_min_eigenvalue(d, o, rtol=1e-3) == pytest.approx(exact, rel=1e-3)
+
+
 def test_thomas_reports_singular_pivot():
     assert thomas_solve(np.array([0.0, 1.0]), np.array([1.0]), np.ones(2)) is None
 

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from drod.cli import main
-from drod.model import RodModel, gradient, hessian, rest_angles, thomas_solve
+from drod.model import RodModel, gradient, hessian, min_eigenvalue, rest_angles, thomas_solve
 from drod.reference import equilibrium
 from drod.relax import DEFAULT_ALPHA_STEP, RelaxParams, RelaxResult, RodProblem, relax, relax_batch, relax_from_rest
 
@@ -49,6 +49,17 @@ def test_converges_to_reference_at_second_order(ladders, reference, method, alph
         # the scheme is second order (cell-centred clamp, midpoint gravity); 1.8 leaves room for the
         # pre-asymptotic N = 25 point; relaxation error (tol 1e-10 rad) is 1e4 below the finest error
         assert fitted_order(RESOLUTIONS, errors) >= 1.8, (key, errors)
+
+
+@pytest.mark.parametrize("alpha", [50.0, 100.0])
+def test_stability_eigenvalue_converges_to_reference(ladders, reference, alpha):
+    # the per-length Hessian's lowest eigenvalue approximates that of the continuum operator
+    # -d^2/ds^2 - alpha (1 - s) sin theta (reference eq. (4)) at second order
+    errors = [
+        min_eigenvalue(RodModel(2, r.segments), r.phi, alpha) - reference[alpha].min_eigenvalue
+        for r in ladders[("viscous", alpha)]
+    ]
+    assert fitted_order(RESOLUTIONS, errors) >= 1.8
 
 
 @pytest.mark.parametrize("alpha", [50.0, 100.0])

@@ -19,6 +19,7 @@ import json
 import os
 import platform
 import statistics
+import time
 from pathlib import Path
 
 import numpy as np
@@ -59,7 +60,11 @@ def main(argv=None):
     for method in METHODS:
         params = RelaxParams(method=method)
         for N in NS:
-            runs = [relax(n, alpha, N, params=params) for _ in range(args.repeats)]
+            runs, cpu = [], []
+            for _ in range(args.repeats):
+                t0 = time.process_time()
+                runs.append(relax(n, alpha, N, params=params))
+                cpu.append(time.process_time() - t0)
             r = runs[0]
             ramp = relax_from_rest(n, alpha, N, params=params)
             per_n.append(
@@ -70,6 +75,10 @@ def main(argv=None):
                     "iterations": r.iterations,
                     "wall_s_median": statistics.median(x.wall_s for x in runs),
                     "wall_s_all": [x.wall_s for x in runs],
+                    # process CPU time of the whole relax() call (host set-up included): robust to
+                    # other processes sharing the machine, unlike the wall time
+                    "cpu_s_median": statistics.median(cpu),
+                    "cpu_ns_per_edge_step": 1e9 * statistics.median(cpu) / (r.iterations * N),
                     "residual": r.residual,
                     "tol": params.tol,
                     "residual_floor": rounding_floor(n, alpha, r.phi),
@@ -88,9 +97,11 @@ def main(argv=None):
     fixed = RelaxParams(tol=1e-300, max_iterations=args.batch_steps)
     for B in BATCHES:
         problems = [RodProblem(n, float(a), 100) for a in np.linspace(50.0, 150.0, B)]
-        walls = []
+        walls, cpu = [], []
         for _ in range(args.repeats):
+            t0 = time.process_time()
             res = relax_batch(problems, params=fixed)
+            cpu.append(time.process_time() - t0)
             walls.append(res[0].wall_s)
         steps = sum(r.iterations for r in res)
         w = statistics.median(walls)
@@ -101,6 +112,8 @@ def main(argv=None):
                 "steps_per_rod": args.batch_steps,
                 "wall_s_median": w,
                 "rod_steps_per_s": steps / w,
+                "cpu_s_median": statistics.median(cpu),
+                "rod_steps_per_cpu_s": steps / statistics.median(cpu),
                 "edge_updates_per_s": steps * 100 / w,
             }
         )
@@ -112,6 +125,7 @@ def main(argv=None):
         "cpu_count": os.cpu_count(),
         "warp": wp.__version__,
         "numpy": np.__version__,
+        "load_average_at_end": os.getloadavg(),
         "note": "Warp CPU kernels run one rod per thread; a CPU launch executes the threads serially",
     }
     data = {
@@ -127,28 +141,31 @@ def main(argv=None):
         "# drod relax benchmark",
         "",
         f"Machine: {machine['platform']}, {machine['processor']}, {machine['cpu_count']} CPUs, "
-        f"Python {machine['python']}, warp {machine['warp']}.",
+        f"Python {machine['python']}, warp {machine['warp']}; load average at end "
+        f"{', '.join(f'{x:.1f}' for x in machine['load_average_at_end'])} (machine shared: compare CPU times).",
         f"Case: n = {n:g}, alpha = {alpha:g}, one relaxation from the rest shape; wall = median of "
         f"{args.repeats} kernel launches. `floor` = float64 floor of the Newton-step residual.",
         "",
-        "| method | N | status | steps | wall [ms] | residual [rad] | floor [rad] | same branch as ramp | ramp steps |",
-        "|---|---:|---|---:|---:|---:|---:|---|---:|",
+        "| method | N | status | steps | wall [ms] | CPU [ms] | CPU ns/(edge step) | residual [rad] | floor [rad] | same branch as ramp | ramp steps |",
+        "|---|---:|---|---:|---:|---:|---:|---:|---:|---|---:|",
     ]
     for p in per_n:
         lines.append(
             f"| {p['method']} | {p['N']} | {p['status']} | {p['iterations']} | {1e3 * p['wall_s_median']:.2f} | "
+            f"{1e3 * p['cpu_s_median']:.2f} | {p['cpu_ns_per_edge_step']:.1f} | "
             f"{p['residual']:.2e} | {p['residual_floor']:.1e} | {p['same_branch_as_ramp']} | {p['ramp_iterations']} |"
         )
     lines += ["", "Fitted exponent of steps vs N: " + ", ".join(f"{k} {v:.2f}" for k, v in exponents.items()), ""]
     lines += [
         f"Batch throughput (viscous, N = 100, {args.batch_steps} steps per rod, alpha in 50..150):",
         "",
-        "| rods | wall [ms] | rod-steps/s | edge updates/s |",
-        "|---:|---:|---:|---:|",
+        "| rods | wall [ms] | rod-steps/s (wall) | edge updates/s (wall) | rod-steps/CPU-s |",
+        "|---:|---:|---:|---:|---:|",
     ]
     for t in throughput:
         lines.append(
-            f"| {t['rods']} | {1e3 * t['wall_s_median']:.2f} | {t['rod_steps_per_s']:.3g} | {t['edge_updates_per_s']:.3g} |"
+            f"| {t['rods']} | {1e3 * t['wall_s_median']:.2f} | {t['rod_steps_per_s']:.3g} | {t['edge_updates_per_s']:.3g} | "
+            f"{t['rod_steps_per_cpu_s']:.3g} |"
         )
     md = "\n".join(lines) + "\n"
 
