@@ -19,7 +19,8 @@ Numerics (all nondimensional; pseudo-time has no physical meaning):
     equilibrium; unlike max |g_j| it needs no force scale and means the same thing at every N. If H
     is not positive definite at a check, ||M^-1 g||_inf / lam is used instead (see kernels).
   * divergence: non-finite energy, or E + KE above E_0 + divergence_factor (|E_0| + kappa0^2/2 +
-    |alpha|). Damped dynamics never raises E + KE, so this only trips on instability.
+    |alpha|). Damped dynamics does not raise E + KE beyond O(dt^2) leapfrog fluctuations, so this
+    only trips on instability.
 """
 
 from __future__ import annotations
