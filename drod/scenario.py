@@ -16,11 +16,14 @@ Example (the keys every scenario may hold, with their defaults where they have o
     step = 2.0                 # largest alpha increment between equilibria (> 0)
     [relax]
     method = "viscous"         # damping scheme of the dynamic relaxation
-    tol = 1e-9                 # convergence tolerance of each relaxation (drod.relax.RelaxParams)
-    max_iterations = 200000
+    tol = 1e-10                # convergence tolerance of each relaxation (drod.relax.RelaxParams)
+    max_iterations = 1000000   # iteration cap of each relaxation
+    dt_factor = 0.9            # time step as a fraction of the stability bound
+    damping = 1.0              # viscous damping as a multiple of critical for the slowest mode
     [detect]
     fold_tol = 1e-6            # relative width of the bracket a jump is localised to
     continuity_tol = 0.02      # step control: max curvature deviation from the predictor (1/L)
+    richardson = false         # also ramp at 2N; extrapolate fold alphas to N -> infinity
     [reference]
     compare = true             # hold jumps against the reference continuation's folds
     [output]
@@ -58,6 +61,8 @@ class RelaxSpec:
     method: str = "viscous"
     tol: float | None = None
     max_iterations: int | None = None
+    dt_factor: float | None = None
+    damping: float | None = None
 
 
 @dataclass(frozen=True)
@@ -68,6 +73,8 @@ class DetectSpec:
     fold_tol: float = 1e-6
     # Step control of the ramp (see drod.ramp.RampParams.continuity_tol for why 0.02).
     continuity_tol: float = 0.02
+    # Also ramp at 2N and extrapolate each fold alpha to N -> infinity (Richardson, second order).
+    richardson: bool = False
 
 
 @dataclass(frozen=True)
@@ -190,20 +197,23 @@ def parse_scenario(data: dict[str, Any], *, source: str = "") -> Scenario:
     _positive(step, "load.step", src)
 
     relax_t = _take(data, "relax", "table", src, "", default={})
-    _no_unknown(relax_t, {"method", "tol", "max_iterations"}, src, "relax")
+    _no_unknown(relax_t, {"method", "tol", "max_iterations", "dt_factor", "damping"}, src, "relax")
     relax = RelaxSpec(
         method=_take(relax_t, "method", "str", src, "relax", default=RelaxSpec.method),
         tol=_take(relax_t, "tol", "number", src, "relax"),
         max_iterations=_take(relax_t, "max_iterations", "int", src, "relax"),
+        dt_factor=_take(relax_t, "dt_factor", "number", src, "relax"),
+        damping=_take(relax_t, "damping", "number", src, "relax"),
     )
-    _positive(relax.tol, "relax.tol", src)
-    _positive(relax.max_iterations, "relax.max_iterations", src)
+    for key in ("tol", "max_iterations", "dt_factor", "damping"):
+        _positive(getattr(relax, key), f"relax.{key}", src)
 
     detect_t = _take(data, "detect", "table", src, "", default={})
-    _no_unknown(detect_t, {"fold_tol", "continuity_tol"}, src, "detect")
+    _no_unknown(detect_t, {"fold_tol", "continuity_tol", "richardson"}, src, "detect")
     detect = DetectSpec(
         fold_tol=_take(detect_t, "fold_tol", "number", src, "detect", default=DetectSpec.fold_tol),
         continuity_tol=_take(detect_t, "continuity_tol", "number", src, "detect", default=DetectSpec.continuity_tol),
+        richardson=_take(detect_t, "richardson", "bool", src, "detect", default=False),
     )
     _positive(detect.fold_tol, "detect.fold_tol", src)
     if detect.fold_tol >= 0.1:

@@ -1,0 +1,195 @@
+"""``drod ramp SCENARIO [--out DIR] [--resume]``: run a load-ramp scenario.
+
+Writes equilibria.csv (as it goes), jumps.json, summary.json, ramp.png and ramp.rrd into DIR
+(default ``out/<scenario name>``); prints the jumps next to the reference folds.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+import time
+from pathlib import Path
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("scenario", metavar="SCENARIO", help="scenario file (TOML), e.g. scenarios/quick.toml")
+    p.add_argument("--out", metavar="DIR", default=None, help="output folder (default: out/<scenario name>)")
+    p.add_argument("--resume", action="store_true", help="continue an interrupted run in DIR from its last accepted equilibrium")
+    p.add_argument("--no-rerun", action="store_true", help="do not write ramp.rrd (overrides [output] rerun)")
+    p.add_argument("--no-figures", action="store_true", help="do not write ramp.png (overrides [output] figures)")
+    p.add_argument("--richardson", action="store_true",
+                   help="also ramp at twice the segments and extrapolate each fold to N -> infinity (overrides [detect] richardson)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar and no table")
+
+
+def _versions() -> dict:
+    import numpy
+    import warp
+
+    import drod
+
+    v = {"drod": drod.__version__, "python": platform.python_version(), "numpy": numpy.__version__, "warp": warp.__version__}
+    try:
+        from importlib.metadata import version
+
+        v["rerun-sdk"] = version("rerun-sdk")
+        v["matplotlib"] = version("matplotlib")
+    except Exception:  # metadata missing in an unusual install: versions are informative only
+        pass
+    return v
+
+
+def run(args) -> int:
+    from drod.output import RunDirectory, scenario_fingerprint
+    from drod.ramp import RampParams, compare_jumps, richardson, run_ramp
+    from drod.relax import RelaxParams
+    from drod.scenario import load_scenario
+
+    sc = load_scenario(args.scenario)
+    out = Path(args.out) if args.out else Path("out") / sc.name
+    use_richardson = sc.detect.richardson or args.richardson
+    # With Richardson extrapolation the bisection width enters the extrapolated fold amplified by
+    # (4 + 1)/3; localising ten times finer keeps it an order below the extrapolation's own error.
+    fold_tol = sc.detect.fold_tol / 10.0 if use_richardson else sc.detect.fold_tol
+    params = RampParams(path=sc.load.path, step=sc.load.step, fold_tol=fold_tol, continuity_tol=sc.detect.continuity_tol)
+    relax_kw = {k: getattr(sc.relax, k) for k in ("method", "tol", "max_iterations", "dt_factor", "damping")}
+    relax_params = RelaxParams(**{k: v for k, v in relax_kw.items() if v is not None})
+    run_dir = RunDirectory(out, fingerprint=scenario_fingerprint(sc.to_dict()), resume=args.resume)
+    if args.resume and run_dir.finished:
+        run_dir.close()
+        print(f"{out}: this run is already complete (summary.json exists); nothing to resume")
+        return 0
+
+    observers = [run_dir]
+    progress = None
+    if not args.quiet:
+        from drod.observers import ProgressBar
+
+        progress = ProgressBar(sc.load.path, label=sc.name)
+        observers.append(progress)
+
+    branch = None
+    ref_wall = 0.0
+    if sc.reference.compare:
+        from drod.reference import compute_branch
+
+        t = time.perf_counter()
+        branch = compute_branch(sc.rod.n, alpha_max=1.02 * max(sc.load.path))
+        ref_wall = time.perf_counter() - t
+
+    recorder = None
+    if sc.output.rerun and not args.no_rerun:
+        from drod.observers import RerunRecorder
+
+        name = "ramp.rrd" if not args.resume else f"ramp-resumed-{run_dir.resumed_state.n_records}.rrd"
+        recorder = RerunRecorder(out / name, name=sc.name)
+        if branch is not None:
+            recorder.log_reference(branch)
+        observers.append(recorder)
+
+    try:
+        result = run_ramp(sc.rod.n, sc.rod.segments, params, relax_params=relax_params, observers=observers, resume=run_dir.resumed_state)
+    finally:
+        if progress is not None:
+            progress.close()
+        if recorder is not None:
+            recorder.close()
+        run_dir.close()
+
+    jumps = result.jumps
+    if branch is not None:
+        jumps = compare_jumps(jumps, branch.folds, n=sc.rod.n, branch=branch)
+    run_dir.write_jumps(jumps)
+    if not result.success:
+        print(f"drod: ramp failed: {result.message}", file=sys.stderr)
+        print(f"drod: {out}/equilibria.csv holds every equilibrium accepted before the failure", file=sys.stderr)
+        return 1
+    fine_wall = 0.0
+    if use_richardson:
+        fine = run_ramp(sc.rod.n, 2 * sc.rod.segments, params, relax_params=relax_params)
+        fine_wall = fine.wall_s
+        if not fine.success:
+            print(f"drod: the ramp at 2N = {2 * sc.rod.segments} for Richardson extrapolation failed: {fine.message}", file=sys.stderr)
+            return 1
+        jumps = richardson(jumps, fine.jumps)
+        for j in jumps:
+            if j.get("reference_alpha"):
+                j["richardson_relative_error"] = abs(j["richardson_alpha"] - j["reference_alpha"]) / j["reference_alpha"]
+        run_dir.write_jumps(jumps)
+
+    # Guard: the jumps must be the ones the reference branch predicts for this load path (in
+    # count, direction and order); otherwise a fold was stepped over or a spurious one found.
+    check = None
+    if branch is not None:
+        from drod.ramp import expected_jumps
+
+        exp = expected_jumps(sc.load.path, branch.folds)
+        found = [j["direction"] for j in jumps]
+        check = {
+            "expected": [{"direction": d, "reference_alpha": a} for d, a in exp],
+            "found": found,
+            "consistent": [d for d, _ in exp] == found,
+        }
+        if not check["consistent"]:
+            print(
+                f"drod: warning: the ramp found jumps {found} where the reference predicts "
+                f"{[d for d, _ in exp]} at alpha {[round(a, 4) for _, a in exp]}: a fold was skipped or "
+                "spurious; reduce [load] step or [detect] continuity_tol, or raise [rod] segments",
+                file=sys.stderr,
+            )
+    records = run_dir.read_records()
+    summary = {
+        "scenario": sc.to_dict(),
+        "versions": _versions(),
+        "status": result.status,
+        "message": result.message,
+        "wall_s": result.wall_s,
+        "reference_wall_s": ref_wall,
+        "richardson_wall_s": fine_wall,
+        "resumed": bool(args.resume),
+        "totals": {
+            "equilibria": len(records),
+            "jumps": len(jumps),
+            "jumps_up": sum(j["direction"] == "up" for j in jumps),
+            "jumps_down": sum(j["direction"] == "down" for j in jumps),
+            "relaxations": result.relaxations,
+            "iterations": result.iterations,
+        },
+        "reference_check": check,
+        "reference_folds": [] if branch is None else [
+            {"alpha": f.alpha, "kind": f.kind, "clamp_curvature": f.clamp_curvature} for f in branch.folds
+        ],
+    }
+    if sc.output.figures and not args.no_figures:
+        from drod.plots_ramp import plot_ramp
+
+        plot_ramp(out / "ramp.png", records, jumps, branch=branch, title=sc.name)
+    run_dir.write_summary(summary)
+    if not args.quiet:
+        _print_table(sc, out, jumps, summary)
+    return 0
+
+
+def _print_table(sc, out, jumps, summary) -> None:
+    t = summary["totals"]
+    print(f"{sc.name}: n = {sc.rod.n:g}, N = {sc.rod.segments}, path {list(sc.load.path)}")
+    print(f"  {t['equilibria']} equilibria, {t['relaxations']} relaxations, {t['iterations']} iterations, solver {summary['wall_s']:.2f} s")
+    if not jumps:
+        print("  no jumps")
+    else:
+        rich = any("richardson_alpha" in j for j in jumps)
+        head = f"  {'dir':>4}  {'alpha (DER)':>14}  {'alpha (ref)':>14}  {'rel. error':>10}  {'landing dκ0':>11}"
+        print(head + (f"  {'Richardson':>14}  {'rel. error':>10}" if rich else ""))
+        fmt = lambda v, f: "-" if v is None else format(v, f)  # noqa: E731
+        for j in jumps:
+            line = (
+                f"  {j['direction']:>4}  {j['alpha']:14.8g}  {fmt(j.get('reference_alpha'), '14.8g'):>14}  "
+                f"{fmt(j.get('relative_error'), '10.2e'):>10}  {fmt(j.get('landing_clamp_curvature_error'), '11.2e'):>11}"
+            )
+            if rich:
+                line += f"  {j['richardson_alpha']:14.8g}  {fmt(j.get('richardson_relative_error'), '10.2e'):>10}"
+            print(line)
+    print(f"  wrote {out}/")
