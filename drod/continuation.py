@@ -86,6 +86,11 @@ class ContinuationParams:
     # Newton converges when the W-norm of the update is below newton_tol: a quadratically
     # converging Newton then has an error ~newton_tol**2, i.e. at round-off for 1e-9.
     newton_tol: float = 1e-9
+    # A Newton update that fails to halve after an update below newton_stall_tol means the
+    # iteration sits on its round-off floor (ill-conditioned discretisations, e.g. spectral D2
+    # with entries ~M^4, have floors ~1e-9): accept. 1e-6 is far inside the quadratic basin, so
+    # a genuinely diverging iteration is not mistaken for a stall.
+    newton_stall_tol: float = 1e-6
     # More iterations than this and the step is rejected (the predictor was too far off).
     newton_max_iter: int = 8
     # At most this many iterations counts as an "easy" step that may grow ds.
@@ -109,6 +114,7 @@ class ContinuationParams:
             raise ValueError(msg)
 
         for name in ("ds", "ds_min", "ds_max", "ds_grow", "u_weight", "p_scale", "newton_tol",
+                     "newton_stall_tol",
                      "max_angle", "max_distance_ratio", "fold_tol", "p_min", "p_max"):
             v = getattr(self, name)
             if not isinstance(v, (int, float)) or isinstance(v, bool) or math.isnan(v):
@@ -122,8 +128,8 @@ class ContinuationParams:
             fail(f"ds_grow must be >= 1, got {self.ds_grow}")
         if not self.p_min < self.p_max:
             fail(f"need p_min < p_max, got [{self.p_min}, {self.p_max}]")
-        for name in ("u_weight", "p_scale", "newton_tol", "max_angle", "max_distance_ratio",
-                     "fold_tol"):
+        for name in ("u_weight", "p_scale", "newton_tol", "newton_stall_tol", "max_angle",
+                     "max_distance_ratio", "fold_tol"):
             if not (0 < getattr(self, name) < math.inf):
                 fail(f"{name} must be positive and finite, got {getattr(self, name)}")
         for name in ("max_steps", "newton_max_iter", "newton_easy_iter", "fold_max_iter"):
@@ -212,6 +218,7 @@ class _Engine:
         n = z.size - 1
         A = np.empty((n + 1, n + 1))
         r = np.empty(n + 1)
+        prev = math.inf
         for it in range(1, self.prm.newton_max_iter + 1):
             u, p = z[:-1], z[-1]
             r[:n] = self.f.residual(u, p)
@@ -226,8 +233,14 @@ class _Engine:
             if not np.all(np.isfinite(dz)):
                 return None, it
             z = z + dz
-            if math.sqrt(np.dot(w * dz, dz)) <= self.prm.newton_tol:
+            norm = math.sqrt(np.dot(w * dz, dz))
+            if norm <= self.prm.newton_tol:
                 return z, it
+            # stall at the round-off floor: quadratic convergence has ended (the update no
+            # longer halves) although the previous update was already tiny -> converged
+            if prev <= self.prm.newton_stall_tol and norm >= 0.5 * prev:
+                return z, it
+            prev = norm
         return None, self.prm.newton_max_iter
 
     def wnorm(self, a, w):
@@ -377,11 +390,13 @@ def continue_branch(problem: ContinuationProblem, u0: np.ndarray, p0: float, *,
 
 
 def newton_fixed_p(problem: ContinuationProblem, u0: np.ndarray, p: float, *, tol: float = 1e-9,
-                   max_iter: int = 30) -> np.ndarray | None:
+                   max_iter: int = 30, stall_tol: float = 1e-6) -> np.ndarray | None:
     """Newton on F(u, p) = 0 at fixed p from u0 (N,); the solution, or None if not converged
     (max-norm of the update below ``tol * max(1, max|u|)``; with quadratic convergence the
-    remaining error is then ~tol**2, the default 1e-9 leaving round-off only)."""
+    remaining error is then ~tol**2, the default 1e-9 leaving round-off only; an update that no
+    longer halves after one below ``stall_tol`` is the round-off floor and also accepted)."""
     u = np.asarray(u0, dtype=float).copy()
+    prev = math.inf
     for _ in range(max_iter):
         try:
             du = np.linalg.solve(problem.jacobian(u, p), -problem.residual(u, p))
@@ -390,6 +405,9 @@ def newton_fixed_p(problem: ContinuationProblem, u0: np.ndarray, p: float, *, to
         if not np.all(np.isfinite(du)):
             return None
         u += du
-        if np.max(np.abs(du)) <= tol * max(1.0, np.max(np.abs(u))):
+        scale = max(1.0, np.max(np.abs(u)))
+        norm = np.max(np.abs(du)) / scale
+        if norm <= tol or (prev <= stall_tol and norm >= 0.5 * prev):  # stall: see ContinuationParams
             return u
+        prev = norm
     return None

@@ -112,6 +112,10 @@ class ReferenceParams:
     # with the Chebyshev D2 (entries ~M^4) is ~1e-11 (M = 112) to ~3e-10 (M = 400).
     newton_tol: float = 1e-9
     newton_max_iter: int = 8
+    # step growth: x ds_grow after a step that needed <= newton_easy_iter Newton iterations
+    # (ContinuationParams defaults: 1.5 and 3).
+    ds_grow: float = 1.5
+    newton_easy_iter: int = 3
     # max angle between successive tangents (rad) and corrector distance ratio: see
     # ContinuationParams (same defaults, same reasoning).
     max_angle: float = 0.3
@@ -134,7 +138,8 @@ class ReferenceParams:
         return ContinuationParams(
             ds=self.ds, ds_min=self.ds_min, ds_max=self.ds_max, p_min=0.0, p_max=p_max,
             max_steps=self.max_steps, u_weight=1.0, p_scale=p_scale, newton_tol=self.newton_tol,
-            newton_max_iter=self.newton_max_iter, max_angle=self.max_angle,
+            newton_max_iter=self.newton_max_iter, ds_grow=self.ds_grow,
+            newton_easy_iter=self.newton_easy_iter, max_angle=self.max_angle,
             max_distance_ratio=self.max_distance_ratio, fold_tol=self.fold_tol, max_folds=max_folds)
 
 
