@@ -232,7 +232,8 @@ class _RodProblem:
 class Solution:
     """One equilibrium: node values ``theta_nodes`` (M+1,) on the Chebyshev grid, windings n, load
     alpha. ``theta(s)``, ``x(s)``, ``y(s)``, ``hamiltonian(s)`` are vectorised spectral
-    interpolants (s in [0, 1], any shape). Lengths in units of L, angles in radians."""
+    interpolants (s in [0, 1], any shape), as is ``curvature(s)`` = theta'(s). Lengths in units
+    of L, angles in radians, energy in units of K/L."""
 
     n: float
     alpha: float
@@ -297,6 +298,10 @@ class Solution:
 
     def theta(self, s):
         return self._grid.interpolant(self.theta_nodes)(s)
+
+    def curvature(self, s):
+        """theta'(s) (1/L), spectral interpolant of D theta."""
+        return self._grid.interpolant(self._derived[0])(s)
 
     def x(self, s):
         return self._grid.interpolant(self._derived[1])(s)

@@ -1,0 +1,335 @@
+"""The spectral reference solver: closed forms, invariants, resolution, folds, stability,
+an independent scipy.integrate.solve_bvp cross-check, error handling."""
+
+import math
+
+import numpy as np
+import pytest
+
+from drod.reference import (Branch, ReferenceParams, Solution, auto_nodes, compute_branch,
+                            equilibrium, stable_solutions)
+
+EPS = np.finfo(float).eps
+
+# alpha_max just past the last fold of each n: the last upper fold sits at ~22.8 n^3
+# (results/reference/folds.md), so 25 n^3 clears it (the CLI's default rule)
+ALPHA_MAX = {1: 500.0, 2: 200.0, 3: 675.0, 4: 1600.0, 5: 3125.0}
+
+
+@pytest.fixture(scope="module")
+def branches():
+    cache = {}
+
+    def get(n):
+        if n not in cache:
+            cache[n] = compute_branch(n, alpha_max=ALPHA_MAX[n])
+        return cache[n]
+
+    return get
+
+
+def _h_scale(sol: Solution) -> float:
+    """Magnitude of the terms of H = n3 + theta'^2/2 - alpha y: the scale round-off acts on."""
+    s = sol.s_nodes
+    return float(np.max(sol.alpha * (1 - s) * np.abs(np.sin(sol.theta(s)))) + np.max(sol.curvature(s) ** 2) / 2
+                 + sol.alpha * np.max(np.abs(sol.y(s))))
+
+
+# ------------------------------------------------------------------------------------ rest shape
+@pytest.mark.parametrize("m", [32, 64, 128])
+@pytest.mark.parametrize("n", [1, 2, 3.5])
+def test_alpha_zero_is_analytic_rest_shape(n, m):
+    b = compute_branch(n, alpha_max=10.0, params=ReferenceParams(n_nodes=m))
+    sol = b.solution(0)
+    assert sol.alpha == 0.0
+    k = 2 * math.pi * n
+    s = np.linspace(0, 1, 37)
+    # round-off of the spectral D (entries ~M^2) acting on theta ~ k: 100 eps M^2 k bounds it
+    tol = 100 * EPS * m**2 * k
+    np.testing.assert_allclose(sol.theta(s), -k * s, atol=tol)
+    np.testing.assert_allclose(sol.x(s), np.sin(k * s) / k, atol=tol)
+    np.testing.assert_allclose(sol.y(s), (np.cos(k * s) - 1) / k, atol=tol)
+    assert sol.clamp_curvature == pytest.approx(-k, abs=tol)
+    assert sol.tip_angle == pytest.approx(-k, abs=tol)
+    assert sol.energy == pytest.approx(0.0, abs=tol)
+    # lowest eigenvalue of -d2/ds2 with v(0) = 0, v'(1) = 0 is (pi/2)^2 (eigenfunctions
+    # sin((k + 1/2) pi s)); the collocation eigenvalue is spectrally exact, round-off ~eps M^4
+    assert sol.min_eigenvalue == pytest.approx(math.pi**2 / 4, rel=1e-9)
+    assert sol.stable and b.stable[0]
+
+
+def test_equilibrium_at_zero_and_small_alpha():
+    sol = equilibrium(2, 0.0)
+    assert sol.clamp_curvature == pytest.approx(-4 * math.pi, abs=1e-9)
+    # small alpha: linearised theta = theta0 + alpha theta1 with theta1'' = (1-s) cos(theta0);
+    # energy decreases with load (gravity does work): dE/dalpha = int (1-s) sin(theta0) ds < 0? check
+    # only the exact identity dE/dalpha = int_0^1 (1 - s) sin(theta) ds at first order:
+    a = 1e-3
+    s1 = equilibrium(2, a)
+    ss = s1.s_nodes
+    w = s1._grid.w
+    expected = a * float(w @ ((1 - ss) * np.sin(-4 * math.pi * ss)))
+    assert s1.energy == pytest.approx(expected, rel=1e-3)  # O(alpha^2) remainder / O(alpha)
+
+
+# ----------------------------------------------------------------------------------- invariants
+@pytest.mark.parametrize("m", [96, 128, 192])
+def test_hamiltonian_constant(m):
+    b = compute_branch(2, alpha_max=200.0, params=ReferenceParams(n_nodes=m))
+    for k in range(0, len(b), 3):
+        sol = b.solution(k)
+        # H is constant exactly for the ODE; numerically its spread is the round-off of the
+        # spectral derivative (relative ~eps * M^2, ||D|| ~ M^2) on the scale of H's terms
+        assert sol.hamiltonian_spread <= 10 * EPS * m**2 * _h_scale(sol)
+        assert b.hamiltonian_spread[k] == sol.hamiltonian_spread
+    h = b.solution(len(b) // 2).hamiltonian(np.linspace(0, 1, 11))
+    assert np.ptp(h) <= 10 * EPS * m**2 * _h_scale(b.solution(len(b) // 2))
+
+
+def test_hamiltonian_detects_underresolution():
+    """The spread is a real check: an under-resolved grid violates it."""
+    b = compute_branch(5, alpha_max=2000.0, params=ReferenceParams(n_nodes=48))
+    worst = max(b.solution(k).hamiltonian_spread / _h_scale(b.solution(k)) for k in range(len(b)))
+    assert worst > 1e3 * 10 * EPS * 48**2
+
+
+def test_energy_matches_quadrature_of_interpolant(branches):
+    b = branches(2)
+    sol = b.solution(len(b) // 2)
+    s = np.linspace(0, 1, 20001)
+    k = 4 * math.pi
+    f = 0.5 * (sol.curvature(s) + k) ** 2 + sol.alpha * (1 - s) * np.sin(sol.theta(s))
+    trap = float(np.sum((f[1:] + f[:-1]) / 2) * (s[1] - s[0]))
+    assert sol.energy == pytest.approx(trap, rel=1e-7)  # trapezoid error ~ h^2 f''/12 ~ 1e-8
+
+
+# ------------------------------------------------------------------------------ folds, stability
+@pytest.mark.parametrize("n", [2, 3, 4, 5])
+def test_fold_count_hypothesis(branches, n):
+    b = branches(n)
+    assert b.success, b.message
+    assert len(b.folds) == 2 * (n - 1)
+    assert [f.kind for f in b.folds] == ["upper", "lower"] * (n - 1)
+    assert all(f.located for f in b.folds)
+
+
+def test_one_winding_has_no_fold(branches):
+    b = branches(1)
+    assert b.success and b.folds == []
+    assert np.all(np.diff(b.alpha) > 0) and np.all(b.stable)
+
+
+def test_non_integer_windings():
+    b = compute_branch(1.5, alpha_max=300.0)
+    assert b.success and len(b.folds) % 2 == 0
+    assert b.stable[0]
+
+
+@pytest.mark.parametrize("n", [2, 3, 4, 5])
+def test_stability_changes_exactly_at_folds(branches, n):
+    b = branches(n)
+    assert b.stable[0] and b.min_eigenvalue[0] == pytest.approx(math.pi**2 / 4, rel=1e-9)
+    flips = list(np.nonzero(np.diff(b.stable.astype(int)))[0])
+    assert flips == [f.index for f in b.folds]
+    lam_scale = np.max(np.abs(b.min_eigenvalue))
+    for f in b.folds:
+        a0, a1 = f.bracket
+        assert (a0, a1) == (b.alpha[f.index], b.alpha[f.index + 1])
+        # the fold lies between its bracketing points along the branch, so alpha is an extremum
+        if f.kind == "upper":
+            assert f.alpha >= max(a0, a1)
+        else:
+            assert f.alpha <= min(a0, a1)
+        # the Jacobian is singular at the fold: the lowest eigenvalue vanishes (to the
+        # discretisation's round-off relative to the eigenvalue scale along the branch)
+        assert abs(f.solution.min_eigenvalue) < 1e-6 * lam_scale
+    for f in b.folds[::2]:
+        assert f.kind == "upper"
+
+
+def test_folds_converged_in_resolution():
+    """Doubling M changes every fold by < 1e-8 relative (n = 2, 3; n = 2..7 in tools/)."""
+    for n in (2, 3):
+        am = ALPHA_MAX[n]
+        b = compute_branch(n, alpha_max=am)
+        b2 = compute_branch(n, alpha_max=am, params=ReferenceParams(n_nodes=2 * auto_nodes(n, am)))
+        assert len(b.folds) == len(b2.folds) == 2 * (n - 1)
+        for f1, f2 in zip(b.folds, b2.folds):
+            assert abs(f1.alpha - f2.alpha) < 1e-8 * f1.alpha
+            assert abs(f1.clamp_curvature - f2.clamp_curvature) < 1e-6 * abs(f1.clamp_curvature)
+
+
+def test_fold_convergence_is_spectral():
+    """Fold error vs the converged value decays faster than any power: log error vs M concave
+    and the error at M = 96 is below 1e-9 (a 2nd-order method would need M ~ 1e5)."""
+    ref = compute_branch(2, alpha_max=200.0, params=ReferenceParams(n_nodes=160)).folds[0].alpha
+    ms = [24, 32, 48]
+    errs = [abs(compute_branch(2, alpha_max=200.0, params=ReferenceParams(n_nodes=m)).folds[0].alpha - ref)
+            for m in ms]
+    slopes = np.diff(np.log(errs)) / np.diff(np.log(ms))
+    assert slopes[1] < slopes[0] < -4  # steepening algebraic slope = exponential convergence
+    assert abs(compute_branch(2, alpha_max=200.0, params=ReferenceParams(n_nodes=96)).folds[0].alpha - ref) < 1e-9 * ref
+
+
+def test_tunnelling_guard_rod():
+    """n = 2's fold pair with a deliberately large ds_max: guarded run = fine run; the same
+    run with the angle / distance / Newton-count guards disabled tunnels through the pair."""
+    # alpha_scale fixed so that the three runs share the arclength metric
+    kw = dict(alpha_scale=400.0 / (4 * math.pi))
+    fine = compute_branch(2, alpha_max=400.0, params=ReferenceParams(ds=0.01, ds_max=0.05, **kw))
+    coarse = compute_branch(2, alpha_max=400.0, params=ReferenceParams(ds=0.5, ds_max=5.0, **kw))
+    off = compute_branch(2, alpha_max=400.0, params=ReferenceParams(**kw,
+        ds=0.5, ds_max=5.0, max_angle=3.14, max_distance_ratio=1e6, newton_max_iter=30, newton_easy_iter=30))
+    assert len(fine.folds) == len(coarse.folds) == 2
+    for f1, f2 in zip(fine.folds, coarse.folds):
+        assert f1.kind == f2.kind
+        assert f2.alpha == pytest.approx(f1.alpha, rel=1e-9)  # fold locator precision, ~1e-10
+    assert coarse.n_rejected > 0
+    assert len(off.folds) == 0  # the failure mode: silently missed folds
+
+
+def test_step_floor_status_not_silent():
+    b = compute_branch(3, alpha_max=675.0, params=ReferenceParams(ds_min=0.04, ds=0.05, ds_max=0.4))
+    assert b.status == "step_too_small" and not b.success
+    assert "ds_min" in b.message
+
+
+# ---------------------------------------------------------------------- independent cross-check
+def _solve_bvp_natural(n, alphas):
+    from scipy.integrate import solve_bvp
+
+    k = 2 * math.pi * n
+    s = np.linspace(0, 1, 401)
+    y = np.vstack([-k * s, -k * np.ones_like(s), np.sin(k * s) / k, (np.cos(k * s) - 1) / k])
+    out = {}
+    for a in alphas:
+        def f(s, y, a=a):
+            return np.vstack([y[1], a * (1 - s) * np.cos(y[0]), np.cos(y[0]), np.sin(y[0])])
+
+        def bc(ya, yb):
+            return np.array([ya[0], yb[1] + k, ya[2], ya[3]])
+
+        r = solve_bvp(f, bc, s, y, tol=1e-7, max_nodes=100000)
+        assert r.success, r.message
+        s, y = r.x, r.y
+        out[a] = r
+    return out
+
+
+@pytest.mark.parametrize("n", [2, 3])
+def test_cross_check_solve_bvp(n):
+    alphas = [25.0, 50.0, 75.0, 100.0]  # natural continuation to alpha = 100 (< first fold)
+    ref = _solve_bvp_natural(n, alphas)
+    for a in (50.0, 100.0):
+        sol = equilibrium(n, a)
+        r = ref[a]
+        # solve_bvp's tol 1e-7 bounds its relative collocation residual; its 4th-order mesh
+        # error on these smooth solutions is then ~1e-7, and 1e-6 absolute leaves margin
+        assert sol.clamp_curvature == pytest.approx(r.y[1, 0], abs=1e-6)
+        assert sol.tip_angle == pytest.approx(r.y[0, -1], abs=1e-6)
+        assert sol.tip_x == pytest.approx(r.y[2, -1], abs=1e-6)
+        assert sol.tip_y == pytest.approx(r.y[3, -1], abs=1e-6)
+        s = np.linspace(0, 1, 50)
+        np.testing.assert_allclose(sol.theta(s), r.sol(s)[0], atol=1e-6)
+
+
+def test_cross_check_unstable_middle_solution(branches):
+    """The unstable solution between n = 2's folds also solves the BVP under solve_bvp."""
+    from scipy.integrate import solve_bvp
+
+    b = branches(2)
+    a = 170.0
+    sols = stable_solutions(2, a, branch=b)
+    lo, hi = b.folds[0].index, b.folds[1].index
+    unstable = [j for j in range(lo + 1, hi + 1) if not b.stable[j]]
+    assert unstable == list(range(lo + 1, hi + 1))
+    mid = b.solution(unstable[len(unstable) // 2])
+    kk = 4 * math.pi
+    s = np.linspace(0, 1, 401)
+    y0 = np.vstack([mid.theta(s), mid.curvature(s), mid.x(s), mid.y(s)])
+    am = mid.alpha
+    r = solve_bvp(lambda s, y: np.vstack([y[1], am * (1 - s) * np.cos(y[0]), np.cos(y[0]), np.sin(y[0])]),
+                  lambda ya, yb: np.array([ya[0], yb[1] + kk, ya[2], ya[3]]), s, y0, tol=1e-7)
+    assert r.success
+    assert r.y[1, 0] == pytest.approx(mid.clamp_curvature, abs=1e-6)  # as above
+    assert not mid.stable
+    assert len(sols) == 2 and all(x.stable for x in sols)
+
+
+# --------------------------------------------------------------------------- API: equilibrium...
+def test_equilibrium_below_first_fold_for_der_helper(branches):
+    first = branches(2).folds[0]
+    assert first.kind == "upper" and first.alpha > 100.0  # DER helper uses alpha = 50, 100
+    for a in (50.0, 100.0):
+        sol = equilibrium(2, a)
+        assert sol.alpha == a and sol.stable and sol.n == 2.0
+        # it lies on the branch: matches the stable_solutions refinement
+        (only,) = stable_solutions(2, a, branch=branches(2))
+        assert only.clamp_curvature == pytest.approx(sol.clamp_curvature, abs=1e-9)
+
+
+def test_equilibrium_beyond_first_fold_raises(branches):
+    f = branches(2).folds[0]
+    with pytest.raises(ValueError, match=f"{f.alpha:.6g}"[:6]):
+        equilibrium(2, 200.0)
+
+
+def test_stable_solutions_bistable_window(branches):
+    b = branches(2)
+    up, low = b.folds
+    a = 0.5 * (up.alpha + low.alpha)
+    sols = stable_solutions(2, a, branch=b)
+    assert len(sols) == 2  # hysteresis window: both outer pieces
+    c = [x.clamp_curvature for x in sols]
+    # branch order: the piece connected to the rest shape first
+    assert c[0] == pytest.approx(equilibrium(2, a).clamp_curvature, abs=1e-9)
+    assert 0 < abs(c[0] - c[1]) < 0.5  # the tight pair the tunnelling guard protects
+    for x in sols:
+        assert x.alpha == a and x.min_eigenvalue > 0
+    assert len(stable_solutions(2, up.alpha + 5.0, branch=b)) == 1
+    assert len(stable_solutions(2, low.alpha - 5.0, branch=b)) == 1
+
+
+def test_solution_vectorised(branches):
+    sol = branches(2).solution(10)
+    s = np.linspace(0, 1, 12).reshape(3, 4)
+    for f in (sol.theta, sol.x, sol.y, sol.hamiltonian, sol.curvature):
+        assert f(s).shape == (3, 4)
+    assert float(sol.x(1.0)) == pytest.approx(sol.tip_x, abs=1e-13)
+    assert float(sol.theta(0.0)) == pytest.approx(0.0, abs=1e-12)
+
+
+def test_to_rows(branches):
+    b = branches(2)
+    rows = b.to_rows()
+    assert len(rows) == len(b) and isinstance(b, Branch)
+    assert set(rows[0]) >= {"alpha", "clamp_curvature", "tip_angle", "tip_x", "tip_y", "energy",
+                            "stable", "hamiltonian_spread", "min_eigenvalue"}
+    assert rows[0]["stable"] == "true"
+
+
+def test_deterministic():
+    a = compute_branch(2, alpha_max=250.0)
+    b = compute_branch(2, alpha_max=250.0)
+    assert np.array_equal(a.alpha, b.alpha) and np.array_equal(a.clamp_curvature, b.clamp_curvature)
+
+
+@pytest.mark.parametrize("call", [
+    lambda: compute_branch(0, alpha_max=10.0),
+    lambda: compute_branch(-1, alpha_max=10.0),
+    lambda: compute_branch(float("nan"), alpha_max=10.0),
+    lambda: compute_branch("2", alpha_max=10.0),
+    lambda: compute_branch(2, alpha_max=0.0),
+    lambda: compute_branch(2, alpha_max=-5.0),
+    lambda: compute_branch(2, alpha_max=float("inf")),
+    lambda: equilibrium(2, -1.0),
+    lambda: equilibrium(True, 1.0),
+    lambda: stable_solutions(2, float("nan")),
+    lambda: ReferenceParams(n_nodes=4),
+    lambda: ReferenceParams(ds=0.0),
+    lambda: ReferenceParams(alpha_scale=-1.0),
+    lambda: compute_branch(2, alpha_max=10.0, params="fine"),
+])
+def test_bad_arguments(call):
+    with pytest.raises(ValueError):
+        call()
