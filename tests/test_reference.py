@@ -333,3 +333,52 @@ def test_deterministic():
 def test_bad_arguments(call):
     with pytest.raises(ValueError):
         call()
+
+
+# ------------------------------------------------------------------------------------------ CLI
+def test_cli_writes_files(tmp_path, capsys):
+    import csv
+    import json
+
+    from drod.cli import main
+
+    out = tmp_path / "c2"
+    assert main(["continue", "--n", "2", "--alpha-max", "200", "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "upper" in printed and "lower" in printed and "180.53" in printed
+    with open(out / "branch.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert {"alpha", "clamp_curvature", "tip_angle", "tip_x", "tip_y", "energy", "stable",
+            "hamiltonian_spread", "min_eigenvalue"} <= set(rows[0])
+    assert {r["stable"] for r in rows} == {"true", "false"}
+    assert float(rows[0]["alpha"]) == 0.0 and float(rows[-1]["alpha"]) > 200.0
+    folds = json.loads((out / "folds.json").read_text())
+    assert [f["kind"] for f in folds] == ["upper", "lower"]
+    for f in folds:
+        assert {"alpha", "clamp_curvature", "bracket", "kind", "tip_angle", "tip_x", "tip_y", "index"} <= set(f)
+        assert len(f["bracket"]) == 2
+    for name in ("bifurcation.png", "shapes.png", "hamiltonian.png"):
+        assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_cli_default_alpha_max_passes_last_fold():
+    from drod.cmd_continue import default_alpha_max
+
+    for n in (2, 3):
+        b = compute_branch(n, alpha_max=default_alpha_max(n))
+        assert len(b.folds) == 2 * (n - 1)
+        assert default_alpha_max(n) > max(f.alpha for f in b.folds)
+
+
+@pytest.mark.parametrize("argv", [
+    ["continue", "--n", "0"], ["continue", "--n", "-2"], ["continue", "--n", "abc"],
+    ["continue", "--n", "2", "--alpha-max", "0"], ["continue", "--n", "2", "--alpha-max", "x"],
+    ["continue", "--n", "nan"],
+])
+def test_cli_bad_arguments(argv, capsys, tmp_path):
+    from drod.cli import main
+
+    assert main(argv + ["--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("drod: error: ") and err.count("\n") == 1
+    assert not (tmp_path / "o").exists()

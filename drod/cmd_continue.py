@@ -1,0 +1,80 @@
+"""``drod continue --n N [--alpha-max A] [--out DIR]``: the reference branch and its folds.
+
+Writes DIR/branch.csv (one row per branch point), DIR/folds.json (folds in branch order),
+DIR/bifurcation.png, DIR/shapes.png and DIR/hamiltonian.png, and prints the fold table.
+
+Default --alpha-max: 25 n^3. The last (highest) upper fold of n = 2..7 sits at 22.8 n^3 to within
+0.5 % (results/reference/folds.md), and the branch must pass it before it can leave [0, alpha_max],
+so 25 n^3 goes just past the last fold with a ~10 % margin.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+from pathlib import Path
+
+
+def default_alpha_max(n: float) -> float:
+    """25 n^3: just past the last upper fold (~22.8 n^3), see the module docstring."""
+    return 25.0 * n**3
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--n", required=True, metavar="N",
+                        help="number of windings of the rest shape (real > 0)")
+    parser.add_argument("--alpha-max", default=None, metavar="A",
+                        help="stop when alpha leaves [0, A] (default 25 n^3: just past the last fold)")
+    parser.add_argument("--out", default=None, metavar="DIR",
+                        help="output directory (default out/continue-n{N})")
+
+
+def _number(text, name: str) -> float:
+    try:
+        v = float(text)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a number, got {text!r}") from None
+    if not math.isfinite(v) or v <= 0:
+        raise ValueError(f"{name} must be a finite number > 0, got {text!r}")
+    return v
+
+
+def run(args) -> int:
+    n = _number(args.n, "--n")
+    alpha_max = default_alpha_max(n) if args.alpha_max is None else _number(args.alpha_max, "--alpha-max")
+    out = Path(args.out) if args.out is not None else Path(f"out/continue-n{n:g}")
+
+    from drod import plots
+    from drod.reference import compute_branch
+
+    branch = compute_branch(n, alpha_max=alpha_max)
+    out.mkdir(parents=True, exist_ok=True)
+
+    rows = branch.to_rows()
+    with open(out / "branch.csv", "w", newline="") as fh:
+        cols = list(rows[0]) if rows else ["alpha"]
+        w = csv.DictWriter(fh, fieldnames=cols)
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: (repr(v) if isinstance(v, float) else v) for k, v in r.items()})
+    folds = [{"index": f.index, "kind": f.kind, "alpha": f.alpha, "clamp_curvature": f.clamp_curvature,
+              "bracket": [f.bracket[0], f.bracket[1]], "tip_angle": f.tip_angle, "tip_x": f.tip_x,
+              "tip_y": f.tip_y, "located": f.located} for f in branch.folds]
+    (out / "folds.json").write_text(json.dumps(folds, indent=2) + "\n")
+
+    if len(branch):
+        plots.bifurcation_figure(branch, out / "bifurcation.png")
+        sols = plots.pick_solutions(branch, 6)
+        plots.shapes_figure(sols, out / "shapes.png")
+        plots.hamiltonian_figure(sols, out / "hamiltonian.png")
+
+    print(f"n = {n:g}, alpha in [0, {alpha_max:g}], M = {branch.n_nodes} Chebyshev intervals: "
+          f"{len(branch)} points, {len(branch.folds)} folds ({branch.status}: {branch.message})")
+    print(f"{'#':>3} {'index':>6} {'kind':>6} {'alpha':>18} {'clamp_curvature':>18}  bracket")
+    for i, f in enumerate(branch.folds):
+        print(f"{i:>3} {f.index:>6} {f.kind:>6} {f.alpha:>18.10f} {f.clamp_curvature:>18.10f}  "
+              f"[{f.bracket[0]:.6f}, {f.bracket[1]:.6f}]")
+    print(f"wrote {out}/branch.csv, folds.json, bifurcation.png, shapes.png, hamiltonian.png")
+    return 0 if branch.success else 1

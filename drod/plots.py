@@ -1,0 +1,132 @@
+"""Figures of the reference branch (matplotlib, Agg canvas; no pyplot global state).
+
+Each function takes result objects from :mod:`drod.reference`, returns the matplotlib Figure and
+writes it to ``path`` when given.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+
+__all__ = ["bifurcation_figure", "shapes_figure", "hamiltonian_figure", "pick_solutions"]
+
+
+def _finish(fig: Figure, path) -> Figure:
+    FigureCanvasAgg(fig)
+    fig.tight_layout()
+    if path is not None:
+        fig.savefig(Path(path), dpi=130)
+    return fig
+
+
+def _draw_branch(ax, branch, *, annotate: bool) -> None:
+    a, c, st = branch.alpha, branch.clamp_curvature, branch.stable
+    # split into runs of equal stability; the fold point joins consecutive runs
+    fold_at = {f.index: f for f in branch.folds}
+    drawn = {True: False, False: False}
+
+    def flush(sa, sc, stable):
+        ax.plot(sa, sc, "-" if stable else "--", color="C0" if stable else "C3", lw=1.6,
+                label=None if drawn[stable] else ("stable" if stable else "unstable"))
+        drawn[stable] = True
+
+    seg_a, seg_c, seg_s = [a[0]], [c[0]], st[0]
+    for k in range(1, a.size):
+        if st[k] != seg_s:
+            f = fold_at.get(k - 1)
+            ja, jc = (f.alpha, f.clamp_curvature) if f is not None else (a[k - 1], c[k - 1])
+            seg_a.append(ja)
+            seg_c.append(jc)
+            flush(seg_a, seg_c, seg_s)
+            seg_a, seg_c, seg_s = [ja], [jc], st[k]
+        seg_a.append(a[k])
+        seg_c.append(c[k])
+    flush(seg_a, seg_c, seg_s)
+    for f in branch.folds:
+        ax.plot(f.alpha, f.clamp_curvature, "v" if f.kind == "upper" else "^", color="k", ms=6)
+        if annotate:
+            ax.annotate(f"{f.alpha:.1f}", (f.alpha, f.clamp_curvature), textcoords="offset points",
+                        xytext=(5, 2) if f.kind == "upper" else (-34, 2), fontsize=7)
+
+
+def bifurcation_figure(branch, path=None) -> Figure:
+    """Clamp curvature theta'(0) vs alpha: stable solid, unstable dashed, folds marked; an inset
+    zooms on the first fold pair (the hysteresis loops are thin at full scale)."""
+    fig = Figure(figsize=(8.0, 5.5))
+    ax = fig.add_subplot()
+    _draw_branch(ax, branch, annotate=True)
+    ax.plot([], [], "v", color="k", label="upper fold (alpha max)")
+    ax.plot([], [], "^", color="k", label="lower fold (alpha min)")
+    ax.set_xlabel(r"$\alpha = \rho g L^3 / K$")
+    ax.set_ylabel(r"clamp curvature $\theta'(0)$")
+    ax.set_title(f"n = {branch.n:g}: branch from the rest shape, {len(branch.folds)} folds")
+    ax.legend(fontsize=8, loc="upper right")
+    ax.grid(alpha=0.3)
+    if len(branch.folds) >= 2:
+        f0, f1 = branch.folds[0], branch.folds[1]
+        da = max(abs(f0.alpha - f1.alpha), 1e-6 * f0.alpha)
+        dc = max(abs(f0.clamp_curvature - f1.clamp_curvature), 1e-9)
+        ins = ax.inset_axes([0.06, 0.08, 0.38, 0.38])
+        _draw_branch(ins, branch, annotate=False)
+        ins.set_xlim(min(f0.alpha, f1.alpha) - 0.6 * da, max(f0.alpha, f1.alpha) + 0.6 * da)
+        ins.set_ylim(min(f0.clamp_curvature, f1.clamp_curvature) - 0.6 * dc,
+                     max(f0.clamp_curvature, f1.clamp_curvature) + 0.6 * dc)
+        ins.set_title("first fold pair", fontsize=7)
+        ins.tick_params(labelsize=6)
+        ins.grid(alpha=0.3)
+    return _finish(fig, path)
+
+
+def pick_solutions(branch, count: int = 6) -> list:
+    """``count`` branch points evenly spread in branch order (first and last included)."""
+    ks = np.unique(np.linspace(0, len(branch) - 1, count).round().astype(int))
+    return [branch.solution(int(k)) for k in ks]
+
+
+def shapes_figure(solutions: Sequence, path=None) -> Figure:
+    """Configurations (x(s), y(s)) of the given solutions; solid if stable, dashed if not."""
+    fig = Figure(figsize=(7.0, 6.0))
+    ax = fig.add_subplot()
+    s = np.linspace(0.0, 1.0, 600)
+    for i, sol in enumerate(solutions):
+        ax.plot(sol.x(s), sol.y(s), "-" if sol.stable else "--", color=f"C{i % 10}", lw=1.4,
+                label=rf"$\alpha$ = {sol.alpha:.1f}" + ("" if sol.stable else " (unstable)"))
+    ax.plot([0], [0], "ks", ms=6)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x / L")
+    ax.set_ylabel("y / L")
+    n = solutions[0].n if solutions else float("nan")
+    ax.set_title(f"n = {n:g}: equilibrium shapes along the branch (clamp at origin)")
+    ax.legend(fontsize=7, loc="best")
+    ax.grid(alpha=0.3)
+    return _finish(fig, path)
+
+
+def hamiltonian_figure(solutions: Sequence, path=None) -> Figure:
+    """(H(s) - mean H) / scale for the given solutions, scale = sum of the magnitudes of H's terms
+    (alpha max|(1-s) sin theta| + max theta'^2/2 + alpha max|y|): the relative flatness."""
+    fig = Figure(figsize=(7.5, 4.5))
+    ax = fig.add_subplot()
+    s = np.linspace(0.0, 1.0, 400)
+    worst = 0.0
+    for i, sol in enumerate(solutions):
+        sn = sol.s_nodes
+        scale = (sol.alpha * np.max(np.abs((1 - sn) * np.sin(sol.theta(sn))))
+                 + np.max(sol.curvature(sn) ** 2) / 2 + sol.alpha * np.max(np.abs(sol.y(sn))))
+        h = sol.hamiltonian(s)
+        rel = (h - h.mean()) / scale
+        worst = max(worst, float(np.max(np.abs(rel))))
+        ax.plot(s, rel, color=f"C{i % 10}", lw=1.0, label=rf"$\alpha$ = {sol.alpha:.1f}")
+    ax.set_xlabel("s")
+    ax.set_ylabel(r"$(H(s) - \overline{H}) / |H|_{terms}$")
+    ax.set_title(f"Hamiltonian along s: relative deviation <= {worst:.1e}")
+    ax.ticklabel_format(axis="y", style="sci", scilimits=(0, 0))
+    ax.legend(fontsize=7)
+    ax.grid(alpha=0.3)
+    return _finish(fig, path)
