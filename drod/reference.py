@@ -257,7 +257,11 @@ class Solution:
         A = (L @ g.P)[1:-1]
         ev = np.linalg.eigvals(A)
         lam = float(np.min(ev.real))
-        return dth, xs, ys, energy, h, lam
+        # resolution diagnostic: largest Chebyshev coefficient of theta among the top 10 % of
+        # modes, relative to the largest (round-off level ~1e-15 when resolved)
+        c = np.abs(g.coefficients(th))
+        tail = float(np.max(c[-max(2, (g.m + 1) // 10):]) / max(np.max(c), 1e-300))
+        return dth, xs, ys, energy, h, lam, tail
 
     @property
     def clamp_curvature(self) -> float:
@@ -286,6 +290,11 @@ class Solution:
     @property
     def stable(self) -> bool:
         return self.min_eigenvalue > 0.0
+
+    @property
+    def chebyshev_tail(self) -> float:
+        """max |c_k| over the top 10 % of Chebyshev modes of theta / max |c_k| (resolution check)."""
+        return self._derived[6]
 
     @property
     def hamiltonian_nodes(self) -> np.ndarray:
@@ -348,7 +357,7 @@ class Fold:
 
 
 _COLUMNS = ("alpha", "clamp_curvature", "tip_angle", "tip_x", "tip_y", "energy", "min_eigenvalue",
-            "stable", "hamiltonian_spread")
+            "stable", "hamiltonian_spread", "chebyshev_tail")
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -367,6 +376,7 @@ class Branch:
     min_eigenvalue: np.ndarray
     stable: np.ndarray
     hamiltonian_spread: np.ndarray
+    chebyshev_tail: np.ndarray  # resolution check, see Solution.chebyshev_tail
     folds: list[Fold]
     status: str
     message: str
@@ -404,6 +414,7 @@ def _make_branch(n, alpha_max, grid, res) -> Branch:
                   clamp_curvature=arr("clamp_curvature"), tip_angle=arr("tip_angle"),
                   tip_x=arr("tip_x"), tip_y=arr("tip_y"), energy=arr("energy"),
                   min_eigenvalue=lam, stable=lam > 0, hamiltonian_spread=arr("hamiltonian_spread"),
+                  chebyshev_tail=arr("chebyshev_tail"),
                   folds=folds, status=res.status, message=res.message, n_rejected=res.n_rejected,
                   theta_nodes=theta, _grid=grid)
 
@@ -481,12 +492,14 @@ def stable_solutions(n, alpha, *, branch: Branch | None = None,
 
     Each is refined by Newton at fixed alpha from the linear interpolation between the bracketing
     branch points (fold points are inserted as extra nodes, so solutions between a fold and its
-    neighbours are found too). ``branch`` defaults to compute_branch(n, alpha_max=1.25 * alpha).
+    neighbours are found too). ``branch`` defaults to compute_branch(n, alpha_max=max(1.25 alpha,
+    25 n^3)): 25 n^3 lies past the last fold (drod.cmd_continue), so every piece of the branch
+    that reaches this alpha is included. Pass ``branch`` to avoid recomputing it.
     """
     n = _check_n(n)
     alpha = _check_alpha(alpha)
     if branch is None:
-        branch = compute_branch(n, alpha_max=max(1.25 * alpha, 1.0), params=params)
+        branch = compute_branch(n, alpha_max=max(1.25 * alpha, 25.0 * n**3, 1.0), params=params)
     elif abs(branch.n - n) > 0:
         raise ValueError(f"branch was computed for n = {branch.n:g}, not n = {n:g}")
     nodes_a = list(branch.alpha)

@@ -113,6 +113,16 @@ def test_fold_count_hypothesis(branches, n):
     assert all(f.located for f in b.folds)
 
 
+@pytest.mark.parametrize("n", [1, 2, 3, 4, 5])
+def test_auto_resolution_resolves_theta(branches, n):
+    """At the default M the top 10 % of Chebyshev modes of theta are at round-off (< 1e-12 of the
+    largest; under-resolution shows as an algebraic tail far above that)."""
+    b = branches(n)
+    assert b.n_nodes == auto_nodes(n, ALPHA_MAX[n])
+    assert np.max(b.chebyshev_tail) < 1e-12
+    assert np.max(b.chebyshev_tail) > 0  # the diagnostic is computed, not a placeholder
+
+
 def test_one_winding_has_no_fold(branches):
     b = branches(1)
     assert b.success and b.folds == []
