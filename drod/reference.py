@@ -30,14 +30,25 @@ computed on the grid with the two boundary rows eliminated (v_0 = 0, v_M from th
 derivative condition). L is minus the linearisation of (1), so its lowest eigenvalue crosses zero
 exactly where the continuation Jacobian is singular, i.e. at folds.
 
+Threads: all dense linear algebra here is on matrices of size ~100-300, where multithreaded
+OpenBLAS only loses (thread start-up and, on a loaded machine, spin-waiting: n = 3 measured 144 s
+with default threads vs 2.2 s with one under a load of ~10 on 2 cores). The public functions
+therefore run with ``ReferenceParams.blas_threads`` (default 1) BLAS threads and restore the
+previous setting on return (numpy's bundled OpenBLAS via ctypes; a no-op if it is not found).
+
 Resolution: the solution develops layers of width ~ alpha^(-1/3) (the Airy scale of (1)), so the
 default number of intervals grows like alpha_max^(1/3) (see :func:`auto_nodes`).
 """
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
 import dataclasses
+import functools
+import glob
 import math
+import os
 from functools import cached_property
 from typing import Callable
 
@@ -56,6 +67,46 @@ __all__ = [
     "stable_solutions",
     "auto_nodes",
 ]
+
+
+@functools.lru_cache(maxsize=1)
+def _openblas():
+    """(get, set) thread-count functions of numpy's OpenBLAS, or None if not found."""
+    libdir = os.path.join(os.path.dirname(os.path.dirname(np.__file__)), "numpy.libs")
+    candidates = sorted(glob.glob(os.path.join(libdir, "libscipy_openblas*.so*")))
+    names = [("scipy_openblas_get_num_threads64_", "scipy_openblas_set_num_threads64_"),
+             ("openblas_get_num_threads64_", "openblas_set_num_threads64_"),
+             ("openblas_get_num_threads", "openblas_set_num_threads")]
+    for path in candidates:
+        try:
+            lib = ctypes.CDLL(path)  # already loaded by numpy: same handle, same thread pool
+        except OSError:
+            continue
+        for get, set_ in names:
+            if hasattr(lib, get) and hasattr(lib, set_):
+                g, st = getattr(lib, get), getattr(lib, set_)
+                g.restype = ctypes.c_int
+                st.argtypes = [ctypes.c_int]
+                return g, st
+    return None
+
+
+@contextlib.contextmanager
+def _blas_threads(count):
+    """Run the block with ``count`` OpenBLAS threads (None: leave them alone), then restore."""
+    lib = _openblas() if count is not None else None
+    if lib is None:
+        yield
+        return
+    old = lib[0]()
+    if old == count:
+        yield
+        return
+    lib[1](count)
+    try:
+        yield
+    finally:
+        lib[1](old)
 
 
 def _check_n(n) -> float:
@@ -123,6 +174,9 @@ class ReferenceParams:
     # relative bracket in arclength at which fold location stops; p is quadratic in arclength at
     # a fold, so the fold alpha is then exact to round-off (<< the 1e-10 relative asked for).
     fold_tol: float = 1e-10
+    # BLAS threads for the dense solves / eigenvalues (None = leave the process setting alone);
+    # 1 is fastest for these matrix sizes, see the module docstring.
+    blas_threads: int | None = 1
 
     def __post_init__(self):
         if self.n_nodes is not None and (not isinstance(self.n_nodes, int) or isinstance(self.n_nodes, bool)
@@ -131,6 +185,9 @@ class ReferenceParams:
         if self.alpha_scale is not None and not (isinstance(self.alpha_scale, (int, float))
                                                  and 0 < self.alpha_scale < math.inf):
             raise ValueError(f"alpha_scale must be None or a positive number, got {self.alpha_scale!r}")
+        if self.blas_threads is not None and (not isinstance(self.blas_threads, int)
+                                              or isinstance(self.blas_threads, bool) or self.blas_threads < 1):
+            raise ValueError(f"blas_threads must be None or a positive integer, got {self.blas_threads!r}")
         # remaining fields are validated by ContinuationParams (same names and rules)
         self.continuation(p_scale=1.0, p_max=1.0)
 
@@ -255,7 +312,8 @@ class Solution:
         h = -a * (1.0 - g.s) * np.sin(th) + 0.5 * dth**2 - a * ys  # (3)
         L = -g.D2 - np.diag(a * (1.0 - g.s) * np.sin(th))  # (4)
         A = (L @ g.P)[1:-1]
-        ev = np.linalg.eigvals(A)
+        with _blas_threads(1):
+            ev = np.linalg.eigvals(A)
         lam = float(np.min(ev.real))
         # resolution diagnostic: largest Chebyshev coefficient of theta among the top 10 % of
         # modes, relative to the largest (round-off level ~1e-15 when resolved)
@@ -443,15 +501,17 @@ def compute_branch(n, *, alpha_max, params: ReferenceParams | None = None,
     prm, grid, scale = _setup(n, alpha_max, params)
     problem = _RodProblem(n, grid)
     theta0 = -2.0 * math.pi * n * grid.s  # analytic rest shape, exact at alpha = 0
-    res = continue_branch(problem, theta0, 0.0,
-                          params=prm.continuation(p_scale=scale, p_max=alpha_max, max_folds=_max_folds),
-                          observer=observer)
-    return _make_branch(n, alpha_max, grid, res)
+    with _blas_threads(prm.blas_threads):
+        res = continue_branch(problem, theta0, 0.0,
+                              params=prm.continuation(p_scale=scale, p_max=alpha_max, max_folds=_max_folds),
+                              observer=observer)
+        return _make_branch(n, alpha_max, grid, res)
 
 
 def _refine(branch: Branch, guess: np.ndarray, alpha: float) -> Solution | None:
     problem = _RodProblem(branch.n, branch._grid)
-    th = newton_fixed_p(problem, guess, alpha, tol=1e-9, max_iter=40)  # tol: as newton_tol
+    with _blas_threads(1):
+        th = newton_fixed_p(problem, guess, alpha, tol=1e-9, max_iter=40)  # tol: as newton_tol
     if th is None:
         return None
     return Solution(branch.n, alpha, th, branch._grid)

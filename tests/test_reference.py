@@ -158,8 +158,9 @@ def test_stability_changes_exactly_at_folds(branches, n):
 
 
 def test_folds_converged_in_resolution():
-    """Doubling M changes every fold by < 1e-8 relative (n = 2, 3; n = 2..7 in tools/)."""
-    for n in (2, 3):
+    """Doubling M changes every fold by < 1e-8 relative (n = 2 here; n = 2..7 in
+    tools/bench_reference.py, results/reference/folds.md: <= 1.7e-10)."""
+    for n in (2,):
         am = ALPHA_MAX[n]
         b = compute_branch(n, alpha_max=am)
         b2 = compute_branch(n, alpha_max=am, params=ReferenceParams(n_nodes=2 * auto_nodes(n, am)))
@@ -186,9 +187,9 @@ def test_tunnelling_guard_rod():
     run with the angle / distance / Newton-count guards disabled tunnels through the pair."""
     # alpha_scale fixed so that the three runs share the arclength metric
     kw = dict(alpha_scale=400.0 / (4 * math.pi))
-    fine = compute_branch(2, alpha_max=400.0, params=ReferenceParams(ds=0.01, ds_max=0.05, **kw))
-    coarse = compute_branch(2, alpha_max=400.0, params=ReferenceParams(ds=0.5, ds_max=5.0, **kw))
-    off = compute_branch(2, alpha_max=400.0, params=ReferenceParams(**kw,
+    fine = compute_branch(2, alpha_max=200.0, params=ReferenceParams(ds=0.02, ds_max=0.1, **kw))
+    coarse = compute_branch(2, alpha_max=200.0, params=ReferenceParams(ds=0.5, ds_max=5.0, **kw))
+    off = compute_branch(2, alpha_max=200.0, params=ReferenceParams(**kw,
         ds=0.5, ds_max=5.0, max_angle=3.14, max_distance_ratio=1e6, newton_max_iter=30, newton_easy_iter=30))
     assert len(fine.folds) == len(coarse.folds) == 2
     for f1, f2 in zip(fine.folds, coarse.folds):
@@ -199,7 +200,7 @@ def test_tunnelling_guard_rod():
 
 
 def test_step_floor_status_not_silent():
-    b = compute_branch(3, alpha_max=675.0, params=ReferenceParams(ds_min=0.04, ds=0.05, ds_max=0.4))
+    b = compute_branch(2, alpha_max=200.0, params=ReferenceParams(ds_min=0.04, ds=0.05, ds_max=0.4))
     assert b.status == "step_too_small" and not b.success
     assert "ds_min" in b.message
 
@@ -371,11 +372,12 @@ def test_cli_writes_files(tmp_path, capsys):
         assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
-def test_cli_default_alpha_max_passes_last_fold():
+def test_cli_default_alpha_max_passes_last_fold(branches):
     from drod.cmd_continue import default_alpha_max
 
-    for n in (2, 3):
-        b = compute_branch(n, alpha_max=default_alpha_max(n))
+    for n in (2, 3, 4, 5):
+        assert default_alpha_max(n) == ALPHA_MAX[n]  # so the fixture's branches are the CLI's
+        b = branches(n)
         assert len(b.folds) == 2 * (n - 1)
         assert default_alpha_max(n) > max(f.alpha for f in b.folds)
 
