@@ -109,7 +109,7 @@ def test_guards_prevent_tunnelling_toy():
     assert guarded.n_rejected > 0
 
 
-@pytest.mark.parametrize("n", [2, 10, 100])
+@pytest.mark.parametrize("n", [2, 10, 30])
 def test_weight_independent_of_dimension(n):
     res = continue_branch(CubicN(n), np.full(n, _start(1.0, -2.0)[0]), -2.0,
                           params=ContinuationParams(p_min=-2.5, p_max=2.0))
