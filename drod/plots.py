@@ -6,7 +6,6 @@ writes it to ``path`` when given.
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 from typing import Sequence
 
