@@ -24,8 +24,8 @@ def _finish(fig: Figure, path) -> Figure:
     return fig
 
 
-def _draw_branch(ax, branch, *, annotate: bool) -> None:
-    a, c, st = branch.alpha, branch.clamp_curvature, branch.stable
+def _draw_branch(ax, branch, *, annotate: bool, quantity: str = "clamp_curvature") -> None:
+    a, c, st = branch.alpha, getattr(branch, quantity), branch.stable
     # split into runs of equal stability; the fold point joins consecutive runs
     fold_at = {f.index: f for f in branch.folds}
     drawn = {True: False, False: False}
@@ -39,7 +39,7 @@ def _draw_branch(ax, branch, *, annotate: bool) -> None:
     for k in range(1, a.size):
         if st[k] != seg_s:
             f = fold_at.get(k - 1)
-            ja, jc = (f.alpha, f.clamp_curvature) if f is not None else (a[k - 1], c[k - 1])
+            ja, jc = (f.alpha, getattr(f, quantity)) if f is not None else (a[k - 1], c[k - 1])
             seg_a.append(ja)
             seg_c.append(jc)
             flush(seg_a, seg_c, seg_s)
@@ -48,17 +48,24 @@ def _draw_branch(ax, branch, *, annotate: bool) -> None:
         seg_c.append(c[k])
     flush(seg_a, seg_c, seg_s)
     for f in branch.folds:
-        ax.plot(f.alpha, f.clamp_curvature, "v" if f.kind == "upper" else "^", color="k", ms=6)
+        ax.plot(f.alpha, getattr(f, quantity), "v" if f.kind == "upper" else "^", color="k", ms=6)
         if annotate:
-            ax.annotate(f"{f.alpha:.1f}", (f.alpha, f.clamp_curvature), textcoords="offset points",
+            ax.annotate(f"{f.alpha:.1f}", (f.alpha, getattr(f, quantity)), textcoords="offset points",
                         xytext=(5, 2) if f.kind == "upper" else (-34, 2), fontsize=7)
 
 
 def bifurcation_figure(branch, path=None) -> Figure:
-    """Clamp curvature theta'(0) vs alpha: stable solid, unstable dashed, folds marked; an inset
-    zooms on the first fold pair (the hysteresis loops are thin at full scale)."""
-    fig = Figure(figsize=(8.0, 5.5))
-    ax = fig.add_subplot()
+    """Clamp curvature theta'(0) vs alpha (top; an inset zooms on the first fold pair, the loops
+    are thin at full scale) and tip angle theta(1) vs alpha (bottom): stable solid, unstable
+    dashed, folds marked."""
+    fig = Figure(figsize=(8.0, 9.0))
+    ax, ax2 = fig.add_subplot(2, 1, 1), fig.add_subplot(2, 1, 2)
+    # the tip angle separates coexisting solutions far better than theta'(0), whose boundary
+    # layer at the clamp barely feels the tip at large alpha
+    _draw_branch(ax2, branch, annotate=True, quantity="tip_angle")
+    ax2.set_xlabel(r"$\alpha = \rho g L^3 / K$")
+    ax2.set_ylabel(r"tip angle $\theta(1)$ (unwrapped)")
+    ax2.grid(alpha=0.3)
     _draw_branch(ax, branch, annotate=True)
     ax.plot([], [], "v", color="k", label="upper fold (alpha max)")
     ax.plot([], [], "^", color="k", label="lower fold (alpha min)")

@@ -568,7 +568,6 @@ def stable_solutions(n, alpha, *, branch: Branch | None = None,
         nodes_a.insert(f.index + 1, f.alpha)
         nodes_u.insert(f.index + 1, f.solution.theta_nodes)
     out: list[Solution] = []
-    last_key = None
     for k in range(len(nodes_a) - 1):
         a0, a1 = nodes_a[k], nodes_a[k + 1]
         if not (min(a0, a1) <= alpha <= max(a0, a1)) or a0 == a1:
@@ -578,9 +577,10 @@ def stable_solutions(n, alpha, *, branch: Branch | None = None,
         sol = _refine(branch, guess, alpha)
         if sol is None or not sol.stable:
             continue
-        key = sol.clamp_curvature
-        if last_key is not None and abs(key - last_key) <= 1e-8 * max(1.0, abs(key)):
-            continue  # alpha hit a shared node of two intervals
-        last_key = key
+        # the same solution reached from two intervals (alpha on a shared node, or Newton from
+        # next to a fold landing on the neighbouring piece): keep the first. 1e-6 rad is far
+        # above Newton's round-off and far below the gap between distinct coexisting solutions
+        if any(np.max(np.abs(sol.theta_nodes - o.theta_nodes)) < 1e-6 for o in out):
+            continue
         out.append(sol)
     return out
