@@ -161,7 +161,8 @@ def main(argv=None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     machine = {"platform": platform.platform(), "processor": platform.processor(), "cpu_count": os.cpu_count(),
                "python": platform.python_version(), "numpy": np.__version__,
-               "OPENBLAS_NUM_THREADS": os.environ.get("OPENBLAS_NUM_THREADS")}
+               "OPENBLAS_NUM_THREADS": os.environ.get("OPENBLAS_NUM_THREADS"),
+               "loadavg_at_start": os.getloadavg()}
     results = []
     ns = [float(x) if "." in x else int(x) for x in args.ns.split(",") if x]
     once = [int(x) for x in args.once.split(",") if x]
@@ -178,6 +179,7 @@ def main(argv=None) -> int:
               f"{auto['reference_wall_time_s_median']:.2f} s; " + "; ".join(
                   f"AUTO ntst={a['ntst']}: {a['wall_time_s_median']:.2f} s, folds {a['folds']}, "
                   f"max rel diff {a['max_rel_diff_vs_reference']}" for a in auto["auto"]), flush=True)
+    machine["loadavg_at_end"] = os.getloadavg()
     (out / "bench.json").write_text(json.dumps({"machine": machine, "results": results, "auto_peer": auto},
                                                indent=2) + "\n")
 
@@ -211,7 +213,10 @@ def main(argv=None) -> int:
             lines.append(f"| {a['ntst']} | {a['wall_time_s_median']:.2f} | "
                          f"{', '.join(f'{x:.8f}' for x in a['folds'])} | {d} |")
     lines += ["", f"Machine: {machine['platform']}, {machine['cpu_count']} CPUs, Python {machine['python']}, "
-              f"numpy {machine['numpy']}, OPENBLAS_NUM_THREADS={machine['OPENBLAS_NUM_THREADS']}."]
+              f"numpy {machine['numpy']}, OPENBLAS_NUM_THREADS={machine['OPENBLAS_NUM_THREADS']} "
+              f"(the solver itself uses 1 BLAS thread), load average at start/end "
+              f"{machine['loadavg_at_start'][0]:.1f}/{machine['loadavg_at_end'][0]:.1f} "
+              f"(shared machine: times are upper bounds)."]
     md = "\n".join(lines) + "\n"
     (out / "folds.md").write_text(md)
     print(md)
