@@ -30,14 +30,25 @@ computed on the grid with the two boundary rows eliminated (v_0 = 0, v_M from th
 derivative condition). L is minus the linearisation of (1), so its lowest eigenvalue crosses zero
 exactly where the continuation Jacobian is singular, i.e. at folds.
 
+Threads: all dense linear algebra here is on matrices of size ~100-300, where multithreaded
+OpenBLAS only loses (thread start-up and, on a loaded machine, spin-waiting: n = 3 measured 144 s
+with default threads vs 2.2 s with one under a load of ~10 on 2 cores). The public functions
+therefore run with ``ReferenceParams.blas_threads`` (default 1) BLAS threads and restore the
+previous setting on return (numpy's bundled OpenBLAS via ctypes; a no-op if it is not found).
+
 Resolution: the solution develops layers of width ~ alpha^(-1/3) (the Airy scale of (1)), so the
 default number of intervals grows like alpha_max^(1/3) (see :func:`auto_nodes`).
 """
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
 import dataclasses
+import functools
+import glob
 import math
+import os
 from functools import cached_property
 from typing import Callable
 
@@ -56,6 +67,46 @@ __all__ = [
     "stable_solutions",
     "auto_nodes",
 ]
+
+
+@functools.lru_cache(maxsize=1)
+def _openblas():
+    """(get, set) thread-count functions of numpy's OpenBLAS, or None if not found."""
+    libdir = os.path.join(os.path.dirname(os.path.dirname(np.__file__)), "numpy.libs")
+    candidates = sorted(glob.glob(os.path.join(libdir, "libscipy_openblas*.so*")))
+    names = [("scipy_openblas_get_num_threads64_", "scipy_openblas_set_num_threads64_"),
+             ("openblas_get_num_threads64_", "openblas_set_num_threads64_"),
+             ("openblas_get_num_threads", "openblas_set_num_threads")]
+    for path in candidates:
+        try:
+            lib = ctypes.CDLL(path)  # already loaded by numpy: same handle, same thread pool
+        except OSError:
+            continue
+        for get, set_ in names:
+            if hasattr(lib, get) and hasattr(lib, set_):
+                g, st = getattr(lib, get), getattr(lib, set_)
+                g.restype = ctypes.c_int
+                st.argtypes = [ctypes.c_int]
+                return g, st
+    return None
+
+
+@contextlib.contextmanager
+def _blas_threads(count):
+    """Run the block with ``count`` OpenBLAS threads (None: leave them alone), then restore."""
+    lib = _openblas() if count is not None else None
+    if lib is None:
+        yield
+        return
+    old = lib[0]()
+    if old == count:
+        yield
+        return
+    lib[1](count)
+    try:
+        yield
+    finally:
+        lib[1](old)
 
 
 def _check_n(n) -> float:
@@ -112,6 +163,10 @@ class ReferenceParams:
     # with the Chebyshev D2 (entries ~M^4) is ~1e-11 (M = 112) to ~3e-10 (M = 400).
     newton_tol: float = 1e-9
     newton_max_iter: int = 8
+    # step growth: x ds_grow after a step that needed <= newton_easy_iter Newton iterations
+    # (ContinuationParams defaults: 1.5 and 3).
+    ds_grow: float = 1.5
+    newton_easy_iter: int = 3
     # max angle between successive tangents (rad) and corrector distance ratio: see
     # ContinuationParams (same defaults, same reasoning).
     max_angle: float = 0.3
@@ -119,6 +174,9 @@ class ReferenceParams:
     # relative bracket in arclength at which fold location stops; p is quadratic in arclength at
     # a fold, so the fold alpha is then exact to round-off (<< the 1e-10 relative asked for).
     fold_tol: float = 1e-10
+    # BLAS threads for the dense solves / eigenvalues (None = leave the process setting alone);
+    # 1 is fastest for these matrix sizes, see the module docstring.
+    blas_threads: int | None = 1
 
     def __post_init__(self):
         if self.n_nodes is not None and (not isinstance(self.n_nodes, int) or isinstance(self.n_nodes, bool)
@@ -127,6 +185,9 @@ class ReferenceParams:
         if self.alpha_scale is not None and not (isinstance(self.alpha_scale, (int, float))
                                                  and 0 < self.alpha_scale < math.inf):
             raise ValueError(f"alpha_scale must be None or a positive number, got {self.alpha_scale!r}")
+        if self.blas_threads is not None and (not isinstance(self.blas_threads, int)
+                                              or isinstance(self.blas_threads, bool) or self.blas_threads < 1):
+            raise ValueError(f"blas_threads must be None or a positive integer, got {self.blas_threads!r}")
         # remaining fields are validated by ContinuationParams (same names and rules)
         self.continuation(p_scale=1.0, p_max=1.0)
 
@@ -134,7 +195,8 @@ class ReferenceParams:
         return ContinuationParams(
             ds=self.ds, ds_min=self.ds_min, ds_max=self.ds_max, p_min=0.0, p_max=p_max,
             max_steps=self.max_steps, u_weight=1.0, p_scale=p_scale, newton_tol=self.newton_tol,
-            newton_max_iter=self.newton_max_iter, max_angle=self.max_angle,
+            newton_max_iter=self.newton_max_iter, ds_grow=self.ds_grow,
+            newton_easy_iter=self.newton_easy_iter, max_angle=self.max_angle,
             max_distance_ratio=self.max_distance_ratio, fold_tol=self.fold_tol, max_folds=max_folds)
 
 
@@ -227,7 +289,8 @@ class _RodProblem:
 class Solution:
     """One equilibrium: node values ``theta_nodes`` (M+1,) on the Chebyshev grid, windings n, load
     alpha. ``theta(s)``, ``x(s)``, ``y(s)``, ``hamiltonian(s)`` are vectorised spectral
-    interpolants (s in [0, 1], any shape). Lengths in units of L, angles in radians."""
+    interpolants (s in [0, 1], any shape), as is ``curvature(s)`` = theta'(s). Lengths in units
+    of L, angles in radians, energy in units of K/L."""
 
     n: float
     alpha: float
@@ -249,9 +312,14 @@ class Solution:
         h = -a * (1.0 - g.s) * np.sin(th) + 0.5 * dth**2 - a * ys  # (3)
         L = -g.D2 - np.diag(a * (1.0 - g.s) * np.sin(th))  # (4)
         A = (L @ g.P)[1:-1]
-        ev = np.linalg.eigvals(A)
+        with _blas_threads(1):
+            ev = np.linalg.eigvals(A)
         lam = float(np.min(ev.real))
-        return dth, xs, ys, energy, h, lam
+        # resolution diagnostic: largest Chebyshev coefficient of theta among the top 10 % of
+        # modes, relative to the largest (round-off level ~1e-15 when resolved)
+        c = np.abs(g.coefficients(th))
+        tail = float(np.max(c[-max(2, (g.m + 1) // 10):]) / max(np.max(c), 1e-300))
+        return dth, xs, ys, energy, h, lam, tail
 
     @property
     def clamp_curvature(self) -> float:
@@ -282,6 +350,11 @@ class Solution:
         return self.min_eigenvalue > 0.0
 
     @property
+    def chebyshev_tail(self) -> float:
+        """max |c_k| over the top 10 % of Chebyshev modes of theta / max |c_k| (resolution check)."""
+        return self._derived[6]
+
+    @property
     def hamiltonian_nodes(self) -> np.ndarray:
         return self._derived[4]
 
@@ -292,6 +365,10 @@ class Solution:
 
     def theta(self, s):
         return self._grid.interpolant(self.theta_nodes)(s)
+
+    def curvature(self, s):
+        """theta'(s) (1/L), spectral interpolant of D theta."""
+        return self._grid.interpolant(self._derived[0])(s)
 
     def x(self, s):
         return self._grid.interpolant(self._derived[1])(s)
@@ -338,7 +415,7 @@ class Fold:
 
 
 _COLUMNS = ("alpha", "clamp_curvature", "tip_angle", "tip_x", "tip_y", "energy", "min_eigenvalue",
-            "stable", "hamiltonian_spread")
+            "stable", "hamiltonian_spread", "chebyshev_tail")
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -357,6 +434,7 @@ class Branch:
     min_eigenvalue: np.ndarray
     stable: np.ndarray
     hamiltonian_spread: np.ndarray
+    chebyshev_tail: np.ndarray  # resolution check, see Solution.chebyshev_tail
     folds: list[Fold]
     status: str
     message: str
@@ -394,6 +472,7 @@ def _make_branch(n, alpha_max, grid, res) -> Branch:
                   clamp_curvature=arr("clamp_curvature"), tip_angle=arr("tip_angle"),
                   tip_x=arr("tip_x"), tip_y=arr("tip_y"), energy=arr("energy"),
                   min_eigenvalue=lam, stable=lam > 0, hamiltonian_spread=arr("hamiltonian_spread"),
+                  chebyshev_tail=arr("chebyshev_tail"),
                   folds=folds, status=res.status, message=res.message, n_rejected=res.n_rejected,
                   theta_nodes=theta, _grid=grid)
 
@@ -422,15 +501,17 @@ def compute_branch(n, *, alpha_max, params: ReferenceParams | None = None,
     prm, grid, scale = _setup(n, alpha_max, params)
     problem = _RodProblem(n, grid)
     theta0 = -2.0 * math.pi * n * grid.s  # analytic rest shape, exact at alpha = 0
-    res = continue_branch(problem, theta0, 0.0,
-                          params=prm.continuation(p_scale=scale, p_max=alpha_max, max_folds=_max_folds),
-                          observer=observer)
-    return _make_branch(n, alpha_max, grid, res)
+    with _blas_threads(prm.blas_threads):
+        res = continue_branch(problem, theta0, 0.0,
+                              params=prm.continuation(p_scale=scale, p_max=alpha_max, max_folds=_max_folds),
+                              observer=observer)
+        return _make_branch(n, alpha_max, grid, res)
 
 
 def _refine(branch: Branch, guess: np.ndarray, alpha: float) -> Solution | None:
     problem = _RodProblem(branch.n, branch._grid)
-    th = newton_fixed_p(problem, guess, alpha, tol=1e-9, max_iter=40)  # tol: as newton_tol
+    with _blas_threads(1):
+        th = newton_fixed_p(problem, guess, alpha, tol=1e-9, max_iter=40)  # tol: as newton_tol
     if th is None:
         return None
     return Solution(branch.n, alpha, th, branch._grid)
@@ -471,12 +552,14 @@ def stable_solutions(n, alpha, *, branch: Branch | None = None,
 
     Each is refined by Newton at fixed alpha from the linear interpolation between the bracketing
     branch points (fold points are inserted as extra nodes, so solutions between a fold and its
-    neighbours are found too). ``branch`` defaults to compute_branch(n, alpha_max=1.25 * alpha).
+    neighbours are found too). ``branch`` defaults to compute_branch(n, alpha_max=max(1.25 alpha,
+    25 n^3)): 25 n^3 lies past the last fold (drod.cmd_continue), so every piece of the branch
+    that reaches this alpha is included. Pass ``branch`` to avoid recomputing it.
     """
     n = _check_n(n)
     alpha = _check_alpha(alpha)
     if branch is None:
-        branch = compute_branch(n, alpha_max=max(1.25 * alpha, 1.0), params=params)
+        branch = compute_branch(n, alpha_max=max(1.25 * alpha, 25.0 * n**3, 1.0), params=params)
     elif abs(branch.n - n) > 0:
         raise ValueError(f"branch was computed for n = {branch.n:g}, not n = {n:g}")
     nodes_a = list(branch.alpha)
@@ -485,7 +568,6 @@ def stable_solutions(n, alpha, *, branch: Branch | None = None,
         nodes_a.insert(f.index + 1, f.alpha)
         nodes_u.insert(f.index + 1, f.solution.theta_nodes)
     out: list[Solution] = []
-    last_key = None
     for k in range(len(nodes_a) - 1):
         a0, a1 = nodes_a[k], nodes_a[k + 1]
         if not (min(a0, a1) <= alpha <= max(a0, a1)) or a0 == a1:
@@ -495,9 +577,10 @@ def stable_solutions(n, alpha, *, branch: Branch | None = None,
         sol = _refine(branch, guess, alpha)
         if sol is None or not sol.stable:
             continue
-        key = sol.clamp_curvature
-        if last_key is not None and abs(key - last_key) <= 1e-8 * max(1.0, abs(key)):
-            continue  # alpha hit a shared node of two intervals
-        last_key = key
+        # the same solution reached from two intervals (alpha on a shared node, or Newton from
+        # next to a fold landing on the neighbouring piece): keep the first. 1e-6 rad is far
+        # above Newton's round-off and far below the gap between distinct coexisting solutions
+        if any(np.max(np.abs(sol.theta_nodes - o.theta_nodes)) < 1e-6 for o in out):
+            continue
         out.append(sol)
     return out
