@@ -2,11 +2,59 @@
 
 A planar, inextensible Kirchhoff rod of unit length, clamped horizontally at s = 0 and free at
 s = 1, whose rest shape is a circle wound ``n`` times (rest curvature -2*pi*n). Gravity enters
-through the single parameter alpha = rho*g*L**3/K.
+through the single parameter alpha = rho*g*L**3/K (lengths in units of L, moments in K/L).
 
-Public API (everything else is internal):
+The public face of the package is this module; names are imported lazily (Warp is loaded only
+when a DER name is first used):
+
+Reference (continuum BVP, Chebyshev collocation + pseudo-arclength continuation)
+    compute_branch, equilibrium, stable_solutions, ReferenceParams, Branch, Fold, Solution
+Discrete elastic rod (edge-angle DER, dynamic relaxation in Warp CPU kernels)
+    RodModel, relax, relax_batch, relax_from_rest, RelaxParams, RelaxResult, RodProblem
+Load ramps
+    run_ramp, RampParams, RampResult, compare_jumps, expected_jumps, richardson,
+    load_scenario, Scenario
 """
+
+from __future__ import annotations
+
+import importlib
 
 __version__ = "0.1.0"
 
-__all__ = ["__version__"]
+_WHERE = {
+    "compute_branch": "drod.reference",
+    "equilibrium": "drod.reference",
+    "stable_solutions": "drod.reference",
+    "ReferenceParams": "drod.reference",
+    "Branch": "drod.reference",
+    "Fold": "drod.reference",
+    "Solution": "drod.reference",
+    "RodModel": "drod.model",
+    "relax": "drod.relax",
+    "relax_batch": "drod.relax",
+    "relax_from_rest": "drod.relax",
+    "RelaxParams": "drod.relax",
+    "RelaxResult": "drod.relax",
+    "RodProblem": "drod.relax",
+    "run_ramp": "drod.ramp",
+    "RampParams": "drod.ramp",
+    "RampResult": "drod.ramp",
+    "compare_jumps": "drod.ramp",
+    "expected_jumps": "drod.ramp",
+    "richardson": "drod.ramp",
+    "load_scenario": "drod.scenario",
+    "Scenario": "drod.scenario",
+}
+
+__all__ = ["__version__", *_WHERE]
+
+
+def __getattr__(name: str):
+    if name in _WHERE:
+        return getattr(importlib.import_module(_WHERE[name]), name)
+    raise AttributeError(f"module 'drod' has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted(__all__)
