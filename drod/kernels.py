@@ -15,6 +15,8 @@ Equation numbers refer to the docstring of drod/model.py.
 
 from __future__ import annotations
 
+import threading
+
 import numpy as np
 import warp as wp
 
@@ -29,12 +31,16 @@ wp.set_module_options({"enable_backward": False})
 # Method codes shared with drod/relax.py.
 METHOD_VISCOUS = 0
 METHOD_KINETIC = 1
+METHOD_PRECONDITIONED = 2
+METHOD_NEWTON = 3
 
 # Status codes written by relax_kernel.
 STATUS_RUNNING = 0
 STATUS_CONVERGED = 1
 STATUS_MAX_ITERATIONS = 2
 STATUS_DIVERGED = 3
+# preconditioned only: no energy-decreasing step found along a descent direction (rounding floor)
+STATUS_STALLED = 4
 
 
 # ---------------------------------------------------------------------------------------------
@@ -172,6 +178,65 @@ def rod_newton_step(
     if ok == 0:
         r = f64(-1.0)
     return r
+
+
+@wp.func
+def rod_factor_solve(
+    phi: wp.array(dtype=f64),
+    grad: wp.array(dtype=f64),
+    start: int,
+    n_edges: int,
+    alpha: f64,
+    pivot_floor: f64,
+    cp: wp.array(dtype=f64),
+    dp: wp.array(dtype=f64),
+) -> wp.vec2d:
+    """x = P^-1 g by one Thomas (LDL^T) sweep of the tridiagonal Hessian H, solution left in dp.
+
+    With ``pivot_floor > 0`` every pivot below the floor is replaced by max(|pivot|, floor): a
+    modified LDL^T (Gill-Murray style) that factors P = H + E, E >= 0 diagonal, P positive definite
+    and P = H wherever H's pivots clear the floor (every pivot of a stable, not-near-fold state).
+    With ``pivot_floor <= 0`` the plain (possibly indefinite) LDL^T of H is used: the Newton step.
+
+    Returns (||x||_inf, number of modified pivots); ||x||_inf = -1 when a pivot vanishes or x is not
+    finite (plain factorisation of a singular H).
+    """
+    h = f64(1.0) / f64(n_edges)
+    inv_h = f64(n_edges)
+    off = -inv_h
+    off2 = off * off
+    ok = int(1)
+    nmod = int(0)
+    piv = f64(1.0)
+    prev_c = f64(0.0)
+    prev_d = f64(0.0)
+    for j in range(n_edges):
+        piv = hessian_diag(j, n_edges, h, inv_h, alpha, phi[start + j])
+        if j > 0:
+            piv = piv - off * prev_c
+        if pivot_floor > f64(0.0):
+            if piv < pivot_floor:
+                piv = wp.max(wp.abs(piv), pivot_floor)
+                nmod += 1
+        elif piv == f64(0.0):
+            ok = 0
+            piv = f64(1.0)
+        prev_c = off / piv
+        prev_d = (grad[start + j] - off * prev_d) / piv
+        cp[start + j] = prev_c
+        dp[start + j] = prev_d
+    x = dp[start + n_edges - 1]
+    r = wp.abs(x)
+    for k in range(1, n_edges):
+        j = n_edges - 1 - k
+        x = dp[start + j] - cp[start + j] * x
+        dp[start + j] = x
+        r = wp.max(r, wp.abs(x))
+    if not wp.isfinite(r):
+        ok = 0
+    if ok == 0:
+        r = f64(-1.0)
+    return wp.vec2d(r, f64(nmod))
 
 
 @wp.func
@@ -325,6 +390,149 @@ def relax_kernel(
     out_kinetic[b] = rod_kinetic(vel, mass, start, n_edges)
 
 
+@wp.kernel
+def newton_relax_kernel(
+    offsets: wp.array(dtype=wp.int32),
+    kappa0: wp.array(dtype=f64),
+    alpha: wp.array(dtype=f64),
+    mass: wp.array(dtype=f64),
+    phi: wp.array(dtype=f64),
+    vel: wp.array(dtype=f64),
+    grad: wp.array(dtype=f64),
+    cp: wp.array(dtype=f64),
+    dp: wp.array(dtype=f64),
+    trial: wp.array(dtype=f64),
+    method: int,
+    tol: f64,
+    max_iterations: int,
+    momentum: f64,
+    pivot_floor_rel: f64,
+    max_backtracks: int,
+    max_step: f64,
+    divergence_factor: f64,
+    out_status: wp.array(dtype=wp.int32),
+    out_iterations: wp.array(dtype=wp.int32),
+    out_residual: wp.array(dtype=f64),
+    out_energy: wp.array(dtype=f64),
+    out_kinetic: wp.array(dtype=f64),
+    out_trace: wp.array(dtype=f64),
+    trace_len: int,
+):
+    """Tridiagonally preconditioned relaxations of one rod per thread (methods 2 and 3).
+
+    preconditioned: heavy-ball pseudo-dynamics in the metric of P = H + E (modified LDL^T, see
+        rod_factor_solve; P is re-factored every step, one Thomas sweep, O(N)):
+            v <- momentum v - P^-1 g,   phi <- phi + v.
+        P^-1 H has the spectrum of a well-conditioned operator (1 wherever P = H), so the step count
+        no longer grows with N; P positive definite keeps the inertia of H in P^-1 H, so a saddle
+        stays repelling. Safeguard: a trial whose energy exceeds E(phi) (plus a float64 rounding
+        allowance of 8 eps (|E| + scale)) is rejected; the velocity is zeroed (restart) and the pure
+        descent step -P^-1 g is halved until the energy does not rise (at most max_backtracks times,
+        else STATUS_STALLED). Hence E never increases along the relaxation.
+    newton: phi <- phi - H^-1 g with the plain LDL^T (no floor, no energy test); the step is scaled
+        down to ||.||_inf <= max_step. Converges quadratically to whichever equilibrium is near,
+        stable or NOT.
+    Convergence every step: max(||P^-1 g||_inf, ||momentum v||_inf) < tol (P = H for newton), i.e. the
+    next step's size. If trace_len > 0 the energy after step k is written to out_trace[b*trace_len+k].
+    """
+    b = wp.tid()
+    start = int(offsets[b])
+    n_edges = int(offsets[b + 1]) - start
+    k0 = kappa0[b]
+    a = alpha[b]
+    h = f64(1.0) / f64(n_edges)
+    # the lowest eigenvalue of the bending part of H is ~ (pi/2)^2 h: the floor is relative to it
+    floor = f64(0.0)
+    if method == METHOD_PRECONDITIONED:
+        floor = pivot_floor_rel * f64(2.4674011002723395) * h
+    mu = f64(0.0)
+    if method == METHOD_PRECONDITIONED:
+        mu = momentum
+
+    e_cur = rod_energy(phi, start, n_edges, k0, a)
+    scale = f64(0.5) * k0 * k0 + wp.abs(a)
+    e_limit = e_cur + divergence_factor * (wp.abs(e_cur) + scale)
+    # float64 rounding of the energy sum: a few ulps of its magnitude
+    e_round = f64(8.0) * f64(2.220446049250313e-16) * (wp.abs(e_cur) + scale)
+
+    status = int(STATUS_RUNNING)
+    it = int(0)
+    res = f64(0.0)
+    rod_gradient(phi, start, n_edges, k0, a, grad)
+    while status == STATUS_RUNNING:
+        fs = rod_factor_solve(phi, grad, start, n_edges, a, floor, cp, dp)
+        dnorm = fs[0]
+        if dnorm < f64(0.0):
+            status = STATUS_DIVERGED
+            res = f64(wp.inf)
+            break
+        vnorm = f64(0.0)
+        for j in range(n_edges):
+            vnorm = wp.max(vnorm, wp.abs(mu * vel[start + j]))
+        res = wp.max(dnorm, vnorm)
+        if res < tol:
+            status = STATUS_CONVERGED
+            break
+        if it >= max_iterations:
+            status = STATUS_MAX_ITERATIONS
+            break
+        if method == METHOD_NEWTON:
+            sc = f64(1.0)
+            if dnorm > max_step:
+                sc = max_step / dnorm
+            for j in range(n_edges):
+                i = start + j
+                phi[i] = phi[i] - sc * dp[i]
+            e_cur = rod_energy(phi, start, n_edges, k0, a)
+            if (not wp.isfinite(e_cur)) or e_cur > e_limit:
+                status = STATUS_DIVERGED
+        else:
+            for j in range(n_edges):
+                i = start + j
+                trial[i] = phi[i] + mu * vel[i] - dp[i]
+            e_new = rod_energy(trial, start, n_edges, k0, a)
+            if e_new <= e_cur + e_round:
+                for j in range(n_edges):
+                    i = start + j
+                    vel[i] = trial[i] - phi[i]
+                    phi[i] = trial[i]
+                e_cur = e_new
+            else:
+                # restart from rest and backtrack along the descent direction -P^-1 g
+                t = f64(1.0)
+                accepted = int(0)
+                for k in range(max_backtracks):
+                    if accepted == 0:
+                        t = t * f64(0.5)
+                        for j in range(n_edges):
+                            i = start + j
+                            trial[i] = phi[i] - t * dp[i]
+                        e_new = rod_energy(trial, start, n_edges, k0, a)
+                        if e_new <= e_cur + e_round:
+                            accepted = 1
+                for j in range(n_edges):
+                    vel[start + j] = f64(0.0)
+                if accepted == 1:
+                    for j in range(n_edges):
+                        i = start + j
+                        phi[i] = trial[i]
+                    e_cur = e_new
+                else:
+                    status = STATUS_STALLED
+            if not wp.isfinite(e_cur):
+                status = STATUS_DIVERGED
+        if trace_len > 0 and it < trace_len:
+            out_trace[b * trace_len + it] = e_cur
+        it += 1
+        rod_gradient(phi, start, n_edges, k0, a, grad)
+
+    out_status[b] = wp.int32(status)
+    out_iterations[b] = wp.int32(it)
+    out_residual[b] = res
+    out_energy[b] = rod_energy(phi, start, n_edges, k0, a)
+    out_kinetic[b] = rod_kinetic(vel, mass, start, n_edges)
+
+
 # ---------------------------------------------------------------------------------------------
 # Small per-rod kernels (batched) and probes of the @wp.func building blocks
 # ---------------------------------------------------------------------------------------------
@@ -392,6 +600,105 @@ def residual_kernel(
     n_edges = int(offsets[b + 1]) - start
     rod_gradient(phi, start, n_edges, kappa0[b], alpha[b], grad)
     out[b] = rod_residual(phi, vel, grad, mass, start, n_edges, alpha[b], dt, lam, cp, dp)
+
+
+@wp.kernel
+def inertia_kernel(
+    offsets: wp.array(dtype=wp.int32), alpha: wp.array(dtype=f64), phi: wp.array(dtype=f64), out: wp.array(dtype=wp.int32)
+):
+    """Number of non-positive LDL^T pivots of each rod's Hessian at ``phi`` (0 iff positive definite:
+    Sylvester's law of inertia; equals the Morse index unless a pivot is exactly 0)."""
+    b = wp.tid()
+    start = int(offsets[b])
+    n_edges = int(offsets[b + 1]) - start
+    h = f64(1.0) / f64(n_edges)
+    inv_h = f64(n_edges)
+    off2 = inv_h * inv_h
+    count = int(0)
+    q = f64(1.0)
+    for j in range(n_edges):
+        d = hessian_diag(j, n_edges, h, inv_h, alpha[b], phi[start + j])
+        if j == 0:
+            q = d
+        else:
+            q = d - off2 / q
+        if not q > f64(0.0):
+            count += 1
+            if q == f64(0.0):
+                q = f64(1e-300)
+    out[b] = wp.int32(count)
+
+
+@wp.func
+def sturm_count(d: wp.array(dtype=f64), e2: wp.array(dtype=f64), n: int, sigma: f64) -> int:
+    """Eigenvalues < sigma of the symmetric tridiagonal (d, e), e2 = e^2 (same recurrence and zero-pivot
+    perturbation as drod.model._sturm_count)."""
+    count = int(0)
+    q = d[0] - sigma
+    if q < f64(0.0):
+        count += 1
+    for j in range(1, n):
+        if q == f64(0.0):
+            q = f64(1e-300)
+        q = d[j] - sigma - e2[j - 1] / q
+        if q < f64(0.0):
+            count += 1
+    return count
+
+
+@wp.kernel
+def min_eigenvalue_kernel(
+    d: wp.array(dtype=f64), e2: wp.array(dtype=f64), n: int, lo0: f64, hi0: f64, tol_abs: f64, rtol: f64,
+    out: wp.array(dtype=f64),
+):
+    """Bisection of drod.model.tridiagonal_min_eigenvalue in compiled code (one system)."""
+    lo = lo0
+    hi = hi0
+    done = int(0)
+    while done == 0 and hi - lo > tol_abs:
+        if lo * hi > f64(0.0) and hi - lo <= rtol * wp.min(wp.abs(lo), wp.abs(hi)):
+            done = 1
+        else:
+            mid = f64(0.5) * (lo + hi)
+            if mid <= lo or mid >= hi:
+                done = 1
+            elif sturm_count(d, e2, n, mid) >= 1:
+                hi = mid
+            else:
+                lo = mid
+    out[0] = f64(0.5) * (lo + hi)
+
+
+@wp.kernel
+def thomas_kernel(
+    d: wp.array(dtype=f64), e: wp.array(dtype=f64), rhs: wp.array(dtype=f64), n: int,
+    cp: wp.array(dtype=f64), x: wp.array(dtype=f64), ok: wp.array(dtype=wp.int32),
+):
+    """Thomas algorithm of drod.model.thomas_solve (no pivoting), one system; ok = 0 on a zero pivot."""
+    good = int(1)
+    piv = d[0]
+    if piv == f64(0.0):
+        good = 0
+        piv = f64(1.0)
+    c = f64(0.0)
+    if n > 1:
+        c = e[0] / piv
+    cp[0] = c
+    x[0] = rhs[0] / piv
+    for j in range(1, n):
+        piv = d[j] - e[j - 1] * cp[j - 1]
+        if piv == f64(0.0):
+            good = 0
+            piv = f64(1.0)
+        c = f64(0.0)
+        if j < n - 1:
+            c = e[j] / piv
+        cp[j] = c
+        x[j] = (rhs[j] - e[j - 1] * x[j - 1]) / piv
+    for k in range(1, n):
+        j = n - 1 - k
+        x[j] = x[j] - cp[j] * x[j + 1]
+    ok[0] = wp.int32(good)
 
 
 @wp.kernel
@@ -537,3 +844,58 @@ def probe_moments(model: RodModel, phi) -> np.ndarray:
     out = wp.zeros(N + 1, dtype=wp.float64, device=DEVICE)
     wp.launch(probe_moment_kernel, dim=N + 1, inputs=[N, float(model.kappa0), _arr(phi)], outputs=[out], device=DEVICE)
     return out.numpy()
+
+
+
+# Scratch arrays of the single-system helpers, per size and per thread (a ramp calls them ~10^3
+# times at one N; relax_batch(threads=2) calls them from two threads).
+_LOCAL = threading.local()
+
+
+def _scratch(n: int) -> dict:
+    cache = getattr(_LOCAL, "cache", None)
+    if cache is None:
+        cache = _LOCAL.cache = {}
+    ws = cache.get(n)
+    if ws is None:
+        if len(cache) > 16:
+            cache.clear()
+        z = lambda k, dt=wp.float64: wp.zeros(k, dtype=dt, device=DEVICE)  # noqa: E731
+        ws = cache[n] = {
+            "d": z(n), "e": z(max(n - 1, 1)), "rhs": z(n), "cp": z(n), "x": z(n),
+            "ok": z(1, wp.int32), "out": z(1),
+        }
+    return ws
+
+
+def tridiagonal_solve(diag: np.ndarray, off: np.ndarray, rhs: np.ndarray) -> np.ndarray | None:
+    """Compiled Thomas solve of (diag (N,), off (N-1,)) x = rhs (N,); None on a zero pivot or a
+    non-finite x. Same algorithm as drod.model's reference (tests compare the two)."""
+    init()
+    n = int(diag.size)
+    ws = _scratch(n)
+    ws["d"].numpy()[:] = diag
+    if n > 1:
+        ws["e"].numpy()[: n - 1] = off
+    ws["rhs"].numpy()[:] = rhs
+    wp.launch(thomas_kernel, dim=1, inputs=[ws["d"], ws["e"], ws["rhs"], n, ws["cp"], ws["x"], ws["ok"]], device=DEVICE)
+    x = ws["x"].numpy().copy()
+    if ws["ok"].numpy()[0] == 0 or not np.all(np.isfinite(x)):
+        return None
+    return x
+
+
+def tridiagonal_min_eigenvalue(diag: np.ndarray, off2: np.ndarray, lo: float, hi: float, tol_abs: float, rtol: float) -> float:
+    """Compiled Sturm bisection (drod.model.tridiagonal_min_eigenvalue's loop) on [lo, hi]; off2 = off^2.
+    """
+    init()
+    n = int(diag.size)
+    ws = _scratch(n)
+    ws["d"].numpy()[:] = diag
+    if n > 1:
+        ws["e"].numpy()[: n - 1] = off2
+    wp.launch(
+        min_eigenvalue_kernel, dim=1,
+        inputs=[ws["d"], ws["e"], n, float(lo), float(hi), float(tol_abs), float(rtol), ws["out"]], device=DEVICE,
+    )
+    return float(ws["out"].numpy()[0])

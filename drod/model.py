@@ -219,7 +219,23 @@ def nodes(phi) -> np.ndarray:
 
 def thomas_solve(diag, off, rhs) -> np.ndarray | None:
     """Solve the symmetric tridiagonal system (diag (N,), off (N-1,)) x = rhs (N,) by the Thomas
-    algorithm (no pivoting). Returns None if a pivot vanishes or the result is not finite."""
+    algorithm (no pivoting). Returns None if a pivot vanishes or the result is not finite.
+
+    Runs the compiled Warp version (drod.kernels.tridiagonal_solve, ~50x faster than a Python loop at
+    N = 100; the ramp solves one system per load step); :func:`_thomas_solve_reference` is the
+    Python loop it is tested against."""
+    d = np.ascontiguousarray(diag, dtype=np.float64)
+    e = np.ascontiguousarray(off, dtype=np.float64)
+    b = np.ascontiguousarray(rhs, dtype=np.float64)
+    if d.ndim != 1 or b.shape != d.shape or e.shape != (max(d.size - 1, 0),) or d.size < 1:
+        raise ValueError(f"thomas_solve needs diag (N,), off (N-1,), rhs (N,); got {d.shape}, {e.shape}, {b.shape}")
+    from drod import kernels  # lazy: drod.kernels imports this module
+
+    return kernels.tridiagonal_solve(d, e, b)
+
+
+def _thomas_solve_reference(diag, off, rhs) -> np.ndarray | None:
+    """Python-loop Thomas algorithm: the reference of :func:`thomas_solve`."""
     d = np.asarray(diag, dtype=np.float64)
     e = np.asarray(off, dtype=np.float64)
     b = np.asarray(rhs, dtype=np.float64)
@@ -270,6 +286,21 @@ def tridiagonal_min_eigenvalue(diag, off, *, rtol: float = 0.0) -> float:
     """Smallest eigenvalue of the symmetric tridiagonal (diag (N,), off (N-1,)) by Sturm-count
     bisection inside the Gershgorin interval, down to 4 ulps of the interval's scale (float64 floor),
     or earlier once the bracket is within ``rtol`` of the eigenvalue (relative)."""
+    diag = np.ascontiguousarray(diag, dtype=np.float64)
+    off = np.ascontiguousarray(off, dtype=np.float64)
+    radius = 2.0 * np.abs(off).max() if off.size else 0.0
+    lo = float(np.min(diag) - radius)
+    hi = float(np.max(diag) + radius)
+    scale = max(abs(lo), abs(hi), np.finfo(float).tiny)
+    from drod import kernels  # lazy: drod.kernels imports this module
+
+    # compiled bisection (the ramp calls this once per equilibrium; the Python loop below, kept as
+    # the reference, costs ~3 ms at N = 100)
+    return kernels.tridiagonal_min_eigenvalue(diag, off**2, lo, hi, 4.0 * np.finfo(float).eps * scale, float(rtol))
+
+
+def _tridiagonal_min_eigenvalue_reference(diag, off, *, rtol: float = 0.0) -> float:
+    """Python-loop reference of :func:`tridiagonal_min_eigenvalue` (same bisection)."""
     diag = np.asarray(diag, dtype=np.float64)
     off = np.asarray(off, dtype=np.float64)
     radius = 2.0 * np.abs(off).max() if off.size else 0.0

@@ -25,8 +25,12 @@ Numerics (all nondimensional; pseudo-time has no physical meaning):
 
 from __future__ import annotations
 
+import collections
+import concurrent.futures
+import functools
 import math
 import numbers
+import threading
 import time
 from dataclasses import dataclass, field
 from typing import Sequence
@@ -52,11 +56,19 @@ __all__ = ["RelaxParams", "RelaxResult", "RodProblem", "relax", "relax_batch", "
 
 # FIRE was tried too and dropped: with dt capped at the stability bound its mixing gives no
 # acceleration here and it needed O(N^2) steps (820k steps at N = 400 versus 7k for "viscous").
-METHODS = {"viscous": K.METHOD_VISCOUS, "kinetic": K.METHOD_KINETIC}
+METHODS = {
+    "viscous": K.METHOD_VISCOUS,
+    "kinetic": K.METHOD_KINETIC,
+    "preconditioned": K.METHOD_PRECONDITIONED,
+    "newton": K.METHOD_NEWTON,
+}
+# Methods run by K.newton_relax_kernel (one tridiagonal factorisation per step).
+_TRIDIAGONAL_METHODS = ("preconditioned", "newton")
 _STATUS = {
     K.STATUS_CONVERGED: "converged",
     K.STATUS_MAX_ITERATIONS: "max_iterations",
     K.STATUS_DIVERGED: "diverged",
+    K.STATUS_STALLED: "stalled",
 }
 
 # Leapfrog on M^-1 H with spectrum in [-1, 1] (Gershgorin masses) is stable for dt < 2.
@@ -102,6 +114,23 @@ class RelaxParams:
     check_interval: int = 10
     # E + KE rising above E_0 by this many energy scales means blow-up (damped dynamics cannot do it).
     divergence_factor: float = 1.0
+    # --- "preconditioned" / "newton" only (drod.kernels.newton_relax_kernel) ---
+    # Heavy-ball coefficient of the preconditioned pseudo-dynamics v <- momentum v - P^-1 g; in [0, 1).
+    # P^-1 H ~ I where P = H, so the optimum is small; 0.3 was fastest on the benchmark cases
+    # (n = 2, alpha = 100 and 175 from rest, N = 25..400; tools/bench_pareto.py) among 0, 0.3, 0.6.
+    momentum: float = 0.3
+    # Pivot floor of the modified LDL^T preconditioner, relative to the lowest bending eigenvalue
+    # (pi/2)^2 h of H: pivots below it are raised to max(|pivot|, floor). Small, so that P = H for every
+    # stable state except within ~1e-7 (relative, pivot ~ sqrt(alpha_f - alpha)) of a fold; large
+    # enough that a modified pivot cannot make P^-1 g overflow.
+    pivot_floor: float = 1e-2
+    # Halvings of a rejected (energy-raising) step before giving up ("stalled"): 2^-40 ~ 1e-12 of a
+    # step, below which the energy change is under float64 rounding anyway.
+    max_backtracks: int = 40
+    # Newton only: largest edge-angle change [rad] of one Newton step (a crude trust region; a full
+    # Newton step from a far start can be many radians). 1 rad keeps cos/sin far from linear-model
+    # breakdown yet lets the rest-shape start reach alpha = 100 in a handful of steps.
+    newton_max_step: float = 1.0
 
     def __post_init__(self):
         if self.method not in METHODS:
@@ -113,6 +142,11 @@ class RelaxParams:
         _positive("max_iterations", self.max_iterations, integer=True)
         _positive("check_interval", self.check_interval, integer=True)
         _positive("divergence_factor", self.divergence_factor)
+        if isinstance(self.momentum, bool) or not isinstance(self.momentum, numbers.Real) or not 0.0 <= self.momentum < 1.0:
+            raise ValueError(f"momentum must be a real number in [0, 1), got {self.momentum!r}")
+        _positive("pivot_floor", self.pivot_floor)
+        _positive("max_backtracks", self.max_backtracks, integer=True)
+        _positive("newton_max_step", self.newton_max_step)
         if self.max_iterations > 2**31 - 1:
             raise ValueError("max_iterations must fit in a 32-bit integer")
 
@@ -169,6 +203,7 @@ class RelaxResult:
     stable: bool = False
     message: str = ""
     dt: float = float("nan")
+    energy_trace: np.ndarray | None = None
 
     def as_dict(self) -> dict:
         """JSON-ready scalars (no arrays)."""
@@ -196,11 +231,70 @@ def _lam_estimate(model: RodModel, phi: np.ndarray, alpha: float, mass: np.ndarr
     return lam
 
 
-def relax_batch(problems: Sequence[RodProblem], *, params: RelaxParams | None = None) -> list[RelaxResult]:
+@functools.lru_cache(maxsize=64)
+def _model(n: float, segments: int) -> RodModel:
+    """RodModel per (n, N), built once: its arrays are read-only, so sharing is safe."""
+    return RodModel(n, segments)
+
+
+class _Workspace:
+    """Warp arrays of one batch layout (rod sizes), reused across launches of the same layout.
+
+    CPU Warp arrays share memory with their ``.numpy()`` views, so inputs are written in place
+    instead of allocating ~20 arrays per relaxation (the dominant cost of a warm-started relax at
+    N = 100 before caching). One cache per thread (relax_batch may run chunks concurrently).
+    """
+
+    def __init__(self, sizes: tuple):
+        B = len(sizes)
+        offsets = np.zeros(B + 1, dtype=np.int32)
+        offsets[1:] = np.cumsum(sizes)
+        total = int(offsets[-1])
+        self.offsets_np = offsets
+        self.total = total
+
+        def z(n, dtype=wp.float64):
+            return wp.zeros(n, dtype=dtype, device=DEVICE)
+
+        self.offsets = wp.array(offsets, dtype=wp.int32, device=DEVICE)
+        self.per_rod = {k: z(B) for k in ("kappa0", "alpha", "dt", "damping", "lam", "res", "e", "ke")}
+        self.status = z(B, wp.int32)
+        self.iters = z(B, wp.int32)
+        self.neg = z(B, wp.int32)
+        self.per_edge = {k: z(total) for k in ("mass", "inv_mass", "phi", "vel", "grad", "cp", "dp", "trial")}
+        self.trace = z(1)
+
+
+_local = threading.local()
+
+
+def _workspace(sizes: tuple) -> _Workspace:
+    cache = getattr(_local, "cache", None)
+    if cache is None:
+        cache = _local.cache = collections.OrderedDict()
+    ws = cache.get(sizes)
+    if ws is None:
+        ws = cache[sizes] = _Workspace(sizes)
+        while len(cache) > 16:  # a ramp uses one layout; bound the memory of sweeps over N
+            cache.popitem(last=False)
+    else:
+        cache.move_to_end(sizes)
+    return ws
+
+
+def relax_batch(
+    problems: Sequence[RodProblem], *, params: RelaxParams | None = None, threads: int = 1, energy_trace: int = 0
+) -> list[RelaxResult]:
     """Relax independent rods (any mix of n, alpha, N) in ONE kernel launch, one rod per thread.
 
     Each rod's arithmetic is independent of the others, so the results are bit-identical to relaxing
     the rods one by one. Returns one :class:`RelaxResult` per problem, in order.
+
+    ``threads`` > 1 splits the batch into that many contiguous chunks launched from Python threads
+    (Warp's CPU launch is a ctypes call, which releases the GIL, so the chunks run on separate cores);
+    the results are identical to ``threads = 1``, ``wall_s`` is then the wall time of all chunks.
+    ``energy_trace`` = K > 0 ("preconditioned"/"newton" only) records the energy after each of the
+    first K steps in ``RelaxResult.energy_trace`` (K,) (NaN past the last step).
     """
     params = RelaxParams() if params is None else params
     if not isinstance(params, RelaxParams):
@@ -211,65 +305,87 @@ def relax_batch(problems: Sequence[RodProblem], *, params: RelaxParams | None = 
     for p in problems:
         if not isinstance(p, RodProblem):
             raise ValueError(f"problems must be RodProblem instances, got {type(p).__name__}")
+    if isinstance(threads, bool) or not isinstance(threads, numbers.Integral) or threads < 1:
+        raise ValueError(f"threads must be a positive integer, got {threads!r}")
+    if isinstance(energy_trace, bool) or not isinstance(energy_trace, numbers.Integral) or energy_trace < 0:
+        raise ValueError(f"energy_trace must be a non-negative integer, got {energy_trace!r}")
+    if energy_trace and params.method not in _TRIDIAGONAL_METHODS:
+        raise ValueError(f"energy_trace is only recorded by methods {list(_TRIDIAGONAL_METHODS)}")
     init()
+    # Compile/load the kernel module before any clock starts (a no-op after the first call).
+    wp.load_module(K, device=DEVICE)
+    threads = min(int(threads), len(problems))
+    if threads == 1:
+        return _relax_chunk(problems, params, int(energy_trace))
+    bounds = np.linspace(0, len(problems), threads + 1).round().astype(int)
+    chunks = [problems[bounds[i] : bounds[i + 1]] for i in range(threads)]
+    t0 = time.perf_counter()
+    with concurrent.futures.ThreadPoolExecutor(max_workers=threads) as pool:
+        parts = list(pool.map(lambda c: _relax_chunk(c, params, int(energy_trace)), chunks))
+    wall = time.perf_counter() - t0
+    out = [r for part in parts for r in part]
+    for r in out:
+        r.wall_s = wall
+    return out
+
+
+def _relax_chunk(problems: list, params: RelaxParams, trace_len: int) -> list[RelaxResult]:
     B = len(problems)
-    models = [RodModel(p.n, p.segments) for p in problems]
-    sizes = np.array([m.segments for m in models], dtype=np.int64)
-    offsets = np.zeros(B + 1, dtype=np.int32)
-    offsets[1:] = np.cumsum(sizes)
-    total = int(offsets[-1])
-    phi = np.empty(total)
-    mass = np.empty(total)
-    lam = np.empty(B)
-    damping = np.empty(B)
+    models = [_model(float(p.n), int(p.segments)) for p in problems]
+    ws = _workspace(tuple(m.segments for m in models))
+    offsets = ws.offsets_np
+    tridiagonal = params.method in _TRIDIAGONAL_METHODS
     dt = params.time_step
+    pe = {k: a.numpy() for k, a in ws.per_edge.items()}
+    pr = {k: a.numpy() for k, a in ws.per_rod.items()}
+    pe["vel"][:] = 0.0
     for b, (p, m) in enumerate(zip(problems, models)):
         sl = slice(offsets[b], offsets[b + 1])
-        phi[sl] = rest_angles(m) if p.phi0 is None else np.asarray(p.phi0, dtype=np.float64)
-        mass[sl] = m.gershgorin(p.alpha)
-        lam[b] = _lam_estimate(m, phi[sl], float(p.alpha), mass[sl])
-        damping[b] = 2.0 * params.damping * math.sqrt(lam[b]) if params.method == "viscous" else 0.0
-
-    def arr(x, dtype=wp.float64):
-        return wp.array(np.ascontiguousarray(x), dtype=dtype, device=DEVICE)
-
-    w_phi = arr(phi)
-    w_vel = wp.zeros(total, dtype=wp.float64, device=DEVICE)
-    w_grad, w_cp, w_dp = (wp.zeros(total, dtype=wp.float64, device=DEVICE) for _ in range(3))
-    out_status = wp.zeros(B, dtype=wp.int32, device=DEVICE)
-    out_iter = wp.zeros(B, dtype=wp.int32, device=DEVICE)
-    out_res, out_e, out_ke = (wp.zeros(B, dtype=wp.float64, device=DEVICE) for _ in range(3))
-    inputs = [
-        arr(offsets, wp.int32),
-        arr([m.kappa0 for m in models]),
-        arr([float(p.alpha) for p in problems]),
-        arr(np.full(B, dt)),
-        arr(damping),
-        arr(lam),
-        arr(mass),
-        arr(1.0 / mass),
-        w_phi,
-        w_vel,
-        w_grad,
-        w_cp,
-        w_dp,
-        METHODS[params.method],
-        float(params.tol),
-        int(params.max_iterations),
-        int(params.check_interval),
-        float(params.divergence_factor),
-    ]
-    # Compile/load the kernel module before the clock starts (a no-op after the first call).
-    wp.load_module(K, device=DEVICE)
+        pe["phi"][sl] = rest_angles(m) if p.phi0 is None else np.asarray(p.phi0, dtype=np.float64)
+        pe["mass"][sl] = m.gershgorin(p.alpha)
+        pr["kappa0"][b] = m.kappa0
+        pr["alpha"][b] = float(p.alpha)
+        if not tridiagonal:
+            # the lowest-mode estimate drives the viscous drag and the residual's indefinite fallback
+            lam = _lam_estimate(m, pe["phi"][sl], float(p.alpha), pe["mass"][sl])
+            pr["lam"][b] = lam
+            pr["damping"][b] = 2.0 * params.damping * math.sqrt(lam) if params.method == "viscous" else 0.0
+    pr["dt"][:] = dt
+    if trace_len:
+        ws.trace = wp.full(B * trace_len, math.nan, dtype=wp.float64, device=DEVICE)
+    w = ws.per_edge
+    outputs = [ws.status, ws.iters, ws.per_rod["res"], ws.per_rod["e"], ws.per_rod["ke"]]
+    if tridiagonal:
+        inputs = [
+            ws.offsets, ws.per_rod["kappa0"], ws.per_rod["alpha"], w["mass"], w["phi"], w["vel"], w["grad"],
+            w["cp"], w["dp"], w["trial"], METHODS[params.method], float(params.tol), int(params.max_iterations),
+            float(params.momentum), float(params.pivot_floor), int(params.max_backtracks),
+            float(params.newton_max_step), float(params.divergence_factor),
+        ]
+        outputs = outputs + [ws.trace, int(trace_len)]
+        kernel = K.newton_relax_kernel
+    else:
+        pe["inv_mass"][:] = 1.0 / pe["mass"]
+        inputs = [
+            ws.offsets, ws.per_rod["kappa0"], ws.per_rod["alpha"], ws.per_rod["dt"], ws.per_rod["damping"],
+            ws.per_rod["lam"], w["mass"], w["inv_mass"], w["phi"], w["vel"], w["grad"], w["cp"], w["dp"],
+            METHODS[params.method], float(params.tol), int(params.max_iterations), int(params.check_interval),
+            float(params.divergence_factor),
+        ]
+        kernel = K.relax_kernel
     t0 = time.perf_counter()
-    wp.launch(K.relax_kernel, dim=B, inputs=inputs, outputs=[out_status, out_iter, out_res, out_e, out_ke], device=DEVICE)
+    wp.launch(kernel, dim=B, inputs=inputs, outputs=outputs, device=DEVICE)
     wp.synchronize_device(DEVICE)
     wall = time.perf_counter() - t0
+    # Morse index of every final state in one batched launch (Sturm count at 0, see model.stable)
+    wp.launch(K.inertia_kernel, dim=B, inputs=[ws.offsets, ws.per_rod["alpha"], w["phi"]], outputs=[ws.neg], device=DEVICE)
 
-    phi_out = w_phi.numpy()
-    status = out_status.numpy()
-    iters = out_iter.numpy()
-    res, e, ke = out_res.numpy(), out_e.numpy(), out_ke.numpy()
+    phi_out = pe["phi"]
+    status = ws.status.numpy().copy()
+    iters = ws.iters.numpy().copy()
+    neg = ws.neg.numpy().copy()
+    res, e, ke = (ws.per_rod[k].numpy().copy() for k in ("res", "e", "ke"))
+    trace = ws.trace.numpy().reshape(B, trace_len).copy() if trace_len else None
     results = []
     for b, (p, m) in enumerate(zip(problems, models)):
         ph = phi_out[offsets[b] : offsets[b + 1]].copy()
@@ -282,15 +398,24 @@ def relax_batch(problems: Sequence[RodProblem], *, params: RelaxParams | None = 
             xy = np.full((m.segments + 1, 2), math.nan)
             is_stable = False
             msg = "diverged: energy blew up or became non-finite (time step too large?)"
+            if tridiagonal:
+                msg = "diverged: singular Hessian, energy blew up or became non-finite"
         else:
             obs = observables(m, ph, float(p.alpha))
             xy = nodes(ph)
-            is_stable = stable(m, ph, float(p.alpha))
-            msg = (
-                f"converged in {int(iters[b])} steps"
-                if st == "converged"
-                else f"not converged after {int(iters[b])} steps (residual {float(res[b]):.3g} rad)"
-            )
+            is_stable = bool(neg[b] == 0)
+            if st == "converged":
+                msg = f"converged in {int(iters[b])} steps"
+                if not is_stable:
+                    msg += (
+                        f"; UNSTABLE equilibrium ({int(neg[b])} negative Hessian eigenvalue(s))"
+                        if neg[b] > 0
+                        else "; singular Hessian (at a fold)"
+                    )
+            elif st == "stalled":
+                msg = f"stalled after {int(iters[b])} steps: no energy-decreasing step (residual {float(res[b]):.3g} rad)"
+            else:
+                msg = f"not converged after {int(iters[b])} steps (residual {float(res[b]):.3g} rad)"
         results.append(
             RelaxResult(
                 status=st,
@@ -313,7 +438,8 @@ def relax_batch(problems: Sequence[RodProblem], *, params: RelaxParams | None = 
                 method=params.method,
                 stable=is_stable,
                 message=msg,
-                dt=dt,
+                dt=dt if not tridiagonal else math.nan,
+                energy_trace=None if trace is None else trace[b],
             )
         )
     return results
