@@ -272,6 +272,37 @@ def rod_residual(
     return r
 
 
+@wp.func
+def rod_inertia(phi: wp.array(dtype=f64), start: int, n_edges: int, alpha: f64) -> int:
+    """Number of non-positive LDL^T pivots of the rod's Hessian at ``phi`` (0 iff positive definite:
+    Sylvester's law of inertia; equals the Morse index unless a pivot is exactly 0)."""
+    h = f64(1.0) / f64(n_edges)
+    inv_h = f64(n_edges)
+    off2 = inv_h * inv_h
+    count = int(0)
+    q = f64(1.0)
+    for j in range(n_edges):
+        d = hessian_diag(j, n_edges, h, inv_h, alpha, phi[start + j])
+        if j == 0:
+            q = d
+        else:
+            q = d - off2 / q
+        if not q > f64(0.0):
+            count += 1
+            if q == f64(0.0):
+                q = f64(1e-300)
+    return count
+
+
+@wp.kernel
+def inertia_kernel(
+    offsets: wp.array(dtype=wp.int32), alpha: wp.array(dtype=f64), phi: wp.array(dtype=f64), out: wp.array(dtype=wp.int32)
+):
+    b = wp.tid()
+    start = int(offsets[b])
+    out[b] = wp.int32(rod_inertia(phi, start, int(offsets[b + 1]) - start, alpha[b]))
+
+
 # ---------------------------------------------------------------------------------------------
 # The relaxation kernel
 # ---------------------------------------------------------------------------------------------
@@ -300,6 +331,7 @@ def relax_kernel(
     out_residual: wp.array(dtype=f64),
     out_energy: wp.array(dtype=f64),
     out_kinetic: wp.array(dtype=f64),
+    out_negative: wp.array(dtype=wp.int32),
 ):
     """Damped explicit pseudo-dynamics M phi'' = -grad E - c M phi' of one rod per thread.
 
@@ -388,6 +420,7 @@ def relax_kernel(
     out_residual[b] = res
     out_energy[b] = rod_energy(phi, start, n_edges, k0, a)
     out_kinetic[b] = rod_kinetic(vel, mass, start, n_edges)
+    out_negative[b] = wp.int32(rod_inertia(phi, start, n_edges, a))
 
 
 @wp.kernel
@@ -415,6 +448,7 @@ def newton_relax_kernel(
     out_residual: wp.array(dtype=f64),
     out_energy: wp.array(dtype=f64),
     out_kinetic: wp.array(dtype=f64),
+    out_negative: wp.array(dtype=wp.int32),
     out_trace: wp.array(dtype=f64),
     trace_len: int,
 ):
@@ -531,6 +565,7 @@ def newton_relax_kernel(
     out_residual[b] = res
     out_energy[b] = rod_energy(phi, start, n_edges, k0, a)
     out_kinetic[b] = rod_kinetic(vel, mass, start, n_edges)
+    out_negative[b] = wp.int32(rod_inertia(phi, start, n_edges, a))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -600,33 +635,6 @@ def residual_kernel(
     n_edges = int(offsets[b + 1]) - start
     rod_gradient(phi, start, n_edges, kappa0[b], alpha[b], grad)
     out[b] = rod_residual(phi, vel, grad, mass, start, n_edges, alpha[b], dt, lam, cp, dp)
-
-
-@wp.kernel
-def inertia_kernel(
-    offsets: wp.array(dtype=wp.int32), alpha: wp.array(dtype=f64), phi: wp.array(dtype=f64), out: wp.array(dtype=wp.int32)
-):
-    """Number of non-positive LDL^T pivots of each rod's Hessian at ``phi`` (0 iff positive definite:
-    Sylvester's law of inertia; equals the Morse index unless a pivot is exactly 0)."""
-    b = wp.tid()
-    start = int(offsets[b])
-    n_edges = int(offsets[b + 1]) - start
-    h = f64(1.0) / f64(n_edges)
-    inv_h = f64(n_edges)
-    off2 = inv_h * inv_h
-    count = int(0)
-    q = f64(1.0)
-    for j in range(n_edges):
-        d = hessian_diag(j, n_edges, h, inv_h, alpha[b], phi[start + j])
-        if j == 0:
-            q = d
-        else:
-            q = d - off2 / q
-        if not q > f64(0.0):
-            count += 1
-            if q == f64(0.0):
-                q = f64(1e-300)
-    out[b] = wp.int32(count)
 
 
 @wp.func
@@ -865,6 +873,7 @@ def _scratch(n: int) -> dict:
             "d": z(n), "e": z(max(n - 1, 1)), "rhs": z(n), "cp": z(n), "x": z(n),
             "ok": z(1, wp.int32), "out": z(1),
         }
+        ws["np"] = {k: a.numpy() for k, a in list(ws.items())}  # aliasing views, taken once
     return ws
 
 
@@ -874,13 +883,14 @@ def tridiagonal_solve(diag: np.ndarray, off: np.ndarray, rhs: np.ndarray) -> np.
     init()
     n = int(diag.size)
     ws = _scratch(n)
-    ws["d"].numpy()[:] = diag
+    v = ws["np"]
+    v["d"][:] = diag
     if n > 1:
-        ws["e"].numpy()[: n - 1] = off
-    ws["rhs"].numpy()[:] = rhs
+        v["e"][: n - 1] = off
+    v["rhs"][:] = rhs
     wp.launch(thomas_kernel, dim=1, inputs=[ws["d"], ws["e"], ws["rhs"], n, ws["cp"], ws["x"], ws["ok"]], device=DEVICE)
-    x = ws["x"].numpy().copy()
-    if ws["ok"].numpy()[0] == 0 or not np.all(np.isfinite(x)):
+    x = v["x"].copy()
+    if v["ok"][0] == 0 or not np.all(np.isfinite(x)):
         return None
     return x
 
@@ -891,11 +901,12 @@ def tridiagonal_min_eigenvalue(diag: np.ndarray, off2: np.ndarray, lo: float, hi
     init()
     n = int(diag.size)
     ws = _scratch(n)
-    ws["d"].numpy()[:] = diag
+    v = ws["np"]
+    v["d"][:] = diag
     if n > 1:
-        ws["e"].numpy()[: n - 1] = off2
+        v["e"][: n - 1] = off2
     wp.launch(
         min_eigenvalue_kernel, dim=1,
         inputs=[ws["d"], ws["e"], n, float(lo), float(hi), float(tol_abs), float(rtol), ws["out"]], device=DEVICE,
     )
-    return float(ws["out"].numpy()[0])
+    return float(v["out"][0])

@@ -42,6 +42,8 @@ from drod import kernels as K
 from drod.model import (
     RodModel,
     _check_alpha,
+    _check_n,
+    _check_segments,
     hessian,
     nodes,
     observables,
@@ -116,9 +118,11 @@ class RelaxParams:
     divergence_factor: float = 1.0
     # --- "preconditioned" / "newton" only (drod.kernels.newton_relax_kernel) ---
     # Heavy-ball coefficient of the preconditioned pseudo-dynamics v <- momentum v - P^-1 g; in [0, 1).
-    # P^-1 H ~ I where P = H, so the optimum is small; 0.3 was fastest on the benchmark cases
-    # (n = 2, alpha = 100 and 175 from rest, N = 25..400; tools/bench_pareto.py) among 0, 0.3, 0.6.
-    momentum: float = 0.3
+    # 0 = the overdamped limit (gradient flow in the metric P, unit step): where P = H that is the
+    # Newton step, quadratic at the end, and any momentum only adds a linear tail. Measured, n = 2 from
+    # rest, N = 100 / 400: alpha = 100: 7 / 7 steps at 0, 10 / 10 at 0.3 and 0.6; alpha = 175 (near
+    # the fold): 12 / 11 at 0, 23 / 43 at 0.3, 29 / 24 at 0.6. Kept for snaps through flat regions.
+    momentum: float = 0.0
     # Pivot floor of the modified LDL^T preconditioner, relative to the lowest bending eigenvalue
     # (pi/2)^2 h of H: pivots below it are raised to max(|pivot|, floor). Small, so that P = H for every
     # stable state except within ~1e-7 (relative, pivot ~ sqrt(alpha_f - alpha)) of a fold; large
@@ -166,7 +170,7 @@ class RodProblem:
     phi0: np.ndarray | None = None
 
     def __post_init__(self):
-        model = RodModel(self.n, self.segments)  # validates n and segments
+        model = _model(_check_n(self.n), _check_segments(self.segments))  # validated, cached per (n, N)
         _check_alpha(self.alpha)
         if self.phi0 is not None:
             model.state(self.phi0)  # validates shape and finiteness
@@ -263,6 +267,12 @@ class _Workspace:
         self.neg = z(B, wp.int32)
         self.per_edge = {k: z(total) for k in ("mass", "inv_mass", "phi", "vel", "grad", "cp", "dp", "trial")}
         self.trace = z(1)
+        # CPU Warp arrays' numpy views alias their memory and never move: take them once
+        # (wp.array.numpy() costs ~10 us, ~30 calls per relaxation otherwise)
+        self.np_edge = {k: a.numpy() for k, a in self.per_edge.items()}
+        self.np_rod = {k: a.numpy() for k, a in self.per_rod.items()}
+        self.np_status, self.np_iters, self.np_neg = self.status.numpy(), self.iters.numpy(), self.neg.numpy()
+        self.commands = {}  # recorded launches, see _relax_chunk
 
 
 _local = threading.local()
@@ -336,8 +346,8 @@ def _relax_chunk(problems: list, params: RelaxParams, trace_len: int) -> list[Re
     offsets = ws.offsets_np
     tridiagonal = params.method in _TRIDIAGONAL_METHODS
     dt = params.time_step
-    pe = {k: a.numpy() for k, a in ws.per_edge.items()}
-    pr = {k: a.numpy() for k, a in ws.per_rod.items()}
+    pe = ws.np_edge
+    pr = ws.np_rod
     pe["vel"][:] = 0.0
     for b, (p, m) in enumerate(zip(problems, models)):
         sl = slice(offsets[b], offsets[b + 1])
@@ -354,7 +364,7 @@ def _relax_chunk(problems: list, params: RelaxParams, trace_len: int) -> list[Re
     if trace_len:
         ws.trace = wp.full(B * trace_len, math.nan, dtype=wp.float64, device=DEVICE)
     w = ws.per_edge
-    outputs = [ws.status, ws.iters, ws.per_rod["res"], ws.per_rod["e"], ws.per_rod["ke"]]
+    outputs = [ws.status, ws.iters, ws.per_rod["res"], ws.per_rod["e"], ws.per_rod["ke"], ws.neg]
     if tridiagonal:
         inputs = [
             ws.offsets, ws.per_rod["kappa0"], ws.per_rod["alpha"], w["mass"], w["phi"], w["vel"], w["grad"],
@@ -373,18 +383,24 @@ def _relax_chunk(problems: list, params: RelaxParams, trace_len: int) -> list[Re
             float(params.divergence_factor),
         ]
         kernel = K.relax_kernel
+    # A recorded launch replays without re-packing ~25 arguments (a third of the Python cost of a
+    # warm-started relax at N = 100); the arrays are the workspace's, so only the scalars key it.
+    key = (kernel.key, B) + tuple(x for x in inputs + outputs if not isinstance(x, wp.array))
+    cmd = None if trace_len else ws.commands.get(key)
+    if cmd is None:
+        cmd = wp.launch(kernel, dim=B, inputs=inputs, outputs=outputs, device=DEVICE, record_cmd=True)
+        if not trace_len:
+            ws.commands[key] = cmd
     t0 = time.perf_counter()
-    wp.launch(kernel, dim=B, inputs=inputs, outputs=outputs, device=DEVICE)
+    cmd.launch()
     wp.synchronize_device(DEVICE)
     wall = time.perf_counter() - t0
-    # Morse index of every final state in one batched launch (Sturm count at 0, see model.stable)
-    wp.launch(K.inertia_kernel, dim=B, inputs=[ws.offsets, ws.per_rod["alpha"], w["phi"]], outputs=[ws.neg], device=DEVICE)
 
     phi_out = pe["phi"]
-    status = ws.status.numpy().copy()
-    iters = ws.iters.numpy().copy()
-    neg = ws.neg.numpy().copy()
-    res, e, ke = (ws.per_rod[k].numpy().copy() for k in ("res", "e", "ke"))
+    status = ws.np_status.copy()
+    iters = ws.np_iters.copy()
+    neg = ws.np_neg.copy()
+    res, e, ke = (pr[k].copy() for k in ("res", "e", "ke"))
     trace = ws.trace.numpy().reshape(B, trace_len).copy() if trace_len else None
     results = []
     for b, (p, m) in enumerate(zip(problems, models)):
