@@ -21,6 +21,23 @@ Numerics (all nondimensional; pseudo-time has no physical meaning):
   * divergence: non-finite energy, or E + KE above E_0 + divergence_factor (|E_0| + kappa0^2/2 +
     |alpha|). Damped dynamics does not raise E + KE beyond O(dt^2) leapfrog fluctuations, so this
     only trips on instability.
+
+Tridiagonally preconditioned methods (drod/kernels.py, ``newton_relax_kernel``; one Thomas sweep per
+step, O(N), inside the same one-rod-per-thread kernel):
+  * "preconditioned": pseudo-dynamics in the metric of P = H + E, a modified LDL^T of the Hessian
+    whose pivots are floored at pivot_floor * (pi/2)^2 h (P = H on every stable state not within
+    ~1e-7 of a fold; P positive definite always). v <- momentum v - P^-1 g, phi <- phi + v, and any
+    step that raises the energy is rejected: restart (v = 0) and halve the descent step -P^-1 g.
+    The energy therefore never increases (to float64 rounding), and because P > 0 keeps the inertia
+    of H in P^-1 H a saddle stays repelling: it converges to minima only (tests/test_fast.py starts
+    it 1e-6 rad from a saddle). ~7-16 steps at every N instead of ~25 N; status "stalled" if no
+    energy-decreasing step exists along -P^-1 g (rounding floor).
+  * "newton": phi <- phi - H^-1 g, plain LDL^T, steps capped at newton_max_step rad, no energy test:
+    the practical limit of speed. It converges to WHICHEVER equilibrium is near, unstable ones
+    included; then ``RelaxResult.stable`` is False and the message says "UNSTABLE". Far from an
+    equilibrium it may wander or diverge (see tools/bench_pareto.py's loop table).
+  For both the convergence test runs every step: max(||P^-1 g||_inf, ||momentum v||_inf) < tol
+  (the next step's size; P^-1 g = H^-1 g, the Newton step, wherever P = H).
 """
 
 from __future__ import annotations
@@ -93,7 +110,9 @@ def _positive(name, value, *, integer=False, allow_none=False):
 class RelaxParams:
     """Numerics of the dynamic relaxation (validated, immutable)."""
 
-    # Damping scheme: "viscous" (the default; see results/relax/bench.md) or "kinetic".
+    # Relaxation scheme: "viscous" (the default; see results/relax/bench.md), "kinetic",
+    # "preconditioned" (energy-descending, ~100x fewer steps; results/pareto/summary.md) or "newton"
+    # (fastest, but may converge to an unstable equilibrium).
     method: str = "viscous"
     # Absolute pseudo-time step; None = automatic dt_factor * 2 (the Gershgorin stability bound).
     dt: float | None = None
