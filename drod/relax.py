@@ -202,7 +202,10 @@ class RelaxResult:
     phi (N,) [rad], nodes (N+1, 2) [L]; observables (see drod.model.observables) are NaN when
     diverged. ``wall_s`` is the wall time of the kernel launch that relaxed this rod (shared by a
     batch); ``iterations`` counts pseudo-time steps; ``residual`` [rad] is the last convergence
-    measure; ``energy``/``kinetic_energy`` [K/L] at the end; ``stable`` = Hessian positive definite.
+    measure; ``energy``/``kinetic_energy`` [K/L] at the end; ``stable`` = Hessian positive definite
+    (Morse index 0, computed in the kernel). For "preconditioned"/"newton" ``dt`` is NaN (unit steps in
+    the metric P), ``kinetic_energy`` is that of the last step v with the Gershgorin masses, and
+    ``energy_trace`` (K,) holds the energies after the first K steps when requested (else None).
     """
 
     status: str
