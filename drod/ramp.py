@@ -16,8 +16,10 @@ branch the deviation from a tangent predictor falls like d^2, so halving always 
 step; across a fold the relaxed state has snapped to another branch and the deviation tends to the
 finite size of the snap however small d becomes. A **jump** is therefore declared only when the
 step has been refined down to the localisation width ``fold_tol * alpha`` and the deviation still
-exceeds the tolerance: the fold is then bracketed by [alpha_k, alpha_k + d], and the relaxed state
-at alpha_k + d is the landing state. This is bisection in alpha from the last state before the jump.
+exceeds the tolerance, and the landing state, relaxed back at alpha_k, does not return to phi_k
+(reversibility: a snapped state stays on the branch it landed on, which coexists with phi_k's
+branch at alpha_k). The fold is then bracketed by [alpha_k, alpha_k + d], and the relaxed state at
+alpha_k + d is the landing state. This is bisection in alpha from the last state before the jump.
 The curvature norm is chosen because the coexisting states of the tightest fold pairs differ most
 in curvature (n = 2: < 0.1 in the clamp curvature, while their edge angles differ by < 1e-3 rad).
 """
@@ -119,6 +121,7 @@ class RampResult:
     relaxations: int  # relaxations run, accepted or not
     iterations: int  # relaxation iterations in all
     state: RampState | None = None
+    rejected_unstable: int = 0  # converged relaxations refused because they were unstable
 
     @property
     def success(self) -> bool:
@@ -165,6 +168,7 @@ def run_ramp(
     t0 = time.perf_counter()
     relaxations = 0
     iterations = 0
+    rejected_unstable = 0
 
     def record(res, direction: str, index: int) -> dict:
         lam = float(dm.min_eigenvalue(rod, res.phi, res.alpha))
@@ -204,7 +208,7 @@ def run_ramp(
         state = replace(resume, phi=np.array(resume.phi), jumps=list(resume.jumps), last_record=dict(resume.last_record))
 
     def fail(msg: str) -> RampResult:
-        return RampResult("failed", msg, records, state.jumps, time.perf_counter() - t0, relaxations, iterations, state)
+        return RampResult("failed", msg, records, state.jumps, time.perf_counter() - t0, relaxations, iterations, state, rejected_unstable)
 
     while state.leg < len(path) - 1:
         a, b = path[state.leg], path[state.leg + 1]
@@ -237,13 +241,18 @@ def run_ramp(
             # and a few times more next to one, far below the default cap; hitting the cap means the
             # cap is too low for this rod, and smaller load steps would only crawl (each converging
             # within the cap because it barely moves).
+            hint = (
+                "Newton need not converge past a fold: use a damped method such as 'preconditioned'"
+                if relax_params.method == "newton" else "raise relax.max_iterations"
+            )
             return fail(
                 f"relaxation did not converge at alpha = {target:.6g} within {res.iterations} iterations "
-                f"(residual {res.residual:.3g}); raise relax.max_iterations"
+                f"(residual {res.residual:.3g}); {hint}"
             )
         if not res.stable:
             # A converged but unstable equilibrium (a Newton-type method can find saddles): a
             # quasi-statically loaded filament is never there, so it is never accepted.
+            rejected_unstable += 1
             if d > loc_width:
                 state.step = d / 2.0
                 continue
@@ -261,7 +270,22 @@ def run_ramp(
         if d > loc_width:  # not yet localised: refine the step (bisection towards the fold)
             state.step = d / 2.0
             continue
-        # A jump: the deviation does not vanish as the step is refined to the localisation width.
+        # A candidate jump: the deviation does not vanish as the step is refined to the
+        # localisation width. Certify it by reversibility: relaxed back at the previous load, a
+        # state on the same branch returns to the previous equilibrium, while a snapped state stays
+        # on the branch it landed on (both are stable there: the fold lies between the two loads).
+        # Just below a fold the branch bends like sqrt(alpha_f - alpha), so with a coarse fold_tol
+        # a step of the localisation width can deviate from the tangent prediction by more than
+        # continuity_tol without any snap; such a step is accepted as continuation here.
+        back = relax(n, state.alpha, segments, phi0=res.phi, params=relax_params)
+        relaxations += 1
+        iterations += int(back.iterations)
+        if back.converged and np.max(np.abs(_curvature(back.phi, h) - _curvature(state.phi, h))) <= params.continuity_tol:
+            rec = record(res, direction, state.n_records)
+            state = RampState(state.leg, float(target), np.array(res.phi), params.step, state.n_records + 1, rec, state.jumps)
+            records.append(rec)
+            emit(rec, res, state)
+            continue
         before = state.last_record
         rec_after = record(res, direction, state.n_records)
         jump = Jump(
@@ -277,7 +301,7 @@ def run_ramp(
             ob.on_jump(jump, state)
         records.append(rec_after)
         emit(rec_after, res, state)
-    return RampResult("completed", "ramp completed", records, state.jumps, time.perf_counter() - t0, relaxations, iterations, state)
+    return RampResult("completed", "ramp completed", records, state.jumps, time.perf_counter() - t0, relaxations, iterations, state, rejected_unstable)
 
 
 def compare_jumps(jumps: list[dict], folds: Sequence[Any], *, n: float, branch=None) -> list[dict]:

@@ -12,16 +12,17 @@ from drod.relax import RelaxParams
 
 
 def test_diverging_relaxation_stops_the_ramp_with_a_suggestion():
-    # dt = 2.7 x (0.9 of the bound) is past the leapfrog stability limit dt < 2 (drod/relax.py)
-    res = run_ramp(2, 20, RampParams(path=(0.0, 50.0), step=10.0), relax_params=RelaxParams(dt_factor=1.5))
+    # dt = 1.5 x the bound 2 of the explicit leapfrog (drod/relax.py) is past its stability limit
+    res = run_ramp(2, 20, RampParams(path=(0.0, 50.0), step=10.0), relax_params=RelaxParams(method="viscous", dt_factor=1.5))
     assert res.status == "failed"
     assert "diverged" in res.message and "smaller time step" in res.message
     assert all(r["status"] == "converged" for r in res.records)  # nothing diverged was recorded
 
 
 def test_iteration_cap_is_never_accepted():
-    # 50 steps cannot relax a warm start at N = 40 (a relaxation needs ~N * 25 steps at tol 1e-10)
-    res = run_ramp(2, 40, RampParams(path=(0.0, 50.0), step=10.0), relax_params=RelaxParams(max_iterations=50))
+    # 50 steps cannot relax a warm start at N = 40 with the explicit scheme (it needs ~25 N steps
+    # at tol 1e-10, results/relax/bench.md)
+    res = run_ramp(2, 40, RampParams(path=(0.0, 50.0), step=10.0), relax_params=RelaxParams(method="viscous", max_iterations=50))
     assert res.status == "failed"
     assert "did not converge" in res.message
     assert all(r["status"] == "converged" for r in res.records)
@@ -32,7 +33,7 @@ def test_bad_time_step_in_a_scenario_fails_the_command_cleanly(tmp_path, capsys)
     p = tmp_path / "s.toml"
     p.write_text(
         "name = 'dt'\n[rod]\nn = 2\nsegments = 20\n[load]\npath = [0.0, 40.0]\nstep = 10.0\n"
-        "[relax]\ndt_factor = 1.5\n[reference]\ncompare = false\n[output]\nrerun = false\nfigures = false\n"
+        "[relax]\nmethod = 'viscous'\ndt_factor = 1.5\n[reference]\ncompare = false\n[output]\nrerun = false\nfigures = false\n"
     )
     assert main(["ramp", str(p), "--out", str(tmp_path / "o"), "--quiet"]) == 1
     err = capsys.readouterr().err
@@ -68,3 +69,22 @@ def test_ramp_with_a_coarse_continuity_tolerance_is_caught(tmp_path, capsys):
 
     summary = json.loads((tmp_path / "o" / "summary.json").read_text())
     assert summary["reference_check"]["consistent"] is False
+
+
+def test_newton_landing_on_a_saddle_is_refused():
+    """Newton converges to whatever equilibrium is nearest, saddles included. Started on the
+    reference's unstable middle branch of n = 2 (alpha = 170, between the folds 158.5 and 180.5),
+    it lands on the DER's saddle; the ramp's stability check must refuse it, every time, and stop."""
+    from drod.ramp import RampState
+
+    br = compute_branch(2, alpha_max=200.0)
+    k = min((i for i in range(len(br.alpha)) if not br.stable[i]), key=lambda i: abs(br.alpha[i] - 170.0))
+    sol = br.solution(k)
+    n_seg = 40
+    s_edge = (np.arange(n_seg) + 0.5) / n_seg
+    phi = sol.theta(s_edge)  # the continuum saddle sampled at the edge midpoints
+    start = RampState(leg=0, alpha=float(sol.alpha), phi=phi, step=1.0, n_records=1, last_record={})
+    res = run_ramp(2, n_seg, RampParams(path=(0.0, 200.0), step=1.0), relax_params=RelaxParams(method="newton"), resume=start)
+    assert res.status == "failed" and "UNSTABLE" in res.message
+    assert res.rejected_unstable > 0
+    assert res.records == []  # nothing was accepted

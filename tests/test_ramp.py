@@ -12,6 +12,7 @@ import pytest
 from drod.cli import main
 from drod.ramp import RampParams, compare_jumps, run_ramp
 from drod.reference import compute_branch
+from drod.relax import RelaxParams
 
 # Resolution of the ramp tests. The DER's fold alpha converges at O(1/N^2) to the continuum fold
 # (tests/test_relax.py checks the order); at N = 40 its relative error is a few 1e-4.
@@ -60,6 +61,25 @@ def test_n2_one_jump_each_way_at_the_reference_folds(ramp2, branch2):
         # the landing state is a stable DER equilibrium on the reference's stable branch
         assert j["after"]["stable"]
         assert j["landing_clamp_curvature_error"] < _landing_tol(j["after"]["alpha"], N), j
+
+
+def test_coarse_localisation_gives_no_spurious_jump():
+    """Just below a fold the branch bends like sqrt(alpha_f - alpha): with fold_tol = 1e-4 a step
+    of the localisation width deviates from the tangent prediction by more than continuity_tol
+    without any snap. The reversibility check must keep it from being reported as a jump (it was,
+    before: two up-jumps at N = 100, 0.01 apart)."""
+    res = run_ramp(2, 100, RampParams(path=(0.0, 300.0, 0.0), step=2.0, fold_tol=1e-4))
+    assert [j["direction"] for j in res.jumps] == ["up", "down"]
+
+
+@pytest.mark.parametrize("method", ["viscous", "preconditioned"])
+def test_explicit_and_preconditioned_ramps_find_the_same_jumps(method, ramp2):
+    """The default (preconditioned) and the explicit scheme land on the same equilibria: the same
+    jumps to within the localisation width (fold_tol = 1e-6 relative, both brackets)."""
+    res = run_ramp(2, N, RampParams(path=(0.0, 300.0, 0.0), step=5.0), relax_params=RelaxParams(method=method))
+    assert [j["direction"] for j in res.jumps] == [j["direction"] for j in ramp2.jumps]
+    for a, b in zip(res.jumps, ramp2.jumps):
+        assert abs(a["alpha"] - b["alpha"]) <= 2e-6 * b["alpha"]
 
 
 def test_ramp_equilibria_are_stable_and_converged(ramp2):
