@@ -34,7 +34,10 @@ def add_arguments(parser) -> None:
     parser.add_argument("--n", type=float, required=True, help="number of windings of the rest circle (> 0)")
     parser.add_argument("--alpha", type=float, required=True, help="load alpha = rho g L^3 / K")
     parser.add_argument("--segments", type=int, required=True, help="number of edges N (>= 2)")
-    parser.add_argument("--method", default="viscous", help="damping scheme: viscous (default) or kinetic")
+    parser.add_argument(
+        "--method", default="preconditioned",
+        help="relaxation scheme: preconditioned (default), viscous, kinetic, or newton (may end on an unstable state)",
+    )
     parser.add_argument("--tol", type=float, default=None, help="residual tolerance [rad] (default 1e-10)")
     parser.add_argument("--max-iterations", type=int, default=None, help="cap on pseudo-time steps per ramp increment")
     parser.add_argument("--alpha-step", type=float, default=None, help="load increment of the ramp from rest (default 50, halved automatically where the branch turns)")

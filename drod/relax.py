@@ -109,10 +109,12 @@ def _positive(name, value, *, integer=False, allow_none=False):
 class RelaxParams:
     """Numerics of the dynamic relaxation (validated, immutable)."""
 
-    # Relaxation scheme: "viscous" (the default; see results/relax/bench.md), "kinetic",
-    # "preconditioned" (energy-descending, ~100x fewer steps; results/pareto/summary.md) or "newton"
-    # (fastest, but may converge to an unstable equilibrium).
-    method: str = "viscous"
+    # Relaxation scheme: "preconditioned" (the default: damped pseudo-dynamics in the metric of the
+    # positive-definite-modified banded Hessian, energy never rises, 6-12 steps per equilibrium at
+    # any N, the same equilibria and jumps as the explicit schemes; results/pareto/summary.md),
+    # "viscous" and "kinetic" (explicit damped leapfrog, ~25 N and ~15 N steps;
+    # results/relax/bench.md), or "newton" (as fast, but may converge to an unstable equilibrium).
+    method: str = "preconditioned"
     # Absolute pseudo-time step; None = automatic dt_factor * 2 (the Gershgorin stability bound).
     dt: float | None = None
     # Fraction of the stability bound: 0.9 leaves a 10 % margin for the Gershgorin bound being

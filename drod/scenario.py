@@ -15,7 +15,7 @@ Example (the keys every scenario may hold, with their defaults where they have o
     path = [0.0, 300.0, 0.0]   # alpha waypoints, ramped in straight pieces (>= 2 values, >= 0)
     step = 2.0                 # largest alpha increment between equilibria (> 0)
     [relax]
-    method = "viscous"         # damping scheme of the dynamic relaxation
+    method = "preconditioned"  # relaxation scheme: preconditioned, viscous, kinetic or newton
     tol = 1e-10                # convergence tolerance of each relaxation (drod.relax.RelaxParams)
     max_iterations = 1000000   # iteration cap of each relaxation
     dt_factor = 0.9            # time step as a fraction of the stability bound
@@ -58,7 +58,7 @@ class LoadSpec:
 @dataclass(frozen=True)
 class RelaxSpec:
     # Defaults mirror drod.relax.RelaxParams; None means "use RelaxParams' default".
-    method: str = "viscous"
+    method: str = "preconditioned"
     tol: float | None = None
     max_iterations: int | None = None
     dt_factor: float | None = None

@@ -204,7 +204,7 @@ def test_bad_batch_options_rejected():
     with pytest.raises(ValueError, match="threads"):
         relax_batch(p, threads=0)
     with pytest.raises(ValueError, match="energy_trace"):
-        relax_batch(p, energy_trace=5)  # viscous records no trace
+        relax_batch(p, params=RelaxParams(method="viscous"), energy_trace=5)  # viscous records no trace
 
 
 @pytest.mark.parametrize("method", NEW)

@@ -169,9 +169,10 @@ def test_too_large_time_step_is_reported_diverged(method):
 
 
 def test_absolute_dt_override_is_used():
-    r = relax(2, 50.0, 40, params=RelaxParams(dt=0.5))
+    # the time step belongs to the explicit schemes (the tridiagonal ones take no time step)
+    r = relax(2, 50.0, 40, params=RelaxParams(method="viscous", dt=0.5))
     assert r.converged and r.dt == 0.5
-    slow = relax(2, 50.0, 40, params=RelaxParams(dt=6.0))
+    slow = relax(2, 50.0, 40, params=RelaxParams(method="viscous", dt=6.0))
     assert slow.status == "diverged"
 
 
@@ -184,7 +185,7 @@ def test_too_few_iterations_is_not_converged(method):
 
 
 def test_ramp_stops_at_first_unconverged_increment():
-    r = relax_from_rest(2, 100.0, 30, params=RelaxParams(max_iterations=5))
+    r = relax_from_rest(2, 100.0, 30, params=RelaxParams(method="viscous", max_iterations=5))
     assert r.status == "max_iterations"
     assert "ramp stopped" in r.message and r.alpha == pytest.approx(DEFAULT_ALPHA_STEP)
 
@@ -241,7 +242,7 @@ def test_cli_json(capsys):
     assert rc == 0
     for key in ("clamp_curvature", "tip_x", "tip_y", "tip_angle", "energy", "residual", "iterations", "status", "wall_s"):
         assert key in out
-    assert out["status"] == "converged" and out["segments"] == 40 and out["method"] == "viscous"
+    assert out["status"] == "converged" and out["segments"] == 40 and out["method"] == "preconditioned"
     direct = relax_from_rest(2, 50.0, 40)
     assert out["tip_y"] == direct.tip_y  # deterministic
 

@@ -31,7 +31,7 @@ def test_shipped_scenarios_parse():
 
 def test_defaults():
     sc = parse_scenario(GOOD)
-    assert sc.relax.method == "viscous"
+    assert sc.relax.method == "preconditioned"
     assert sc.detect.fold_tol == 1e-6
     assert sc.output.rerun is True and sc.output.figures is True
 
