@@ -17,8 +17,9 @@ Sections (each writes <name>.json and <name>.png):
   slowing          critical slowing down: n = 2, N = 50, warm starts at alpha = alpha_fold - delta
                    (absolute delta 1e-6 .. 10; alpha_fold = the DER's own fold at N = 50), fitted
                    exponent of steps vs delta per scheme and start.
-  ramp_step        the ramp (relax_from_rest) with load increments 2 .. 400 across all upper folds
-                   of n = 2..5 (N = 100): does it find the reference's jumps?
+  ramp_step        the load ramp (drod.ramp.run_ramp) 0 -> past the last upper fold -> 0 with
+                   largest steps 2 .. 1000, n = 2..5 (N = 100): does it find the reference's jumps
+                   (drod.ramp.expected_jumps, within 1 %)?
   shooting         tools/shooting.py along the n = 2 branch to alpha ~ 1500: sensitivity
                    ~ exp((2/3) sqrt(alpha)) and where Newton shooting stops converging, vs collocation.
   natural          natural-parameter continuation (fixed alpha steps, Newton from the previous
@@ -211,10 +212,15 @@ def cell_text(o):
 
 
 # ----------------------------------------------------------------------------------- sections
+BIG_N = False  # --big-n: include n = 7, 8 in reference_cost (each takes many minutes)
+
+
 def sec_reference_cost(quick):
-    """Full branches for n = 1..8 (alpha_max past the last fold), timed."""
-    amax = {1: 200, 2: 400, 3: 1000, 4: 2000, 5: 4000, 6: 6000, 7: 8000, 8: 10000}
-    ns = [1, 2, 3] if quick else list(range(1, 9))
+    """Full branches for n = 1..6 (7, 8 with --big-n), alpha_max past the last fold, timed."""
+    # alpha_max: the last upper fold of n = 2..6 lies at 181, 615, 1458, 2848, 4921 (growing by
+    # ~x1.7-2.4 per winding), so 6000 covers n = 6; n = 7, 8 get 10000 and 14000
+    amax = {1: 200, 2: 400, 3: 1000, 4: 2000, 5: 4000, 6: 6000, 7: 10000, 8: 14000}
+    ns = [1, 2, 3] if quick else list(range(1, 9 if BIG_N else 7))
     rows = []
     for n in ns:
         t0 = time.perf_counter()
@@ -381,7 +387,7 @@ def sec_n_N(quick):
 def sec_fold_distance(quick):
     ns = [2, 4] if quick else [2, 3, 4, 5]
     N = 100
-    deltas = [0.3, 0.1, 0.01, 1e-3] if quick else [0.5, 0.3, 0.2, 0.1, 0.05, 0.02, 0.01, 3e-3, 1e-3, 3e-4, 1e-4]
+    deltas = [0.3, 0.1, 0.01, 1e-3] if quick else [0.5, 0.2, 0.1, 0.03, 0.01, 3e-3, 1e-3, 3e-4, 1e-4]
     cells = []
     for method in METHODS:
         for n in ns:
@@ -449,7 +455,9 @@ def sec_slowing(quick):
     af, phif, res = der_first_fold(n, N)
     m = RodModel(n, N)
     deltas = np.logspace(-6, 1, 8 if quick else 15)
-    max_it = 2_000_000 if quick else 20_000_000
+    # viscous from the fold state needs 1.8e6 steps at delta = 1e-6; 5e6 leaves room, and caps
+    # the stalled kinetic runs (see README) at ~10 s each
+    max_it = 2_000_000 if quick else 5_000_000
     prob = DerProblem(n, N)
     # equilibria at alpha_f - delta and alpha_f - 2 delta by Newton from the fold shifted along
     # the branch (phi ~ phi_f -/+ sqrt(delta) v near the fold: start on the stable side, v from the
@@ -475,7 +483,8 @@ def sec_slowing(quick):
             for dl, r in zip(deltas, rs):
                 ok = r.converged and eq[dl] is not None and float(np.max(np.abs(r.phi - eq[dl]))) < 1e-6
                 rows.append({"method": method, "start": start, "delta": float(dl), "alpha": af - dl,
-                             "status": r.status, "iterations": r.iterations, "on_stable_equilibrium": bool(ok),
+                             "status": r.status, "iterations": r.iterations, "residual": r.residual,
+                             "on_stable_equilibrium": bool(ok),
                              "min_eigenvalue": lam[float(dl)]})
             print(f"  slowing {method}/{start} done", flush=True)
     fits = {}
@@ -514,69 +523,57 @@ def sec_slowing(quick):
             "min_eigenvalue_exponent": lam_fit, "max_iterations": max_it, "rows": rows}, fig
 
 
-def ramp_path(n, alpha_end, N, step, method):
-    """Accepted increments of relax_from_rest: [(alpha, phi)] (after the initial rest state)."""
-    acc = []
-
-    def obs(r, accepted):
-        if accepted:
-            acc.append((r.alpha, r.phi.copy()))
-
-    final = relax_from_rest(n, alpha_end, N, params=RelaxParams(method=method), alpha_step=step, observer=obs)
-    return acc, final
-
-
 def sec_ramp_step(quick):
-    cases = {2: 400.0, 4: 1700.0} if quick else {2: 400.0, 3: 800.0, 4: 1700.0, 5: 3200.0}
-    steps = [5, 50, 400] if quick else [2, 5, 10, 20, 50, 100, 200, 400]
+    """drod.ramp.run_ramp up past the last upper fold and back to 0, over the largest load step."""
+    from drod.ramp import RampParams, expected_jumps, run_ramp
+
+    # each run costs ~40-60 s (dominated by the bisection of every jump down to fold_tol), so the
+    # full grid is kept to n = 2..4 and four steps spanning 2 .. 1000 (the quick grid adds 5, 50, 400)
+    cases = {2: 250.0, 4: 1600.0} if quick else {2: 250.0, 3: 700.0, 4: 1600.0}
+    steps = [5, 50, 400] if quick else [2, 20, 200, 1000]
     N = 100
-    method = "viscous"
     out = []
     for n, aend in cases.items():
-        amax = {2: 400, 3: 1000, 4: 2000, 5: 4000}[n]
+        amax = {2: 400, 3: 1000, 4: 2000, 5: 4000}[n]  # as reference_cost (cache hit if it ran)
         ref = Ref._cache.get((n, float(amax), None)) or Ref.get(n, float(amax))
-        up = [f.alpha for f in ref.folds if f.kind == "upper"]
+        path = (0.0, aend, 0.0)
+        exp = expected_jumps(path, ref.folds)
         for step in steps:
-            acc, final = ramp_path(n, aend, N, step, method)
-            segs = [ref.nearest(phi, a) for a, phi in acc]
-            jumps = []
-            prev_a, prev_seg = 0.0, 0
-            for (a, _), (seg, d, st) in zip(acc, segs):
-                if seg != prev_seg or d > OFF_BRANCH:
-                    jumps.append({"from_segment": prev_seg, "to_segment": seg if d <= OFF_BRANCH else None,
-                                  "bracket": [prev_a, a]})
-                prev_a, prev_seg = a, (seg if d <= OFF_BRANCH else -1)
-            # expected: leaving segment s (stable, ends at upper fold s) happens at fold s's alpha
-            for j in jumps:
-                s = j["from_segment"]
-                fa = ref.folds[s].alpha if s is not None and 0 <= s < len(ref.folds) else math.nan
-                j["fold_alpha"] = fa
-                # DER folds sit O(h^2) from the reference's: 1 % covers N = 100 (see slowing.json)
-                j["at_fold"] = bool(j["bracket"][0] <= fa * 1.01 and fa * 0.99 <= j["bracket"][1])
-            visited = sorted({s for s, d, _ in segs if d <= OFF_BRANCH})
-            missed = [u for k, u in enumerate(ref.folds) if u.kind == "upper" and u.alpha < aend
-                      and k not in [j["from_segment"] for j in jumps]]
-            out.append({"n": n, "step": step, "N": N, "alpha_end": aend, "status": final.status,
-                        "message": final.message, "iterations": final.iterations, "jumps": jumps,
-                        "visited_segments": visited, "upper_folds": up,
-                        "missed_upper_folds": [u.alpha for u in missed],
-                        "all_jumps_at_folds": all(j["at_fold"] for j in jumps),
-                        "path": [(a, s, dd) for (a, _), (s, dd, _) in zip(acc, segs)]})
-        print(f"  ramp_step n={n} done", flush=True)
-    fig, axes = plt.subplots(1, len(cases), figsize=(4.5 * len(cases), 4))
-    axes = np.atleast_1d(axes)
-    for ax, n in zip(axes, cases):
-        rows = [o for o in out if o["n"] == n]
-        for k, o in enumerate(rows):
-            a = [p[0] for p in o["path"]]
-            s = [p[1] if p[2] <= OFF_BRANCH else -1 for p in o["path"]]
-            ax.step(a, np.array(s, float) + 0.06 * k, where="post", lw=1, label=f"d alpha={o['step']}")
-        for u in rows[0]["upper_folds"]:
-            ax.axvline(u, color="k", lw=0.5, ls=":")
-        ax.set(xlabel="alpha", ylabel="reference segment (-1 = off branch)", title=f"ramp n={n}, N={N}")
-        ax.legend(fontsize=6)
+            t0 = time.perf_counter()
+            res = run_ramp(n, N, RampParams(path=path, step=float(step)))
+            wall = time.perf_counter() - t0
+            got = [(j["direction"], j["alpha"]) for j in res.jumps]
+            # DER folds sit O(h^2) from the reference's: measured 6e-4 relative at N = 100 (n = 2,
+            # slowing.json), so 1 % tells a found fold from a neighbouring one (tightest pair of
+            # n = 4: 3 % apart) - and from a step over a pair
+            matched = len(got) == len(exp) and all(
+                d == de and abs(a_ - ae) <= 0.01 * ae for (d, a_), (de, ae) in zip(got, exp))
+            outcome = ("failed" if not res.success else "all_jumps_found" if matched
+                       else "missed_jumps" if len(got) < len(exp) else "wrong_jumps")
+            out.append({"n": n, "step": step, "N": N, "path": path, "status": res.status, "message": res.message,
+                        "outcome": outcome, "expected": exp, "found": got, "relaxations": res.relaxations,
+                        "iterations": res.iterations, "wall_s": wall,
+                        "max_rel_error": max((abs(a_ - ae) / ae for (_, a_), (_, ae) in zip(got, exp)), default=None)})
+            print(f"  ramp n={n} step={step}: {outcome}, {len(got)}/{len(exp)} jumps, {wall:.1f} s", flush=True)
+    ns = list(cases)
+    fig, ax = plt.subplots(figsize=(7, 4))
+    cmap = {"all_jumps_found": COLORS["right"], "wrong_jumps": COLORS["wrong_branch"],
+            "missed_jumps": "#9467bd", "failed": COLORS["diverged"]}
+    for o in out:
+        i, j = ns.index(o["n"]), steps.index(o["step"])
+        ax.add_patch(plt.Rectangle((j - 0.5, i - 0.5), 1, 1, color=cmap[o["outcome"]]))
+        ax.text(j, i, f"{len(o['found'])}/{len(o['expected'])}\n{o['relaxations']} rlx", ha="center",
+                va="center", fontsize=6)
+    ax.set_xlim(-0.5, len(steps) - 0.5)
+    ax.set_ylim(-0.5, len(ns) - 0.5)
+    ax.set_xticks(range(len(steps)), [str(x) for x in steps])
+    ax.set_yticks(range(len(ns)), [str(n) for n in ns])
+    ax.set(xlabel="ramp step (largest d alpha)", ylabel="n",
+           title=f"drod.ramp up past the last fold and back, N={N}: jumps found / expected")
+    ax.legend([plt.Rectangle((0, 0), 1, 1, color=c) for c in cmap.values()], list(cmap), fontsize=6,
+              loc="upper left", bbox_to_anchor=(1.0, 1.0))
     fig.tight_layout()
-    return {"method": method, "runs": out}, fig
+    return {"runs": out}, fig
 
 
 def sec_shooting(quick):
@@ -712,7 +709,10 @@ def main(argv=None):
     ap.add_argument("--quick", action="store_true", help="small grids: a smoke run of every section")
     ap.add_argument("--out", default="results/failure")
     ap.add_argument("--only", default="", help="comma-separated section names (default: all)")
+    ap.add_argument("--big-n", action="store_true", help="reference_cost also for n = 7, 8 (slow)")
     args = ap.parse_args(argv)
+    global BIG_N
+    BIG_N = args.big_n
     names = [s for s in args.only.split(",") if s] or list(SECTIONS)
     for s in names:
         if s not in SECTIONS:
