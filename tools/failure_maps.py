@@ -629,18 +629,19 @@ def sec_shooting(quick):
 
 
 def sec_natural(quick):
+    # tip angle, not clamp curvature, on the y axis: the segments of n = 2's fold loop differ by
+    # < 0.1 in theta'(0) but by ~1.5 rad in theta(1)
     cases = [(2, 400.0, [1.0, 5.0, 20.0])] if quick else [(2, 400.0, [0.5, 2.0, 5.0, 20.0]), (4, 2000.0, [2.0, 10.0])]
     out = []
-    fig, axes = plt.subplots(1, len(cases), figsize=(6 * len(cases), 4.5))
-    axes = np.atleast_1d(axes)
-    for ax, (n, amax, steps) in zip(axes, cases):
+    fig, axes = plt.subplots(2, len(cases), figsize=(6 * len(cases), 8.5), squeeze=False)
+    for ax, zoom, (n, amax, steps) in zip(axes[0], axes[1], cases):
         ref = Ref._cache.get((n, amax, None)) or Ref.get(n, amax)
         b = ref.b
-        ax.plot(b.alpha, b.clamp_curvature, "k-", lw=0.6, label="pseudo-arclength branch")
+        ax.plot(b.alpha, b.tip_angle, "k-", lw=0.6, label="pseudo-arclength branch")
         st = b.stable
-        ax.plot(np.where(st, b.alpha, np.nan), np.where(st, b.clamp_curvature, np.nan), "k-", lw=2)
+        ax.plot(np.where(st, b.alpha, np.nan), np.where(st, b.tip_angle, np.nan), "k-", lw=2)
         for f in ref.folds:
-            ax.plot(f.alpha, f.clamp_curvature, "ko", ms=3)
+            ax.plot(f.alpha, f.tip_angle, "ko", ms=3)
         for step in steps:
             th = -2 * math.pi * n * b._grid.s
             a = 0.0
@@ -665,14 +666,25 @@ def sec_natural(quick):
                     jumps.append({"bracket": [a, a_new], "from_segment": prev_seg, "to_segment": seg,
                                   "to_stable": bool(sol.stable)})
                 prev_seg = seg
-                pts.append((a_new, sol.clamp_curvature, seg, bool(sol.stable)))
+                pts.append((a_new, sol.tip_angle, seg, bool(sol.stable)))
                 th, a = th_new, a_new
             out.append({"n": n, "step": step, "newton_failed_at": fail, "jumps": jumps, "points": len(pts),
                         "reached": a, "upper_folds": ref.upper})
             ax.plot([p[0] for p in pts], [p[1] for p in pts], ".", ms=4, label=f"natural, d alpha={step}"
                     + (f" (Newton fails at {fail:g})" if fail else ""))
-        ax.set(xlabel="alpha", ylabel="theta'(0)", title=f"natural-parameter continuation, n={n}")
+        ax.set(xlabel="alpha", ylabel="tip angle theta(1) [rad]", title=f"natural-parameter continuation, n={n}")
         ax.legend(fontsize=6)
+        # zoom on the first fold pair: the loop is narrow (n = 2: 158.5 .. 180.5)
+        lo, up = ref.folds[1].alpha, ref.folds[0].alpha
+        for line in ax.get_lines():
+            zoom.plot(*line.get_data(), line.get_linestyle() if line.get_linestyle() != "None" else "",
+                      marker=line.get_marker(), ms=line.get_markersize(), lw=line.get_linewidth(),
+                      color=line.get_color())
+        cc = [f.tip_angle for f in ref.folds[:2]]
+        pad = 0.5 * abs(cc[0] - cc[1]) + 0.2
+        zoom.set(xlim=(lo - 0.15 * (up - lo) - 5, up + 0.15 * (up - lo) + 5),
+                 ylim=(min(cc) - pad, max(cc) + pad), xlabel="alpha", ylabel="tip angle theta(1) [rad]",
+                 title=f"zoom: first fold pair (upper {up:.2f}, lower {lo:.2f})")
     fig.tight_layout()
     return {"runs": out}, fig
 
