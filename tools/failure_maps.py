@@ -76,7 +76,8 @@ TOL_SAFETY = 3.0
 # max(OFF_BRANCH, 2 tol(N, n)) - see der_error.json).
 OFF_BRANCH = 0.1
 OUTCOMES = ["right", "wrong_branch", "unconverged", "diverged"]
-COLORS = {"right": "#2ca02c", "wrong_branch": "#ff7f0e", "unconverged": "#7f7f7f", "diverged": "#d62728"}
+COLORS = {"right": "#2ca02c", "wrong_branch": "#ff7f0e", "unconverged": "#7f7f7f", "diverged": "#d62728",
+          "no_reference": "#ffffff"}
 
 
 def machine() -> dict:
@@ -162,6 +163,14 @@ def first_fold(n):
     return Ref.get(n, 3000.0, max_folds=1)
 
 
+AMAX = {1: 200, 2: 400, 3: 1000, 4: 2000, 5: 4000, 6: 6000, 7: 10000, 8: 14000}
+
+
+def full_ref(n):
+    """The whole branch of n (as reference_cost computes it; cached)."""
+    return Ref.get(n, float(AMAX[n]))
+
+
 def target_alpha_first(n, frac=0.9):
     ref = first_fold(n)
     return frac * ref.upper[0] if ref.upper else 150.0
@@ -174,8 +183,13 @@ def tol_for(n, N):
     return TOL_SAFETY * ERR_C[n] / N**2
 
 
+# ... but never more than this [rad]: a state 1 rad from every reference equilibrium is not any of
+# them, however coarse N is (n = 7, 8 at N = 25 - 3.5 edges per turn - land 5-7 rad off).
+MAX_OFF_BRANCH = 1.0
+
+
 def off_branch(tol):
-    return max(OFF_BRANCH, 2.0 * tol)
+    return min(max(OFF_BRANCH, 2.0 * tol), MAX_OFF_BRANCH)
 
 
 def classify(r, ref: Ref, target_seg: int, tol: float) -> dict:
@@ -188,6 +202,9 @@ def classify(r, ref: Ref, target_seg: int, tol: float) -> dict:
         out["outcome"] = "unconverged"
         return out
     seg, d, st = ref.nearest(np.asarray(r.phi), r.alpha)
+    if seg is None:  # Newton found no reference equilibrium at this alpha (seen once, n = 3 at
+        out["outcome"] = "no_reference"  # 0.999 x fold): the tool's failure, not the method's
+        return out
     out.update(landed_segment=seg if d <= off_branch(tol) else None, distance=d, ref_stable=bool(st),
                der_stable=bool(r.stable))
     # "right": the nearest reference equilibrium is the target one. within_tol says whether the
@@ -219,7 +236,7 @@ def sec_reference_cost(quick):
     """Full branches for n = 1..6 (7, 8 with --big-n), alpha_max past the last fold, timed."""
     # alpha_max: the last upper fold of n = 2..6 lies at 181, 615, 1458, 2848, 4921 (growing by
     # ~x1.7-2.4 per winding), so 6000 covers n = 6; n = 7, 8 get 10000 and 14000
-    amax = {1: 200, 2: 400, 3: 1000, 4: 2000, 5: 4000, 6: 6000, 7: 10000, 8: 14000}
+    amax = AMAX
     ns = [1, 2, 3] if quick else list(range(1, 9 if BIG_N else 7))
     rows = []
     for n in ns:
@@ -277,7 +294,11 @@ def sec_der_error(quick):
                 s_edge = (np.arange(N) + 0.5) / N
                 phi = der_newton(n, N, alpha, sol.theta(s_edge))
                 errs.append(float(np.max(np.abs(phi - sol.theta(s_edge)))) if phi is not None else math.nan)
-            slope = float(np.polyfit(np.log(1 / np.array(Ns, float)), np.log(errs), 1)[0])
+            # Newton finds no DER equilibrium near the reference shape when N is too coarse (the
+            # DER's own fold has moved below alpha): fit the order on the resolutions that have one
+            ok = np.isfinite(errs)
+            slope = float(np.polyfit(np.log(1 / np.array(Ns, float)[ok]), np.log(np.array(errs)[ok]), 1)[0]) \
+                if ok.sum() >= 2 else math.nan
             C = [e * N**2 for e, N in zip(errs, Ns)]
             rows.append({"n": n, "alpha": alpha, "frac_of_first_fold": frac, "N": Ns, "error": errs,
                          "order": slope, "C": C})
@@ -391,7 +412,8 @@ def sec_fold_distance(quick):
     cells = []
     for method in METHODS:
         for n in ns:
-            ref = first_fold(n)
+            # the whole branch: a state that snaps near the fold may land on any later segment
+            ref = full_ref(n)
             af = ref.upper[0]
             tol = tol_for(n, N)
             for dl in deltas:
@@ -534,8 +556,7 @@ def sec_ramp_step(quick):
     N = 100
     out = []
     for n, aend in cases.items():
-        amax = {2: 400, 3: 1000, 4: 2000, 5: 4000}[n]  # as reference_cost (cache hit if it ran)
-        ref = Ref._cache.get((n, float(amax), None)) or Ref.get(n, float(amax))
+        ref = full_ref(n)
         path = (0.0, aend, 0.0)
         exp = expected_jumps(path, ref.folds)
         for step in steps:
