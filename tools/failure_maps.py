@@ -75,8 +75,9 @@ TOL_SAFETY = 3.0
 # at N >= 50; at N = 25, n >= 4 the discretisation error itself exceeds it, so off_branch() uses
 # max(OFF_BRANCH, 2 tol(N, n)) - see der_error.json).
 OFF_BRANCH = 0.1
-OUTCOMES = ["right", "wrong_branch", "unconverged", "diverged"]
+OUTCOMES = ["right", "wrong_branch", "unstable_state", "unconverged", "diverged"]
 COLORS = {"right": "#2ca02c", "wrong_branch": "#ff7f0e", "unconverged": "#7f7f7f", "diverged": "#d62728",
+          "unstable_state": "#9467bd",
           "no_reference": "#ffffff"}
 
 
@@ -198,7 +199,7 @@ def classify(r, ref: Ref, target_seg: int, tol: float) -> dict:
     if r.status == "diverged":
         out["outcome"] = "diverged"
         return out
-    if not r.converged:
+    if not r.converged:  # "max_iterations" or "stalled" (preconditioned / newton)
         out["outcome"] = "unconverged"
         return out
     seg, d, st = ref.nearest(np.asarray(r.phi), r.alpha)
@@ -211,7 +212,12 @@ def classify(r, ref: Ref, target_seg: int, tol: float) -> dict:
     # shape also agrees to the DER's discretisation error; near a fold it need not: there the
     # O(h^2) shift of the DER's fold is amplified like h^2 / sqrt(alpha_fold - alpha).
     out["within_tol"] = bool(d <= tol)
-    out["outcome"] = "right" if (seg == target_seg and d <= off_branch(tol)) else "wrong_branch"
+    if target_seg == "stable":  # any stable reference equilibrium is a right answer
+        ok = st and d <= off_branch(tol)
+    else:
+        ok = seg == target_seg and d <= off_branch(tol)
+    out["outcome"] = ("right" if ok else "unstable_state" if (d <= off_branch(tol) and not st)
+                      else "wrong_branch")
     return out
 
 
@@ -320,6 +326,10 @@ def sec_der_error(quick):
             "tol_safety": TOL_SAFETY}, fig
 
 
+# methods with an explicit pseudo-time step (the others are mapped over their own controls)
+DT_METHODS = [m for m in METHODS if m in ("viscous", "kinetic")]
+
+
 def sec_dt_damping(quick):
     n, alpha, N = 2.0, 100.0, 100
     ref = first_fold(2)
@@ -329,7 +339,7 @@ def sec_dt_damping(quick):
     damp = [0.05, 1.0, 20.0] if quick else [0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.0, 20.0]
     max_it = 100_000 if quick else 400_000
     grid = {}
-    for method in METHODS:
+    for method in DT_METHODS:
         # "kinetic" has no damping coefficient (velocities reset at kinetic-energy peaks)
         dlist = damp if method == "viscous" else [1.0]
         for d in dlist:
@@ -338,7 +348,7 @@ def sec_dt_damping(quick):
                                                           max_iterations=max_it))
                 grid[(method, d, f)] = classify(r, ref, 0, tol)
     print("  dt_damping done", flush=True)
-    methods = list(METHODS)
+    methods = list(DT_METHODS)
     fig, axes = plt.subplots(1, len(methods), figsize=(6 * len(methods), 4.5),
                              gridspec_kw={"width_ratios": [len(damp) if m == "viscous" else 2 for m in methods]})
     axes = np.atleast_1d(axes)
@@ -359,7 +369,16 @@ def sec_dt_damping(quick):
     axes[-1].legend(handles, OUTCOMES, fontsize=7, loc="upper right", bbox_to_anchor=(1.0, -0.12), ncol=4)
     fig.tight_layout()
     data = [{"method": m, "damping": d, "dt_factor": f, **v} for (m, d, f), v in grid.items()]
-    return {"case": {"n": n, "alpha": alpha, "N": N, "tol_rad": tol, "max_iterations": max_it},
+    # methods without a time step: their own control parameter, same case
+    other = []
+    for method, name, values in (("preconditioned", "momentum", [0.0, 0.3, 0.6, 0.9, 0.99]),
+                                 ("newton", "newton_max_step", [0.03, 0.1, 0.3, 1.0, 3.0, 10.0])):
+        if method not in METHODS:
+            continue
+        for v in values:
+            r = relax(n, alpha, N, params=RelaxParams(method=method, max_iterations=max_it, **{name: v}))
+            other.append({"method": method, "parameter": name, "value": v, **classify(r, ref, 0, tol)})
+    return {"other_methods": other,"case": {"n": n, "alpha": alpha, "N": N, "tol_rad": tol, "max_iterations": max_it},
             "cells": data}, fig
 
 
@@ -710,6 +729,73 @@ def sec_natural(quick):
     return {"runs": out}, fig
 
 
+def sec_unstable(quick):
+    """Load applied at once from the rest shape, alpha across the fold region: which methods end
+    on an UNSTABLE equilibrium (Newton can: it solves g = 0 without descending the energy)."""
+    cases = {2: np.linspace(120, 260, 8 if quick else 29), 4: np.linspace(300, 1600, 6 if quick else 27)}
+    if quick:
+        cases.pop(4)
+    N = 100
+    cells = []
+    for n, alphas in cases.items():
+        ref = full_ref(n)
+        tol = tol_for(n, N) if n in ERR_C else 0.05
+        for method in METHODS:
+            rs = relax_batch([RodProblem(n, float(a), N) for a in alphas], params=RelaxParams(method=method))
+            for a, r in zip(alphas, rs):
+                c = classify(r, ref, "stable", tol)
+                cells.append({"n": n, "alpha": float(a), "method": method, "start": "rest", **c})
+        # start 0.01 rad (a smooth sin(pi s / 2) bump) off the UNSTABLE equilibrium of segment 1 -
+        # what a ramp predictor overshooting a fold hands the solver
+        lo, up = ref.folds[1].alpha, ref.folds[0].alpha
+        a_uns = np.linspace(lo, up, 7 if quick else 12)[1:-1]
+        s_edge = (np.arange(N) + 0.5) / N
+        probs, keep = [], []
+        for a in a_uns:
+            sols = [sol for seg, sol in ref.candidates(float(a)) if seg == 1]
+            if sols:
+                probs.append(RodProblem(n, float(a), N, sols[0].theta(s_edge) + 0.01 * np.sin(0.5 * np.pi * s_edge)))
+                keep.append(float(a))
+        for method in METHODS:
+            if not probs:
+                break
+            rs = relax_batch(probs, params=RelaxParams(method=method))
+            for a, r in zip(keep, rs):
+                c = classify(r, ref, "stable", tol)
+                cells.append({"n": n, "alpha": a, "method": method, "start": "near_unstable", **c})
+        print(f"  unstable n={n} done", flush=True)
+    fig, axes = plt.subplots(len(cases), 1, figsize=(12, 2.2 * len(cases) + 1), squeeze=False)
+    for ax, (n, alphas) in zip(axes[:, 0], cases.items()):
+        ms = list(METHODS)
+        w = alphas[1] - alphas[0]
+        for c in cells:
+            if c["n"] != n or c["start"] != "rest":
+                continue
+            i = ms.index(c["method"])
+            ax.add_patch(plt.Rectangle((c["alpha"] - w / 2, i - 0.5), w, 1, color=COLORS[c["outcome"]]))
+            seg = c.get("landed_segment")
+            ax.text(c["alpha"], i, "-" if seg is None else str(seg), ha="center", va="center", fontsize=6)
+        for f in full_ref(n).folds:
+            ax.axvline(f.alpha, color="k", lw=0.6, ls="--" if f.kind == "upper" else ":")
+        # near-unstable starts: one marker row per method above the map (o = stable end, x = unstable)
+        for c in cells:
+            if c["n"] != n or c["start"] != "near_unstable":
+                continue
+            i = ms.index(c["method"])
+            ax.plot(c["alpha"], len(ms) + i * 0.6, "x" if c["outcome"] == "unstable_state" else "o",
+                    color=COLORS[c["outcome"]], ms=5)
+        ax.set_xlim(alphas[0] - w / 2, alphas[-1] + w / 2)
+        ax.set_ylim(-0.5, len(ms) + 0.6 * len(ms))
+        ax.set_yticks(list(range(len(ms))) + [len(ms) + 0.6 * i for i in range(len(ms))],
+                      ms + [f"{m} (from unstable+0.01)" for m in ms], fontsize=6)
+        ax.set(xlabel="alpha (load applied at once from the rest shape)",
+               title=f"n={n}, N={N}: reached segment (number); folds dashed (upper) / dotted (lower)")
+    axes[0, 0].legend([plt.Rectangle((0, 0), 1, 1, color=COLORS[o]) for o in OUTCOMES], OUTCOMES, fontsize=6,
+                      loc="upper left", bbox_to_anchor=(1.0, 1.0))
+    fig.tight_layout()
+    return {"N": N, "cells": cells}, fig
+
+
 SECTIONS = {
     "reference_cost": sec_reference_cost,
     "der_error": sec_der_error,
@@ -720,6 +806,7 @@ SECTIONS = {
     "ramp_step": sec_ramp_step,
     "shooting": sec_shooting,
     "natural": sec_natural,
+    "unstable": sec_unstable,
 }
 
 
@@ -753,7 +840,7 @@ def main(argv=None):
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     relax(2, 10.0, 10)  # compile/load the Warp kernels outside any timing
-    needs_c = {"dt_damping", "n_N", "fold_distance"}
+    needs_c = {"dt_damping", "n_N", "fold_distance", "unstable"}
     if needs_c & set(names) and "der_error" not in names:
         names.insert(0, "der_error")
     summary = {}
