@@ -24,6 +24,11 @@ Sections (each writes <name>.json and <name>.png):
                    ~ exp((2/3) sqrt(alpha)) and where Newton shooting stops converging, vs collocation.
   natural          natural-parameter continuation (fixed alpha steps, Newton from the previous
                    solution) of the collocation problem for n = 2, 4: what happens at the folds.
+  unstable         every method, load at once from rest across the fold region (n = 2, 4), and
+                   started 0.01 rad off an unstable equilibrium: who converges to an unstable state.
+
+Methods: every entry of drod.relax.METHODS (the dt x damping map covers those with a time step,
+DT_METHODS; the others are mapped over their own controls in the same section).
 
 Outcome classes of a relaxation: "right" (converged, and the nearest reference equilibrium at the
 same alpha is the target one; ``within_tol`` records whether it also agrees to tol(N, n) - cells
@@ -32,7 +37,8 @@ equilibrium, or to one not on the reference branch at all), "unconverged" (max_i
 "diverged".
 
 Usage: python tools/failure_maps.py [--quick] [--out results/failure] [--only name,name]
---quick shrinks every grid (smoke run, ~1-2 min); the full run takes ~10-15 min on 2 cores.
+--quick shrinks every grid (smoke run, ~5 min); the full run takes ~25 min of CPU on the shared
+2-core machine (~12 min wall as two processes splitting the sections with --only).
 """
 
 from __future__ import annotations
