@@ -375,7 +375,12 @@ def observables(model: RodModel, phi, alpha: float) -> dict:
     """
     phi = _check_phi(model, phi)
     alpha = _check_alpha(alpha)
-    xy = nodes(phi)
+    return {**_shape_observables(model, phi, alpha, nodes(phi)), "energy": energy(model, phi, alpha)}
+
+
+def _shape_observables(model: RodModel, phi: np.ndarray, alpha: float, xy: np.ndarray) -> dict:
+    """The observables of :func:`observables` but the energy, from validated ``phi`` and its nodes
+    ``xy`` (N+1, 2) (the relaxation has both at hand and reports the kernel's energy)."""
     H = _hamiltonian(model, phi, alpha, xy)
     return {
         "clamp_curvature": float(2.0 * phi[0] / model.h),
@@ -383,7 +388,6 @@ def observables(model: RodModel, phi, alpha: float) -> dict:
         "tip_y": float(xy[-1, 1]),
         "tip_angle": float(phi[-1] + 0.5 * model.kappa0 * model.h),
         "hamiltonian_spread": float(H.max() - H.min()) if H.size else 0.0,
-        "energy": energy(model, phi, alpha),
     }
 
 

@@ -61,7 +61,7 @@ from drod.model import (
     _check_alpha,
     _check_n,
     _check_segments,
-    _hamiltonian,
+    _shape_observables,
     hessian,
     nodes,
     rest_angles,
@@ -239,19 +239,6 @@ class RelaxResult:
             "tip_angle hamiltonian_spread n alpha segments method stable message dt"
         ).split()
         return {k: getattr(self, k) for k in keys}
-
-
-def _observables(model: RodModel, phi: np.ndarray, alpha: float, xy: np.ndarray) -> dict:
-    """drod.model.observables without re-validation, the second nodes() and the numpy energy (the
-    kernel's is reported): the same formulas, so the same numbers, at a third of the cost."""
-    H = _hamiltonian(model, phi, alpha, xy)
-    return {
-        "clamp_curvature": float(2.0 * phi[0] / model.h),
-        "tip_x": float(xy[-1, 0]),
-        "tip_y": float(xy[-1, 1]),
-        "tip_angle": float(phi[-1] + 0.5 * model.kappa0 * model.h),
-        "hamiltonian_spread": float(H.max() - H.min()) if H.size else 0.0,
-    }
 
 
 def _scaled_min_eigenvalue(model: RodModel, phi: np.ndarray, alpha: float, mass: np.ndarray) -> float:
@@ -454,7 +441,7 @@ def _relax_chunk(problems: list, params: RelaxParams, trace_len: int) -> list[Re
                 msg = "diverged: singular Hessian, energy blew up or became non-finite"
         else:
             xy = nodes(ph)
-            obs = _observables(m, ph, float(p.alpha), xy)
+            obs = _shape_observables(m, ph, float(p.alpha), xy)
             is_stable = bool(neg[b] == 0)
             if st == "converged":
                 msg = f"converged in {int(iters[b])} steps"
