@@ -282,16 +282,22 @@ def negative_count(model: RodModel, phi, alpha: float) -> int:
     return _sturm_count(diag.tolist(), (off**2).tolist(), 0.0)
 
 
+def _gershgorin_interval(diag: np.ndarray, off: np.ndarray) -> tuple[float, float, float]:
+    """(lo, hi, scale): an interval holding every eigenvalue of the symmetric tridiagonal
+    (Gershgorin, with the radius bounded by twice the largest off-diagonal), and its magnitude."""
+    radius = 2.0 * np.abs(off).max() if off.size else 0.0
+    lo = float(np.min(diag) - radius)
+    hi = float(np.max(diag) + radius)
+    return lo, hi, max(abs(lo), abs(hi), np.finfo(float).tiny)
+
+
 def tridiagonal_min_eigenvalue(diag, off, *, rtol: float = 0.0) -> float:
     """Smallest eigenvalue of the symmetric tridiagonal (diag (N,), off (N-1,)) by Sturm-count
     bisection inside the Gershgorin interval, down to 4 ulps of the interval's scale (float64 floor),
     or earlier once the bracket is within ``rtol`` of the eigenvalue (relative)."""
     diag = np.ascontiguousarray(diag, dtype=np.float64)
     off = np.ascontiguousarray(off, dtype=np.float64)
-    radius = 2.0 * np.abs(off).max() if off.size else 0.0
-    lo = float(np.min(diag) - radius)
-    hi = float(np.max(diag) + radius)
-    scale = max(abs(lo), abs(hi), np.finfo(float).tiny)
+    lo, hi, scale = _gershgorin_interval(diag, off)
     from drod import kernels  # lazy: drod.kernels imports this module
 
     # compiled bisection (the ramp calls this once per equilibrium; the Python loop below, kept as
@@ -303,10 +309,7 @@ def _tridiagonal_min_eigenvalue_reference(diag, off, *, rtol: float = 0.0) -> fl
     """Python-loop reference of :func:`tridiagonal_min_eigenvalue` (same bisection)."""
     diag = np.asarray(diag, dtype=np.float64)
     off = np.asarray(off, dtype=np.float64)
-    radius = 2.0 * np.abs(off).max() if off.size else 0.0
-    lo = float(np.min(diag) - radius)
-    hi = float(np.max(diag) + radius)
-    scale = max(abs(lo), abs(hi), np.finfo(float).tiny)
+    lo, hi, scale = _gershgorin_interval(diag, off)
     d, e2 = diag.tolist(), (off**2).tolist()
     while hi - lo > 4.0 * np.finfo(float).eps * scale:
         if lo * hi > 0.0 and hi - lo <= rtol * min(abs(lo), abs(hi)):
