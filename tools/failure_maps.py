@@ -388,6 +388,30 @@ def sec_dt_damping(quick):
             "cells": data}, fig
 
 
+def _method_start_grids(cells, xkey, xs, ykey, ys, ylabels, *, xlabel, ylabel, title):
+    """One outcome grid per (method, start in "direct"/"ramp"): cell (xs.index(c[xkey]),
+    ys.index(c[ykey])) coloured by c[start]["outcome"], labelled by cell_text; returns the figure."""
+    fig, axes = plt.subplots(1, 2 * len(METHODS), figsize=(5 * 2 * len(METHODS), 4))
+    for k, (method, start) in enumerate([(m, s) for m in METHODS for s in ("direct", "ramp")]):
+        ax = axes[k]
+        for c in cells:
+            if c["method"] != method:
+                continue
+            i, j = xs.index(c[xkey]), ys.index(c[ykey])
+            o = c[start]
+            ax.add_patch(plt.Rectangle((i - 0.5, j - 0.5), 1, 1, color=COLORS[o["outcome"]]))
+            ax.text(i, j, cell_text(o), ha="center", va="center", fontsize=6)
+        ax.set_xlim(-0.5, len(xs) - 0.5)
+        ax.set_ylim(-0.5, len(ys) - 0.5)
+        ax.set_xticks(range(len(xs)), [str(x) for x in xs])
+        ax.set_yticks(range(len(ys)), ylabels)
+        ax.set(xlabel=xlabel, ylabel=ylabel, title=f"{method}, {title(start)}")
+    handles = [plt.Rectangle((0, 0), 1, 1, color=COLORS[o]) for o in OUTCOMES]
+    axes[-1].legend(handles, OUTCOMES, fontsize=7)
+    fig.tight_layout()
+    return fig
+
+
 def sec_n_N(quick):
     ns = [1, 2, 4] if quick else list(range(1, 9))
     Ns = [25, 100] if quick else [25, 50, 100, 200, 400]
@@ -408,25 +432,10 @@ def sec_n_N(quick):
                               "ramp": {**classify(ramp, ref, 0, tol), "wall_s": t2 - t1,
                                        "message": ramp.message}})
         print(f"  n_N {method} done", flush=True)
-    fig, axes = plt.subplots(1, 2 * len(METHODS), figsize=(5 * 2 * len(METHODS), 4))
-    for k, (method, start) in enumerate([(m, s) for m in METHODS for s in ("direct", "ramp")]):
-        ax = axes[k]
-        for c in cells:
-            if c["method"] != method:
-                continue
-            i, j = ns.index(c["n"]), Ns.index(c["N"])
-            o = c[start]
-            ax.add_patch(plt.Rectangle((i - 0.5, j - 0.5), 1, 1, color=COLORS[o["outcome"]]))
-            ax.text(i, j, cell_text(o), ha="center", va="center", fontsize=6)
-        ax.set_xlim(-0.5, len(ns) - 0.5)
-        ax.set_ylim(-0.5, len(Ns) - 0.5)
-        ax.set_xticks(range(len(ns)), [str(n) for n in ns])
-        ax.set_yticks(range(len(Ns)), [str(N) for N in Ns])
-        ax.set(xlabel="n (windings)", ylabel="N (edges)",
-               title=f"{method}, {'load at once' if start == 'direct' else 'ramp'}: alpha=0.9 fold1")
-    handles = [plt.Rectangle((0, 0), 1, 1, color=COLORS[o]) for o in OUTCOMES]
-    axes[-1].legend(handles, OUTCOMES, fontsize=7)
-    fig.tight_layout()
+    fig = _method_start_grids(
+        cells, "n", ns, "N", Ns, [str(N) for N in Ns], xlabel="n (windings)", ylabel="N (edges)",
+        title=lambda start: f"{'load at once' if start == 'direct' else 'ramp'}: alpha=0.9 fold1",
+    )
     return {"cells": cells}, fig
 
 
@@ -449,25 +458,11 @@ def sec_fold_distance(quick):
                               "direct": classify(direct, ref, 0, tol),
                               "ramp": {**classify(ramp, ref, 0, tol), "message": ramp.message}})
         print(f"  fold_distance {method} done", flush=True)
-    fig, axes = plt.subplots(1, 2 * len(METHODS), figsize=(5 * 2 * len(METHODS), 4))
-    for k, (method, start) in enumerate([(m, s) for m in METHODS for s in ("direct", "ramp")]):
-        ax = axes[k]
-        for c in cells:
-            if c["method"] != method:
-                continue
-            i, j = ns.index(c["n"]), deltas.index(c["delta_rel"])
-            o = c[start]
-            ax.add_patch(plt.Rectangle((i - 0.5, j - 0.5), 1, 1, color=COLORS[o["outcome"]]))
-            ax.text(i, j, cell_text(o), ha="center", va="center", fontsize=6)
-        ax.set_xlim(-0.5, len(ns) - 0.5)
-        ax.set_ylim(-0.5, len(deltas) - 0.5)
-        ax.set_xticks(range(len(ns)), [str(n) for n in ns])
-        ax.set_yticks(range(len(deltas)), [f"{d:g}" for d in deltas])
-        ax.set(xlabel="n", ylabel="(alpha_fold - alpha) / alpha_fold",
-               title=f"{method}, {'load at once' if start == 'direct' else 'ramp'}, N=100")
-    handles = [plt.Rectangle((0, 0), 1, 1, color=COLORS[o]) for o in OUTCOMES]
-    axes[-1].legend(handles, OUTCOMES, fontsize=7)
-    fig.tight_layout()
+    fig = _method_start_grids(
+        cells, "n", ns, "delta_rel", deltas, [f"{d:g}" for d in deltas], xlabel="n",
+        ylabel="(alpha_fold - alpha) / alpha_fold",
+        title=lambda start: f"{'load at once' if start == 'direct' else 'ramp'}, N=100",
+    )
     return {"N": N, "cells": cells}, fig
 
 
