@@ -7,11 +7,12 @@ through the single parameter alpha = rho*g*L**3/K (lengths in units of L, moment
 The public face of the package is this module; names are imported lazily (Warp is loaded only
 when a DER name is first used):
 
-Reference (continuum BVP, Chebyshev collocation + pseudo-arclength continuation)
-    compute_branch, equilibrium, stable_solutions, ReferenceParams, Branch, Fold, Solution
-Discrete elastic rod (edge-angle DER, dynamic relaxation in Warp CPU kernels)
+Reference (continuum BVP, Chebyshev collocation + pseudo-arclength continuation): drod.reference
+    compute_branch, equilibrium, stable_solutions, default_alpha_max, ReferenceParams, RodBVP,
+    Branch, Fold, Solution, StablePiece
+Discrete elastic rod (edge-angle DER, dynamic relaxation in Warp CPU kernels): drod.der
     RodModel, relax, relax_batch, relax_from_rest, RelaxParams, RelaxResult, RodProblem
-Load ramps
+Load ramps: drod.ramp
     run_ramp, RampParams, RampResult, compare_jumps, expected_jumps, richardson,
     load_scenario, Scenario
 """
@@ -26,25 +27,28 @@ _WHERE = {
     "compute_branch": "drod.reference",
     "equilibrium": "drod.reference",
     "stable_solutions": "drod.reference",
+    "default_alpha_max": "drod.reference",
     "ReferenceParams": "drod.reference",
+    "RodBVP": "drod.reference",
     "Branch": "drod.reference",
     "Fold": "drod.reference",
     "Solution": "drod.reference",
-    "RodModel": "drod.model",
-    "relax": "drod.relax",
-    "relax_batch": "drod.relax",
-    "relax_from_rest": "drod.relax",
-    "RelaxParams": "drod.relax",
-    "RelaxResult": "drod.relax",
-    "RodProblem": "drod.relax",
+    "StablePiece": "drod.reference",
+    "RodModel": "drod.der",
+    "relax": "drod.der",
+    "relax_batch": "drod.der",
+    "relax_from_rest": "drod.der",
+    "RelaxParams": "drod.der",
+    "RelaxResult": "drod.der",
+    "RodProblem": "drod.der",
     "run_ramp": "drod.ramp",
     "RampParams": "drod.ramp",
     "RampResult": "drod.ramp",
     "compare_jumps": "drod.ramp",
     "expected_jumps": "drod.ramp",
     "richardson": "drod.ramp",
-    "load_scenario": "drod.scenario",
-    "Scenario": "drod.scenario",
+    "load_scenario": "drod.ramp",
+    "Scenario": "drod.ramp",
 }
 
 __all__ = ["__version__", *_WHERE]

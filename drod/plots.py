@@ -1,7 +1,8 @@
-"""Figures of the reference branch (matplotlib, Agg canvas; no pyplot global state).
+"""Every figure drod draws (matplotlib, Agg canvas; no pyplot global state).
 
-Each function takes result objects from :mod:`drod.reference`, returns the matplotlib Figure and
-writes it to ``path`` when given.
+Each function takes result objects (drod.reference's Branch / Solution, a ramp's records and
+jumps), returns the matplotlib Figure and writes it to ``path`` when given. Physics modules never
+import this one.
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-__all__ = ["bifurcation_figure", "shapes_figure", "hamiltonian_figure", "pick_solutions"]
+__all__ = ["bifurcation_figure", "shapes_figure", "hamiltonian_figure", "pick_solutions", "plot_ramp"]
 
 
 def _finish(fig: Figure, path) -> Figure:
@@ -135,4 +136,54 @@ def hamiltonian_figure(solutions: Sequence, path=None) -> Figure:
     ax.ticklabel_format(axis="y", style="sci", scilimits=(0, 0))
     ax.legend(fontsize=7)
     ax.grid(alpha=0.3)
+    return _finish(fig, path)
+
+
+# (record / branch field, axis label): the tip angle shows a snap best (a loop unwinds: theta(1)
+# changes by ~3 rad), the clamp curvature is the measure the folds are tabulated in.
+_PANELS = (("tip_angle", r"tip angle $\theta(1)$ (rad)"), ("clamp_curvature", r"clamp curvature $\theta'(0)$"))
+
+
+def _branch_lines(ax, branch, key):
+    a = np.asarray(branch.alpha, float)
+    y = np.asarray(getattr(branch, key), float)
+    st = np.asarray(branch.stable, bool)
+    # each run of equal stability, sharing its first point with the previous run (no gaps)
+    edges = np.flatnonzero(np.diff(st.astype(int))) + 1
+    for s0, e0 in zip(np.concatenate(([0], edges)), np.concatenate((edges, [len(a)]))):
+        sl = slice(max(s0 - 1, 0), e0)
+        ax.plot(a[sl], y[sl], "-" if st[s0] else "--", color="0.35", lw=1.2)
+    ax.plot([], [], "-", color="0.35", label="reference, stable")
+    ax.plot([], [], "--", color="0.35", label="reference, unstable")
+    if branch.folds:
+        ax.plot([f.alpha for f in branch.folds], [getattr(f, key) for f in branch.folds], "o",
+                mfc="none", mec="k", ms=7, ls="none", label="reference folds")
+
+
+def plot_ramp(path, records, jumps, *, branch=None, title: str = "") -> Figure:
+    """Tip angle and clamp curvature against alpha: the reference branch (stable solid, unstable
+    dashed, folds circled), the DER equilibria of the up and down ramps, and each jump as an arrow
+    from the last state before it to its landing state. ``records`` are equilibria.csv rows (dicts
+    of strings or numbers); ``jumps`` are jumps.json objects."""
+    fig = Figure(figsize=(12, 4.8), dpi=110)
+    axes = [fig.add_subplot(1, 2, 1), fig.add_subplot(1, 2, 2)]
+    for ax, (key, label) in zip(axes, _PANELS):
+        if branch is not None:
+            _branch_lines(ax, branch, key)
+        for direction, color, marker in (("up", "tab:blue", "^"), ("down", "tab:orange", "v")):
+            rows = [r for r in records if r["direction"] == direction]
+            if rows:
+                ax.plot([float(r["alpha"]) for r in rows], [float(r[key]) for r in rows], marker,
+                        color=color, ms=3, ls="none", label=f"DER, ramp {direction}")
+        for j in jumps:
+            b, e = j["before"], j["after"]
+            ax.annotate("", xy=(e["alpha"], e[key]), xytext=(b["alpha"], b[key]),
+                        arrowprops=dict(arrowstyle="->", color="tab:red", lw=1.6))
+        if jumps:
+            ax.plot([], [], color="tab:red", label="jump (DER)")
+        ax.set_xlabel(r"$\alpha = \rho g L^3 / K$")
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+    axes[0].legend(loc="best", fontsize=8)
+    fig.suptitle(title)
     return _finish(fig, path)

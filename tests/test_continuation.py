@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from drod.continuation import ContinuationParams, continue_branch, newton_fixed_p
+from drod.reference.continuation import ContinuationParams, continue_branch, newton_fixed_p
 
 
 class Cubic:

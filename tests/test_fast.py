@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from drod.cli import main
-from drod.model import (
+from drod.der.model import (
     RodModel,
     _thomas_solve_reference,
     _tridiagonal_min_eigenvalue_reference,
@@ -21,7 +21,7 @@ from drod.model import (
     thomas_solve,
     tridiagonal_min_eigenvalue,
 )
-from drod.relax import RelaxParams, RodProblem, relax, relax_batch, relax_from_rest
+from drod.der.relax import RelaxParams, RodProblem, relax, relax_batch, relax_from_rest
 
 NEW = ["preconditioned", "newton"]
 TOL = RelaxParams().tol

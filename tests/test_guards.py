@@ -8,7 +8,7 @@ import pytest
 from drod.cli import main
 from drod.ramp import RampParams, expected_jumps, run_ramp
 from drod.reference import compute_branch
-from drod.relax import RelaxParams
+from drod.der.relax import RelaxParams
 
 
 def test_diverging_relaxation_stops_the_ramp_with_a_suggestion():

@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from drod import kernels as K
-from drod.model import (
+from drod.der import kernels as K
+from drod.der.model import (
     RodModel,
     energy,
     energy_from_nodes,
@@ -160,7 +160,7 @@ def test_min_eigenvalue_relative_tolerance():
     m = RodModel(2, 50)
     d, o = hessian(m, rest_angles(m), 30.0)
     exact = np.linalg.eigvalsh(dense(d, o))[0]
-    from drod.model import tridiagonal_min_eigenvalue
+    from drod.der.model import tridiagonal_min_eigenvalue
 
     assert tridiagonal_min_eigenvalue(d, o, rtol=1e-3) == pytest.approx(exact, rel=1e-3)
 

@@ -12,7 +12,7 @@ import pytest
 from drod.cli import main
 from drod.ramp import RampParams, compare_jumps, run_ramp
 from drod.reference import compute_branch
-from drod.relax import RelaxParams
+from drod.der.relax import RelaxParams
 
 # Resolution of the ramp tests. The DER's fold alpha converges at O(1/N^2) to the continuum fold
 # (tests/test_relax.py checks the order); at N = 40 its relative error is a few 1e-4.

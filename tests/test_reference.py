@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from drod.reference import (Branch, ReferenceParams, Solution, auto_nodes, compute_branch,
+from drod.reference import (Branch, default_alpha_max, ReferenceParams, Solution, auto_nodes, compute_branch,
                             equilibrium, stable_solutions)
 
 EPS = np.finfo(float).eps
@@ -67,7 +67,7 @@ def test_equilibrium_at_zero_and_small_alpha():
     a = 1e-3
     s1 = equilibrium(2, a)
     ss = s1.s_nodes
-    w = s1._grid.w
+    w = s1.grid.w
     expected = a * float(w @ ((1 - ss) * np.sin(-4 * math.pi * ss)))
     assert s1.energy == pytest.approx(expected, rel=1e-3)  # O(alpha^2) remainder / O(alpha)
 
@@ -373,7 +373,7 @@ def test_cli_writes_files(tmp_path, capsys):
 
 
 def test_cli_default_alpha_max_passes_last_fold(branches):
-    from drod.cmd_continue import default_alpha_max
+    from drod.reference import default_alpha_max
 
     for n in (2, 3, 4, 5):
         assert default_alpha_max(n) == ALPHA_MAX[n]  # so the fixture's branches are the CLI's
@@ -394,3 +394,31 @@ def test_cli_bad_arguments(argv, capsys, tmp_path):
     err = capsys.readouterr().err
     assert err.startswith("drod: error: ") and err.count("\n") == 1
     assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("n", [2, 3])
+def test_stable_pieces_lie_between_folds_and_solutions_at_finds_each(n):
+    """Piece k runs from the k-th lower fold (the rest shape for k = 0) to the (k+1)-th upper fold;
+    in a bistable window solutions_at returns one stable solution per piece, each a solution of
+    the discretised BVP (residual at round-off) and distinct from the others."""
+    b = compute_branch(n, alpha_max=default_alpha_max(n))
+    uppers = [f.alpha for f in b.folds if f.kind == "upper"]
+    lowers = [f.alpha for f in b.folds if f.kind == "lower"]
+    pieces = b.stable_pieces
+    assert len(pieces) == len(uppers) + 1
+    assert pieces[0].alpha_min == 0.0
+    for k, p in enumerate(pieces):
+        assert p.index == k
+        if k < len(uppers):
+            assert p.alpha_max == uppers[k]
+        if k > 0:
+            assert p.alpha_min == lowers[k - 1]
+    alpha = 0.5 * (uppers[0] + lowers[0])  # inside the first bistable window
+    found = b.solutions_at(alpha)
+    assert [p.index for p, _ in found] == [0, 1]
+    prob = b.problem()
+    for _, s in found:
+        assert s.stable
+        # 1e-6: Newton's tol 1e-9 on the update, times the D2 scale ~M^4 ~ 1e8 .. far below O(1)
+        assert np.max(np.abs(prob.residual(s.theta_nodes, alpha))) < 1e-6
+    assert abs(found[0][1].tip_angle - found[1][1].tip_angle) > 0.1

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from drod.cli import main
-from drod.model import RodModel, gradient, hessian, min_eigenvalue, rest_angles, thomas_solve
+from drod.der.model import RodModel, gradient, hessian, min_eigenvalue, rest_angles, thomas_solve
 from drod.reference import equilibrium
-from drod.relax import DEFAULT_ALPHA_STEP, RelaxParams, RelaxResult, RodProblem, relax, relax_batch, relax_from_rest
+from drod.der.relax import DEFAULT_ALPHA_STEP, RelaxParams, RelaxResult, RodProblem, relax, relax_batch, relax_from_rest
 
 METHODS = ["viscous", "kinetic"]
 RESOLUTIONS = [25, 50, 100, 200]

@@ -4,7 +4,7 @@ from pathlib import Path
 
 import pytest
 
-from drod.scenario import load_scenario, parse_scenario
+from drod.ramp.scenario import load_scenario, parse_scenario
 
 SCENARIOS = sorted((Path(__file__).parent.parent / "scenarios").glob("*.toml"))
 

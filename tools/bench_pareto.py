@@ -35,10 +35,10 @@ from pathlib import Path
 import numpy as np
 import warp as wp
 
-from drod.model import RodModel
+from drod.der.model import RodModel
 from drod.ramp import RampParams, run_ramp
 from drod.reference import ReferenceParams, compute_branch, equilibrium
-from drod.relax import RelaxParams, RodProblem, relax, relax_batch
+from drod.der.relax import RelaxParams, RodProblem, relax, relax_batch
 
 N_LIST = [25, 50, 100, 200, 400]
 TOLS = [1e-4, 1e-7, 1e-10]

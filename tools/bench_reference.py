@@ -25,9 +25,9 @@ from pathlib import Path
 
 import numpy as np
 
-from drod.cmd_continue import default_alpha_max
-from drod.continuation import newton_fixed_p
-from drod.reference import ReferenceParams, Solution, _RodProblem, auto_nodes, compute_branch
+from drod.reference import default_alpha_max
+from drod.reference.continuation import newton_fixed_p
+from drod.reference import ReferenceParams, Solution, auto_nodes, compute_branch
 
 
 def near_folds(branch):
@@ -44,12 +44,12 @@ def near_folds(branch):
         a0, a1 = sorted((branch.alpha[k - 1], branch.alpha[k + 1]))
         if np.sign(branch.alpha[k] - branch.alpha[k - 1]) != np.sign(branch.alpha[k + 1] - branch.alpha[k]):
             continue  # a fold region, not a monotone dip
-        prob = _RodProblem(branch.n, branch._grid)
+        prob = branch.problem()
         guess = branch.theta_nodes[k]
 
         def lam_at(a):
             th = newton_fixed_p(prob, guess, a)
-            return Solution(branch.n, a, th, branch._grid).min_eigenvalue if th is not None else math.inf
+            return Solution(branch.n, a, th, branch.grid).min_eigenvalue if th is not None else math.inf
 
         g = (math.sqrt(5) - 1) / 2
         lo, hi = a0, a1

@@ -65,9 +65,9 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 from drod import reference as R  # noqa: E402
-from drod.continuation import ContinuationParams, continue_branch, newton_fixed_p  # noqa: E402
-from drod.model import RodModel, gradient, hessian, min_eigenvalue, rest_angles, thomas_solve  # noqa: E402
-from drod.relax import METHODS, RelaxParams, RodProblem, relax, relax_batch, relax_from_rest  # noqa: E402
+from drod.reference.continuation import ContinuationParams, continue_branch, newton_fixed_p  # noqa: E402
+from drod.der.model import RodModel, gradient, hessian, min_eigenvalue, rest_angles, thomas_solve  # noqa: E402
+from drod.der.relax import METHODS, RelaxParams, RodProblem, relax, relax_batch, relax_from_rest  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # tools/ is not a package
 from shooting import ShootingParams, shoot, solve_shooting  # noqa: E402
@@ -102,7 +102,7 @@ class Ref:
     def __init__(self, branch: R.Branch):
         self.b = branch
         self.n = branch.n
-        self.problem = R._RodProblem(branch.n, branch._grid)  # tools may use the internals
+        self.problem = branch.problem()
         a, u, seg = [], [], []
         folds = sorted(branch.folds, key=lambda f: f.index)
         k_f = 0
@@ -126,7 +126,7 @@ class Ref:
     def get(cls, n, alpha_max, max_folds=None):
         key = (n, alpha_max, max_folds)
         if key not in cls._cache:
-            cls._cache[key] = cls(R.compute_branch(n, alpha_max=alpha_max, _max_folds=max_folds))
+            cls._cache[key] = cls(R.compute_branch(n, alpha_max=alpha_max, max_folds=max_folds))
         return cls._cache[key]
 
     def candidates(self, alpha):
@@ -145,7 +145,7 @@ class Ref:
             th = newton_fixed_p(self.problem, guess, float(alpha), tol=1e-9, max_iter=40)
             if th is None:
                 continue
-            sol = R.Solution(self.n, float(alpha), th, self.b._grid)
+            sol = R.Solution(self.n, float(alpha), th, self.b.grid)
             seg = self.nodes_seg[k + 1]
             if any(abs(sol.clamp_curvature - s.clamp_curvature) < 1e-7 * max(1, abs(s.clamp_curvature))
                    for _, s in out):
@@ -684,7 +684,7 @@ def sec_natural(quick):
         for f in ref.folds:
             ax.plot(f.alpha, f.tip_angle, "ko", ms=3)
         for step in steps:
-            th = -2 * math.pi * n * b._grid.s
+            th = -2 * math.pi * n * b.grid.s
             a = 0.0
             pts = []
             fail = None
@@ -696,7 +696,7 @@ def sec_natural(quick):
                 if th_new is None:
                     fail = a_new
                     break
-                sol = R.Solution(n, a_new, th_new, b._grid)
+                sol = R.Solution(n, a_new, th_new, b.grid)
                 seg, d = None, math.inf
                 for s_, c_ in ref.candidates(a_new):
                     dd = float(np.max(np.abs(c_.theta_nodes - th_new)))

@@ -229,7 +229,7 @@ def thomas_solve(diag, off, rhs) -> np.ndarray | None:
     b = np.ascontiguousarray(rhs, dtype=np.float64)
     if d.ndim != 1 or b.shape != d.shape or e.shape != (max(d.size - 1, 0),) or d.size < 1:
         raise ValueError(f"thomas_solve needs diag (N,), off (N-1,), rhs (N,); got {d.shape}, {e.shape}, {b.shape}")
-    from drod import kernels  # lazy: drod.kernels imports this module
+    from drod.der import kernels  # lazy: drod.kernels imports this module
 
     return kernels.tridiagonal_solve(d, e, b)
 
@@ -298,7 +298,7 @@ def tridiagonal_min_eigenvalue(diag, off, *, rtol: float = 0.0) -> float:
     diag = np.ascontiguousarray(diag, dtype=np.float64)
     off = np.ascontiguousarray(off, dtype=np.float64)
     lo, hi, scale = _gershgorin_interval(diag, off)
-    from drod import kernels  # lazy: drod.kernels imports this module
+    from drod.der import kernels  # lazy: drod.kernels imports this module
 
     # compiled bisection (the ramp calls this once per equilibrium; the Python loop below, kept as
     # the reference, costs ~3 ms at N = 100)

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from drod.ramp import RECORD_KEYS, RampState
+from drod.ramp.engine import RECORD_KEYS, RampState
 
 __all__ = ["RunDirectory", "scenario_fingerprint"]
 

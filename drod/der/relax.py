@@ -55,8 +55,8 @@ from typing import Sequence
 import numpy as np
 import warp as wp
 
-from drod import kernels as K
-from drod.model import (
+from drod.der import kernels as K
+from drod.der.model import (
     RodModel,
     _check_alpha,
     _check_n,
@@ -68,7 +68,7 @@ from drod.model import (
     tangent,
     tridiagonal_min_eigenvalue,
 )
-from drod.warp_runtime import DEVICE, init
+from drod.der.warp_runtime import DEVICE, init
 
 __all__ = ["RelaxParams", "RelaxResult", "RodProblem", "relax", "relax_batch", "relax_from_rest", "METHODS"]
 

@@ -34,7 +34,7 @@ Threads: all dense linear algebra here is on matrices of size ~100-300, where mu
 OpenBLAS only loses (thread start-up and, on a loaded machine, spin-waiting: n = 3 measured 144 s
 with default threads vs 2.2 s with one under a load of ~10 on 2 cores). The public functions
 therefore run with ``ReferenceParams.blas_threads`` (default 1) BLAS threads and restore the
-previous setting on return (numpy's bundled OpenBLAS via ctypes; a no-op if it is not found).
+previous setting on return (threadpoolctl).
 
 Resolution: the solution develops layers of width ~ alpha^(-1/3) (the Airy scale of (1)), so the
 default number of intervals grows like alpha_max^(1/3) (see :func:`auto_nodes`).
@@ -43,70 +43,50 @@ default number of intervals grows like alpha_max^(1/3) (see :func:`auto_nodes`).
 from __future__ import annotations
 
 import contextlib
-import ctypes
 import dataclasses
-import functools
-import glob
 import math
-import os
+from collections import OrderedDict
 from functools import cached_property
 from typing import Callable
 
 import numpy as np
 from numpy.polynomial import chebyshev as C
+from threadpoolctl import threadpool_limits
 
-from drod.continuation import ContinuationParams, continue_branch, newton_fixed_p
+from drod.reference.continuation import ContinuationParams, continue_branch, newton_fixed_p
 
 __all__ = [
     "ReferenceParams",
+    "ChebyshevGrid",
+    "RodBVP",
     "Solution",
     "Fold",
+    "StablePiece",
     "Branch",
     "compute_branch",
+    "default_alpha_max",
     "equilibrium",
     "stable_solutions",
     "auto_nodes",
 ]
 
 
-@functools.lru_cache(maxsize=1)
-def _openblas():
-    """(get, set) thread-count functions of numpy's OpenBLAS, or None if not found."""
-    libdir = os.path.join(os.path.dirname(os.path.dirname(np.__file__)), "numpy.libs")
-    candidates = sorted(glob.glob(os.path.join(libdir, "libscipy_openblas*.so*")))
-    names = [("scipy_openblas_get_num_threads64_", "scipy_openblas_set_num_threads64_"),
-             ("openblas_get_num_threads64_", "openblas_set_num_threads64_"),
-             ("openblas_get_num_threads", "openblas_set_num_threads")]
-    for path in candidates:
-        try:
-            lib = ctypes.CDLL(path)  # already loaded by numpy: same handle, same thread pool
-        except OSError:
-            continue
-        for get, set_ in names:
-            if hasattr(lib, get) and hasattr(lib, set_):
-                g, st = getattr(lib, get), getattr(lib, set_)
-                g.restype = ctypes.c_int
-                st.argtypes = [ctypes.c_int]
-                return g, st
-    return None
+def default_alpha_max(n: float) -> float:
+    """25 n^3: just past the last upper fold. The last (highest) upper fold of n = 2..7 sits at
+    22.8 n^3 to within 0.5 % (results/reference/folds.md), and the branch must pass it before it can
+    leave [0, alpha_max], so 25 n^3 goes just past the last fold with a ~10 % margin."""
+    return 25.0 * n**3
 
 
 @contextlib.contextmanager
 def _blas_threads(count):
-    """Run the block with ``count`` OpenBLAS threads (None: leave them alone), then restore."""
-    lib = _openblas() if count is not None else None
-    if lib is None:
+    """Run the block with ``count`` BLAS threads (None: leave them alone), then restore
+    (threadpoolctl: the well-kept way to reach numpy's OpenBLAS, or MKL, whichever is loaded)."""
+    if count is None:
         yield
         return
-    old = lib[0]()
-    if old == count:
+    with threadpool_limits(limits=count, user_api="blas"):
         yield
-        return
-    lib[1](count)
-    try:
-        yield
-    finally:
-        lib[1](old)
 
 
 def _check_n(n) -> float:
@@ -200,17 +180,25 @@ class ReferenceParams:
             max_distance_ratio=self.max_distance_ratio, fold_tol=self.fold_tol, max_folds=max_folds)
 
 
-class _Grid:
+class ChebyshevGrid:
     """Chebyshev-Lobatto grid on [0, 1] with M intervals: nodes s (M+1,), d/ds matrix D, D2,
-    integration-from-0 matrix Q (exact for the interpolant), Clenshaw-Curtis weights."""
+    integration-from-0 matrix Q (exact for the interpolant), Clenshaw-Curtis weights w (M+1,).
+    Read-only once built; :meth:`get` shares one per M."""
 
-    _cache: dict[int, "_Grid"] = {}
+    # a few grids are in use at once (one per resolution of a run); bound the memory of sweeps
+    _cache: "OrderedDict[int, ChebyshevGrid]" = OrderedDict()
+    _CACHE_SIZE = 8
 
     @classmethod
-    def get(cls, m: int) -> "_Grid":
-        if m not in cls._cache:
-            cls._cache[m] = cls(m)
-        return cls._cache[m]
+    def get(cls, m: int) -> "ChebyshevGrid":
+        g = cls._cache.get(m)
+        if g is None:
+            g = cls._cache[m] = cls(m)
+            while len(cls._cache) > cls._CACHE_SIZE:
+                cls._cache.popitem(last=False)
+        else:
+            cls._cache.move_to_end(m)
+        return g
 
     def __init__(self, m: int):
         self.m = m
@@ -255,13 +243,39 @@ class _Grid:
         return f
 
 
-class _RodProblem:
-    """F(theta, alpha) of (1) on the grid, with dF/dtheta and dF/dalpha (continuation protocol)."""
+class RodBVP:
+    """The rod problem (1) on a Chebyshev grid: F(theta, alpha) = 0 with theta the node values
+    (M+1,) [rad]. Rows: 0 the clamp theta(0) = 0, 1..M-1 the ODE, M the natural condition
+    theta'(1) + 2 pi n = 0. Implements the continuation protocol in alpha (``residual``,
+    ``jacobian``, ``jacobian_p`` = dF/dalpha) and also dF/dn (``jacobian_n``: n enters only through
+    the natural condition, so it is 2 pi in row M). ``n`` may be changed in place (``with_n``
+    returns a copy), which a continuation in n uses."""
 
-    def __init__(self, n: float, grid: _Grid):
-        self.n, self.g = n, grid
-        self.k0 = 2.0 * math.pi * n
+    def __init__(self, n: float, grid: "ChebyshevGrid"):
+        self.n, self.g = float(n), grid
+        self.k0 = 2.0 * math.pi * self.n
         self.one_minus_s = 1.0 - grid.s
+
+    @property
+    def grid(self) -> "ChebyshevGrid":
+        return self.g
+
+    def with_n(self, n: float) -> "RodBVP":
+        return RodBVP(n, self.g)
+
+    def rest_shape(self) -> np.ndarray:
+        """theta = -2 pi n s at the nodes: the exact solution at alpha = 0."""
+        return -self.k0 * self.g.s
+
+    def jacobian_n(self, th, alpha):
+        """dF/dn (M+1,): 2 pi in the natural-condition row, zero elsewhere."""
+        jn = np.zeros(self.g.m + 1)
+        jn[-1] = 2.0 * math.pi
+        return jn
+
+    def jacobian_alpha(self, th, alpha):
+        """dF/dalpha (M+1,) (alias of the protocol's ``jacobian_p``)."""
+        return self.jacobian_p(th, alpha)
 
     def residual(self, th, alpha):
         g = self.g
@@ -295,15 +309,15 @@ class Solution:
     n: float
     alpha: float
     theta_nodes: np.ndarray
-    _grid: _Grid = dataclasses.field(repr=False)
+    grid: ChebyshevGrid = dataclasses.field(repr=False)
 
     @property
     def s_nodes(self) -> np.ndarray:
-        return self._grid.s
+        return self.grid.s
 
     @cached_property
     def _derived(self):
-        g, th, a = self._grid, self.theta_nodes, self.alpha
+        g, th, a = self.grid, self.theta_nodes, self.alpha
         dth = g.D @ th
         xs = g.Q @ np.cos(th)
         ys = g.Q @ np.sin(th)
@@ -364,20 +378,20 @@ class Solution:
         return float(h.max() - h.min())
 
     def theta(self, s):
-        return self._grid.interpolant(self.theta_nodes)(s)
+        return self.grid.interpolant(self.theta_nodes)(s)
 
     def curvature(self, s):
         """theta'(s) (1/L), spectral interpolant of D theta."""
-        return self._grid.interpolant(self._derived[0])(s)
+        return self.grid.interpolant(self._derived[0])(s)
 
     def x(self, s):
-        return self._grid.interpolant(self._derived[1])(s)
+        return self.grid.interpolant(self._derived[1])(s)
 
     def y(self, s):
-        return self._grid.interpolant(self._derived[2])(s)
+        return self.grid.interpolant(self._derived[2])(s)
 
     def hamiltonian(self, s):
-        return self._grid.interpolant(self._derived[4])(s)
+        return self.grid.interpolant(self._derived[4])(s)
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -440,7 +454,7 @@ class Branch:
     message: str
     n_rejected: int
     theta_nodes: np.ndarray = dataclasses.field(repr=False)  # (K, M+1)
-    _grid: _Grid = dataclasses.field(repr=False)
+    grid: ChebyshevGrid = dataclasses.field(repr=False)
 
     @property
     def success(self) -> bool:
@@ -450,7 +464,34 @@ class Branch:
         return self.alpha.size
 
     def solution(self, k: int) -> Solution:
-        return Solution(self.n, float(self.alpha[k]), self.theta_nodes[k], self._grid)
+        return Solution(self.n, float(self.alpha[k]), self.theta_nodes[k], self.grid)
+
+    def problem(self) -> "RodBVP":
+        """The discretised problem this branch solves (same n, same grid)."""
+        return RodBVP(self.n, self.grid)
+
+    @cached_property
+    def stable_pieces(self) -> "list[StablePiece]":
+        """The stable pieces of the branch in branch order: piece 0 is connected to the rest shape,
+        piece k is the one a slowly loaded filament reaches after k upward snaps (each upper fold
+        ends a piece; the next stable piece begins at the following lower fold). A piece is a
+        maximal run of stable points not crossing a fold, with the bounding folds as its ends."""
+        return _stable_pieces(self)
+
+    def solutions_at(self, alpha: float) -> "list[tuple[StablePiece, Solution]]":
+        """Every stable equilibrium at load ``alpha``: one (piece, Solution) per stable piece whose
+        alpha range holds ``alpha``, refined by Newton at fixed alpha from the linear
+        interpolation along that piece. A piece whose refinement fails or lands on an unstable
+        state (within round-off of a fold) is left out."""
+        alpha = _check_alpha(alpha)
+        out = []
+        for piece in self.stable_pieces:
+            if not piece.alpha_min <= alpha <= piece.alpha_max:
+                continue
+            sol = piece.solution_at(self, alpha)
+            if sol is not None:
+                out.append((piece, sol))
+        return out
 
     def to_rows(self) -> list[dict]:
         rows = []
@@ -459,6 +500,91 @@ class Branch:
             row["stable"] = "true" if self.stable[k] else "false"
             rows.append(row)
         return rows
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class StablePiece:
+    """One stable piece of a branch: ``index`` in branch order (0 = connected to the rest shape),
+    its alpha range [alpha_min, alpha_max], and the nodes it interpolates (branch points, with the
+    bounding fold points added): ``alphas`` (K,) monotonic and ``thetas`` (K, M+1). ``lower_fold``
+    / ``upper_fold`` are the bounding folds (None at the rest shape / the end of the branch)."""
+
+    index: int
+    alphas: np.ndarray = dataclasses.field(repr=False)
+    thetas: np.ndarray = dataclasses.field(repr=False)
+    lower_fold: "Fold | None" = None
+    upper_fold: "Fold | None" = None
+
+    @property
+    def alpha_min(self) -> float:
+        return float(min(self.alphas[0], self.alphas[-1]))
+
+    @property
+    def alpha_max(self) -> float:
+        return float(max(self.alphas[0], self.alphas[-1]))
+
+    def guess(self, alpha: float) -> np.ndarray:
+        """Linear interpolation of theta along the piece at ``alpha`` (M+1,)."""
+        a = self.alphas
+        order = 1 if a[-1] >= a[0] else -1
+        aa, th = (a, self.thetas) if order == 1 else (a[::-1], self.thetas[::-1])
+        k = int(np.searchsorted(aa, alpha))
+        k = min(max(k, 1), aa.size - 1)
+        lam = 0.0 if aa[k] == aa[k - 1] else (alpha - aa[k - 1]) / (aa[k] - aa[k - 1])
+        return (1 - lam) * th[k - 1] + lam * th[k]
+
+    def solution_at(self, branch: "Branch", alpha: float) -> "Solution | None":
+        """The equilibrium of this piece at ``alpha`` (Newton from :meth:`guess`), None if Newton
+        fails or lands on an unstable state."""
+        if self.alphas.size == 1:
+            return None
+        sol = _refine(branch, self.guess(alpha), alpha)
+        if sol is None or not sol.stable:
+            return None
+        return sol
+
+
+def _stable_pieces(branch) -> "list[StablePiece]":
+    nodes_a, nodes_u, nodes_st, nodes_fold = [], [], [], []
+    fold_after = {f.index: f for f in branch.folds}
+    for k in range(len(branch)):
+        nodes_a.append(float(branch.alpha[k]))
+        nodes_u.append(branch.theta_nodes[k])
+        nodes_st.append(bool(branch.stable[k]))
+        nodes_fold.append(None)
+        f = fold_after.get(k)
+        if f is not None and k + 1 < len(branch):
+            nodes_a.append(f.alpha)
+            nodes_u.append(f.solution.theta_nodes)
+            nodes_st.append(None)  # the fold joins the pieces on either side
+            nodes_fold.append(f)
+    pieces, run, lower = [], [], None
+    for a, u, st, f in zip(nodes_a, nodes_u, nodes_st, nodes_fold):
+        if f is not None:
+            if run:
+                run.append((f.alpha, u))
+                pieces.append((run, lower, f))
+                run = []
+            lower = f
+            continue
+        if st:
+            if not run and lower is not None:
+                run.append((lower.alpha, lower.solution.theta_nodes))
+            run.append((a, u))
+        elif run:
+            pieces.append((run, lower, None))
+            run = []
+    if run:
+        pieces.append((run, lower, None))
+    out = []
+    for run, lo, hi in pieces:
+        if len(run) < 2:
+            continue
+        out.append(StablePiece(index=len(out), alphas=np.array([a for a, _ in run]),
+                               thetas=np.array([u for _, u in run]),
+                               lower_fold=lo if lo is not None and lo.kind == "lower" else None,
+                               upper_fold=hi if hi is not None and hi.kind == "upper" else None))
+    return out
 
 
 def _make_branch(n, alpha_max, grid, res) -> Branch:
@@ -474,7 +600,7 @@ def _make_branch(n, alpha_max, grid, res) -> Branch:
                   min_eigenvalue=lam, stable=lam > 0, hamiltonian_spread=arr("hamiltonian_spread"),
                   chebyshev_tail=arr("chebyshev_tail"),
                   folds=folds, status=res.status, message=res.message, n_rejected=res.n_rejected,
-                  theta_nodes=theta, _grid=grid)
+                  theta_nodes=theta, grid=grid)
 
 
 def _setup(n, alpha_max, params):
@@ -482,14 +608,14 @@ def _setup(n, alpha_max, params):
     if not isinstance(prm, ReferenceParams):
         raise ValueError(f"params must be a ReferenceParams, got {type(prm).__name__}")
     m = prm.n_nodes if prm.n_nodes is not None else auto_nodes(n, alpha_max)
-    grid = _Grid.get(m)
+    grid = ChebyshevGrid.get(m)
     scale = prm.alpha_scale if prm.alpha_scale is not None else max(alpha_max, 1.0) / (2 * math.pi * n)
     return prm, grid, scale
 
 
 def compute_branch(n, *, alpha_max, params: ReferenceParams | None = None,
                    observer: Callable[[str, dict], None] | None = None,
-                   _max_folds: int | None = None) -> Branch:
+                   max_folds: int | None = None) -> Branch:
     """Follow the branch from the rest shape (alpha = 0) until alpha leaves [0, alpha_max].
 
     ``n`` windings (> 0, any real), ``alpha_max`` > 0. ``observer(event, info)`` gets the
@@ -499,22 +625,21 @@ def compute_branch(n, *, alpha_max, params: ReferenceParams | None = None,
     n = _check_n(n)
     alpha_max = _check_alpha(alpha_max, "alpha_max", allow_zero=False)
     prm, grid, scale = _setup(n, alpha_max, params)
-    problem = _RodProblem(n, grid)
-    theta0 = -2.0 * math.pi * n * grid.s  # analytic rest shape, exact at alpha = 0
+    problem = RodBVP(n, grid)
+    theta0 = problem.rest_shape()  # analytic, exact at alpha = 0
     with _blas_threads(prm.blas_threads):
         res = continue_branch(problem, theta0, 0.0,
-                              params=prm.continuation(p_scale=scale, p_max=alpha_max, max_folds=_max_folds),
+                              params=prm.continuation(p_scale=scale, p_max=alpha_max, max_folds=max_folds),
                               observer=observer)
         return _make_branch(n, alpha_max, grid, res)
 
 
 def _refine(branch: Branch, guess: np.ndarray, alpha: float) -> Solution | None:
-    problem = _RodProblem(branch.n, branch._grid)
     with _blas_threads(1):
-        th = newton_fixed_p(problem, guess, alpha, tol=1e-9, max_iter=40)  # tol: as newton_tol
+        th = newton_fixed_p(branch.problem(), guess, alpha, tol=1e-9, max_iter=40)  # tol: as newton_tol
     if th is None:
         return None
-    return Solution(branch.n, alpha, th, branch._grid)
+    return Solution(branch.n, alpha, th, branch.grid)
 
 
 def equilibrium(n, alpha, *, params: ReferenceParams | None = None) -> Solution:
@@ -528,7 +653,7 @@ def equilibrium(n, alpha, *, params: ReferenceParams | None = None) -> Solution:
     if alpha == 0.0:
         prm, grid, _ = _setup(n, 1.0, params)
         return Solution(n, 0.0, -2.0 * math.pi * n * grid.s, grid)
-    branch = compute_branch(n, alpha_max=alpha, params=params, _max_folds=1)
+    branch = compute_branch(n, alpha_max=alpha, params=params, max_folds=1)
     if branch.folds:
         f = branch.folds[0]
         raise ValueError(f"alpha = {alpha:g} lies beyond the first upper fold of n = {n:g} at "
@@ -548,39 +673,15 @@ def equilibrium(n, alpha, *, params: ReferenceParams | None = None) -> Solution:
 
 def stable_solutions(n, alpha, *, branch: Branch | None = None,
                      params: ReferenceParams | None = None) -> list[Solution]:
-    """Every stable equilibrium on the branch at load ``alpha``, in branch order.
-
-    Each is refined by Newton at fixed alpha from the linear interpolation between the bracketing
-    branch points (fold points are inserted as extra nodes, so solutions between a fold and its
-    neighbours are found too). ``branch`` defaults to compute_branch(n, alpha_max=max(1.25 alpha,
-    25 n^3)): 25 n^3 lies past the last fold (drod.cmd_continue), so every piece of the branch
-    that reaches this alpha is included. Pass ``branch`` to avoid recomputing it.
-    """
+    """Every stable equilibrium on the branch at load ``alpha``, in branch order (one per stable
+    piece holding ``alpha``; see :meth:`Branch.solutions_at`). ``branch`` defaults to
+    compute_branch(n, alpha_max=max(1.25 alpha, default_alpha_max(n))), which lies past the last
+    fold, so every piece of the branch that reaches this alpha is included. Pass ``branch`` to
+    avoid recomputing it."""
     n = _check_n(n)
     alpha = _check_alpha(alpha)
     if branch is None:
-        branch = compute_branch(n, alpha_max=max(1.25 * alpha, 25.0 * n**3, 1.0), params=params)
+        branch = compute_branch(n, alpha_max=max(1.25 * alpha, default_alpha_max(n), 1.0), params=params)
     elif abs(branch.n - n) > 0:
         raise ValueError(f"branch was computed for n = {branch.n:g}, not n = {n:g}")
-    nodes_a = list(branch.alpha)
-    nodes_u = list(branch.theta_nodes)
-    for f in reversed(branch.folds):  # insert after index (reverse keeps earlier indices valid)
-        nodes_a.insert(f.index + 1, f.alpha)
-        nodes_u.insert(f.index + 1, f.solution.theta_nodes)
-    out: list[Solution] = []
-    for k in range(len(nodes_a) - 1):
-        a0, a1 = nodes_a[k], nodes_a[k + 1]
-        if not (min(a0, a1) <= alpha <= max(a0, a1)) or a0 == a1:
-            continue
-        lam = (alpha - a0) / (a1 - a0)
-        guess = (1 - lam) * nodes_u[k] + lam * nodes_u[k + 1]
-        sol = _refine(branch, guess, alpha)
-        if sol is None or not sol.stable:
-            continue
-        # the same solution reached from two intervals (alpha on a shared node, or Newton from
-        # next to a fold landing on the neighbouring piece): keep the first. 1e-6 rad is far
-        # above Newton's round-off and far below the gap between distinct coexisting solutions
-        if any(np.max(np.abs(sol.theta_nodes - o.theta_nodes)) < 1e-6 for o in out):
-            continue
-        out.append(sol)
-    return out
+    return [sol for _, sol in branch.solutions_at(alpha)]

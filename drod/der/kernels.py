@@ -20,8 +20,8 @@ import threading
 import numpy as np
 import warp as wp
 
-from drod.model import RodModel, State
-from drod.warp_runtime import DEVICE, init
+from drod.der.model import RodModel, State
+from drod.der.warp_runtime import DEVICE, init
 
 f64 = wp.float64
 

@@ -17,11 +17,6 @@ import math
 from pathlib import Path
 
 
-def default_alpha_max(n: float) -> float:
-    """25 n^3: just past the last upper fold (~22.8 n^3), see the module docstring."""
-    return 25.0 * n**3
-
-
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--n", required=True, metavar="N",
                         help="number of windings of the rest shape (real > 0)")
@@ -42,6 +37,8 @@ def _number(text, name: str) -> float:
 
 
 def run(args) -> int:
+    from drod.reference import default_alpha_max
+
     n = _number(args.n, "--n")
     alpha_max = default_alpha_max(n) if args.alpha_max is None else _number(args.alpha_max, "--alpha-max")
     out = Path(args.out) if args.out is not None else Path(f"out/continue-n{n:g}")

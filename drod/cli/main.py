@@ -1,6 +1,6 @@
-"""The ``drod`` command line: ``drod continue``, ``drod relax``, ``drod ramp``.
+"""The ``drod`` command line: ``drod continue``, ``drod relax``, ``drod ramp``, ``drod fit``, ``drod folds``.
 
-Each subcommand lives in its own ``drod/cmd_*.py`` module exposing ``add_arguments(parser)`` and
+Each subcommand lives in its own ``drod/cli/<command>.py`` module exposing ``add_arguments(parser)`` and
 ``run(args) -> int``; they are imported lazily so that ``drod --help`` stays fast.
 
 Bad input (a ``ValueError`` raised anywhere while validating arguments or scenarios) is reported as
@@ -15,9 +15,11 @@ import sys
 
 # subcommand name -> (module, one-line help)
 _COMMANDS = {
-    "continue": ("drod.cmd_continue", "reference branch by pseudo-arclength continuation, with its folds"),
-    "relax": ("drod.cmd_relax", "one discrete-elastic-rod equilibrium by dynamic relaxation"),
-    "ramp": ("drod.cmd_ramp", "quasi-static load ramp of a scenario: jumps at folds, rerun log, figures"),
+    "continue": ("drod.cli.continue_", "reference branch by pseudo-arclength continuation, with its folds"),
+    "relax": ("drod.cli.relax", "one discrete-elastic-rod equilibrium by dynamic relaxation"),
+    "ramp": ("drod.cli.ramp", "quasi-static load ramp of a scenario: jumps at folds, rerun log, figures"),
+    "fit": ("drod.cli.fit", "fit a photographed (or digitised) filament: alpha, its stable state, Young's modulus"),
+    "folds": ("drod.cli.folds", "the fold map over the winding number n: folds, cusps, multistable regions"),
 }
 
 

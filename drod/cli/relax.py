@@ -51,7 +51,7 @@ def _json_value(v):
 
 
 def run(args) -> int:
-    from drod.relax import RelaxParams, relax_from_rest
+    from drod.der.relax import RelaxParams, relax_from_rest
 
     kw = {"method": args.method}
     if args.tol is not None:

@@ -43,10 +43,10 @@ def _versions() -> dict:
 
 
 def run(args) -> int:
-    from drod.output import RunDirectory, scenario_fingerprint
+    from drod.ramp.output import RunDirectory, scenario_fingerprint
     from drod.ramp import RampParams, compare_jumps, richardson, run_ramp
-    from drod.relax import RelaxParams
-    from drod.scenario import load_scenario
+    from drod.der.relax import RelaxParams
+    from drod.ramp.scenario import load_scenario
 
     sc = load_scenario(args.scenario)
     out = Path(args.out) if args.out else Path("out") / sc.name
@@ -66,7 +66,7 @@ def run(args) -> int:
     observers = [run_dir]
     progress = None
     if not args.quiet:
-        from drod.observers import ProgressBar
+        from drod.ramp.observers import ProgressBar
 
         progress = ProgressBar(sc.load.path, label=sc.name)
         observers.append(progress)
@@ -82,7 +82,7 @@ def run(args) -> int:
 
     recorder = None
     if sc.output.rerun and not args.no_rerun:
-        from drod.observers import RerunRecorder
+        from drod.ramp.observers import RerunRecorder
 
         name = "ramp.rrd" if not args.resume else f"ramp-resumed-{run_dir.resumed_state.n_records}.rrd"
         recorder = RerunRecorder(out / name, name=sc.name)
@@ -164,7 +164,7 @@ def run(args) -> int:
         ],
     }
     if sc.output.figures and not args.no_figures:
-        from drod.plots_ramp import plot_ramp
+        from drod.plots import plot_ramp
 
         plot_ramp(out / "ramp.png", records, jumps, branch=branch, title=sc.name)
     run_dir.write_summary(summary)

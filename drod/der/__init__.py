@@ -1,0 +1,14 @@
+"""The discrete elastic rod: the edge-angle DER (model), its tridiagonal algebra, the Warp kernel
+layer and the dynamic relaxations built on it.
+
+    model.py     energy, gradient, Hessian, observables in numpy: the reference
+    tridiag.py   Thomas solve, Sturm count, lowest eigenvalue on plain arrays (numpy references)
+    kernels.py   every Warp kernel, launch, workspace and status code, behind typed calls
+    relax.py     relaxation methods, parameters and results (imports no warp)
+"""
+
+from drod.der.model import RodModel, State
+from drod.der.relax import METHODS, RelaxParams, RelaxResult, RodProblem, relax, relax_batch, relax_from_rest
+
+__all__ = ["RodModel", "State", "METHODS", "RelaxParams", "RelaxResult", "RodProblem", "relax", "relax_batch",
+           "relax_from_rest"]

@@ -1,0 +1,16 @@
+"""Quasi-static load ramps of the DER: the engine, scenarios, the run directory, observers and the
+check against the reference.
+
+    engine.py     predict / relax / classify / localise / certify, one ramp engine
+    scenario.py   TOML scenarios, validated
+    output.py     the run directory (CSV as it goes, checkpoint, resume)
+    observers.py  progress bar, rerun recording
+    check.py      jumps against the reference folds, expected jumps, Richardson
+"""
+
+from drod.ramp.check import compare_jumps, expected_jumps, richardson
+from drod.ramp.engine import RampParams, RampResult, RampState, run_ramp
+from drod.ramp.scenario import Scenario, load_scenario
+
+__all__ = ["RampParams", "RampResult", "RampState", "run_ramp", "compare_jumps", "expected_jumps", "richardson",
+           "Scenario", "load_scenario"]

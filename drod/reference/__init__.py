@@ -1,0 +1,23 @@
+"""The continuum reference: the rod BVP on a Chebyshev grid, followed by pseudo-arclength
+continuation from the rest shape, with its folds and linear stability.
+
+    continuation.py  the generic engine (knows no rods)
+    bvp.py           the rod problem: residual, Jacobian, dF/dalpha, dF/dn; Branch, Solution
+"""
+
+from drod.reference.bvp import (
+    Branch,
+    Fold,
+    ReferenceParams,
+    RodBVP,
+    Solution,
+    StablePiece,
+    auto_nodes,
+    compute_branch,
+    default_alpha_max,
+    equilibrium,
+    stable_solutions,
+)
+
+__all__ = ["Branch", "Fold", "ReferenceParams", "RodBVP", "Solution", "StablePiece", "auto_nodes",
+           "compute_branch", "default_alpha_max", "equilibrium", "stable_solutions"]
