@@ -187,3 +187,69 @@ def plot_ramp(path, records, jumps, *, branch=None, title: str = "") -> Figure:
     axes[0].legend(loc="best", fontsize=8)
     fig.suptitle(title)
     return _finish(fig, path)
+
+
+# --- fold map (drod folds) --------------------------------------------------------------------
+
+__all__ += ["foldmap_figure"]
+
+
+def foldmap_figure(fmap, path=None, *, n_samples: int = 1200, alpha_samples: int = 400) -> Figure:
+    """The fold map of a :class:`drod.reference.foldmap.FoldMap`. Top: alpha of every fold against
+    n (log alpha; upper folds solid, lower folds dashed, cusps starred), the (n, alpha) plane shaded
+    by the number of coexisting stable states, integer n dotted. Bottom: the number of folds
+    against n (sampled on ``n_samples`` points) with the seed's rule 2(n - 1) at integer n."""
+    from matplotlib.colors import BoundaryNorm, ListedColormap
+
+    fig = Figure(figsize=(9.0, 8.5))
+    ax = fig.add_subplot(3, 1, (1, 2))
+    axc = fig.add_subplot(3, 1, 3, sharex=ax)
+    n_lo, n_hi = fmap.n_min, fmap.n_max
+    alphas = np.concatenate([c.alpha for c in fmap.curves]) if fmap.curves else np.array([1.0, 10.0])
+    a_lo = max(0.5 * float(alphas.min()), 1.0)
+    a_hi = 1.5 * float(alphas.max())
+    ns = np.linspace(n_lo, n_hi, max(n_samples // 4, 50))
+    ag = np.geomspace(a_lo, a_hi, alpha_samples)
+    counts = np.array([fmap.stable_count(float(n), ag) for n in ns]).T  # (alpha, n)
+    top = max(int(counts.max()), 2)
+    greys = ["#ffffff", "#dbe9f6", "#9ecae1", "#4292c6", "#2171b5", "#08519c", "#08306b"]
+    cmap = ListedColormap(greys[:top])
+    norm = BoundaryNorm(np.arange(0.5, top + 1.0), cmap.N)
+    ax.pcolormesh(ns, ag, counts, cmap=cmap, norm=norm, shading="nearest", rasterized=True)
+    from matplotlib.patches import Patch
+
+    shades = [Patch(facecolor=greys[k - 1], edgecolor="0.6", lw=0.5,
+                    label=f"{k} coexisting stable state{'s' if k > 1 else ''}") for k in range(1, top + 1)]
+    for c in fmap.curves:
+        for i, j in c.pieces():
+            kinds = [k for k in c.kind[i:j + 1] if k != "cusp"]
+            upper = bool(kinds) and kinds[len(kinds) // 2] == "upper"
+            ax.plot(c.n[i:j + 1], c.alpha[i:j + 1], "-" if upper else "--", color="k", lw=1.1)
+    ax.plot([], [], "-", color="k", label="upper fold (snap on loading)")
+    ax.plot([], [], "--", color="k", label="lower fold (snap on unloading)")
+    if fmap.cusps:
+        ax.plot([c.n for c in fmap.cusps], [c.alpha for c in fmap.cusps], "*", color="tab:red", ms=10,
+                ls="none", label="cusp: a fold pair is born")
+    for k in range(int(np.ceil(n_lo)), int(np.floor(n_hi)) + 1):
+        ax.axvline(k, color="0.4", ls=":", lw=0.8)
+        axc.axvline(k, color="0.4", ls=":", lw=0.8)
+    ax.set_yscale("log")
+    ax.set_ylim(a_lo, a_hi)
+    ax.set_xlim(n_lo, n_hi)
+    ax.set_ylabel(r"load $\alpha = \rho g L^3 / K$ (dimensionless)")
+    ax.set_title("Folds of the branch from the rest shape over the winding number n")
+    handles, _ = ax.get_legend_handles_labels()
+    # below the lowest fold curve on the right: the one corner free of data
+    ax.legend(handles=handles + shades, loc="lower right", fontsize=8, framealpha=0.95)
+    ax.tick_params(labelbottom=False)
+    nf = np.linspace(n_lo, n_hi, n_samples)
+    cnt = [fmap.fold_count(float(n)) for n in nf]
+    axc.step(nf, cnt, where="mid", color="k", lw=1.4, label="folds (this map)")
+    ints = np.arange(max(1, int(np.ceil(n_lo))), int(np.floor(n_hi)) + 1)
+    axc.plot(ints, 2 * (ints - 1), "o", mfc="none", mec="tab:red", ms=7, ls="none",
+             label=r"seed's rule $2(n-1)$")
+    axc.set_xlabel(r"winding number $n$ of the rest shape (turns)")
+    axc.set_ylabel("number of folds")
+    axc.grid(alpha=0.3)
+    axc.legend(loc="upper left", fontsize=8)
+    return _finish(fig, path)

@@ -3,6 +3,7 @@ continuation from the rest shape, with its folds and linear stability.
 
     continuation.py  the generic engine (knows no rods)
     bvp.py           the rod problem: residual, Jacobian, dF/dalpha, dF/dn; Branch, Solution
+    foldmap.py       the folds followed over the winding number n (two-parameter continuation), cusps
 """
 
 from drod.reference.bvp import (
@@ -21,3 +22,7 @@ from drod.reference.bvp import (
 
 __all__ = ["Branch", "Fold", "ReferenceParams", "RodBVP", "Solution", "StablePiece", "auto_nodes",
            "compute_branch", "default_alpha_max", "equilibrium", "stable_solutions"]
+
+from drod.reference.foldmap import FoldMap, FoldMapParams, compute_fold_map  # noqa: E402
+
+__all__ += ["FoldMap", "FoldMapParams", "compute_fold_map"]
