@@ -16,7 +16,7 @@ def test_diverging_relaxation_stops_the_ramp_with_a_suggestion():
     res = run_ramp(2, 20, RampParams(path=(0.0, 50.0), step=10.0), relax_params=RelaxParams(method="viscous", dt_factor=1.5))
     assert res.status == "failed"
     assert "diverged" in res.message and "smaller time step" in res.message
-    assert all(r["status"] == "converged" for r in res.records)  # nothing diverged was recorded
+    assert all(r.status == "converged" for r in res.records)  # nothing diverged was recorded
 
 
 def test_iteration_cap_is_never_accepted():
@@ -25,8 +25,8 @@ def test_iteration_cap_is_never_accepted():
     res = run_ramp(2, 40, RampParams(path=(0.0, 50.0), step=10.0), relax_params=RelaxParams(method="viscous", max_iterations=50))
     assert res.status == "failed"
     assert "did not converge" in res.message
-    assert all(r["status"] == "converged" for r in res.records)
-    assert all(r["alpha"] == 0.0 for r in res.records)  # only the rest shape, which needs no step
+    assert all(r.status == "converged" for r in res.records)
+    assert all(r.alpha == 0.0 for r in res.records)  # only the rest shape, which needs no step
 
 
 def test_bad_time_step_in_a_scenario_fails_the_command_cleanly(tmp_path, capsys):
@@ -83,7 +83,7 @@ def test_newton_landing_on_a_saddle_is_refused():
     n_seg = 40
     s_edge = (np.arange(n_seg) + 0.5) / n_seg
     phi = sol.theta(s_edge)  # the continuum saddle sampled at the edge midpoints
-    start = RampState(leg=0, alpha=float(sol.alpha), phi=phi, step=1.0, n_records=1, last_record={})
+    start = RampState(leg=0, alpha=float(sol.alpha), phi=phi, step=1.0, n_records=1)
     res = run_ramp(2, n_seg, RampParams(path=(0.0, 200.0), step=1.0), relax_params=RelaxParams(method="newton"), resume=start)
     assert res.status == "failed" and "UNSTABLE" in res.message
     assert res.rejected_unstable > 0

@@ -49,8 +49,8 @@ def ramp2():
 
 def test_n2_one_jump_each_way_at_the_reference_folds(ramp2, branch2):
     assert ramp2.success, ramp2.message
-    ups = [j for j in ramp2.jumps if j["direction"] == "up"]
-    downs = [j for j in ramp2.jumps if j["direction"] == "down"]
+    ups = [j for j in ramp2.jumps if j.direction == "up"]
+    downs = [j for j in ramp2.jumps if j.direction == "down"]
     assert len(ups) == 1 and len(downs) == 1
     jumps = compare_jumps(ramp2.jumps, branch2.folds, n=2, branch=branch2)
     for j in jumps:
@@ -69,7 +69,7 @@ def test_coarse_localisation_gives_no_spurious_jump():
     without any snap. The reversibility check must keep it from being reported as a jump (it was,
     before: two up-jumps at N = 100, 0.01 apart)."""
     res = run_ramp(2, 100, RampParams(path=(0.0, 300.0, 0.0), step=2.0, fold_tol=1e-4))
-    assert [j["direction"] for j in res.jumps] == ["up", "down"]
+    assert [j.direction for j in res.jumps] == ["up", "down"]
 
 
 @pytest.mark.parametrize("method", ["viscous", "preconditioned"])
@@ -77,15 +77,15 @@ def test_explicit_and_preconditioned_ramps_find_the_same_jumps(method, ramp2):
     """The default (preconditioned) and the explicit scheme land on the same equilibria: the same
     jumps to within the localisation width (fold_tol = 1e-6 relative, both brackets)."""
     res = run_ramp(2, N, RampParams(path=(0.0, 300.0, 0.0), step=5.0), relax_params=RelaxParams(method=method))
-    assert [j["direction"] for j in res.jumps] == [j["direction"] for j in ramp2.jumps]
+    assert [j.direction for j in res.jumps] == [j.direction for j in ramp2.jumps]
     for a, b in zip(res.jumps, ramp2.jumps):
-        assert abs(a["alpha"] - b["alpha"]) <= 2e-6 * b["alpha"]
+        assert abs(a.alpha - b.alpha) <= 2e-6 * b.alpha
 
 
 def test_ramp_equilibria_are_stable_and_converged(ramp2):
-    assert all(r["status"] == "converged" for r in ramp2.records)
-    assert all(r["stable"] for r in ramp2.records)
-    alphas = [r["alpha"] for r in ramp2.records]
+    assert all(r.status == "converged" for r in ramp2.records)
+    assert all(r.stable for r in ramp2.records)
+    alphas = [r.alpha for r in ramp2.records]
     assert alphas[0] == 0.0 and alphas[-1] == 0.0 and max(alphas) == 300.0
 
 
@@ -99,8 +99,8 @@ def test_n3_two_jumps_each_way(n):
     br = compute_branch(n, alpha_max=720.0)
     res = run_ramp(n, N, RampParams(path=(0.0, 700.0, 0.0), step=10.0))
     assert res.success, res.message
-    assert sum(j["direction"] == "up" for j in res.jumps) == 2
-    assert sum(j["direction"] == "down" for j in res.jumps) == 2
+    assert sum(j.direction == "up" for j in res.jumps) == 2
+    assert sum(j.direction == "down" for j in res.jumps) == 2
     for j in compare_jumps(res.jumps, br.folds, n=n, branch=br):
         assert j["relative_error"] < _fold_tol(n, N), j
         assert j["after"]["stable"]
@@ -188,7 +188,7 @@ class _Interrupt:
     def __init__(self, after):
         self.after, self.seen = after, 0
 
-    def on_equilibrium(self, record, nodes, state):
+    def on_equilibrium(self, record, state):
         self.seen += 1
         if self.seen >= self.after:
             raise KeyboardInterrupt
@@ -221,9 +221,14 @@ def test_interrupted_run_resumes_to_the_same_result(tmp_path, full_run, monkeypa
     untimed = lambda rs: [{k: v for k, v in r.items() if k != "wall_s"} for r in rs]  # noqa: E731
     # deterministic: the resumed run equals the uninterrupted one, bit for bit (but for timings)
     assert untimed(rows) == untimed(full_rows)
-    a = json.loads((out / "jumps.json").read_text())
-    b = json.loads((full_run / "jumps.json").read_text())
-    assert a == b
+    def untimed_jumps(path):
+        jumps = json.loads(path.read_text())
+        for j in jumps:
+            for side in ("before", "after"):
+                j[side].pop("wall_s", None)
+        return jumps
+
+    assert untimed_jumps(out / "jumps.json") == untimed_jumps(full_run / "jumps.json")
 
 
 def test_resume_without_a_run_is_a_clear_error(tmp_path, capsys):

@@ -134,7 +134,7 @@ def fold_errors(jumps, folds):
     out = {}
     for f in folds:
         direction = "up" if f.kind == "upper" else "down"
-        cands = [j["alpha"] for j in jumps if j["direction"] == direction and abs(j["alpha"] - f.alpha) < 0.01 * f.alpha]
+        cands = [j.alpha for j in jumps if j.direction == direction and abs(j.alpha - f.alpha) < 0.01 * f.alpha]
         if cands:
             a = cands[-1] if direction == "up" else cands[0]
             near = min(cands, key=lambda x: abs(x - f.alpha))
@@ -156,7 +156,7 @@ def loops(Ns_by_method, fold_tol, repeats, folds, log):
                 "kind": "loop", "method": method, "N": N, "fold_tol": fold_tol, "status": res.status,
                 "message": res.message, "wall_s": wall, "cpu_s": cpu, "walls": walls, "ramp_wall_s": res.wall_s,
                 "relaxations": res.relaxations, "iterations": res.iterations,
-                "jumps": [(j["direction"], j["alpha"]) for j in res.jumps], "folds": fe,
+                "jumps": [(j.direction, j.alpha) for j in res.jumps], "folds": fe,
                 "fold_error": max((v["relative_error"] for v in fe.values()), default=math.nan),
             }
             rows.append(row)
@@ -201,8 +201,8 @@ def richardson_fold(folds, fold_tol, log, N0=100, method="preconditioned"):
                          "error_N": abs(a1 - ref) / ref, "error_2N": abs(a2 - ref) / ref, "error_richardson": abs(ar - ref) / ref}
     log(f"  richardson N={N0},{2 * N0} ({wall:.2f} s): " + ", ".join(f"{k}: {v['error_richardson']:.2e}" for k, v in out.items()))
     return {"N": N0, "fold_tol": fold_tol, "wall_s": wall, "folds": out,
-            "jumps_N": [(j["direction"], j["alpha"]) for j in coarse.jumps],
-            "jumps_2N": [(j["direction"], j["alpha"]) for j in fine.jumps]}
+            "jumps_N": [(j.direction, j.alpha) for j in coarse.jumps],
+            "jumps_2N": [(j.direction, j.alpha) for j in fine.jumps]}
 
 
 # ------------------------------------------------------------------------------------------- 3
@@ -252,7 +252,7 @@ def plot(single, loop_rows, out_png):
     colors = {"viscous": "C0", "kinetic": "C1", "preconditioned": "C2", "newton": "C3", "reference": "k"}
     for ax, alpha in zip(axes[:2], (100.0, 175.0)):
         for method, c in colors.items():
-            rs = [r for r in single if r["method"] == method and r["alpha"] == alpha and r["status"] in ("converged", "ok")]
+            rs = [r for r in single if r["method"] == method and r.alpha == alpha and r.status in ("converged", "ok")]
             if method != "reference":
                 rs = [r for r in rs if r["tol"] == min(TOLS)]
             rs.sort(key=lambda r: r["N"])
@@ -362,7 +362,7 @@ def main(argv=None):
     if "rows" in peer and peer["rows"]:
         pr = peer["rows"][0]
         # the cheapest DER run at least as accurate in tip position as the peer run
-        cands = [r for r in single if r["method"] in ("preconditioned", "newton") and r["alpha"] == 100.0 and r["status"] == "converged" and r["tip_error"] <= pr["tip_error"]]
+        cands = [r for r in single if r["method"] in ("preconditioned", "newton") and r.alpha == 100.0 and r.status == "converged" and r["tip_error"] <= pr["tip_error"]]
         best = min(cands, key=lambda r: r["wall_s"]) if cands else None
         head["peer"] = {"pyelastica": pr, "der_best": best and {k: best[k] for k in ("method", "N", "tol", "wall_s", "tip_error")},
                         "speedup": (pr["wall_s"] / best["wall_s"]) if best else None}

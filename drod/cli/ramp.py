@@ -99,9 +99,9 @@ def run(args) -> int:
             recorder.close()
         run_dir.close()
 
-    jumps = result.jumps
+    jumps = [j.to_dict() for j in result.jumps]
     if branch is not None:
-        jumps = compare_jumps(jumps, branch.folds, n=sc.rod.n, branch=branch)
+        jumps = compare_jumps(result.jumps, branch.folds, n=sc.rod.n, branch=branch)
     run_dir.write_jumps(jumps)
     if not result.success:
         print(f"drod: ramp failed: {result.message}", file=sys.stderr)
@@ -114,7 +114,7 @@ def run(args) -> int:
         if not fine.success:
             print(f"drod: the ramp at 2N = {2 * sc.rod.segments} for Richardson extrapolation failed: {fine.message}", file=sys.stderr)
             return 1
-        jumps = richardson(jumps, fine.jumps)
+        jumps = richardson(jumps, [j.to_dict() for j in fine.jumps])
         for j in jumps:
             if j.get("reference_alpha"):
                 j["richardson_relative_error"] = abs(j["richardson_alpha"] - j["reference_alpha"]) / j["reference_alpha"]

@@ -9,7 +9,7 @@ from typing import Any, Sequence
 __all__ = ["compare_jumps", "expected_jumps", "richardson"]
 
 
-def compare_jumps(jumps: list[dict], folds: Sequence[Any], *, n: float, branch=None) -> list[dict]:
+def compare_jumps(jumps: Sequence[Any], folds: Sequence[Any], *, n: float, branch=None) -> list[dict]:
     """Hold each jump against the reference: the nearest reference fold of the right kind (an
     up-ramp jumps at an "upper" fold, a down-ramp at a "lower" one) and the reference's stable
     equilibria at the landing alpha. Returns new dicts with ``reference_alpha``, ``relative_error``
@@ -18,8 +18,8 @@ def compare_jumps(jumps: list[dict], folds: Sequence[Any], *, n: float, branch=N
     from drod.reference import stable_solutions
 
     out = []
-    for j in jumps:
-        j = dict(j)
+    for jump in jumps:
+        j = jump.to_dict()
         kind = "upper" if j["direction"] == "up" else "lower"
         cands = [f for f in folds if f.kind == kind]
         if cands:

@@ -29,11 +29,11 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field, replace
-from typing import Any, Protocol, Sequence
+from typing import Protocol, Sequence
 
 import numpy as np
 
-__all__ = ["RampParams", "RampState", "Jump", "RampResult", "RampObserver", "run_ramp", "RECORD_KEYS"]
+__all__ = ["RampParams", "RampState", "Record", "Jump", "RampResult", "RampObserver", "run_ramp", "RECORD_KEYS"]
 
 
 @dataclass(frozen=True)
@@ -75,45 +75,102 @@ class RampParams:
             raise ValueError(f"ramp growth must be >= 1, got {self.growth!r}")
 
 
+# observables written for every accepted equilibrium (equilibria.csv columns, in order)
+RECORD_KEYS = (
+    "index", "alpha", "direction", "clamp_curvature", "tip_angle", "tip_x", "tip_y", "energy",
+    "residual", "iterations", "status", "stable", "min_eigenvalue", "hamiltonian_spread", "wall_s",
+)
+
+
+@dataclass(frozen=True, eq=False)
+class Record:
+    """One accepted equilibrium of a ramp (a row of equilibria.csv, plus its shape).
+
+    Lengths in L, angles in rad, curvature in 1/L, energy in K/L; ``index`` counts accepted
+    equilibria from 0 (the rest shape); ``direction`` "up" | "down" is the leg's loading sense;
+    ``phi`` (N,) edge angles and ``nodes`` (N+1, 2) node positions (None for a record read back from
+    a file)."""
+
+    index: int
+    alpha: float
+    direction: str
+    clamp_curvature: float
+    tip_angle: float
+    tip_x: float
+    tip_y: float
+    energy: float
+    residual: float
+    iterations: int
+    status: str
+    stable: bool
+    min_eigenvalue: float
+    hamiltonian_spread: float
+    wall_s: float
+    phi: np.ndarray | None = field(default=None, repr=False)
+    nodes: np.ndarray | None = field(default=None, repr=False)
+
+    def row(self) -> dict:
+        """The scalars, keyed as the columns of equilibria.csv (RECORD_KEYS)."""
+        return {k: getattr(self, k) for k in RECORD_KEYS}
+
+    @classmethod
+    def from_row(cls, row: dict) -> "Record":
+        """A record from :meth:`row` (JSON round trip; no shape)."""
+        return cls(**{k: row[k] for k in RECORD_KEYS})
+
+
+@dataclass(frozen=True, eq=False)
+class Jump:
+    """A snap: the ramp left its branch between ``bracket`` = (lower, upper alpha), the last
+    accepted load before the jump and the load of the landing state (in either order of
+    loading). ``alpha`` is the bracket's midpoint, the localised fold; ``before`` is the last
+    equilibrium before the jump and ``after`` the landing equilibrium; ``deviation`` the landing
+    state's curvature deviation from the tangent prediction (1/L)."""
+
+    direction: str  # "up" | "down"
+    alpha: float
+    bracket: tuple[float, float]
+    before: Record
+    after: Record
+    deviation: float
+
+    def to_dict(self) -> dict:
+        """The jumps.json form: before/after as their scalar rows."""
+        return {
+            "direction": self.direction,
+            "alpha": self.alpha,
+            "bracket": list(self.bracket),
+            "deviation": self.deviation,
+            "before": self.before.row(),
+            "after": self.after.row(),
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "Jump":
+        return cls(direction=d["direction"], alpha=float(d["alpha"]), bracket=tuple(d["bracket"]),
+                   before=Record.from_row(d["before"]), after=Record.from_row(d["after"]),
+                   deviation=float(d["deviation"]))
+
+
 @dataclass
 class RampState:
-    """Where a ramp is: enough to resume it exactly (see :mod:`drod.output`)."""
+    """Where a ramp is: enough to resume it exactly (see :mod:`drod.ramp.output`)."""
 
     leg: int  # index of the path piece being ramped: path[leg] -> path[leg + 1]
     alpha: float
     phi: np.ndarray  # edge angles of the last accepted equilibrium, shape (N,), rad
     step: float  # the step to try next
     n_records: int  # accepted equilibria so far
-    last_record: dict = field(default_factory=dict)  # observables of the last accepted equilibrium
-    jumps: list[dict] = field(default_factory=list)
-
-
-@dataclass(frozen=True)
-class Jump:
-    direction: str  # "up" | "down"
-    alpha: float  # localised fold: midpoint of the bracket
-    bracket: tuple[float, float]  # [last alpha before the jump, alpha of the landing state]
-    before: dict  # observables of the last state before the jump
-    after: dict  # observables of the landing state
-    deviation: float  # curvature deviation of the landing state from the prediction (1/L)
-
-    def to_dict(self) -> dict:
-        return {
-            "direction": self.direction,
-            "alpha": self.alpha,
-            "bracket": list(self.bracket),
-            "deviation": self.deviation,
-            "before": self.before,
-            "after": self.after,
-        }
+    last_record: Record | None = None  # the last accepted equilibrium
+    jumps: list[Jump] = field(default_factory=list)
 
 
 @dataclass
 class RampResult:
     status: str  # "completed" | "failed"
     message: str
-    records: list[dict]
-    jumps: list[dict]
+    records: list[Record]
+    jumps: list[Jump]
     wall_s: float  # solver wall time of this run (relaxations and stepping), s
     relaxations: int  # relaxations run, accepted or not
     iterations: int  # relaxation iterations in all
@@ -126,15 +183,11 @@ class RampResult:
 
 
 class RampObserver(Protocol):
-    def on_equilibrium(self, record: dict, nodes: np.ndarray, state: RampState) -> None: ...
-    def on_jump(self, jump: dict, state: RampState) -> None: ...
+    """What a ramp reports to: every accepted equilibrium (its record carries the shape), every
+    jump. Observers write, draw or print; they never change the ramp."""
 
-
-# observables written for every accepted equilibrium (equilibria.csv columns, in order)
-RECORD_KEYS = (
-    "index", "alpha", "direction", "clamp_curvature", "tip_angle", "tip_x", "tip_y", "energy",
-    "residual", "iterations", "status", "stable", "min_eigenvalue", "hamiltonian_spread", "wall_s",
-)
+    def on_equilibrium(self, record: Record, state: RampState) -> None: ...
+    def on_jump(self, jump: Jump, state: RampState) -> None: ...
 
 
 def _curvature(phi: np.ndarray, h: float) -> np.ndarray:
@@ -167,31 +220,22 @@ def run_ramp(
     iterations = 0
     rejected_unstable = 0
 
-    def record(res, direction: str, index: int) -> dict:
+    def record(res, direction: str, index: int) -> Record:
         lam = float(dm.min_eigenvalue(rod, res.phi, res.alpha))
-        return {
-            "index": index,
-            "alpha": float(res.alpha),
-            "direction": direction,
-            "clamp_curvature": float(res.clamp_curvature),
-            "tip_angle": float(res.tip_angle),
-            "tip_x": float(res.tip_x),
-            "tip_y": float(res.tip_y),
-            "energy": float(res.energy),
-            "residual": float(res.residual),
-            "iterations": int(res.iterations),
-            "status": res.status,
-            "stable": bool(lam > 0),
-            "min_eigenvalue": lam,
-            "hamiltonian_spread": float(res.hamiltonian_spread),
-            "wall_s": float(res.wall_s),
-        }
+        return Record(
+            index=index, alpha=float(res.alpha), direction=direction,
+            clamp_curvature=float(res.clamp_curvature), tip_angle=float(res.tip_angle),
+            tip_x=float(res.tip_x), tip_y=float(res.tip_y), energy=float(res.energy),
+            residual=float(res.residual), iterations=int(res.iterations), status=res.status,
+            stable=bool(lam > 0), min_eigenvalue=lam, hamiltonian_spread=float(res.hamiltonian_spread),
+            wall_s=float(res.wall_s), phi=np.array(res.phi), nodes=np.array(res.nodes),
+        )
 
     def emit(rec, res, state):
         for ob in observers:
-            ob.on_equilibrium(rec, res.nodes, state)
+            ob.on_equilibrium(rec, state)
 
-    records: list[dict] = []
+    records: list[Record] = []
     if resume is None:
         res = relax(n, 0.0, segments, phi0=None, params=relax_params)
         relaxations += 1
@@ -202,7 +246,7 @@ def run_ramp(
         records.append(rec)
         emit(rec, res, state)
     else:
-        state = replace(resume, phi=np.array(resume.phi), jumps=list(resume.jumps), last_record=dict(resume.last_record))
+        state = replace(resume, phi=np.array(resume.phi), jumps=list(resume.jumps))
 
     def fail(msg: str) -> RampResult:
         return RampResult("failed", msg, records, state.jumps, time.perf_counter() - t0, relaxations, iterations, state, rejected_unstable)
@@ -289,10 +333,10 @@ def run_ramp(
             direction=direction,
             alpha=0.5 * (state.alpha + float(target)),
             bracket=(min(state.alpha, float(target)), max(state.alpha, float(target))),
-            before={k: before[k] for k in ("alpha", "clamp_curvature", "tip_angle", "tip_x", "tip_y", "energy")},
-            after={k: rec_after[k] for k in ("alpha", "clamp_curvature", "tip_angle", "tip_x", "tip_y", "energy", "stable")},
+            before=before,
+            after=rec_after,
             deviation=deviation,
-        ).to_dict()
+        )
         state = RampState(state.leg, float(target), np.array(res.phi), params.step, state.n_records + 1, rec_after, state.jumps + [jump])
         for ob in observers:
             ob.on_jump(jump, state)

@@ -1,7 +1,8 @@
 """Observers of a load ramp: swappable reporting back ends.
 
-A ramp (:func:`drod.ramp.run_ramp`) calls ``on_equilibrium(record, nodes, state)`` for every
-accepted equilibrium and ``on_jump(jump, state)`` for every jump; it never prints or logs itself.
+A ramp (:func:`drod.ramp.run_ramp`) calls ``on_equilibrium(record, state)`` for every
+accepted equilibrium (a :class:`drod.ramp.engine.Record`, its shape in ``record.nodes``) and
+``on_jump(jump, state)`` (a :class:`drod.ramp.engine.Jump`) for every jump; it never prints or logs itself.
 Here: a terminal progress bar, and a rerun recording (rerun is imported lazily, only when that
 observer is made).
 """
@@ -38,14 +39,14 @@ class ProgressBar:
             done += abs(alpha - self.path[leg])
         return min(done / self.total, 1.0) if self.total > 0 else 1.0
 
-    def on_equilibrium(self, record, nodes, state) -> None:
+    def on_equilibrium(self, record, state) -> None:
         if not self.enabled:
             return
-        frac = self._done(state.leg, record["alpha"])
+        frac = self._done(state.leg, record.alpha)
         filled = int(round(frac * self.width))
         bar = "#" * filled + "-" * (self.width - filled)
         self.stream.write(
-            f"\r{self.label} [{bar}] {100 * frac:5.1f}%  {record['direction']:>4} alpha={record['alpha']:10.4f}  jumps={self.jumps} "
+            f"\r{self.label} [{bar}] {100 * frac:5.1f}%  {record.direction:>4} alpha={record.alpha:10.4f}  jumps={self.jumps} "
         )
         self.stream.flush()
 
@@ -98,29 +99,29 @@ class RerunRecorder:
             labels = [f"{f.kind} fold alpha={f.alpha:.6g}" for f in branch.folds]
             self.rec.log("reference/folds", rr.Points2D(pts, labels=labels, radii=[1.0]), static=True)
 
-    def on_equilibrium(self, record, nodes, state) -> None:
+    def on_equilibrium(self, record, state) -> None:
         rr = self._rr
-        self.rec.set_time("step", sequence=int(record["index"]))
-        self.rec.set_time("alpha", duration=float(record["alpha"]))
-        self.rec.log("rod/shape", rr.LineStrips2D([np.asarray(nodes, dtype=float)]))
+        self.rec.set_time("step", sequence=int(record.index))
+        self.rec.set_time("alpha", duration=float(record.alpha))
+        self.rec.log("rod/shape", rr.LineStrips2D([np.asarray(record.nodes, dtype=float)]))
         for key in self.SCALARS:
-            self.rec.log(f"scalars/{key}", rr.Scalars(float(record[key])))
-        self.rec.log("diagram/der", rr.Points2D([[record["alpha"], record["clamp_curvature"]]], radii=[0.5]))
+            self.rec.log(f"scalars/{key}", rr.Scalars(float(getattr(record, key))))
+        self.rec.log("diagram/der", rr.Points2D([[record.alpha, record.clamp_curvature]], radii=[0.5]))
 
     def on_jump(self, jump, state) -> None:
         rr = self._rr
-        b, a = jump["before"], jump["after"]
+        b, a = jump.before, jump.after
         text = (
-            f"jump {jump['direction']} at alpha = {jump['alpha']:.8g} (bracket {jump['bracket'][0]:.8g}..{jump['bracket'][1]:.8g}): "
-            f"clamp curvature {b['clamp_curvature']:.6g} -> {a['clamp_curvature']:.6g}"
+            f"jump {jump.direction} at alpha = {jump.alpha:.8g} (bracket {jump.bracket[0]:.8g}..{jump.bracket[1]:.8g}): "
+            f"clamp curvature {b.clamp_curvature:.6g} -> {a.clamp_curvature:.6g}"
         )
         self.rec.log("events/jumps", rr.TextLog(text, level=rr.TextLogLevel.WARN))
         self.rec.log(
             "diagram/jumps",
             rr.Arrows2D(
-                origins=[[b["alpha"], b["clamp_curvature"]]],
-                vectors=[[a["alpha"] - b["alpha"], a["clamp_curvature"] - b["clamp_curvature"]]],
-                labels=[f"jump {jump['direction']} {jump['alpha']:.6g}"],
+                origins=[[b.alpha, b.clamp_curvature]],
+                vectors=[[a.alpha - b.alpha, a.clamp_curvature - b.clamp_curvature]],
+                labels=[f"jump {jump.direction} {jump.alpha:.6g}"],
             ),
         )
 

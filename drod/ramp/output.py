@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from drod.ramp.engine import RECORD_KEYS, RampState
+from drod.ramp.engine import RECORD_KEYS, Jump, RampState, Record
 
 __all__ = ["RunDirectory", "scenario_fingerprint"]
 
@@ -82,7 +82,9 @@ class RunDirectory:
             raise ValueError(f"cannot resume: {self.root} holds a run of a different scenario (or different settings)")
         return RampState(
             leg=int(meta["leg"]), alpha=float(meta["alpha"]), phi=phi, step=float(meta["step"]),
-            n_records=int(meta["n_records"]), last_record=meta["last_record"], jumps=meta["jumps"],
+            n_records=int(meta["n_records"]),
+            last_record=None if meta["last_record"] is None else Record.from_row(meta["last_record"]),
+            jumps=[Jump.from_dict(j) for j in meta["jumps"]],
         )
 
     def _truncate_csv(self, n_records: int) -> None:
@@ -98,18 +100,21 @@ class RunDirectory:
         return (self.root / "summary.json").is_file()
 
     # -- observer ----------------------------------------------------------------------------
-    def on_equilibrium(self, record, nodes, state: RampState) -> None:
-        self._writer.writerow([_fmt(record[k]) for k in RECORD_KEYS])
+    def on_equilibrium(self, record: Record, state: RampState) -> None:
+        row = record.row()
+        self._writer.writerow([_fmt(row[k]) for k in RECORD_KEYS])
         self._csv.flush()
         self._checkpoint(state)
 
-    def on_jump(self, jump, state: RampState) -> None:
-        _write_json(self.jumps_path, state.jumps)
+    def on_jump(self, jump: Jump, state: RampState) -> None:
+        _write_json(self.jumps_path, [j.to_dict() for j in state.jumps])
 
     def _checkpoint(self, state: RampState) -> None:
         meta = {
             "fingerprint": self.fingerprint, "leg": state.leg, "alpha": state.alpha, "step": state.step,
-            "n_records": state.n_records, "last_record": state.last_record, "jumps": state.jumps,
+            "n_records": state.n_records,
+            "last_record": None if state.last_record is None else state.last_record.row(),
+            "jumps": [j.to_dict() for j in state.jumps],
         }
         tmp = self.root / "checkpoint.tmp.npz"
         np.savez(tmp, phi=np.asarray(state.phi, dtype=float), meta=np.array(json.dumps(meta)))
