@@ -37,7 +37,7 @@ _WHERE = {
     "RodModel": "drod.der",
     "relax": "drod.der",
     "relax_batch": "drod.der",
-    "relax_from_rest": "drod.der",
+    "relax_from_rest": "drod.ramp",
     "RelaxParams": "drod.der",
     "RelaxResult": "drod.der",
     "RodProblem": "drod.der",

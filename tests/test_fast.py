@@ -9,19 +9,10 @@ import numpy as np
 import pytest
 
 from drod.cli import main
-from drod.der.model import (
-    RodModel,
-    _thomas_solve_reference,
-    _tridiagonal_min_eigenvalue_reference,
-    energy,
-    gradient,
-    hessian,
-    negative_count,
-    rest_angles,
-    thomas_solve,
-    tridiagonal_min_eigenvalue,
-)
-from drod.der.relax import RelaxParams, RodProblem, relax, relax_batch, relax_from_rest
+from drod.der.model import RodModel, energy, gradient, hessian, morse_index, rest_angles
+from drod.der.tridiag import thomas_solve
+from drod.der.relax import RelaxParams, RodProblem, relax, relax_batch
+from drod.ramp import relax_from_rest
 
 NEW = ["preconditioned", "newton"]
 TOL = RelaxParams().tol
@@ -110,7 +101,7 @@ def test_newton_can_land_on_a_saddle_preconditioned_cannot(N):
     nt = relax(2, alpha, N, phi0=phi0, params=RelaxParams(method="newton"))
     pc = relax(2, alpha, N, phi0=phi0, params=RelaxParams(method="preconditioned"))
     assert nt.converged and not nt.stable and "UNSTABLE" in nt.message
-    assert negative_count(m, nt.phi, alpha) == 1  # numpy cross-check of the kernel's Morse index
+    assert morse_index(m, nt.phi, alpha) == 1  # numpy cross-check of the kernel's Morse index
     assert pc.converged and pc.stable
     assert pc.energy < nt.energy  # it went downhill, to one of the two minima
     assert min(np.abs(pc.phi - phi_a).max(), np.abs(pc.phi - phi_b).max()) <= 3.0 * TOL
@@ -164,23 +155,6 @@ def test_ramp_from_rest_with_preconditioned_matches_viscous():
     assert a.converged and b.converged
     assert np.abs(a.phi - b.phi).max() <= 3.0 * TOL  # same equilibrium, see the first test
     assert b.iterations * 50 < a.iterations
-
-
-# ----------------------------------------------------------------------------- compiled helpers
-@pytest.mark.parametrize("N", [2, 7, 100])
-def test_compiled_tridiagonal_helpers_match_the_python_references(N):
-    rng = np.random.default_rng(N)
-    m = RodModel(2, N)
-    phi = rest_angles(m) + 0.3 * rng.standard_normal(N)
-    d, o = hessian(m, phi, 150.0)
-    b = rng.standard_normal(N)
-    x, x_ref = thomas_solve(d, o, b), _thomas_solve_reference(d, o, b)
-    # same operations in compiled code: agreement to rounding of the solve (cond ~ N^2)
-    assert np.allclose(x, x_ref, rtol=1e-12, atol=1e-12 * np.abs(x_ref).max())
-    lam, lam_ref = tridiagonal_min_eigenvalue(d, o), _tridiagonal_min_eigenvalue_reference(d, o)
-    scale = np.abs(d).max() + 2 * np.abs(o).max()
-    assert lam == pytest.approx(lam_ref, abs=8 * np.finfo(float).eps * scale)  # both bisect to 4 ulps
-    assert thomas_solve(np.array([0.0, 1.0]), np.array([1.0]), np.ones(2)) is None
 
 
 # ----------------------------------------------------------------------------- validation, CLI

@@ -1,4 +1,5 @@
-"""The edge-angle DER model: numpy reference (drod.model) and the Warp kernels' building blocks."""
+"""The edge-angle DER model: numpy reference (drod.der.model) and the Warp kernels' building blocks
+(evaluated through drod.der.kernels' probes and compared with the numpy reference)."""
 
 from __future__ import annotations
 
@@ -15,14 +16,14 @@ from drod.der.model import (
     gradient,
     hessian,
     min_eigenvalue,
-    negative_count,
+    morse_index,
     nodes,
     observables,
     rest_angles,
     stable,
     tangent,
-    thomas_solve,
 )
+from drod.der.tridiag import thomas_solve
 
 EPS = np.finfo(float).eps
 RESOLUTIONS = [2, 3, 25, 64, 200]
@@ -149,7 +150,7 @@ def test_eigen_stability_tangent_against_dense_linear_algebra(N):
         # bisection runs to 4 ulps of the Gershgorin scale; eigvalsh is backward stable to ~N ulps
         assert min_eigenvalue(m, phi, a, per_length=False) == pytest.approx(ev[0], abs=1e-12 * np.abs(ev).max())
         assert min_eigenvalue(m, phi, a) == pytest.approx(ev[0] / m.h, abs=1e-12 * np.abs(ev).max() / m.h)
-        assert negative_count(m, phi, a) == int(np.sum(ev < 0))
+        assert morse_index(m, phi, a) == int(np.sum(ev <= 0))
         assert stable(m, phi, a) == bool(ev[0] > 0)
         t = tangent(m, phi, a)
         ref = np.linalg.solve(dense(d, o), -m.h * m.weights * np.cos(phi))
@@ -160,9 +161,9 @@ def test_min_eigenvalue_relative_tolerance():
     m = RodModel(2, 50)
     d, o = hessian(m, rest_angles(m), 30.0)
     exact = np.linalg.eigvalsh(dense(d, o))[0]
-    from drod.der.model import tridiagonal_min_eigenvalue
+    from drod.der.tridiag import min_eigenvalue as tri_min
 
-    assert tridiagonal_min_eigenvalue(d, o, rtol=1e-3) == pytest.approx(exact, rel=1e-3)
+    assert tri_min(d, o, rtol=1e-3) == pytest.approx(exact, rel=1e-3)
 
 
 def test_thomas_reports_singular_pivot():
@@ -252,30 +253,25 @@ def test_observables_of_rest_shape():
 
 
 # ----------------------------------------------------------------------------- Warp building blocks
-@pytest.mark.parametrize("N", [2, 25, 200])
-def test_kernel_gradient_energy_newton_match_numpy(N):
+@pytest.mark.parametrize("N", [2, 3, 25, 200])
+def test_kernel_building_blocks_match_numpy(N):
+    """Energy, gradient, Hessian, moments and weights of the Warp functions (K.probe_rod) against
+    drod.der.model: same formulas, same operation order up to the summations."""
     m = RodModel(2, N)
     for a in (0.0, 50.0):
-        phi = newton_equilibrium(m, a) + 1e-3 * np.sin(np.arange(N))
-        st = m.state(phi)
+        phi = perturbed(m, amplitude=1e-3) if N > 3 else perturbed(m)
+        pr = K.probe_rod(m.kappa0, a, phi)
         g = gradient(m, phi, a)
-        # same formula, same operation order up to the summation: a few ulps of the moment scale
-        assert np.abs(K.eval_gradient(m, st, a) - g).max() <= 64 * EPS * (abs(m.kappa0) + np.abs(g).max())
+        # a few ulps of the moment scale |kappa0| + |g|
+        assert np.abs(pr["gradient"] - g).max() <= 64 * EPS * (abs(m.kappa0) + np.abs(g).max())
         e = energy(m, phi, a)
-        assert K.eval_energy(m, st, a) == pytest.approx(e, abs=1e-13 * (abs(e) + m.kappa0**2))
-        r, step = K.eval_newton_step(m, st, a)
-        ref = thomas_solve(*hessian(m, phi, a), g)
-        assert stable(m, phi, a)
-        np.testing.assert_allclose(step, ref, rtol=1e-10, atol=1e-14)
-        assert r == pytest.approx(np.abs(ref).max(), rel=1e-10)
-
-
-def test_kernel_newton_step_flags_indefinite_hessian():
-    m = RodModel(2, 50)
-    phi = perturbed(m, seed=0)
-    assert not stable(m, phi, 100.0)
-    r, _ = K.eval_newton_step(m, m.state(phi), 100.0)
-    assert r == -1.0
+        assert pr["energy"] == pytest.approx(e, abs=1e-13 * (abs(e) + m.kappa0**2))
+        d, o = hessian(m, phi, a)
+        np.testing.assert_allclose(pr["hessian_diag"], d, rtol=8 * EPS, atol=8 * EPS * np.abs(d).max())
+        np.testing.assert_array_equal(pr["hessian_off"], o)
+        ref = np.concatenate([[2 * phi[0] / m.h - m.kappa0], np.diff(phi) / m.h - m.kappa0, [0.0]])
+        np.testing.assert_allclose(pr["moments"], ref, rtol=8 * EPS, atol=8 * EPS * abs(m.kappa0))
+        np.testing.assert_allclose(pr["weights"], m.weights, rtol=0, atol=4 * EPS)
 
 
 def test_kernel_pointwise_functions_match_numpy():
@@ -287,23 +283,12 @@ def test_kernel_pointwise_functions_match_numpy():
     np.testing.assert_array_equal(node, (b - a) * inv_h - k0)
 
 
-@pytest.mark.parametrize("N", [2, 3, 31])
-def test_kernel_edge_functions_and_moments_match_numpy(N):
-    m = RodModel(2, N)
-    phi = perturbed(m)
-    w, d = K.probe_edges(m, phi, 42.0)
-    np.testing.assert_allclose(w, m.weights, rtol=0, atol=4 * EPS)
-    np.testing.assert_allclose(d, hessian(m, phi, 42.0)[0], rtol=8 * EPS)
-    mom = K.probe_moments(m, phi)
-    ref = np.concatenate([[2 * phi[0] / m.h - m.kappa0], np.diff(phi) / m.h - m.kappa0, [0.0]])
-    np.testing.assert_allclose(mom, ref, rtol=8 * EPS, atol=8 * EPS * abs(m.kappa0))
-
-
 def test_kernel_kinetic_energy():
     m = RodModel(2, 9)
     v = np.linspace(-1, 1, 9)
     mass = m.gershgorin(10.0)
-    assert K.eval_kinetic(m, m.state(velocity=v), mass) == pytest.approx(0.5 * np.sum(mass * v * v), rel=1e-14)
+    pr = K.probe_rod(m.kappa0, 10.0, rest_angles(m), velocity=v, mass=mass)
+    assert pr["kinetic"] == pytest.approx(0.5 * np.sum(mass * v * v), rel=1e-14)
 
 
 def test_kernel_residual_is_newton_step_or_motion_with_documented_fallback():
@@ -314,13 +299,17 @@ def test_kernel_residual_is_newton_step_or_motion_with_documented_fallback():
     assert stable(m, phi, a)
     g = gradient(m, phi, a)
     newton = np.abs(thomas_solve(*hessian(m, phi, a), g)).max()
+
+    def residual(phi, alpha, v=None, mass=mass):
+        return K.probe_rod(m.kappa0, alpha, phi, velocity=v, mass=mass, dt=dt, lam=lam)["residual"]
+
     # at rest: the Newton step; with fast motion: the next drift dt |v|
-    assert K.eval_residual(m, m.state(phi), a, mass=mass, dt=dt, lam=lam) == pytest.approx(newton, rel=1e-12)
+    assert residual(phi, a) == pytest.approx(newton, rel=1e-12)
     v = np.full(40, 10.0 * newton / dt)
-    assert K.eval_residual(m, m.state(phi, v), a, mass=mass, dt=dt, lam=lam) == pytest.approx(10.0 * newton, rel=1e-12)
+    assert residual(phi, a, v) == pytest.approx(10.0 * newton, rel=1e-12)
     # indefinite Hessian: ||M^-1 g||_inf / lam
     bad = perturbed(m, seed=0)
     assert not stable(m, bad, 100.0)
     mass = m.gershgorin(100.0)
     ref = np.abs(gradient(m, bad, 100.0) / mass).max() / lam
-    assert K.eval_residual(m, m.state(bad), 100.0, mass=mass, dt=dt, lam=lam) == pytest.approx(ref, rel=1e-12)
+    assert residual(bad, 100.0, mass=mass) == pytest.approx(ref, rel=1e-12)

@@ -9,9 +9,11 @@ import numpy as np
 import pytest
 
 from drod.cli import main
-from drod.der.model import RodModel, gradient, hessian, min_eigenvalue, rest_angles, thomas_solve
+from drod.der.model import RodModel, gradient, hessian, min_eigenvalue, rest_angles
+from drod.der.tridiag import thomas_solve
 from drod.reference import equilibrium
-from drod.der.relax import DEFAULT_ALPHA_STEP, RelaxParams, RelaxResult, RodProblem, relax, relax_batch, relax_from_rest
+from drod.der.relax import RelaxParams, RelaxResult, RodProblem, relax, relax_batch
+from drod.ramp.engine import DEFAULT_ALPHA_STEP, relax_from_rest
 
 METHODS = ["viscous", "kinetic"]
 RESOLUTIONS = [25, 50, 100, 200]
@@ -104,7 +106,7 @@ def test_batch_is_bit_identical_to_one_by_one():
         RodProblem(1, 30.0, 25),
         RodProblem(1.5, 0.0, 33),
         RodProblem(2, 50.0, 64, phi0=rest_angles(RodModel(2, 64)) + 0.01),
-        RodProblem(0.7, -20.0, 17),
+        RodProblem(0.7, 20.0, 17),
     ]
     for method in METHODS:
         params = RelaxParams(method=method)
@@ -132,14 +134,15 @@ def test_relax_from_rest_matches_direct_warm_start():
 
 
 def test_ramp_past_the_fold_reports_the_snap():
-    # n = 2's primary branch folds near alpha ~ 181 (drod.reference); ramping to 220 must jump there
+    # n = 2's primary branch folds near alpha ~ 181 (drod.reference); ramping to 220 must jump there,
+    # and the result says so in its status: it is an equilibrium of another branch
     r = relax_from_rest(2, 220.0, 30)
-    assert r.converged
-    assert "left the rest-shape branch" in r.message
-    snap_alpha = float(r.message.rsplit("alpha = ", 1)[1])
-    assert 170.0 < snap_alpha < 190.0  # N = 30 shifts the fold by O(h^2), well inside this window
+    assert r.status == "snapped" and not r.converged and r.stable
+    assert "SNAPPED" in r.message
+    lo, hi = (float(v) for v in r.message.split("fold in [", 1)[1].split("]", 1)[0].split(","))
+    assert 170.0 < lo < hi < 190.0  # N = 30 shifts the fold by O(h^2), well inside this window
     quiet = relax_from_rest(2, 175.0, 30)  # just below the fold: no false alarm
-    assert "left" not in quiet.message
+    assert quiet.status == "converged" and "SNAPPED" not in quiet.message
 
 
 def test_ramp_observer_sees_every_increment():
@@ -148,7 +151,8 @@ def test_ramp_observer_sees_every_increment():
     assert seen[-1] == (120.0, True)
     accepted = [a for a, ok in seen if ok]
     assert accepted == sorted(accepted) and np.all(np.diff(accepted) <= DEFAULT_ALPHA_STEP + 1e-9)
-    assert f"ramp of {len(accepted)} increments ({len(seen) - len(accepted)} rejected)" in r.message
+    # every equilibrium but the rest shape was an accepted relaxation the observer saw
+    assert f"ramp of {len(accepted) + 1} equilibria" in r.message
     with pytest.raises(ValueError, match="observer"):
         relax_from_rest(2, 10.0, 10, observer=3)
 
@@ -187,7 +191,8 @@ def test_too_few_iterations_is_not_converged(method):
 def test_ramp_stops_at_first_unconverged_increment():
     r = relax_from_rest(2, 100.0, 30, params=RelaxParams(method="viscous", max_iterations=5))
     assert r.status == "max_iterations"
-    assert "ramp stopped" in r.message and r.alpha == pytest.approx(DEFAULT_ALPHA_STEP)
+    # it stops at the first increment (its load capped by the predictor), not later
+    assert "ramp stopped" in r.message and 0.0 < r.alpha <= DEFAULT_ALPHA_STEP
 
 
 @pytest.mark.parametrize(
@@ -217,7 +222,7 @@ def test_bad_problems_rejected():
     with pytest.raises(ValueError, match="segments"):
         relax(2, 1.0, 1)
     with pytest.raises(ValueError, match="shape"):
-        relax(2, 1.0, 10, phi0=np.zeros(9))
+        relax(2, 1.0, 20, phi0=np.zeros(9))
     with pytest.raises(ValueError, match="empty"):
         relax_batch([])
     with pytest.raises(ValueError, match="RodProblem"):
@@ -225,7 +230,7 @@ def test_bad_problems_rejected():
     with pytest.raises(ValueError, match="alpha_step"):
         relax_from_rest(2, 10.0, 10, alpha_step=0.0)
     with pytest.raises(ValueError, match="params"):
-        relax(2, 1.0, 10, params={"tol": 1e-3})
+        relax(2, 1.0, 20, params={"tol": 1e-3})
 
 
 def test_result_type_and_dict():
@@ -250,7 +255,7 @@ def test_cli_json(capsys):
 def test_cli_text_and_unconverged_exit_code(capsys):
     assert main(["relax", "--n", "2", "--alpha", "50", "--segments", "30", "--method", "kinetic"]) == 0
     assert "equilibrium" in capsys.readouterr().out
-    rc = main(["relax", "--n", "2", "--alpha", "50", "--segments", "30", "--max-iterations", "3"])
+    rc = main(["relax", "--n", "2", "--alpha", "50", "--segments", "30", "--max-iterations", "3", "--method", "viscous"])
     assert rc == 1
     assert "NOT AN EQUILIBRIUM (max_iterations)" in capsys.readouterr().out
 

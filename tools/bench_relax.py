@@ -25,8 +25,10 @@ from pathlib import Path
 import numpy as np
 import warp as wp
 
-from drod.der.model import RodModel, gradient, hessian, rest_angles, thomas_solve
-from drod.der.relax import METHODS, RelaxParams, RodProblem, relax, relax_batch, relax_from_rest
+from drod.der.model import RodModel, gradient, hessian, rest_angles
+from drod.der.tridiag import thomas_solve
+from drod.der.relax import METHODS, RelaxParams, RodProblem, relax, relax_batch
+from drod.ramp import relax_from_rest
 
 NS = [25, 50, 100, 200, 400]
 BATCHES = [1, 4, 16, 64, 256]

@@ -66,8 +66,10 @@ import matplotlib.pyplot as plt  # noqa: E402
 
 from drod import reference as R  # noqa: E402
 from drod.reference.continuation import ContinuationParams, continue_branch, newton_fixed_p  # noqa: E402
-from drod.der.model import RodModel, gradient, hessian, min_eigenvalue, rest_angles, thomas_solve  # noqa: E402
-from drod.der.relax import METHODS, RelaxParams, RodProblem, relax, relax_batch, relax_from_rest  # noqa: E402
+from drod.der.model import RodModel, gradient, hessian, min_eigenvalue, rest_angles  # noqa: E402
+from drod.der.tridiag import thomas_solve  # noqa: E402
+from drod.der.relax import METHODS, RelaxParams, RodProblem, relax, relax_batch
+from drod.ramp import relax_from_rest  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # tools/ is not a package
 from shooting import ShootingParams, shoot, solve_shooting  # noqa: E402

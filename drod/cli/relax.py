@@ -1,7 +1,9 @@
-"""``drod relax``: one discrete-elastic-rod equilibrium by dynamic relaxation from the rest shape.
+"""``drod relax``: one discrete-elastic-rod equilibrium on the branch connected to the rest shape.
 
-Exit status 0 for a converged equilibrium, 1 when the relaxation did not converge or diverged (the
-printed state is then NOT an equilibrium); bad arguments raise ValueError (exit 2 via drod.cli).
+Exit status 0 for a converged equilibrium on that branch; 1 when the relaxation did not converge
+or diverged (the printed state is then NOT an equilibrium) or when the ramp from the rest shape
+snapped (status "snapped": alpha lies past a fold of that branch, and the printed state is an
+equilibrium of another branch); bad arguments raise ValueError (exit 2 via drod.cli).
 """
 
 from __future__ import annotations
@@ -41,6 +43,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("--tol", type=float, default=None, help="residual tolerance [rad] (default 1e-10)")
     parser.add_argument("--max-iterations", type=int, default=None, help="cap on pseudo-time steps per ramp increment")
     parser.add_argument("--alpha-step", type=float, default=None, help="load increment of the ramp from rest (default 50, halved automatically where the branch turns)")
+    parser.add_argument("--allow-coarse", action="store_true",
+                        help="relax a rod too coarse for its n or alpha anyway (default: refuse, naming the segments needed)")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of text")
 
 
@@ -51,7 +55,8 @@ def _json_value(v):
 
 
 def run(args) -> int:
-    from drod.der.relax import RelaxParams, relax_from_rest
+    from drod.der import RelaxParams
+    from drod.ramp import relax_from_rest
 
     kw = {"method": args.method}
     if args.tol is not None:
@@ -59,11 +64,14 @@ def run(args) -> int:
     if args.max_iterations is not None:
         kw["max_iterations"] = args.max_iterations
     params = RelaxParams(**kw)
-    result = relax_from_rest(args.n, args.alpha, args.segments, params=params, alpha_step=args.alpha_step)
+    result = relax_from_rest(args.n, args.alpha, args.segments, params=params, alpha_step=args.alpha_step,
+                             allow_coarse=args.allow_coarse)
     if args.json:
         print(json.dumps({k: _json_value(getattr(result, k)) for k in _SCALARS}))
     else:
-        head = "equilibrium" if result.converged else f"NOT AN EQUILIBRIUM ({result.status})"
+        head = ("equilibrium" if result.converged else
+                "equilibrium of ANOTHER branch (snapped past a fold)" if result.status == "snapped" else
+                f"NOT AN EQUILIBRIUM ({result.status})")
         print(f"drod relax: n = {result.n:g}, alpha = {result.alpha:g}, N = {result.segments}, method = {result.method}: {head}")
         print(f"  {result.message}")
         for k in ("clamp_curvature", "tip_x", "tip_y", "tip_angle", "energy", "hamiltonian_spread", "residual"):

@@ -8,7 +8,6 @@ layer and the dynamic relaxations built on it.
 """
 
 from drod.der.model import RodModel, State
-from drod.der.relax import METHODS, RelaxParams, RelaxResult, RodProblem, relax, relax_batch, relax_from_rest
+from drod.der.relax import METHODS, RelaxParams, RelaxResult, RodProblem, relax, relax_batch
 
-__all__ = ["RodModel", "State", "METHODS", "RelaxParams", "RelaxResult", "RodProblem", "relax", "relax_batch",
-           "relax_from_rest"]
+__all__ = ["RodModel", "State", "METHODS", "RelaxParams", "RelaxResult", "RodProblem", "relax", "relax_batch"]

@@ -1,50 +1,119 @@
-"""Warp CPU kernels (float64) for the edge-angle discrete elastic rod of drod/model.py.
+"""The Warp kernel layer (CPU, float64) of the edge-angle discrete elastic rod.
+
+This module owns every Warp function, kernel, launch, workspace and status code; the rest of the
+package calls the typed host functions at the bottom (:func:`relax_rods`, :func:`thomas_solve`,
+:func:`min_eigenvalue`, :func:`inertia`) and never sees a kernel signature or imports warp.
 
 Layout: a batch of B independent rods is stored ragged. Rod b owns entries
 ``offsets[b] .. offsets[b+1]-1`` of every per-edge array (phi, velocity, gradient, mass, scratch);
 per-rod scalars (kappa0, alpha, dt, damping, ...) are arrays of length B. One thread relaxes one rod
 for many steps inside a single launch (the loop runs in the kernel).
 
-Kernels take raw typed arrays only; the thin host wrappers ``eval_*`` below unpack
-:class:`~drod.model.RodModel` / :class:`~drod.model.State` objects and are the only entry points the
-rest of the package uses. Every ``@wp.func`` can be evaluated through a tiny wrapper kernel
-(``probe_*``) so that the tests can compare it with the numpy reference.
+Each algorithm is written once here and once in numpy (the references the tests hold these
+against): the tridiagonal LDL^T solve, Sturm count / inertia and bisection for the lowest
+eigenvalue are the ``tri_*`` functions (references: drod/der/tridiag.py); the rod's energy,
+gradient and Hessian are the ``rod_*`` functions (references: drod/der/model.py). The load (gravity)
+enters only through the ``load_*`` functions (reference: drod.der.model.Gravity).
 
-Equation numbers refer to the docstring of drod/model.py.
+Equation numbers refer to the docstring of drod/der/model.py. ``probe_*`` functions at the end
+evaluate single ``@wp.func`` building blocks for the tests.
 """
 
 from __future__ import annotations
 
+import collections
+import math
+import os
+import sys
 import threading
+import time
+from dataclasses import dataclass
+from typing import Sequence
 
 import numpy as np
 import warp as wp
 
-from drod.der.model import RodModel, State
-from drod.der.warp_runtime import DEVICE, init
+__all__ = [
+    "METHOD_NAMES",
+    "TRIDIAGONAL_METHODS",
+    "STATUS_NAMES",
+    "KernelSettings",
+    "RodBatch",
+    "RelaxOutput",
+    "relax_rods",
+    "thomas_solve",
+    "min_eigenvalue",
+    "inertia",
+]
 
+DEVICE = "cpu"
 f64 = wp.float64
 
 # Only forward kernels are needed (no autodiff): skipping the adjoint code halves the compile time.
 wp.set_module_options({"enable_backward": False})
 
-# Method codes shared with drod/relax.py.
+# Method codes (the kernels branch on them) and their names, the only form the package sees.
 METHOD_VISCOUS = 0
 METHOD_KINETIC = 1
 METHOD_PRECONDITIONED = 2
 METHOD_NEWTON = 3
+METHOD_NAMES = {"viscous": METHOD_VISCOUS, "kinetic": METHOD_KINETIC,
+                "preconditioned": METHOD_PRECONDITIONED, "newton": METHOD_NEWTON}
+# Methods run by newton_relax_kernel (one tridiagonal factorisation per step).
+TRIDIAGONAL_METHODS = ("preconditioned", "newton")
 
-# Status codes written by relax_kernel.
+# Status codes written by the relaxation kernels, and their names.
 STATUS_RUNNING = 0
 STATUS_CONVERGED = 1
 STATUS_MAX_ITERATIONS = 2
 STATUS_DIVERGED = 3
 # preconditioned only: no energy-decreasing step found along a descent direction (rounding floor)
 STATUS_STALLED = 4
+STATUS_NAMES = {STATUS_CONVERGED: "converged", STATUS_MAX_ITERATIONS: "max_iterations",
+                STATUS_DIVERGED: "diverged", STATUS_STALLED: "stalled"}
+
+# LDL^T modes of tri_ldl_solve.
+LDL_PLAIN = 0  # fails (norm -1) on an exactly zero pivot
+LDL_POSITIVE = 1  # fails on any pivot <= 0 (the matrix is not positive definite)
+LDL_MODIFIED = 2  # pivots below the floor are raised to max(|pivot|, floor): P = H + E > 0
+
+# the zero-pivot replacement of drod.der.tridiag (LAPACK dstebz)
+TINY = 1e-300
+EPS = 2.220446049250313e-16
 
 
 # ---------------------------------------------------------------------------------------------
-# Pointwise functions
+# The load: gravity (reference drod.der.model.Gravity), per edge j of a rod of N = 1/h edges
+# ---------------------------------------------------------------------------------------------
+@wp.func
+def load_weight(j: int, h: f64) -> f64:
+    """W_j = 1 - (j + 1/2) h, the weight hanging below edge j (2c)."""
+    return f64(1.0) - (f64(j) + f64(0.5)) * h
+
+
+@wp.func
+def load_energy(j: int, h: f64, alpha: f64, phi_j: f64) -> f64:
+    return alpha * h * load_weight(j, h) * wp.sin(phi_j)
+
+
+@wp.func
+def load_gradient(j: int, h: f64, alpha: f64, phi_j: f64) -> f64:
+    return alpha * h * load_weight(j, h) * wp.cos(phi_j)
+
+
+@wp.func
+def load_hessian(j: int, h: f64, alpha: f64, phi_j: f64) -> f64:
+    return -alpha * h * load_weight(j, h) * wp.sin(phi_j)
+
+
+@wp.func
+def load_gradient_alpha(j: int, h: f64, phi_j: f64) -> f64:
+    """d(load_gradient)/d(alpha): the load direction of the branch tangent."""
+    return h * load_weight(j, h) * wp.cos(phi_j)
+
+
+# ---------------------------------------------------------------------------------------------
+# Bending (2a), (2b)
 # ---------------------------------------------------------------------------------------------
 @wp.func
 def clamp_moment(phi0: f64, inv_h: f64, kappa0: f64) -> f64:
@@ -59,12 +128,6 @@ def node_moment(phi_prev: f64, phi_cur: f64, inv_h: f64, kappa0: f64) -> f64:
 
 
 @wp.func
-def edge_weight(j: int, h: f64) -> f64:
-    """W_j = 1 - (j + 1/2) h, the weight hanging below edge j (2c)."""
-    return f64(1.0) - (f64(j) + f64(0.5)) * h
-
-
-@wp.func
 def moment_at(phi: wp.array(dtype=f64), start: int, n_edges: int, i: int, inv_h: f64, kappa0: f64) -> f64:
     """Nodal moment m_i of the rod starting at ``start``; m_N = 0 at the free end."""
     m = f64(0.0)
@@ -76,37 +139,144 @@ def moment_at(phi: wp.array(dtype=f64), start: int, n_edges: int, i: int, inv_h:
 
 
 @wp.func
-def hessian_diag(j: int, n_edges: int, h: f64, inv_h: f64, alpha: f64, phi_j: f64) -> f64:
-    """Diagonal of the tridiagonal Hessian: c_j/h - alpha h W_j sin phi_j, c = 3, 2, ..., 2, 1."""
+def bend_diag(j: int, n_edges: int, inv_h: f64) -> f64:
+    """Bending part of the Hessian diagonal: c_j / h with c = 3, 2, ..., 2, 1 (3)."""
     c = f64(2.0)
     if j == 0:
         c = f64(3.0)
     elif j == n_edges - 1:
         c = f64(1.0)
-    return c * inv_h - alpha * h * edge_weight(j, h) * wp.sin(phi_j)
+    return c * inv_h
 
 
 # ---------------------------------------------------------------------------------------------
-# Whole-rod functions (one rod, ragged storage)
+# Symmetric tridiagonal algebra (references: drod/der/tridiag.py). Matrix rows start..start+n-1:
+# diagonal d[start + j], off-diagonal e[start + j] (j < n - 1).
+# ---------------------------------------------------------------------------------------------
+@wp.func
+def tri_ldl_solve(
+    d: wp.array(dtype=f64), e: wp.array(dtype=f64), b: wp.array(dtype=f64), start: int, n: int,
+    mode: int, floor: f64, cp: wp.array(dtype=f64), x: wp.array(dtype=f64),
+) -> wp.vec2d:
+    """x = T^-1 b by one LDL^T (Thomas) sweep; returns (||x||_inf, number of modified pivots), with
+    ||x||_inf = -1 when the sweep fails (see the LDL_* modes) or x is not finite."""
+    ok = int(1)
+    nmod = int(0)
+    prev_c = f64(0.0)
+    prev_x = f64(0.0)
+    for j in range(n):
+        piv = d[start + j]
+        if j > 0:
+            piv = piv - e[start + j - 1] * prev_c
+        if mode == LDL_MODIFIED:
+            if piv < floor:
+                piv = wp.max(wp.abs(piv), floor)
+                nmod += 1
+        elif mode == LDL_POSITIVE:
+            if not piv > f64(0.0):
+                ok = 0
+                piv = f64(1.0)
+        elif piv == f64(0.0):
+            ok = 0
+            piv = f64(1.0)
+        c = f64(0.0)
+        if j < n - 1:
+            c = e[start + j] / piv
+        rhs = b[start + j]
+        if j > 0:
+            rhs = rhs - e[start + j - 1] * prev_x
+        prev_x = rhs / piv
+        prev_c = c
+        cp[start + j] = c
+        x[start + j] = prev_x
+    r = wp.abs(x[start + n - 1])
+    for k in range(1, n):
+        j = n - 1 - k
+        v = x[start + j] - cp[start + j] * x[start + j + 1]
+        x[start + j] = v
+        r = wp.max(r, wp.abs(v))
+    if not wp.isfinite(r):
+        ok = 0
+    if ok == 0:
+        r = f64(-1.0)
+    return wp.vec2d(r, f64(nmod))
+
+
+@wp.func
+def tri_count_below(d: wp.array(dtype=f64), e: wp.array(dtype=f64), start: int, n: int, sigma: f64, strict: int) -> int:
+    """Number of LDL^T pivots of T - sigma I that are < 0 (strict = 1: eigenvalues < sigma) or
+    <= 0 (strict = 0: eigenvalues <= sigma; at sigma = 0 the inertia)."""
+    count = int(0)
+    q = f64(1.0)
+    for j in range(n):
+        if j == 0:
+            q = d[start] - sigma
+        else:
+            ej = e[start + j - 1]
+            q = d[start + j] - sigma - ej * ej / q
+        if q < f64(0.0):
+            count += 1
+        elif strict == 0 and q == f64(0.0):
+            count += 1
+        if q == f64(0.0):
+            # the sign of the side the zero pivot was counted on (drod.der.tridiag)
+            q = f64(TINY)
+            if strict == 0:
+                q = -q
+    return count
+
+
+@wp.func
+def tri_min_eigenvalue(d: wp.array(dtype=f64), e: wp.array(dtype=f64), start: int, n: int, rtol: f64) -> f64:
+    """Smallest eigenvalue by Sturm bisection inside the Gershgorin interval, to 4 ulps of the
+    interval's magnitude or until the bracket is within rtol of the eigenvalue."""
+    lo = d[start]
+    hi = d[start]
+    emax = f64(0.0)
+    for j in range(n):
+        lo = wp.min(lo, d[start + j])
+        hi = wp.max(hi, d[start + j])
+        if j < n - 1:
+            emax = wp.max(emax, wp.abs(e[start + j]))
+    lo = lo - f64(2.0) * emax
+    hi = hi + f64(2.0) * emax
+    scale = wp.max(wp.max(wp.abs(lo), wp.abs(hi)), f64(1e-300))
+    tol_abs = f64(4.0) * f64(EPS) * scale
+    done = int(0)
+    while done == 0 and hi - lo > tol_abs:
+        if lo * hi > f64(0.0) and hi - lo <= rtol * wp.min(wp.abs(lo), wp.abs(hi)):
+            done = 1
+        else:
+            mid = f64(0.5) * (lo + hi)
+            if mid <= lo or mid >= hi:
+                done = 1
+            elif tri_count_below(d, e, start, n, mid, 1) >= 1:
+                hi = mid
+            else:
+                lo = mid
+    return f64(0.5) * (lo + hi)
+
+
+# ---------------------------------------------------------------------------------------------
+# The rod (ragged storage; references drod/der/model.py)
 # ---------------------------------------------------------------------------------------------
 @wp.func
 def rod_gradient(
     phi: wp.array(dtype=f64), start: int, n_edges: int, kappa0: f64, alpha: f64, grad: wp.array(dtype=f64)
 ):
-    """grad_j = m_j - m_{j+1} + alpha h W_j cos phi_j (3), written to grad[start + j]."""
+    """grad_j = m_j - m_{j+1} + load gradient (3), written to grad[start + j]."""
     h = f64(1.0) / f64(n_edges)
     inv_h = f64(n_edges)
-    ah = alpha * h
     phi_left = phi[start]
     m_left = clamp_moment(phi_left, inv_h, kappa0)
     # the hot loop of the relaxation: interior edges branch-free, the free end (m_N = 0) after it
     for j in range(n_edges - 1):
         phi_right = phi[start + j + 1]
         m_right = node_moment(phi_left, phi_right, inv_h, kappa0)
-        grad[start + j] = m_left - m_right + ah * edge_weight(j, h) * wp.cos(phi_left)
+        grad[start + j] = m_left - m_right + load_gradient(j, h, alpha, phi_left)
         m_left = m_right
         phi_left = phi_right
-    grad[start + n_edges - 1] = m_left + ah * edge_weight(n_edges - 1, h) * wp.cos(phi_left)
+    grad[start + n_edges - 1] = m_left + load_gradient(n_edges - 1, h, alpha, phi_left)
 
 
 @wp.func
@@ -115,13 +285,27 @@ def rod_energy(phi: wp.array(dtype=f64), start: int, n_edges: int, kappa0: f64, 
     h = f64(1.0) / f64(n_edges)
     inv_h = f64(n_edges)
     m0 = clamp_moment(phi[start], inv_h, kappa0)
-    e = f64(0.25) * h * m0 * m0
+    en = f64(0.25) * h * m0 * m0
     for j in range(n_edges):
         if j > 0:
             m = node_moment(phi[start + j - 1], phi[start + j], inv_h, kappa0)
-            e += f64(0.5) * h * m * m
-        e += alpha * h * edge_weight(j, h) * wp.sin(phi[start + j])
-    return e
+            en += f64(0.5) * h * m * m
+        en += load_energy(j, h, alpha, phi[start + j])
+    return en
+
+
+@wp.func
+def rod_hessian(
+    phi: wp.array(dtype=f64), start: int, n_edges: int, alpha: f64, d: wp.array(dtype=f64), e: wp.array(dtype=f64)
+):
+    """The tridiagonal Hessian of (2) into d[start + j] (diagonal) and e[start + j] (off-diagonal
+    -1/h, j < N - 1)."""
+    h = f64(1.0) / f64(n_edges)
+    inv_h = f64(n_edges)
+    for j in range(n_edges):
+        d[start + j] = bend_diag(j, n_edges, inv_h) + load_hessian(j, h, alpha, phi[start + j])
+        e[start + j] = -inv_h
+    e[start + n_edges - 1] = f64(0.0)
 
 
 @wp.func
@@ -135,125 +319,12 @@ def rod_kinetic(vel: wp.array(dtype=f64), mass: wp.array(dtype=f64), start: int,
 
 
 @wp.func
-def rod_newton_step(
-    phi: wp.array(dtype=f64),
-    grad: wp.array(dtype=f64),
-    start: int,
-    n_edges: int,
-    alpha: f64,
-    cp: wp.array(dtype=f64),
-    dp: wp.array(dtype=f64),
-) -> f64:
-    """||H^-1 g||_inf [rad] by a Thomas solve of the tridiagonal Hessian; the solution is left in dp.
-
-    Returns -1 if a Thomas pivot is not positive (H not positive definite: the Newton step is then
-    not a distance to a stable equilibrium, and the caller falls back to another estimate).
-    """
-    h = f64(1.0) / f64(n_edges)
-    inv_h = f64(n_edges)
-    off = -inv_h
-    ok = int(1)
-    piv = hessian_diag(0, n_edges, h, inv_h, alpha, phi[start])
-    if piv <= f64(0.0):
-        ok = 0
-    cp[start] = off / piv
-    dp[start] = grad[start] / piv
-    for j in range(1, n_edges):
-        piv = hessian_diag(j, n_edges, h, inv_h, alpha, phi[start + j]) - off * cp[start + j - 1]
-        if piv <= f64(0.0):
-            ok = 0
-        cp[start + j] = off / piv
-        dp[start + j] = (grad[start + j] - off * dp[start + j - 1]) / piv
-    r = f64(0.0)
-    if ok == 1:
-        x = dp[start + n_edges - 1]
-        r = wp.abs(x)
-        for k in range(1, n_edges):
-            j = n_edges - 1 - k
-            x = dp[start + j] - cp[start + j] * x
-            dp[start + j] = x
-            r = wp.max(r, wp.abs(x))
-        if not wp.isfinite(r):
-            ok = 0
-    if ok == 0:
-        r = f64(-1.0)
-    return r
-
-
-@wp.func
-def rod_factor_solve(
-    phi: wp.array(dtype=f64),
-    grad: wp.array(dtype=f64),
-    start: int,
-    n_edges: int,
-    alpha: f64,
-    pivot_floor: f64,
-    cp: wp.array(dtype=f64),
-    dp: wp.array(dtype=f64),
-) -> wp.vec2d:
-    """x = P^-1 g by one Thomas (LDL^T) sweep of the tridiagonal Hessian H, solution left in dp.
-
-    With ``pivot_floor > 0`` every pivot below the floor is replaced by max(|pivot|, floor): a
-    modified LDL^T (Gill-Murray style) that factors P = H + E, E >= 0 diagonal, P positive definite
-    and P = H wherever H's pivots clear the floor (every pivot of a stable, not-near-fold state).
-    With ``pivot_floor <= 0`` the plain (possibly indefinite) LDL^T of H is used: the Newton step.
-
-    Returns (||x||_inf, number of modified pivots); ||x||_inf = -1 when a pivot vanishes or x is not
-    finite (plain factorisation of a singular H).
-    """
-    h = f64(1.0) / f64(n_edges)
-    inv_h = f64(n_edges)
-    off = -inv_h
-    off2 = off * off
-    ok = int(1)
-    nmod = int(0)
-    piv = f64(1.0)
-    prev_c = f64(0.0)
-    prev_d = f64(0.0)
-    for j in range(n_edges):
-        piv = hessian_diag(j, n_edges, h, inv_h, alpha, phi[start + j])
-        if j > 0:
-            piv = piv - off * prev_c
-        if pivot_floor > f64(0.0):
-            if piv < pivot_floor:
-                piv = wp.max(wp.abs(piv), pivot_floor)
-                nmod += 1
-        elif piv == f64(0.0):
-            ok = 0
-            piv = f64(1.0)
-        prev_c = off / piv
-        prev_d = (grad[start + j] - off * prev_d) / piv
-        cp[start + j] = prev_c
-        dp[start + j] = prev_d
-    x = dp[start + n_edges - 1]
-    r = wp.abs(x)
-    for k in range(1, n_edges):
-        j = n_edges - 1 - k
-        x = dp[start + j] - cp[start + j] * x
-        dp[start + j] = x
-        r = wp.max(r, wp.abs(x))
-    if not wp.isfinite(r):
-        ok = 0
-    if ok == 0:
-        r = f64(-1.0)
-    return wp.vec2d(r, f64(nmod))
-
-
-@wp.func
 def rod_residual(
-    phi: wp.array(dtype=f64),
-    vel: wp.array(dtype=f64),
-    grad: wp.array(dtype=f64),
-    mass: wp.array(dtype=f64),
-    start: int,
-    n_edges: int,
-    alpha: f64,
-    dt: f64,
-    lam: f64,
-    cp: wp.array(dtype=f64),
-    dp: wp.array(dtype=f64),
+    phi: wp.array(dtype=f64), vel: wp.array(dtype=f64), grad: wp.array(dtype=f64), mass: wp.array(dtype=f64),
+    start: int, n_edges: int, alpha: f64, dt: f64, lam: f64,
+    hd: wp.array(dtype=f64), he: wp.array(dtype=f64), cp: wp.array(dtype=f64), dp: wp.array(dtype=f64),
 ) -> f64:
-    """Convergence measure [rad]: max(||H^-1 g||_inf, ||dt v||_inf).
+    """Convergence measure [rad] of the explicit methods: max(||H^-1 g||_inf, ||dt v||_inf).
 
     The first term is the Newton step, an estimate of the distance to the equilibrium in edge angles
     that means the same at every N; the second is the next pseudo-time step's motion, so that a state
@@ -261,7 +332,8 @@ def rod_residual(
     definite the Newton step is replaced by ||M^-1 g||_inf / lam, the distance bound given by the
     lowest eigenvalue estimate lam of M^-1 H (a Jacobi-scaled steepest-descent estimate).
     """
-    r = rod_newton_step(phi, grad, start, n_edges, alpha, cp, dp)
+    rod_hessian(phi, start, n_edges, alpha, hd, he)
+    r = tri_ldl_solve(hd, he, grad, start, n_edges, LDL_POSITIVE, f64(0.0), cp, dp)[0]
     if r < f64(0.0):
         r = f64(0.0)
         for j in range(n_edges):
@@ -273,65 +345,45 @@ def rod_residual(
 
 
 @wp.func
-def rod_inertia(phi: wp.array(dtype=f64), start: int, n_edges: int, alpha: f64) -> int:
-    """Number of non-positive LDL^T pivots of the rod's Hessian at ``phi`` (0 iff positive definite:
-    Sylvester's law of inertia; equals the Morse index unless a pivot is exactly 0)."""
-    h = f64(1.0) / f64(n_edges)
-    inv_h = f64(n_edges)
-    off2 = inv_h * inv_h
-    count = int(0)
-    q = f64(1.0)
-    for j in range(n_edges):
-        d = hessian_diag(j, n_edges, h, inv_h, alpha, phi[start + j])
-        if j == 0:
-            q = d
-        else:
-            q = d - off2 / q
-        if not q > f64(0.0):
-            count += 1
-            if q == f64(0.0):
-                q = f64(1e-300)
-    return count
-
-
-@wp.kernel
-def inertia_kernel(
-    offsets: wp.array(dtype=wp.int32), alpha: wp.array(dtype=f64), phi: wp.array(dtype=f64), out: wp.array(dtype=wp.int32)
+def rod_finish(
+    b: int, phi: wp.array(dtype=f64), vel: wp.array(dtype=f64), mass: wp.array(dtype=f64), start: int,
+    n_edges: int, kappa0: f64, alpha: f64, observe: int,
+    hd: wp.array(dtype=f64), he: wp.array(dtype=f64), cp: wp.array(dtype=f64), rhs: wp.array(dtype=f64),
+    out_energy: wp.array(dtype=f64), out_kinetic: wp.array(dtype=f64), out_inertia: wp.array(dtype=wp.int32),
+    out_min_eig: wp.array(dtype=f64), out_tangent: wp.array(dtype=f64),
 ):
-    b = wp.tid()
-    start = int(offsets[b])
-    out[b] = wp.int32(rod_inertia(phi, start, int(offsets[b + 1]) - start, alpha[b]))
+    """The end state's energy, kinetic energy and Hessian inertia (pivots <= 0; 0 iff stable); with
+    ``observe`` also the lowest eigenvalue of H/h (per unit length, converging to the continuum's)
+    and the branch tangent dphi/dalpha = -H^-1 dg/dalpha (NaN where H is singular)."""
+    out_energy[b] = rod_energy(phi, start, n_edges, kappa0, alpha)
+    out_kinetic[b] = rod_kinetic(vel, mass, start, n_edges)
+    rod_hessian(phi, start, n_edges, alpha, hd, he)
+    out_inertia[b] = wp.int32(tri_count_below(hd, he, start, n_edges, f64(0.0), 0))
+    if observe != 0:
+        h = f64(1.0) / f64(n_edges)
+        out_min_eig[b] = tri_min_eigenvalue(hd, he, start, n_edges, f64(0.0)) / h
+        for j in range(n_edges):
+            rhs[start + j] = -load_gradient_alpha(j, h, phi[start + j])
+        r = tri_ldl_solve(hd, he, rhs, start, n_edges, LDL_PLAIN, f64(0.0), cp, out_tangent)[0]
+        if r < f64(0.0):
+            for j in range(n_edges):
+                out_tangent[start + j] = f64(wp.nan)
 
 
 # ---------------------------------------------------------------------------------------------
-# The relaxation kernel
+# The relaxation kernels
 # ---------------------------------------------------------------------------------------------
 @wp.kernel
 def relax_kernel(
-    offsets: wp.array(dtype=wp.int32),
-    kappa0: wp.array(dtype=f64),
-    alpha: wp.array(dtype=f64),
-    dt: wp.array(dtype=f64),
-    damping: wp.array(dtype=f64),
-    lam: wp.array(dtype=f64),
-    mass: wp.array(dtype=f64),
-    inv_mass: wp.array(dtype=f64),
-    phi: wp.array(dtype=f64),
-    vel: wp.array(dtype=f64),
-    grad: wp.array(dtype=f64),
-    cp: wp.array(dtype=f64),
-    dp: wp.array(dtype=f64),
-    method: int,
-    tol: f64,
-    max_iterations: int,
-    check_interval: int,
-    divergence_factor: f64,
-    out_status: wp.array(dtype=wp.int32),
-    out_iterations: wp.array(dtype=wp.int32),
-    out_residual: wp.array(dtype=f64),
-    out_energy: wp.array(dtype=f64),
-    out_kinetic: wp.array(dtype=f64),
-    out_negative: wp.array(dtype=wp.int32),
+    offsets: wp.array(dtype=wp.int32), kappa0: wp.array(dtype=f64), alpha: wp.array(dtype=f64),
+    dt: wp.array(dtype=f64), damping: wp.array(dtype=f64), lam: wp.array(dtype=f64),
+    mass: wp.array(dtype=f64), inv_mass: wp.array(dtype=f64), phi: wp.array(dtype=f64),
+    vel: wp.array(dtype=f64), grad: wp.array(dtype=f64), hd: wp.array(dtype=f64), he: wp.array(dtype=f64),
+    cp: wp.array(dtype=f64), dp: wp.array(dtype=f64),
+    method: int, tol: f64, max_iterations: int, check_interval: int, divergence_factor: f64, observe: int,
+    out_status: wp.array(dtype=wp.int32), out_iterations: wp.array(dtype=wp.int32), out_residual: wp.array(dtype=f64),
+    out_energy: wp.array(dtype=f64), out_kinetic: wp.array(dtype=f64), out_inertia: wp.array(dtype=wp.int32),
+    out_min_eig: wp.array(dtype=f64), out_tangent: wp.array(dtype=f64),
 ):
     """Damped explicit pseudo-dynamics M phi'' = -grad E - c M phi' of one rod per thread.
 
@@ -362,7 +414,7 @@ def relax_kernel(
 
     status = int(STATUS_RUNNING)
     it = int(0)
-    res = rod_residual(phi, vel, grad, mass, start, n_edges, a, step, lam_b, cp, dp)
+    res = rod_residual(phi, vel, grad, mass, start, n_edges, a, step, lam_b, hd, he, cp, dp)
     if res < tol:
         status = STATUS_CONVERGED
     ke_prev = rod_kinetic(vel, mass, start, n_edges)
@@ -401,13 +453,13 @@ def relax_kernel(
         it += 1
 
         if it % check_interval == 0 or it == max_iterations:
-            e = rod_energy(phi, start, n_edges, k0, a)
+            en = rod_energy(phi, start, n_edges, k0, a)
             ke_now = rod_kinetic(vel, mass, start, n_edges)
-            total = e + ke_now
+            total = en + ke_now
             if (not wp.isfinite(total)) or total > e_limit:
                 status = STATUS_DIVERGED
             else:
-                res = rod_residual(phi, vel, grad, mass, start, n_edges, a, step, lam_b, cp, dp)
+                res = rod_residual(phi, vel, grad, mass, start, n_edges, a, step, lam_b, hd, he, cp, dp)
                 if not wp.isfinite(res):
                     status = STATUS_DIVERGED
                 elif res < tol:
@@ -418,44 +470,27 @@ def relax_kernel(
     out_status[b] = wp.int32(status)
     out_iterations[b] = wp.int32(it)
     out_residual[b] = res
-    out_energy[b] = rod_energy(phi, start, n_edges, k0, a)
-    out_kinetic[b] = rod_kinetic(vel, mass, start, n_edges)
-    out_negative[b] = wp.int32(rod_inertia(phi, start, n_edges, a))
+    rod_finish(b, phi, vel, mass, start, n_edges, k0, a, observe, hd, he, cp, dp,
+               out_energy, out_kinetic, out_inertia, out_min_eig, out_tangent)
 
 
 @wp.kernel
 def newton_relax_kernel(
-    offsets: wp.array(dtype=wp.int32),
-    kappa0: wp.array(dtype=f64),
-    alpha: wp.array(dtype=f64),
-    mass: wp.array(dtype=f64),
-    phi: wp.array(dtype=f64),
-    vel: wp.array(dtype=f64),
-    grad: wp.array(dtype=f64),
-    cp: wp.array(dtype=f64),
-    dp: wp.array(dtype=f64),
+    offsets: wp.array(dtype=wp.int32), kappa0: wp.array(dtype=f64), alpha: wp.array(dtype=f64),
+    mass: wp.array(dtype=f64), phi: wp.array(dtype=f64), vel: wp.array(dtype=f64), grad: wp.array(dtype=f64),
+    hd: wp.array(dtype=f64), he: wp.array(dtype=f64), cp: wp.array(dtype=f64), dp: wp.array(dtype=f64),
     trial: wp.array(dtype=f64),
-    method: int,
-    tol: f64,
-    max_iterations: int,
-    momentum: f64,
-    pivot_floor_rel: f64,
-    max_backtracks: int,
-    max_step: f64,
-    divergence_factor: f64,
-    out_status: wp.array(dtype=wp.int32),
-    out_iterations: wp.array(dtype=wp.int32),
-    out_residual: wp.array(dtype=f64),
-    out_energy: wp.array(dtype=f64),
-    out_kinetic: wp.array(dtype=f64),
-    out_negative: wp.array(dtype=wp.int32),
-    out_trace: wp.array(dtype=f64),
-    trace_len: int,
+    method: int, tol: f64, max_iterations: int, momentum: f64, pivot_floor_rel: f64, max_backtracks: int,
+    max_step: f64, divergence_factor: f64, observe: int,
+    out_status: wp.array(dtype=wp.int32), out_iterations: wp.array(dtype=wp.int32), out_residual: wp.array(dtype=f64),
+    out_energy: wp.array(dtype=f64), out_kinetic: wp.array(dtype=f64), out_inertia: wp.array(dtype=wp.int32),
+    out_min_eig: wp.array(dtype=f64), out_tangent: wp.array(dtype=f64),
+    out_trace: wp.array(dtype=f64), trace_len: int,
 ):
     """Tridiagonally preconditioned relaxations of one rod per thread (methods 2 and 3).
 
     preconditioned: heavy-ball pseudo-dynamics in the metric of P = H + E (modified LDL^T, see
-        rod_factor_solve; P is re-factored every step, one Thomas sweep, O(N)):
+        tri_ldl_solve; P is re-factored every step, one Thomas sweep, O(N)):
             v <- momentum v - P^-1 g,   phi <- phi + v.
         P^-1 H has the spectrum of a well-conditioned operator (1 wherever P = H), so the step count
         no longer grows with N; P positive definite keeps the inertia of H in P^-1 H, so a saddle
@@ -477,25 +512,26 @@ def newton_relax_kernel(
     h = f64(1.0) / f64(n_edges)
     # the lowest eigenvalue of the bending part of H is ~ (pi/2)^2 h: the floor is relative to it
     floor = f64(0.0)
-    if method == METHOD_PRECONDITIONED:
-        floor = pivot_floor_rel * f64(2.4674011002723395) * h
+    mode = LDL_PLAIN
     mu = f64(0.0)
     if method == METHOD_PRECONDITIONED:
+        floor = pivot_floor_rel * f64(2.4674011002723395) * h
+        mode = LDL_MODIFIED
         mu = momentum
 
     e_cur = rod_energy(phi, start, n_edges, k0, a)
     scale = f64(0.5) * k0 * k0 + wp.abs(a)
     e_limit = e_cur + divergence_factor * (wp.abs(e_cur) + scale)
     # float64 rounding of the energy sum: a few ulps of its magnitude
-    e_round = f64(8.0) * f64(2.220446049250313e-16) * (wp.abs(e_cur) + scale)
+    e_round = f64(8.0) * f64(EPS) * (wp.abs(e_cur) + scale)
 
     status = int(STATUS_RUNNING)
     it = int(0)
     res = f64(0.0)
     rod_gradient(phi, start, n_edges, k0, a, grad)
     while status == STATUS_RUNNING:
-        fs = rod_factor_solve(phi, grad, start, n_edges, a, floor, cp, dp)
-        dnorm = fs[0]
+        rod_hessian(phi, start, n_edges, a, hd, he)
+        dnorm = tri_ldl_solve(hd, he, grad, start, n_edges, mode, floor, cp, dp)[0]
         if dnorm < f64(0.0):
             status = STATUS_DIVERGED
             res = f64(wp.inf)
@@ -563,350 +599,338 @@ def newton_relax_kernel(
     out_status[b] = wp.int32(status)
     out_iterations[b] = wp.int32(it)
     out_residual[b] = res
-    out_energy[b] = rod_energy(phi, start, n_edges, k0, a)
-    out_kinetic[b] = rod_kinetic(vel, mass, start, n_edges)
-    out_negative[b] = wp.int32(rod_inertia(phi, start, n_edges, a))
+    rod_finish(b, phi, vel, mass, start, n_edges, k0, a, observe, hd, he, cp, trial,
+               out_energy, out_kinetic, out_inertia, out_min_eig, out_tangent)
 
 
 # ---------------------------------------------------------------------------------------------
-# Small per-rod kernels (batched) and probes of the @wp.func building blocks
+# Single tridiagonal systems (compiled twins of drod/der/tridiag.py, for host use)
 # ---------------------------------------------------------------------------------------------
 @wp.kernel
-def energy_kernel(
-    offsets: wp.array(dtype=wp.int32),
-    kappa0: wp.array(dtype=f64),
-    alpha: wp.array(dtype=f64),
-    phi: wp.array(dtype=f64),
-    out: wp.array(dtype=f64),
-):
-    b = wp.tid()
-    start = int(offsets[b])
-    out[b] = rod_energy(phi, start, int(offsets[b + 1]) - start, kappa0[b], alpha[b])
+def tri_solve_kernel(d: wp.array(dtype=f64), e: wp.array(dtype=f64), b: wp.array(dtype=f64), n: int,
+                     cp: wp.array(dtype=f64), x: wp.array(dtype=f64), out: wp.array(dtype=f64)):
+    out[0] = tri_ldl_solve(d, e, b, 0, n, LDL_PLAIN, f64(0.0), cp, x)[0]
 
 
 @wp.kernel
-def gradient_kernel(
-    offsets: wp.array(dtype=wp.int32),
-    kappa0: wp.array(dtype=f64),
-    alpha: wp.array(dtype=f64),
-    phi: wp.array(dtype=f64),
-    grad: wp.array(dtype=f64),
-):
-    b = wp.tid()
-    start = int(offsets[b])
-    rod_gradient(phi, start, int(offsets[b + 1]) - start, kappa0[b], alpha[b], grad)
+def tri_eig_kernel(d: wp.array(dtype=f64), e: wp.array(dtype=f64), n: int, rtol: f64,
+                   out: wp.array(dtype=f64), out_inertia: wp.array(dtype=wp.int32)):
+    out[0] = tri_min_eigenvalue(d, e, 0, n, rtol)
+    out_inertia[0] = wp.int32(tri_count_below(d, e, 0, n, f64(0.0), 0))
 
 
-@wp.kernel
-def newton_step_kernel(
-    offsets: wp.array(dtype=wp.int32),
-    kappa0: wp.array(dtype=f64),
-    alpha: wp.array(dtype=f64),
-    phi: wp.array(dtype=f64),
-    grad: wp.array(dtype=f64),
-    cp: wp.array(dtype=f64),
-    dp: wp.array(dtype=f64),
-    out: wp.array(dtype=f64),
-):
-    b = wp.tid()
-    start = int(offsets[b])
-    n_edges = int(offsets[b + 1]) - start
-    rod_gradient(phi, start, n_edges, kappa0[b], alpha[b], grad)
-    out[b] = rod_newton_step(phi, grad, start, n_edges, alpha[b], cp, dp)
+# ---------------------------------------------------------------------------------------------
+# Host side: initialisation, workspaces, typed calls
+# ---------------------------------------------------------------------------------------------
+# Warp's greeting and per-module "compiled/loaded" lines are INFO messages; set once, here, the
+# only module that talks to Warp (warnings still show).
+wp.config.log_level = wp.LOG_WARNING
+_init_lock = threading.Lock()
+_initialised = False
 
 
-@wp.kernel
-def residual_kernel(
-    offsets: wp.array(dtype=wp.int32),
-    kappa0: wp.array(dtype=f64),
-    alpha: wp.array(dtype=f64),
-    dt: f64,
-    lam: f64,
-    phi: wp.array(dtype=f64),
-    vel: wp.array(dtype=f64),
-    mass: wp.array(dtype=f64),
-    grad: wp.array(dtype=f64),
-    cp: wp.array(dtype=f64),
-    dp: wp.array(dtype=f64),
-    out: wp.array(dtype=f64),
-):
-    b = wp.tid()
-    start = int(offsets[b])
-    n_edges = int(offsets[b + 1]) - start
-    rod_gradient(phi, start, n_edges, kappa0[b], alpha[b], grad)
-    out[b] = rod_residual(phi, vel, grad, mass, start, n_edges, alpha[b], dt, lam, cp, dp)
+def _init() -> None:
+    """Initialise Warp once (idempotent) and compile/load this module's kernels.
+
+    On machines without a GPU Warp's native library prints a CUDA-driver warning straight to the
+    process's stderr during ``wp.init()``; drod only ever uses the CPU device, so stderr's file
+    descriptor is pointed at /dev/null for the duration of that one call (Python exceptions still
+    propagate normally)."""
+    global _initialised
+    if _initialised:
+        return
+    with _init_lock:
+        if _initialised:
+            return
+        try:
+            sys.stderr.flush()
+            saved = os.dup(2)
+        except (OSError, ValueError):
+            saved = None
+        try:
+            if saved is not None:
+                devnull = os.open(os.devnull, os.O_WRONLY)
+                os.dup2(devnull, 2)
+                os.close(devnull)
+            wp.init()
+        finally:
+            if saved is not None:
+                os.dup2(saved, 2)
+                os.close(saved)
+        wp.load_module(sys.modules[__name__], device=DEVICE)
+        _initialised = True
 
 
-@wp.func
-def sturm_count(d: wp.array(dtype=f64), e2: wp.array(dtype=f64), n: int, sigma: f64) -> int:
-    """Eigenvalues < sigma of the symmetric tridiagonal (d, e), e2 = e^2 (same recurrence and zero-pivot
-    perturbation as drod.model._sturm_count)."""
-    count = int(0)
-    q = d[0] - sigma
-    if q < f64(0.0):
-        count += 1
-    for j in range(1, n):
-        if q == f64(0.0):
-            q = f64(1e-300)
-        q = d[j] - sigma - e2[j - 1] / q
-        if q < f64(0.0):
-            count += 1
-    return count
+@dataclass(frozen=True)
+class KernelSettings:
+    """The scalars of one relaxation launch (validated upstream by drod.der.relax.RelaxParams)."""
+
+    method: str
+    tol: float
+    max_iterations: int
+    check_interval: int
+    divergence_factor: float
+    momentum: float
+    pivot_floor: float
+    max_backtracks: int
+    newton_max_step: float
 
 
-@wp.kernel
-def min_eigenvalue_kernel(
-    d: wp.array(dtype=f64), e2: wp.array(dtype=f64), n: int, lo0: f64, hi0: f64, tol_abs: f64, rtol: f64,
-    out: wp.array(dtype=f64),
-):
-    """Bisection of drod.model.tridiagonal_min_eigenvalue in compiled code (one system)."""
-    lo = lo0
-    hi = hi0
-    done = int(0)
-    while done == 0 and hi - lo > tol_abs:
-        if lo * hi > f64(0.0) and hi - lo <= rtol * wp.min(wp.abs(lo), wp.abs(hi)):
-            done = 1
-        else:
-            mid = f64(0.5) * (lo + hi)
-            if mid <= lo or mid >= hi:
-                done = 1
-            elif sturm_count(d, e2, n, mid) >= 1:
-                hi = mid
-            else:
-                lo = mid
-    out[0] = f64(0.5) * (lo + hi)
+@dataclass(frozen=True)
+class RodBatch:
+    """Per-rod inputs of one launch: ``sizes`` (B,) edge counts; ``kappa0``, ``alpha``, ``dt``,
+    ``damping``, ``lam`` (B,) floats (dt/damping/lam used by the explicit methods only); ``phi0``
+    and ``mass`` concatenated per-edge arrays (sum(sizes),)."""
+
+    sizes: tuple
+    kappa0: np.ndarray
+    alpha: np.ndarray
+    dt: np.ndarray
+    damping: np.ndarray
+    lam: np.ndarray
+    phi0: np.ndarray
+    mass: np.ndarray
 
 
-@wp.kernel
-def thomas_kernel(
-    d: wp.array(dtype=f64), e: wp.array(dtype=f64), rhs: wp.array(dtype=f64), n: int,
-    cp: wp.array(dtype=f64), x: wp.array(dtype=f64), ok: wp.array(dtype=wp.int32),
-):
-    """Thomas algorithm of drod.model.thomas_solve (no pivoting), one system; ok = 0 on a zero pivot."""
-    good = int(1)
-    piv = d[0]
-    if piv == f64(0.0):
-        good = 0
-        piv = f64(1.0)
-    c = f64(0.0)
+@dataclass
+class RelaxOutput:
+    """Per-rod results of one launch: ``status`` names (see STATUS_NAMES), iterations, residual
+    [rad], energy, kinetic energy, inertia (Hessian eigenvalues <= 0), min_eigenvalue (of H/h; NaN
+    unless observed), each (B,); ``phi`` and ``tangent`` (dphi/dalpha; NaN unless observed or where
+    H is singular) concatenated (sum(sizes),); ``offsets`` (B+1,); ``trace`` (B, K) or None;
+    ``wall_s`` the launch's wall time."""
+
+    status: list
+    iterations: np.ndarray
+    residual: np.ndarray
+    energy: np.ndarray
+    kinetic: np.ndarray
+    inertia: np.ndarray
+    min_eigenvalue: np.ndarray
+    phi: np.ndarray
+    tangent: np.ndarray
+    offsets: np.ndarray
+    trace: np.ndarray | None
+    wall_s: float
+
+
+class _Workspace:
+    """Warp arrays of one batch layout (rod sizes), reused across launches of the same layout.
+
+    CPU Warp arrays share memory with their ``.numpy()`` views, so inputs are written in place
+    instead of allocating ~20 arrays per relaxation (the dominant cost of a warm-started relax at
+    N = 100 before caching). One cache per thread (relax_batch may run chunks concurrently).
+    """
+
+    PER_ROD = ("kappa0", "alpha", "dt", "damping", "lam", "res", "e", "ke", "min_eig")
+    PER_EDGE = ("mass", "inv_mass", "phi", "vel", "grad", "hd", "he", "cp", "dp", "trial", "tangent")
+
+    def __init__(self, sizes: tuple):
+        B = len(sizes)
+        offsets = np.zeros(B + 1, dtype=np.int32)
+        offsets[1:] = np.cumsum(sizes)
+        self.offsets_np = offsets
+        z = lambda n, dtype=wp.float64: wp.zeros(n, dtype=dtype, device=DEVICE)  # noqa: E731
+        self.offsets = wp.array(offsets, dtype=wp.int32, device=DEVICE)
+        self.rod = {k: z(B) for k in self.PER_ROD}
+        self.status, self.iters, self.inertia = z(B, wp.int32), z(B, wp.int32), z(B, wp.int32)
+        self.edge = {k: z(int(offsets[-1])) for k in self.PER_EDGE}
+        self.trace = z(1)
+        # CPU Warp arrays' numpy views alias their memory and never move: take them once
+        # (wp.array.numpy() costs ~10 us, ~30 calls per relaxation otherwise)
+        self.np_edge = {k: a.numpy() for k, a in self.edge.items()}
+        self.np_rod = {k: a.numpy() for k, a in self.rod.items()}
+        self.np_status, self.np_iters, self.np_inertia = self.status.numpy(), self.iters.numpy(), self.inertia.numpy()
+        self.commands = {}  # recorded launches, keyed by their scalar arguments
+
+
+_local = threading.local()
+# a ramp uses one layout; bound the memory of sweeps over N and of batches
+_WORKSPACES_PER_THREAD = 16
+
+
+def _workspace(sizes: tuple) -> _Workspace:
+    cache = getattr(_local, "cache", None)
+    if cache is None:
+        cache = _local.cache = collections.OrderedDict()
+    ws = cache.get(sizes)
+    if ws is None:
+        ws = cache[sizes] = _Workspace(sizes)
+        while len(cache) > _WORKSPACES_PER_THREAD:
+            cache.popitem(last=False)
+    else:
+        cache.move_to_end(sizes)
+    return ws
+
+
+def relax_rods(batch: RodBatch, settings: KernelSettings, *, observe: bool = True, trace_len: int = 0) -> RelaxOutput:
+    """Relax a batch of rods in one launch (one rod per thread). ``observe`` also computes each end
+    state's lowest Hessian eigenvalue and branch tangent; ``trace_len`` = K > 0 (tridiagonal methods
+    only) records the energy after each of the first K steps."""
+    _init()
+    B = len(batch.sizes)
+    ws = _workspace(tuple(int(n) for n in batch.sizes))
+    pe, pr = ws.np_edge, ws.np_rod
+    pe["phi"][:] = batch.phi0
+    pe["mass"][:] = batch.mass
+    pe["vel"][:] = 0.0
+    pe["tangent"][:] = math.nan
+    pr["kappa0"][:] = batch.kappa0
+    pr["alpha"][:] = batch.alpha
+    pr["min_eig"][:] = math.nan
+    method = METHOD_NAMES[settings.method]
+    tridiagonal = settings.method in TRIDIAGONAL_METHODS
+    if trace_len:
+        ws.trace = wp.full(B * trace_len, math.nan, dtype=wp.float64, device=DEVICE)
+    w, r = ws.edge, ws.rod
+    outputs = [ws.status, ws.iters, r["res"], r["e"], r["ke"], ws.inertia, r["min_eig"], w["tangent"]]
+    if tridiagonal:
+        kernel = newton_relax_kernel
+        inputs = [ws.offsets, r["kappa0"], r["alpha"], w["mass"], w["phi"], w["vel"], w["grad"], w["hd"], w["he"],
+                  w["cp"], w["dp"], w["trial"], method, float(settings.tol), int(settings.max_iterations),
+                  float(settings.momentum), float(settings.pivot_floor), int(settings.max_backtracks),
+                  float(settings.newton_max_step), float(settings.divergence_factor), int(bool(observe))]
+        outputs = outputs + [ws.trace, int(trace_len)]
+    else:
+        kernel = relax_kernel
+        pr["dt"][:] = batch.dt
+        pr["damping"][:] = batch.damping
+        pr["lam"][:] = batch.lam
+        pe["inv_mass"][:] = 1.0 / batch.mass
+        inputs = [ws.offsets, r["kappa0"], r["alpha"], r["dt"], r["damping"], r["lam"], w["mass"], w["inv_mass"],
+                  w["phi"], w["vel"], w["grad"], w["hd"], w["he"], w["cp"], w["dp"], method, float(settings.tol),
+                  int(settings.max_iterations), int(settings.check_interval), float(settings.divergence_factor),
+                  int(bool(observe))]
+    # A recorded launch replays without re-packing ~25 arguments (a third of the Python cost of a
+    # warm-started relax at N = 100); the arrays are the workspace's, so only the scalars key it.
+    key = (kernel.key, B) + tuple(x for x in inputs + outputs if not isinstance(x, wp.array))
+    cmd = None if trace_len else ws.commands.get(key)
+    if cmd is None:
+        cmd = wp.launch(kernel, dim=B, inputs=inputs, outputs=outputs, device=DEVICE, record_cmd=True)
+        if not trace_len:
+            ws.commands[key] = cmd
+    t0 = time.perf_counter()
+    cmd.launch()
+    wp.synchronize_device(DEVICE)
+    wall = time.perf_counter() - t0
+    return RelaxOutput(
+        status=[STATUS_NAMES.get(int(s), "diverged") for s in ws.np_status],
+        iterations=ws.np_iters.copy(), residual=pr["res"].copy(), energy=pr["e"].copy(),
+        kinetic=pr["ke"].copy(), inertia=ws.np_inertia.copy(), min_eigenvalue=pr["min_eig"].copy(),
+        phi=pe["phi"].copy(), tangent=pe["tangent"].copy(), offsets=ws.offsets_np.copy(),
+        trace=ws.trace.numpy().reshape(B, trace_len).copy() if trace_len else None, wall_s=wall,
+    )
+
+
+# Scratch arrays of the single-system calls, per size and per thread (a ramp calls them ~10^3 times
+# at one N; relax_batch(threads=2) calls them from two threads).
+def _scratch(n: int) -> dict:
+    cache = getattr(_local, "scratch", None)
+    if cache is None:
+        cache = _local.scratch = collections.OrderedDict()
+    ws = cache.get(n)
+    if ws is None:
+        z = lambda k, dt=wp.float64: wp.zeros(k, dtype=dt, device=DEVICE)  # noqa: E731
+        ws = cache[n] = {"d": z(n), "e": z(n), "b": z(n), "cp": z(n), "x": z(n), "out": z(1), "inertia": z(1, wp.int32)}
+        ws["np"] = {k: a.numpy() for k, a in list(ws.items())}  # aliasing views, taken once
+        while len(cache) > _WORKSPACES_PER_THREAD:
+            cache.popitem(last=False)
+    return ws
+
+
+def _load_tridiagonal(diag, off) -> tuple[dict, int]:
+    _init()
+    d = np.asarray(diag, dtype=np.float64)
+    n = int(d.size)
+    ws = _scratch(n)
+    v = ws["np"]
+    v["d"][:] = d
+    v["e"][:] = 0.0
     if n > 1:
-        c = e[0] / piv
-    cp[0] = c
-    x[0] = rhs[0] / piv
-    for j in range(1, n):
-        piv = d[j] - e[j - 1] * cp[j - 1]
-        if piv == f64(0.0):
-            good = 0
-            piv = f64(1.0)
-        c = f64(0.0)
-        if j < n - 1:
-            c = e[j] / piv
-        cp[j] = c
-        x[j] = (rhs[j] - e[j - 1] * x[j - 1]) / piv
-    for k in range(1, n):
-        j = n - 1 - k
-        x[j] = x[j] - cp[j] * x[j + 1]
-    ok[0] = wp.int32(good)
+        v["e"][: n - 1] = off
+    return ws, n
+
+
+def thomas_solve(diag, off, rhs) -> np.ndarray | None:
+    """Compiled twin of drod.der.tridiag.thomas_solve: x of (diag (N,), off (N-1,)) x = rhs, or None
+    on a zero pivot or a non-finite x."""
+    ws, n = _load_tridiagonal(diag, off)
+    ws["np"]["b"][:] = rhs
+    wp.launch(tri_solve_kernel, dim=1, inputs=[ws["d"], ws["e"], ws["b"], n, ws["cp"], ws["x"], ws["out"]], device=DEVICE)
+    return None if ws["np"]["out"][0] < 0.0 else ws["np"]["x"].copy()
+
+
+def min_eigenvalue(diag, off, *, rtol: float = 0.0) -> float:
+    """Compiled twin of drod.der.tridiag.min_eigenvalue."""
+    ws, n = _load_tridiagonal(diag, off)
+    wp.launch(tri_eig_kernel, dim=1, inputs=[ws["d"], ws["e"], n, float(rtol), ws["out"], ws["inertia"]], device=DEVICE)
+    return float(ws["np"]["out"][0])
+
+
+def inertia(diag, off) -> int:
+    """Compiled twin of drod.der.tridiag.inertia (eigenvalues <= 0)."""
+    ws, n = _load_tridiagonal(diag, off)
+    wp.launch(tri_eig_kernel, dim=1, inputs=[ws["d"], ws["e"], n, 1.0, ws["out"], ws["inertia"]], device=DEVICE)
+    return int(ws["np"]["inertia"][0])
+
+
+# ---------------------------------------------------------------------------------------------
+# Probes: single @wp.func building blocks evaluated for the tests (not used by the package)
+# ---------------------------------------------------------------------------------------------
+@wp.kernel
+def _probe_rod_kernel(n_edges: int, kappa0: f64, alpha: f64, phi: wp.array(dtype=f64), vel: wp.array(dtype=f64),
+                      mass: wp.array(dtype=f64), dt: f64, lam: f64, grad: wp.array(dtype=f64),
+                      hd: wp.array(dtype=f64), he: wp.array(dtype=f64), cp: wp.array(dtype=f64),
+                      dp: wp.array(dtype=f64), moments: wp.array(dtype=f64), weights: wp.array(dtype=f64),
+                      out: wp.array(dtype=f64)):
+    inv_h = f64(n_edges)
+    h = f64(1.0) / inv_h
+    rod_gradient(phi, 0, n_edges, kappa0, alpha, grad)
+    out[0] = rod_energy(phi, 0, n_edges, kappa0, alpha)
+    out[1] = rod_kinetic(vel, mass, 0, n_edges)
+    out[2] = rod_residual(phi, vel, grad, mass, 0, n_edges, alpha, dt, lam, hd, he, cp, dp)
+    rod_hessian(phi, 0, n_edges, alpha, hd, he)
+    for i in range(n_edges + 1):
+        moments[i] = moment_at(phi, 0, n_edges, i, inv_h, kappa0)
+    for j in range(n_edges):
+        weights[j] = load_weight(j, h)
+
+
+def probe_rod(kappa0: float, alpha: float, phi, *, velocity=None, mass=None, dt: float = 1.0, lam: float = 1.0) -> dict:
+    """The rod's building blocks at ``phi`` (N,) through the Warp functions: energy, gradient (N,),
+    Hessian diagonal (N,) and off-diagonal (N-1,), moments (N+1,), weights (N,), kinetic energy and
+    the explicit methods' residual (with ``velocity``, ``mass``, ``dt``, ``lam``)."""
+    _init()
+    phi = np.ascontiguousarray(phi, dtype=np.float64)
+    N = phi.size
+    vel = np.zeros(N) if velocity is None else np.ascontiguousarray(velocity, dtype=np.float64)
+    mass = np.ones(N) if mass is None else np.ascontiguousarray(mass, dtype=np.float64)
+    arr = lambda x: wp.array(x, dtype=wp.float64, device=DEVICE)  # noqa: E731
+    z = lambda k: wp.zeros(k, dtype=wp.float64, device=DEVICE)  # noqa: E731
+    grad, hd, he, cp, dp, mom, wts, out = z(N), z(N), z(N), z(N), z(N), z(N + 1), z(N), z(3)
+    wp.launch(_probe_rod_kernel, dim=1, inputs=[N, float(kappa0), float(alpha), arr(phi), arr(vel), arr(mass), float(dt),
+                                                 float(lam), grad, hd, he, cp, dp, mom, wts, out], device=DEVICE)
+    o = out.numpy()
+    return {"energy": float(o[0]), "kinetic": float(o[1]), "residual": float(o[2]), "gradient": grad.numpy(),
+            "hessian_diag": hd.numpy(), "hessian_off": he.numpy()[: N - 1], "moments": mom.numpy(),
+            "weights": wts.numpy()}
 
 
 @wp.kernel
-def kinetic_kernel(
-    offsets: wp.array(dtype=wp.int32), vel: wp.array(dtype=f64), mass: wp.array(dtype=f64), out: wp.array(dtype=f64)
-):
-    b = wp.tid()
-    start = int(offsets[b])
-    out[b] = rod_kinetic(vel, mass, start, int(offsets[b + 1]) - start)
-
-
-@wp.kernel
-def probe_pointwise_kernel(
-    a: wp.array(dtype=f64),
-    b: wp.array(dtype=f64),
-    inv_h: f64,
-    kappa0: f64,
-    out_clamp: wp.array(dtype=f64),
-    out_node: wp.array(dtype=f64),
-):
+def _probe_pointwise_kernel(a: wp.array(dtype=f64), b: wp.array(dtype=f64), inv_h: f64, kappa0: f64,
+                            out_clamp: wp.array(dtype=f64), out_node: wp.array(dtype=f64)):
     i = wp.tid()
     out_clamp[i] = clamp_moment(a[i], inv_h, kappa0)
     out_node[i] = node_moment(a[i], b[i], inv_h, kappa0)
 
 
-@wp.kernel
-def probe_edge_kernel(
-    n_edges: int, alpha: f64, phi: wp.array(dtype=f64), out_weight: wp.array(dtype=f64), out_diag: wp.array(dtype=f64)
-):
-    j = wp.tid()
-    h = f64(1.0) / f64(n_edges)
-    out_weight[j] = edge_weight(j, h)
-    out_diag[j] = hessian_diag(j, n_edges, h, f64(n_edges), alpha, phi[j])
-
-
-@wp.kernel
-def probe_moment_kernel(n_edges: int, kappa0: f64, phi: wp.array(dtype=f64), out: wp.array(dtype=f64)):
-    i = wp.tid()  # i = 0..N
-    out[i] = moment_at(phi, 0, n_edges, i, f64(n_edges), kappa0)
-
-
-# ---------------------------------------------------------------------------------------------
-# Host wrappers
-# ---------------------------------------------------------------------------------------------
-def _arr(x, dtype=wp.float64):
-    return wp.array(np.ascontiguousarray(x), dtype=dtype, device=DEVICE)
-
-
-def _single(model: RodModel, alpha: float):
-    return (
-        _arr(np.array([0, model.segments], dtype=np.int32), wp.int32),
-        _arr(np.array([model.kappa0])),
-        _arr(np.array([float(alpha)])),
-    )
-
-
-def eval_energy(model: RodModel, state: State, alpha: float) -> float:
-    """Energy (2) of ``state.phi`` computed by the Warp kernel."""
-    init()
-    off, k0, al = _single(model, alpha)
-    out = wp.zeros(1, dtype=wp.float64, device=DEVICE)
-    wp.launch(energy_kernel, dim=1, inputs=[off, k0, al, _arr(state.phi)], outputs=[out], device=DEVICE)
-    return float(out.numpy()[0])
-
-
-def eval_gradient(model: RodModel, state: State, alpha: float) -> np.ndarray:
-    """(N,) gradient (3) of ``state.phi`` computed by the Warp kernel (minus the forces)."""
-    init()
-    off, k0, al = _single(model, alpha)
-    grad = wp.zeros(model.segments, dtype=wp.float64, device=DEVICE)
-    wp.launch(gradient_kernel, dim=1, inputs=[off, k0, al, _arr(state.phi)], outputs=[grad], device=DEVICE)
-    return grad.numpy()
-
-
-def eval_newton_step(model: RodModel, state: State, alpha: float) -> tuple[float, np.ndarray]:
-    """(||H^-1 g||_inf, H^-1 g (N,)) from the in-kernel Thomas solve; norm -1 if H is not positive definite."""
-    init()
-    off, k0, al = _single(model, alpha)
-    N = model.segments
-    grad, cp, dp = (wp.zeros(N, dtype=wp.float64, device=DEVICE) for _ in range(3))
-    out = wp.zeros(1, dtype=wp.float64, device=DEVICE)
-    wp.launch(newton_step_kernel, dim=1, inputs=[off, k0, al, _arr(state.phi), grad, cp, dp], outputs=[out], device=DEVICE)
-    return float(out.numpy()[0]), dp.numpy()
-
-
-def eval_residual(model: RodModel, state: State, alpha: float, *, mass, dt: float, lam: float) -> float:
-    """The relaxation's convergence measure (rod_residual) of ``state`` with masses ``mass`` (N,),
-    step ``dt`` and lowest-eigenvalue estimate ``lam`` of M^-1 H (used only where H is indefinite)."""
-    init()
-    off, k0, al = _single(model, alpha)
-    N = model.segments
-    grad, cp, dp = (wp.zeros(N, dtype=wp.float64, device=DEVICE) for _ in range(3))
-    out = wp.zeros(1, dtype=wp.float64, device=DEVICE)
-    wp.launch(
-        residual_kernel,
-        dim=1,
-        inputs=[off, k0, al, float(dt), float(lam), _arr(state.phi), _arr(state.velocity), _arr(mass), grad, cp, dp],
-        outputs=[out],
-        device=DEVICE,
-    )
-    return float(out.numpy()[0])
-
-
-def eval_kinetic(model: RodModel, state: State, mass) -> float:
-    """Kinetic energy sum M_j v_j^2/2 of ``state.velocity`` with masses ``mass`` (N,)."""
-    init()
-    off = _arr(np.array([0, model.segments], dtype=np.int32), wp.int32)
-    out = wp.zeros(1, dtype=wp.float64, device=DEVICE)
-    wp.launch(kinetic_kernel, dim=1, inputs=[off, _arr(state.velocity), _arr(mass)], outputs=[out], device=DEVICE)
-    return float(out.numpy()[0])
-
-
 def probe_pointwise(a, b, *, inv_h: float, kappa0: float) -> tuple[np.ndarray, np.ndarray]:
     """(clamp_moment(a), node_moment(a, b)) elementwise through the Warp functions."""
-    init()
-    a = np.asarray(a, dtype=np.float64)
+    _init()
+    a = np.ascontiguousarray(a, dtype=np.float64)
+    b = np.ascontiguousarray(b, dtype=np.float64)
     oc = wp.zeros(a.size, dtype=wp.float64, device=DEVICE)
     on = wp.zeros(a.size, dtype=wp.float64, device=DEVICE)
-    wp.launch(
-        probe_pointwise_kernel,
-        dim=a.size,
-        inputs=[_arr(a), _arr(b), float(inv_h), float(kappa0)],
-        outputs=[oc, on],
-        device=DEVICE,
-    )
+    wp.launch(_probe_pointwise_kernel, dim=a.size, inputs=[wp.array(a, dtype=wp.float64, device=DEVICE),
+              wp.array(b, dtype=wp.float64, device=DEVICE), float(inv_h), float(kappa0), oc, on], device=DEVICE)
     return oc.numpy(), on.numpy()
-
-
-def probe_edges(model: RodModel, phi, alpha: float) -> tuple[np.ndarray, np.ndarray]:
-    """(edge_weight (N,), hessian_diag (N,)) through the Warp functions."""
-    init()
-    N = model.segments
-    ow = wp.zeros(N, dtype=wp.float64, device=DEVICE)
-    od = wp.zeros(N, dtype=wp.float64, device=DEVICE)
-    wp.launch(probe_edge_kernel, dim=N, inputs=[N, float(alpha), _arr(phi)], outputs=[ow, od], device=DEVICE)
-    return ow.numpy(), od.numpy()
-
-
-def probe_moments(model: RodModel, phi) -> np.ndarray:
-    """(N+1,) nodal moments m_i (m_N = 0) through the Warp function moment_at."""
-    init()
-    N = model.segments
-    out = wp.zeros(N + 1, dtype=wp.float64, device=DEVICE)
-    wp.launch(probe_moment_kernel, dim=N + 1, inputs=[N, float(model.kappa0), _arr(phi)], outputs=[out], device=DEVICE)
-    return out.numpy()
-
-
-
-# Scratch arrays of the single-system helpers, per size and per thread (a ramp calls them ~10^3
-# times at one N; relax_batch(threads=2) calls them from two threads).
-_LOCAL = threading.local()
-
-
-def _scratch(n: int) -> dict:
-    cache = getattr(_LOCAL, "cache", None)
-    if cache is None:
-        cache = _LOCAL.cache = {}
-    ws = cache.get(n)
-    if ws is None:
-        if len(cache) > 16:
-            cache.clear()
-        z = lambda k, dt=wp.float64: wp.zeros(k, dtype=dt, device=DEVICE)  # noqa: E731
-        ws = cache[n] = {
-            "d": z(n), "e": z(max(n - 1, 1)), "rhs": z(n), "cp": z(n), "x": z(n),
-            "ok": z(1, wp.int32), "out": z(1),
-        }
-        ws["np"] = {k: a.numpy() for k, a in list(ws.items())}  # aliasing views, taken once
-    return ws
-
-
-def tridiagonal_solve(diag: np.ndarray, off: np.ndarray, rhs: np.ndarray) -> np.ndarray | None:
-    """Compiled Thomas solve of (diag (N,), off (N-1,)) x = rhs (N,); None on a zero pivot or a
-    non-finite x. Same algorithm as drod.model's reference (tests compare the two)."""
-    init()
-    n = int(diag.size)
-    ws = _scratch(n)
-    v = ws["np"]
-    v["d"][:] = diag
-    if n > 1:
-        v["e"][: n - 1] = off
-    v["rhs"][:] = rhs
-    wp.launch(thomas_kernel, dim=1, inputs=[ws["d"], ws["e"], ws["rhs"], n, ws["cp"], ws["x"], ws["ok"]], device=DEVICE)
-    x = v["x"].copy()
-    if v["ok"][0] == 0 or not np.all(np.isfinite(x)):
-        return None
-    return x
-
-
-def tridiagonal_min_eigenvalue(diag: np.ndarray, off2: np.ndarray, lo: float, hi: float, tol_abs: float, rtol: float) -> float:
-    """Compiled Sturm bisection (drod.model.tridiagonal_min_eigenvalue's loop) on [lo, hi]; off2 = off^2.
-    """
-    init()
-    n = int(diag.size)
-    ws = _scratch(n)
-    v = ws["np"]
-    v["d"][:] = diag
-    if n > 1:
-        v["e"][: n - 1] = off2
-    wp.launch(
-        min_eigenvalue_kernel, dim=1,
-        inputs=[ws["d"], ws["e"], n, float(lo), float(hi), float(tol_abs), float(rtol), ws["out"]], device=DEVICE,
-    )
-    return float(v["out"][0])

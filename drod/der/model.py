@@ -27,8 +27,12 @@ and the Hessian is tridiagonal: diag_j = c_j/h - alpha h W_j sin phi_j with c_0 
 (0 < j < N-1), c_{N-1} = 1; offdiag = -1/h. Telescoping (3) = 0 from the tip gives the discrete
 clamp moment balance m_0 = -alpha h sum_j W_j cos phi_j = -alpha sum_k m_k x_k (a trapezoid rule).
 
-All functions here are the numpy reference that the Warp kernels (drod/kernels.py) are tested
-against; they are also used on the host for observables, stability and the ramp's tangent.
+The load (2c) is one object, :class:`Gravity` (its energy, gradient, Hessian diagonal, dg/dalpha
+and Gershgorin bound); the bending terms never mention it. A second load would be a second such
+object here and its ``load_*`` Warp functions in drod/der/kernels.py.
+
+All functions here are the numpy reference that the Warp kernels (drod/der/kernels.py) are tested
+against; the tridiagonal algebra they need is drod/der/tridiag.py. Nothing here imports Warp.
 """
 
 from __future__ import annotations
@@ -39,41 +43,117 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from drod.der import tridiag
+
 __all__ = [
     "RodModel",
     "State",
+    "Gravity",
+    "GRAVITY",
+    "check_n",
+    "check_segments",
+    "check_alpha",
+    "check_resolution",
+    "estimated_curvature_error",
+    "MAX_TURN_PER_EDGE",
+    "MAX_CURVATURE_ERROR",
     "rest_angles",
     "energy",
     "gradient",
     "hessian",
     "nodes",
     "observables",
+    "shape_observables",
+    "curvature",
     "min_eigenvalue",
-    "tridiagonal_min_eigenvalue",
-    "negative_count",
+    "morse_index",
     "stable",
     "tangent",
-    "thomas_solve",
     "energy_from_nodes",
 ]
 
 
-def _check_n(n) -> float:
+def check_n(n) -> float:
     if isinstance(n, bool) or not isinstance(n, numbers.Real) or not math.isfinite(float(n)) or float(n) <= 0.0:
         raise ValueError(f"n (number of windings) must be a finite real > 0, got {n!r}")
     return float(n)
 
 
-def _check_segments(segments) -> int:
+def check_segments(segments) -> int:
     if isinstance(segments, bool) or not isinstance(segments, numbers.Integral) or int(segments) < 2:
         raise ValueError(f"segments must be an integer >= 2, got {segments!r}")
     return int(segments)
 
 
-def _check_alpha(alpha) -> float:
-    if isinstance(alpha, bool) or not isinstance(alpha, numbers.Real) or not math.isfinite(float(alpha)):
-        raise ValueError(f"alpha must be a finite real number, got {alpha!r}")
+def check_alpha(alpha) -> float:
+    """alpha >= 0, finite: gravity pulls down (a negative alpha would be a rod pushed upwards, which
+    the reference and the scenarios reject too)."""
+    if isinstance(alpha, bool) or not isinstance(alpha, numbers.Real) or not math.isfinite(float(alpha)) or float(alpha) < 0:
+        raise ValueError(f"alpha must be a finite real number >= 0, got {alpha!r}")
     return float(alpha)
+
+
+# Resolution limits of the DER (check_resolution). An edge may turn by at most 2 pi / 10 of the rest
+# circle: N >= 10 n, the rule of thumb of results/failure/README.md (n x N map: every method ends
+# far from every reference state below it for n >= 5; at N <= n the polygon aliases, e.g. n = 10,
+# N = 10 relaxes to a rod folded back on itself).
+MAX_TURN_PER_EDGE = 2.0 * math.pi / 10.0
+# The clamp curvature's discretisation error, estimated as 0.066 alpha^1.5 / N^2 (the largest
+# constant measured for alpha = 50..620, n = 2, 3: tests/test_ramp.py), may be at most this fraction
+# of the clamp curvature's scale sqrt(4 pi^2 n^2 + 2 alpha) (first integral kappa0^2 = 4 pi^2 n^2 -
+# 2 alpha y_tip with |y_tip| <= 1). Beyond 5 % the rod is not a quantitative model of the filament.
+MAX_CURVATURE_ERROR = 0.05
+_CURVATURE_ERROR_CONSTANT = 0.066
+
+
+def estimated_curvature_error(n: float, segments: int, alpha: float) -> float:
+    """Relative discretisation error of the clamp curvature, estimated (see MAX_CURVATURE_ERROR)."""
+    scale = math.sqrt(4.0 * math.pi**2 * n**2 + 2.0 * abs(alpha))
+    return _CURVATURE_ERROR_CONSTANT * abs(alpha) ** 1.5 / segments**2 / scale
+
+
+def check_resolution(n: float, segments: int, alpha_max: float) -> None:
+    """Refuse (ValueError, naming the N needed) a rod of ``segments`` edges too coarse for ``n``
+    windings (N < 10 n) or for loads up to ``alpha_max`` (estimated clamp-curvature error above
+    MAX_CURVATURE_ERROR). Callers offer an explicit override (``allow_coarse``)."""
+    need_turn = math.ceil(2.0 * math.pi * n / MAX_TURN_PER_EDGE - 1e-9)
+    scale = math.sqrt(4.0 * math.pi**2 * n**2 + 2.0 * abs(alpha_max))
+    need_load = math.ceil(math.sqrt(_CURVATURE_ERROR_CONSTANT * abs(alpha_max) ** 1.5 / (MAX_CURVATURE_ERROR * scale)))
+    need = max(need_turn, need_load)
+    if segments < need:
+        why = (f"each edge would turn by {360.0 * n / segments:.3g} degrees of the rest circle (at most 36)"
+               if segments < need_turn else
+               f"the clamp curvature's estimated error at alpha = {alpha_max:g} is "
+               f"{100 * estimated_curvature_error(n, segments, alpha_max):.3g} % (at most {100 * MAX_CURVATURE_ERROR:g} %)")
+        raise ValueError(f"{segments} segments are too coarse for n = {n:g} up to alpha = {alpha_max:g}: {why}; "
+                         f"use at least {need} segments (or allow_coarse / --allow-coarse to run it anyway)")
+
+
+@dataclass(frozen=True)
+class Gravity:
+    """The weight of the rod, alpha per unit length along -y: the energy (2c)
+    alpha h sum_j W_j sin phi_j with W_j the weight hanging below edge j. Its derivatives in phi are
+    local (diagonal), so the Hessian stays tridiagonal. All arrays (N,)."""
+
+    def energy(self, model: "RodModel", phi: np.ndarray, alpha: float) -> float:
+        return float(alpha * model.h * np.sum(model.weights * np.sin(phi)))
+
+    def gradient(self, model: "RodModel", phi: np.ndarray, alpha: float) -> np.ndarray:
+        return alpha * model.h * model.weights * np.cos(phi)
+
+    def hessian_diag(self, model: "RodModel", phi: np.ndarray, alpha: float) -> np.ndarray:
+        return -alpha * model.h * model.weights * np.sin(phi)
+
+    def gradient_alpha(self, model: "RodModel", phi: np.ndarray) -> np.ndarray:
+        """d(gradient)/d(alpha): the load direction of the branch tangent."""
+        return model.h * model.weights * np.cos(phi)
+
+    def gershgorin(self, model: "RodModel", alpha: float) -> np.ndarray:
+        """phi-independent bound of |hessian_diag|."""
+        return abs(alpha) * model.h * model.weights
+
+
+GRAVITY = Gravity()
 
 
 @dataclass(frozen=True)
@@ -98,10 +178,11 @@ class RodModel:
     bend_diag: np.ndarray = field(init=False, repr=False)
     s_edge: np.ndarray = field(init=False, repr=False)
     s_node: np.ndarray = field(init=False, repr=False)
+    load: Gravity = field(default=GRAVITY, repr=False)
 
     def __post_init__(self):
-        n = _check_n(self.n)
-        N = _check_segments(self.segments)
+        n = check_n(self.n)
+        N = check_segments(self.segments)
         h = 1.0 / N
         j = np.arange(N, dtype=np.float64)
         W = 1.0 - (j + 0.5) * h
@@ -126,11 +207,11 @@ class RodModel:
     def gershgorin(self, alpha: float) -> np.ndarray:
         """(N,) phi-independent Gershgorin bound of the Hessian rows: sum_k |H_jk| <= this.
 
-        Bending rows sum to 4/h (2/h at the tip row); gravity adds |alpha h W_j sin phi_j| <= |alpha| h W_j.
+        Bending rows sum to 4/h (2/h at the tip row); the load adds its own bound (gravity: |alpha| h W_j).
         Used as the fictitious masses of the relaxation: then every eigenvalue of M^-1 H lies in [-1, 1].
         """
-        alpha = _check_alpha(alpha)
-        return _bend_row_sum(self) + abs(alpha) * self.h * self.weights
+        alpha = check_alpha(alpha)
+        return _bend_row_sum(self) + self.load.gershgorin(self, alpha)
 
     def state(self, phi=None, velocity=None) -> "State":
         """A mutable :class:`State`; ``phi`` defaults to the rest shape, ``velocity`` to zero."""
@@ -180,27 +261,26 @@ def _moments(model: RodModel, phi: np.ndarray) -> np.ndarray:
 def energy(model: RodModel, phi, alpha: float) -> float:
     """Discrete energy (2) [K/L] at edge angles ``phi`` (N,) and load ``alpha``."""
     phi = _check_phi(model, phi)
-    alpha = _check_alpha(alpha)
+    alpha = check_alpha(alpha)
     h = model.h
     m = _moments(model, phi)
     bend = 0.25 * h * m[0] ** 2 + 0.5 * h * np.sum(m[1:-1] ** 2)
-    grav = alpha * h * np.sum(model.weights * np.sin(phi))
-    return float(bend + grav)
+    return float(bend + model.load.energy(model, phi, alpha))
 
 
 def gradient(model: RodModel, phi, alpha: float) -> np.ndarray:
     """(N,) gradient dE/dphi_j (3) = minus the generalised forces [K/L per rad]."""
     phi = _check_phi(model, phi)
-    alpha = _check_alpha(alpha)
+    alpha = check_alpha(alpha)
     m = _moments(model, phi)
-    return m[:-1] - m[1:] + alpha * model.h * model.weights * np.cos(phi)
+    return m[:-1] - m[1:] + model.load.gradient(model, phi, alpha)
 
 
 def hessian(model: RodModel, phi, alpha: float) -> tuple[np.ndarray, np.ndarray]:
     """Tridiagonal Hessian of (2): ``(diag (N,), offdiag (N-1,))`` [K/L per rad^2]."""
     phi = _check_phi(model, phi)
-    alpha = _check_alpha(alpha)
-    diag = model.bend_diag - alpha * model.h * model.weights * np.sin(phi)
+    alpha = check_alpha(alpha)
+    diag = model.bend_diag + model.load.hessian_diag(model, phi, alpha)
     off = np.full(model.segments - 1, -1.0 / model.h)
     return diag, off
 
@@ -217,115 +297,8 @@ def nodes(phi) -> np.ndarray:
     return out
 
 
-def thomas_solve(diag, off, rhs) -> np.ndarray | None:
-    """Solve the symmetric tridiagonal system (diag (N,), off (N-1,)) x = rhs (N,) by the Thomas
-    algorithm (no pivoting). Returns None if a pivot vanishes or the result is not finite.
-
-    Runs the compiled Warp version (drod.kernels.tridiagonal_solve, ~50x faster than a Python loop at
-    N = 100; the ramp solves one system per load step); :func:`_thomas_solve_reference` is the
-    Python loop it is tested against."""
-    d = np.ascontiguousarray(diag, dtype=np.float64)
-    e = np.ascontiguousarray(off, dtype=np.float64)
-    b = np.ascontiguousarray(rhs, dtype=np.float64)
-    if d.ndim != 1 or b.shape != d.shape or e.shape != (max(d.size - 1, 0),) or d.size < 1:
-        raise ValueError(f"thomas_solve needs diag (N,), off (N-1,), rhs (N,); got {d.shape}, {e.shape}, {b.shape}")
-    from drod.der import kernels  # lazy: drod.kernels imports this module
-
-    return kernels.tridiagonal_solve(d, e, b)
-
-
-def _thomas_solve_reference(diag, off, rhs) -> np.ndarray | None:
-    """Python-loop Thomas algorithm: the reference of :func:`thomas_solve`."""
-    d = np.asarray(diag, dtype=np.float64)
-    e = np.asarray(off, dtype=np.float64)
-    b = np.asarray(rhs, dtype=np.float64)
-    N = d.size
-    cp = np.empty(N)
-    dp = np.empty(N)
-    piv = d[0]
-    if piv == 0.0:
-        return None
-    cp[0] = e[0] / piv if N > 1 else 0.0
-    dp[0] = b[0] / piv
-    for j in range(1, N):
-        piv = d[j] - e[j - 1] * cp[j - 1]
-        if piv == 0.0:
-            return None
-        cp[j] = e[j] / piv if j < N - 1 else 0.0
-        dp[j] = (b[j] - e[j - 1] * dp[j - 1]) / piv
-    x = np.empty(N)
-    x[-1] = dp[-1]
-    for j in range(N - 2, -1, -1):
-        x[j] = dp[j] - cp[j] * x[j + 1]
-    return x if np.all(np.isfinite(x)) else None
-
-
-def _sturm_count(d: list, e2: list, sigma: float) -> int:
-    """Number of eigenvalues < sigma of the symmetric tridiagonal (d, e) (e2 = e**2), by Sylvester's
-    law of inertia on the LDL^T pivots of T - sigma I."""
-    count = 0
-    q = d[0] - sigma
-    if q < 0.0:
-        count += 1
-    for j in range(1, len(d)):
-        if q == 0.0:
-            q = 1e-300  # standard perturbation of an exactly zero pivot (LAPACK dstebz)
-        q = d[j] - sigma - e2[j - 1] / q
-        if q < 0.0:
-            count += 1
-    return count
-
-
-def negative_count(model: RodModel, phi, alpha: float) -> int:
-    """Number of negative eigenvalues of the Hessian (the Morse index of the equilibrium)."""
-    diag, off = hessian(model, phi, alpha)
-    return _sturm_count(diag.tolist(), (off**2).tolist(), 0.0)
-
-
-def _gershgorin_interval(diag: np.ndarray, off: np.ndarray) -> tuple[float, float, float]:
-    """(lo, hi, scale): an interval holding every eigenvalue of the symmetric tridiagonal
-    (Gershgorin, with the radius bounded by twice the largest off-diagonal), and its magnitude."""
-    radius = 2.0 * np.abs(off).max() if off.size else 0.0
-    lo = float(np.min(diag) - radius)
-    hi = float(np.max(diag) + radius)
-    return lo, hi, max(abs(lo), abs(hi), np.finfo(float).tiny)
-
-
-def tridiagonal_min_eigenvalue(diag, off, *, rtol: float = 0.0) -> float:
-    """Smallest eigenvalue of the symmetric tridiagonal (diag (N,), off (N-1,)) by Sturm-count
-    bisection inside the Gershgorin interval, down to 4 ulps of the interval's scale (float64 floor),
-    or earlier once the bracket is within ``rtol`` of the eigenvalue (relative)."""
-    diag = np.ascontiguousarray(diag, dtype=np.float64)
-    off = np.ascontiguousarray(off, dtype=np.float64)
-    lo, hi, scale = _gershgorin_interval(diag, off)
-    from drod.der import kernels  # lazy: drod.kernels imports this module
-
-    # compiled bisection (the ramp calls this once per equilibrium; the Python loop below, kept as
-    # the reference, costs ~3 ms at N = 100)
-    return kernels.tridiagonal_min_eigenvalue(diag, off**2, lo, hi, 4.0 * np.finfo(float).eps * scale, float(rtol))
-
-
-def _tridiagonal_min_eigenvalue_reference(diag, off, *, rtol: float = 0.0) -> float:
-    """Python-loop reference of :func:`tridiagonal_min_eigenvalue` (same bisection)."""
-    diag = np.asarray(diag, dtype=np.float64)
-    off = np.asarray(off, dtype=np.float64)
-    lo, hi, scale = _gershgorin_interval(diag, off)
-    d, e2 = diag.tolist(), (off**2).tolist()
-    while hi - lo > 4.0 * np.finfo(float).eps * scale:
-        if lo * hi > 0.0 and hi - lo <= rtol * min(abs(lo), abs(hi)):
-            break
-        mid = 0.5 * (lo + hi)
-        if mid <= lo or mid >= hi:
-            break
-        if _sturm_count(d, e2, mid) >= 1:
-            hi = mid
-        else:
-            lo = mid
-    return 0.5 * (lo + hi)
-
-
 def min_eigenvalue(model: RodModel, phi, alpha: float, *, per_length: bool = True) -> float:
-    """Smallest eigenvalue of the tridiagonal Hessian (Sturm-count bisection).
+    """Smallest eigenvalue of the tridiagonal Hessian (Sturm-count bisection, drod.der.tridiag).
 
     With ``per_length`` (default) the Hessian is divided by the edge length h (every edge carries
     length h), so the value converges as N grows to the lowest eigenvalue of the continuum operator
@@ -334,30 +307,28 @@ def min_eigenvalue(model: RodModel, phi, alpha: float, *, per_length: bool = Tru
     diag, off = hessian(model, phi, alpha)
     if per_length:
         diag, off = diag / model.h, off / model.h
-    return tridiagonal_min_eigenvalue(diag, off)
+    return tridiag.min_eigenvalue(diag, off)
+
+
+def morse_index(model: RodModel, phi, alpha: float) -> int:
+    """Number of Hessian eigenvalues <= 0 (LDL^T pivots <= 0; drod.der.tridiag.inertia)."""
+    return tridiag.inertia(*hessian(model, phi, alpha))
 
 
 def stable(model: RodModel, phi, alpha: float) -> bool:
-    """True iff the Hessian is positive definite (all LDL^T pivots > 0): a stable equilibrium."""
-    diag, off = hessian(model, phi, alpha)
-    q = diag[0]
-    if not q > 0.0:
-        return False
-    for j in range(1, model.segments):
-        q = diag[j] - off[j - 1] ** 2 / q
-        if not q > 0.0:
-            return False
-    return True
+    """True iff the Hessian is positive definite (every LDL^T pivot > 0): drod's one definition of
+    a stable equilibrium, used by the kernels, the ramps' acceptance and their records alike."""
+    return morse_index(model, phi, alpha) == 0
 
 
 def tangent(model: RodModel, phi, alpha: float) -> np.ndarray | None:
     """(N,) d phi / d alpha along the equilibrium branch [rad per unit alpha].
 
-    Differentiating g(phi(alpha), alpha) = 0: H dphi/dalpha = -dg/dalpha = -h W_j cos phi_j.
-    Thomas solve; None where the Hessian is singular (a fold)."""
+    Differentiating g(phi(alpha), alpha) = 0: H dphi/dalpha = -dg/dalpha (for gravity
+    -h W_j cos phi_j). Thomas solve; None where the Hessian is singular (a fold)."""
     phi = _check_phi(model, phi)
     diag, off = hessian(model, phi, alpha)
-    return thomas_solve(diag, off, -model.h * model.weights * np.cos(phi))
+    return tridiag.thomas_solve(diag, off, -model.load.gradient_alpha(model, phi))
 
 
 def _hamiltonian(model: RodModel, phi: np.ndarray, alpha: float, xy: np.ndarray) -> np.ndarray:
@@ -377,11 +348,18 @@ def observables(model: RodModel, phi, alpha: float) -> dict:
     ``hamiltonian_spread`` = max - min of the interior discrete Hamiltonian, ``energy``.
     """
     phi = _check_phi(model, phi)
-    alpha = _check_alpha(alpha)
-    return {**_shape_observables(model, phi, alpha, nodes(phi)), "energy": energy(model, phi, alpha)}
+    alpha = check_alpha(alpha)
+    return {**shape_observables(model, phi, alpha, nodes(phi)), "energy": energy(model, phi, alpha)}
 
 
-def _shape_observables(model: RodModel, phi: np.ndarray, alpha: float, xy: np.ndarray) -> dict:
+def curvature(model: RodModel, phi) -> np.ndarray:
+    """(N,) discrete curvature at the nodes 0..N-1 [1/L]: 2 phi_0/h at the clamp (the ghost edge
+    -phi_0), (phi_i - phi_{i-1})/h inside."""
+    phi = np.asarray(phi, dtype=np.float64)
+    return np.concatenate(([2.0 * phi[0] / model.h], np.diff(phi) / model.h))
+
+
+def shape_observables(model: RodModel, phi: np.ndarray, alpha: float, xy: np.ndarray) -> dict:
     """The observables of :func:`observables` but the energy, from validated ``phi`` and its nodes
     ``xy`` (N+1, 2) (the relaxation has both at hand and reports the kernel's energy)."""
     H = _hamiltonian(model, phi, alpha, xy)

@@ -2,7 +2,7 @@
 
 The static problem grad E(phi) = 0 (drod/model.py, eq. (3)) is solved as the steady state of damped
 fictitious dynamics M phi'' = -grad E - c M phi' integrated by leapfrog inside one Warp kernel launch
-(drod/kernels.py, ``relax_kernel``), one rod per thread, a whole batch of rods per launch.
+(drod/der/kernels.py, ``relax_kernel``), one rod per thread, a whole batch of rods per launch.
 
 Numerics (all nondimensional; pseudo-time has no physical meaning):
   * fictitious masses M_j = Gershgorin bound of row j of the tridiagonal Hessian for ANY phi
@@ -22,7 +22,7 @@ Numerics (all nondimensional; pseudo-time has no physical meaning):
     |alpha|). Damped dynamics does not raise E + KE beyond O(dt^2) leapfrog fluctuations, so this
     only trips on instability.
 
-Tridiagonally preconditioned methods (drod/kernels.py, ``newton_relax_kernel``; one Thomas sweep per
+Tridiagonally preconditioned methods (drod/der/kernels.py, ``newton_relax_kernel``; one Thomas sweep per
 step, O(N), inside the same one-rod-per-thread kernel):
   * "preconditioned": pseudo-dynamics in the metric of P = H + E, a modified LDL^T of the Hessian
     whose pivots are floored at pivot_floor * (pi/2)^2 h (P = H on every stable state not within
@@ -38,56 +38,44 @@ step, O(N), inside the same one-rod-per-thread kernel):
     equilibrium it may wander or diverge (see tools/bench_pareto.py's loop table).
   For both the convergence test runs every step: max(||P^-1 g||_inf, ||momentum v||_inf) < tol
   (the next step's size; P^-1 g = H^-1 g, the Newton step, wherever P = H).
+
+Every result also carries, computed in the kernel at the end state, the Hessian's inertia (its
+``stable`` flag: every LDL^T pivot > 0, drod's one definition), the lowest eigenvalue of H/h and
+the branch tangent dphi/dalpha that a ramp's predictor needs. This module never imports Warp: the
+kernel layer (drod/der/kernels.py) owns every launch, workspace and status code.
 """
 
 from __future__ import annotations
 
-import collections
 import concurrent.futures
 import functools
 import math
 import numbers
-import threading
 import time
 from dataclasses import dataclass, field
 from typing import Sequence
 
 import numpy as np
-import warp as wp
 
 from drod.der import kernels as K
 from drod.der.model import (
     RodModel,
-    _check_alpha,
-    _check_n,
-    _check_segments,
-    _shape_observables,
+    check_alpha,
+    check_n,
+    check_resolution,
+    check_segments,
     hessian,
     nodes,
     rest_angles,
-    tangent,
-    tridiagonal_min_eigenvalue,
+    shape_observables,
 )
-from drod.der.warp_runtime import DEVICE, init
 
-__all__ = ["RelaxParams", "RelaxResult", "RodProblem", "relax", "relax_batch", "relax_from_rest", "METHODS"]
+__all__ = ["RelaxParams", "RelaxResult", "RodProblem", "relax", "relax_batch", "METHODS"]
 
 # FIRE was tried too and dropped: with dt capped at the stability bound its mixing gives no
 # acceleration here and it needed O(N^2) steps (820k steps at N = 400 versus 7k for "viscous").
-METHODS = {
-    "viscous": K.METHOD_VISCOUS,
-    "kinetic": K.METHOD_KINETIC,
-    "preconditioned": K.METHOD_PRECONDITIONED,
-    "newton": K.METHOD_NEWTON,
-}
-# Methods run by K.newton_relax_kernel (one tridiagonal factorisation per step).
-_TRIDIAGONAL_METHODS = ("preconditioned", "newton")
-_STATUS = {
-    K.STATUS_CONVERGED: "converged",
-    K.STATUS_MAX_ITERATIONS: "max_iterations",
-    K.STATUS_DIVERGED: "diverged",
-    K.STATUS_STALLED: "stalled",
-}
+METHODS = tuple(K.METHOD_NAMES)
+_TRIDIAGONAL_METHODS = K.TRIDIAGONAL_METHODS
 
 # Leapfrog on M^-1 H with spectrum in [-1, 1] (Gershgorin masses) is stable for dt < 2.
 STABILITY_DT = 2.0
@@ -136,7 +124,7 @@ class RelaxParams:
     check_interval: int = 10
     # E + KE rising above E_0 by this many energy scales means blow-up (damped dynamics cannot do it).
     divergence_factor: float = 1.0
-    # --- "preconditioned" / "newton" only (drod.kernels.newton_relax_kernel) ---
+    # --- "preconditioned" / "newton" only (drod.der.kernels.newton_relax_kernel) ---
     # Heavy-ball coefficient of the preconditioned pseudo-dynamics v <- momentum v - P^-1 g; in [0, 1).
     # 0 = the overdamped limit (gradient flow in the metric P, unit step): where P = H that is the
     # Newton step, quadratic at the end, and any momentum only adds a linear tail. Measured, n = 2 from
@@ -182,16 +170,21 @@ class RelaxParams:
 
 @dataclass(frozen=True)
 class RodProblem:
-    """One rod to relax: ``n`` windings, load ``alpha``, ``segments`` edges, optional start angles (N,)."""
+    """One rod to relax: ``n`` windings, load ``alpha``, ``segments`` edges, optional start angles
+    (N,). A rod too coarse for its n or alpha (drod.der.model.check_resolution) is refused unless
+    ``allow_coarse``."""
 
     n: float
     alpha: float
     segments: int
     phi0: np.ndarray | None = None
+    allow_coarse: bool = False
 
     def __post_init__(self):
-        model = _model(_check_n(self.n), _check_segments(self.segments))  # validated, cached per (n, N)
-        _check_alpha(self.alpha)
+        model = _model(check_n(self.n), check_segments(self.segments))  # validated, cached per (n, N)
+        check_alpha(self.alpha)
+        if not self.allow_coarse:
+            check_resolution(model.n, model.segments, float(self.alpha))
         if self.phi0 is not None:
             model.state(self.phi0)  # validates shape and finiteness
 
@@ -204,7 +197,9 @@ class RelaxResult:
     diverged. ``wall_s`` is the wall time of the kernel launch that relaxed this rod (shared by a
     batch); ``iterations`` counts pseudo-time steps; ``residual`` [rad] is the last convergence
     measure; ``energy``/``kinetic_energy`` [K/L] at the end; ``stable`` = Hessian positive definite
-    (Morse index 0, computed in the kernel). For "preconditioned"/"newton" ``dt`` is NaN (unit steps in
+    (``morse_index`` = number of eigenvalues <= 0 is 0, computed in the kernel); ``min_eigenvalue``
+    the lowest eigenvalue of H/h and ``tangent`` (N,) the branch tangent dphi/dalpha at the end
+    state (NaN where H is singular). For "preconditioned"/"newton" ``dt`` is NaN (unit steps in
     the metric P), ``kinetic_energy`` is that of the last step v with the Gershgorin masses, and
     ``energy_trace`` (K,) holds the energies after the first K steps when requested (else None).
     """
@@ -231,12 +226,15 @@ class RelaxResult:
     message: str = ""
     dt: float = float("nan")
     energy_trace: np.ndarray | None = None
+    morse_index: int = -1
+    min_eigenvalue: float = float("nan")
+    tangent: np.ndarray | None = field(default=None, repr=False)
 
     def as_dict(self) -> dict:
         """JSON-ready scalars (no arrays)."""
         keys = (
             "status converged iterations residual energy kinetic_energy wall_s clamp_curvature tip_x tip_y "
-            "tip_angle hamiltonian_spread n alpha segments method stable message dt"
+            "tip_angle hamiltonian_spread n alpha segments method stable message dt morse_index min_eigenvalue"
         ).split()
         return {k: getattr(self, k) for k in keys}
 
@@ -247,7 +245,7 @@ def _scaled_min_eigenvalue(model: RodModel, phi: np.ndarray, alpha: float, mass:
     r = 1.0 / np.sqrt(mass)
     # 1e-3 relative: the drag 2 sqrt(lam) then sits within 0.05 % of critical, far inside the
     # accuracy that matters for the decay rate, at half the bisection cost of full precision
-    return tridiagonal_min_eigenvalue(diag * r * r, off * r[:-1] * r[1:], rtol=1e-3)
+    return K.min_eigenvalue(diag * r * r, off * r[:-1] * r[1:], rtol=1e-3)
 
 
 def _lam_estimate(model: RodModel, phi: np.ndarray, alpha: float, mass: np.ndarray) -> float:
@@ -264,55 +262,12 @@ def _model(n: float, segments: int) -> RodModel:
     return RodModel(n, segments)
 
 
-class _Workspace:
-    """Warp arrays of one batch layout (rod sizes), reused across launches of the same layout.
-
-    CPU Warp arrays share memory with their ``.numpy()`` views, so inputs are written in place
-    instead of allocating ~20 arrays per relaxation (the dominant cost of a warm-started relax at
-    N = 100 before caching). One cache per thread (relax_batch may run chunks concurrently).
-    """
-
-    def __init__(self, sizes: tuple):
-        B = len(sizes)
-        offsets = np.zeros(B + 1, dtype=np.int32)
-        offsets[1:] = np.cumsum(sizes)
-        total = int(offsets[-1])
-        self.offsets_np = offsets
-        self.total = total
-
-        def z(n, dtype=wp.float64):
-            return wp.zeros(n, dtype=dtype, device=DEVICE)
-
-        self.offsets = wp.array(offsets, dtype=wp.int32, device=DEVICE)
-        self.per_rod = {k: z(B) for k in ("kappa0", "alpha", "dt", "damping", "lam", "res", "e", "ke")}
-        self.status = z(B, wp.int32)
-        self.iters = z(B, wp.int32)
-        self.neg = z(B, wp.int32)
-        self.per_edge = {k: z(total) for k in ("mass", "inv_mass", "phi", "vel", "grad", "cp", "dp", "trial")}
-        self.trace = z(1)
-        # CPU Warp arrays' numpy views alias their memory and never move: take them once
-        # (wp.array.numpy() costs ~10 us, ~30 calls per relaxation otherwise)
-        self.np_edge = {k: a.numpy() for k, a in self.per_edge.items()}
-        self.np_rod = {k: a.numpy() for k, a in self.per_rod.items()}
-        self.np_status, self.np_iters, self.np_neg = self.status.numpy(), self.iters.numpy(), self.neg.numpy()
-        self.commands = {}  # recorded launches, see _relax_chunk
-
-
-_local = threading.local()
-
-
-def _workspace(sizes: tuple) -> _Workspace:
-    cache = getattr(_local, "cache", None)
-    if cache is None:
-        cache = _local.cache = collections.OrderedDict()
-    ws = cache.get(sizes)
-    if ws is None:
-        ws = cache[sizes] = _Workspace(sizes)
-        while len(cache) > 16:  # a ramp uses one layout; bound the memory of sweeps over N
-            cache.popitem(last=False)
-    else:
-        cache.move_to_end(sizes)
-    return ws
+def _settings(params: "RelaxParams") -> K.KernelSettings:
+    return K.KernelSettings(
+        method=params.method, tol=float(params.tol), max_iterations=int(params.max_iterations),
+        check_interval=int(params.check_interval), divergence_factor=float(params.divergence_factor),
+        momentum=float(params.momentum), pivot_floor=float(params.pivot_floor),
+        max_backtracks=int(params.max_backtracks), newton_max_step=float(params.newton_max_step))
 
 
 def relax_batch(
@@ -344,12 +299,10 @@ def relax_batch(
         raise ValueError(f"energy_trace must be a non-negative integer, got {energy_trace!r}")
     if energy_trace and params.method not in _TRIDIAGONAL_METHODS:
         raise ValueError(f"energy_trace is only recorded by methods {list(_TRIDIAGONAL_METHODS)}")
-    init()
-    # Compile/load the kernel module before any clock starts (a no-op after the first call).
-    wp.load_module(K, device=DEVICE)
     threads = min(int(threads), len(problems))
     if threads == 1:
         return _relax_chunk(problems, params, int(energy_trace))
+    _relax_chunk(problems[:1], params, 0)  # compile/load before the threads start
     bounds = np.linspace(0, len(problems), threads + 1).round().astype(int)
     chunks = [problems[bounds[i] : bounds[i + 1]] for i in range(threads)]
     t0 = time.perf_counter()
@@ -363,75 +316,33 @@ def relax_batch(
 
 
 def _relax_chunk(problems: list, params: RelaxParams, trace_len: int) -> list[RelaxResult]:
-    B = len(problems)
     models = [_model(float(p.n), int(p.segments)) for p in problems]
-    ws = _workspace(tuple(m.segments for m in models))
-    offsets = ws.offsets_np
     tridiagonal = params.method in _TRIDIAGONAL_METHODS
     dt = params.time_step
-    pe = ws.np_edge
-    pr = ws.np_rod
-    pe["vel"][:] = 0.0
-    for b, (p, m) in enumerate(zip(problems, models)):
-        sl = slice(offsets[b], offsets[b + 1])
-        pe["phi"][sl] = rest_angles(m) if p.phi0 is None else np.asarray(p.phi0, dtype=np.float64)
-        pe["mass"][sl] = m.gershgorin(p.alpha)
-        pr["kappa0"][b] = m.kappa0
-        pr["alpha"][b] = float(p.alpha)
-        if not tridiagonal:
-            # the lowest-mode estimate drives the viscous drag and the residual's indefinite fallback
-            lam = _lam_estimate(m, pe["phi"][sl], float(p.alpha), pe["mass"][sl])
-            pr["lam"][b] = lam
-            pr["damping"][b] = 2.0 * params.damping * math.sqrt(lam) if params.method == "viscous" else 0.0
-    pr["dt"][:] = dt
-    if trace_len:
-        ws.trace = wp.full(B * trace_len, math.nan, dtype=wp.float64, device=DEVICE)
-    w = ws.per_edge
-    outputs = [ws.status, ws.iters, ws.per_rod["res"], ws.per_rod["e"], ws.per_rod["ke"], ws.neg]
-    if tridiagonal:
-        inputs = [
-            ws.offsets, ws.per_rod["kappa0"], ws.per_rod["alpha"], w["mass"], w["phi"], w["vel"], w["grad"],
-            w["cp"], w["dp"], w["trial"], METHODS[params.method], float(params.tol), int(params.max_iterations),
-            float(params.momentum), float(params.pivot_floor), int(params.max_backtracks),
-            float(params.newton_max_step), float(params.divergence_factor),
-        ]
-        outputs = outputs + [ws.trace, int(trace_len)]
-        kernel = K.newton_relax_kernel
-    else:
-        pe["inv_mass"][:] = 1.0 / pe["mass"]
-        inputs = [
-            ws.offsets, ws.per_rod["kappa0"], ws.per_rod["alpha"], ws.per_rod["dt"], ws.per_rod["damping"],
-            ws.per_rod["lam"], w["mass"], w["inv_mass"], w["phi"], w["vel"], w["grad"], w["cp"], w["dp"],
-            METHODS[params.method], float(params.tol), int(params.max_iterations), int(params.check_interval),
-            float(params.divergence_factor),
-        ]
-        kernel = K.relax_kernel
-    # A recorded launch replays without re-packing ~25 arguments (a third of the Python cost of a
-    # warm-started relax at N = 100); the arrays are the workspace's, so only the scalars key it.
-    key = (kernel.key, B) + tuple(x for x in inputs + outputs if not isinstance(x, wp.array))
-    cmd = None if trace_len else ws.commands.get(key)
-    if cmd is None:
-        cmd = wp.launch(kernel, dim=B, inputs=inputs, outputs=outputs, device=DEVICE, record_cmd=True)
-        if not trace_len:
-            ws.commands[key] = cmd
-    t0 = time.perf_counter()
-    cmd.launch()
-    wp.synchronize_device(DEVICE)
-    wall = time.perf_counter() - t0
-
-    phi_out = pe["phi"]
-    status = ws.np_status.copy()
-    iters = ws.np_iters.copy()
-    neg = ws.np_neg.copy()
-    res, e, ke = (pr[k].copy() for k in ("res", "e", "ke"))
-    trace = ws.trace.numpy().reshape(B, trace_len).copy() if trace_len else None
+    phi0 = [rest_angles(m) if p.phi0 is None else np.asarray(p.phi0, dtype=np.float64) for p, m in zip(problems, models)]
+    mass = [m.gershgorin(p.alpha) for p, m in zip(problems, models)]
+    B = len(problems)
+    lam = np.ones(B)
+    damping = np.zeros(B)
+    if not tridiagonal:
+        # the lowest-mode estimate drives the viscous drag and the residual's indefinite fallback
+        for b, (p, m) in enumerate(zip(problems, models)):
+            lam[b] = _lam_estimate(m, phi0[b], float(p.alpha), mass[b])
+            if params.method == "viscous":
+                damping[b] = 2.0 * params.damping * math.sqrt(lam[b])
+    batch = K.RodBatch(
+        sizes=tuple(m.segments for m in models), kappa0=np.array([m.kappa0 for m in models]),
+        alpha=np.array([float(p.alpha) for p in problems]), dt=np.full(B, dt), damping=damping, lam=lam,
+        phi0=np.concatenate(phi0), mass=np.concatenate(mass))
+    out = K.relax_rods(batch, _settings(params), observe=True, trace_len=trace_len)
     results = []
     for b, (p, m) in enumerate(zip(problems, models)):
-        ph = phi_out[offsets[b] : offsets[b + 1]].copy()
-        st = _STATUS.get(int(status[b]), "diverged")
-        finite = bool(np.all(np.isfinite(ph)))
-        if st != "diverged" and not finite:
+        sl = slice(out.offsets[b], out.offsets[b + 1])
+        ph = out.phi[sl]
+        st = out.status[b]
+        if st != "diverged" and not np.all(np.isfinite(ph)):
             st = "diverged"
+        inertia = int(out.inertia[b])
         if st == "diverged":
             obs = dict.fromkeys(("clamp_curvature", "tip_x", "tip_y", "tip_angle", "hamiltonian_spread"), math.nan)
             xy = np.full((m.segments + 1, 2), math.nan)
@@ -441,130 +352,32 @@ def _relax_chunk(problems: list, params: RelaxParams, trace_len: int) -> list[Re
                 msg = "diverged: singular Hessian, energy blew up or became non-finite"
         else:
             xy = nodes(ph)
-            obs = _shape_observables(m, ph, float(p.alpha), xy)
-            is_stable = bool(neg[b] == 0)
+            obs = shape_observables(m, ph, float(p.alpha), xy)
+            is_stable = inertia == 0
             if st == "converged":
-                msg = f"converged in {int(iters[b])} steps"
+                msg = f"converged in {int(out.iterations[b])} steps"
                 if not is_stable:
-                    msg += (
-                        f"; UNSTABLE equilibrium ({int(neg[b])} negative Hessian eigenvalue(s))"
-                        if neg[b] > 0
-                        else "; singular Hessian (at a fold)"
-                    )
+                    msg += f"; UNSTABLE equilibrium ({inertia} Hessian eigenvalue(s) <= 0)"
             elif st == "stalled":
-                msg = f"stalled after {int(iters[b])} steps: no energy-decreasing step (residual {float(res[b]):.3g} rad)"
+                msg = f"stalled after {int(out.iterations[b])} steps: no energy-decreasing step (residual {float(out.residual[b]):.3g} rad)"
             else:
-                msg = f"not converged after {int(iters[b])} steps (residual {float(res[b]):.3g} rad)"
+                msg = f"not converged after {int(out.iterations[b])} steps (residual {float(out.residual[b]):.3g} rad)"
         results.append(
             RelaxResult(
-                status=st,
-                converged=st == "converged",
-                iterations=int(iters[b]),
-                residual=float(res[b]),
-                energy=float(e[b]),
-                kinetic_energy=float(ke[b]),
-                wall_s=wall,
-                phi=ph,
-                nodes=xy,
-                clamp_curvature=obs["clamp_curvature"],
-                tip_x=obs["tip_x"],
-                tip_y=obs["tip_y"],
-                tip_angle=obs["tip_angle"],
-                hamiltonian_spread=obs["hamiltonian_spread"],
-                n=float(m.n),
-                alpha=float(p.alpha),
-                segments=m.segments,
-                method=params.method,
-                stable=is_stable,
-                message=msg,
-                dt=dt if not tridiagonal else math.nan,
-                energy_trace=None if trace is None else trace[b],
+                status=st, converged=st == "converged", iterations=int(out.iterations[b]),
+                residual=float(out.residual[b]), energy=float(out.energy[b]), kinetic_energy=float(out.kinetic[b]),
+                wall_s=out.wall_s, phi=ph, nodes=xy, clamp_curvature=obs["clamp_curvature"], tip_x=obs["tip_x"],
+                tip_y=obs["tip_y"], tip_angle=obs["tip_angle"], hamiltonian_spread=obs["hamiltonian_spread"],
+                n=float(m.n), alpha=float(p.alpha), segments=m.segments, method=params.method, stable=is_stable,
+                message=msg, dt=dt if not tridiagonal else math.nan,
+                energy_trace=None if out.trace is None else out.trace[b],
+                morse_index=inertia, min_eigenvalue=float(out.min_eigenvalue[b]), tangent=out.tangent[sl].copy(),
             )
         )
     return results
 
 
-def relax(n, alpha, segments, *, phi0=None, params: RelaxParams | None = None) -> RelaxResult:
-    """Relax one rod from ``phi0`` (N,) [rad] (default: the rest shape) at load ``alpha``."""
-    return relax_batch([RodProblem(n, alpha, segments, phi0)], params=params)[0]
-
-
-# Ramp numerics of relax_from_rest.
-# Largest load increment. A ramp increment costs about as many steps as a relaxation from the rest
-# shape (the count depends only logarithmically on the start error), so few, large increments are
-# cheapest; 50 reaches n = 2's first fold (alpha ~ 180) in 4 increments and the step control below
-# shrinks it where the branch turns.
-DEFAULT_ALPHA_STEP = 50.0
-# An increment is accepted when the relaxed angles stay within this distance [rad] of the tangent
-# predictor. On a smooth branch the predictor error is O(step^2) and measured <= 0.1 rad for n = 2, 5
-# up to 10 units of alpha before the first fold; a snap moves the angles by O(1) rad or more.
-RAMP_MAX_DEVIATION = 0.25
-# Rejected increments are halved, at most this many times; an increment still rejected at
-# step / 2^RAMP_MAX_HALVINGS (< 0.2 units of alpha for the default) is a genuine jump off the branch:
-# a snap past a fold, reported in the message.
-RAMP_MAX_HALVINGS = 8
-
-
-def relax_from_rest(
-    n, alpha, segments, *, params: RelaxParams | None = None, alpha_step=None, observer=None
-) -> RelaxResult:
-    """Equilibrium at ``alpha`` on the branch connected to the rest shape (alpha = 0).
-
-    Ramps the load 0 -> alpha in increments of at most ``alpha_step`` (default
-    :data:`DEFAULT_ALPHA_STEP`), each relaxed from the previous equilibrium moved along the branch
-    tangent d phi/d alpha (predictor; drod.model.tangent). An increment whose equilibrium lies more
-    than :data:`RAMP_MAX_DEVIATION` rad from its predictor is retried at half the increment; the
-    increment grows back by doubling after each success. Past an upper fold no nearby equilibrium
-    exists: once the increment has been halved :data:`RAMP_MAX_HALVINGS` times the jump is accepted
-    and flagged in ``message`` ("left the rest-shape branch (snap) near alpha = ..."), and the
-    result is an equilibrium of another branch. ``iterations`` and ``wall_s`` are summed over the
-    ramp, rejected increments included. ``observer``, if given, is called as
-    ``observer(result, accepted)`` after every increment's relaxation (accepted: bool).
-    """
-    if observer is not None and not callable(observer):
-        raise ValueError("observer must be callable")
-    alpha = _check_alpha(alpha)
-    step_max = DEFAULT_ALPHA_STEP if alpha_step is None else alpha_step
-    _positive("alpha_step", step_max)
-    model = RodModel(n, segments)
-    phi = rest_angles(model)
-    a_prev = 0.0
-    iters = 0
-    wall = 0.0
-    accepted = rejected = 0
-    jumps = []
-    step = step_max
-    halvings = 0
-    result = relax(n, 0.0, segments, phi0=phi, params=params) if alpha == 0.0 else None
-    sign = 1.0 if alpha >= 0.0 else -1.0
-    while a_prev != alpha:
-        a = alpha if abs(alpha - a_prev) <= step * (1.0 + 1e-12) else a_prev + sign * step
-        t = tangent(model, phi, a_prev)
-        pred = phi + (a - a_prev) * t if t is not None else phi
-        result = relax(n, a, segments, phi0=pred, params=params)
-        iters += result.iterations
-        wall += result.wall_s
-        if not result.converged:
-            result.message += f" (ramp stopped at alpha = {a:g} of {alpha:g})"
-            break
-        reject = np.max(np.abs(result.phi - pred)) > RAMP_MAX_DEVIATION and halvings < RAMP_MAX_HALVINGS
-        if observer is not None:
-            observer(result, not reject)
-        if reject:
-            step *= 0.5
-            halvings += 1
-            rejected += 1
-            continue
-        if halvings == RAMP_MAX_HALVINGS and np.max(np.abs(result.phi - pred)) > RAMP_MAX_DEVIATION:
-            jumps.append(a)
-        phi, a_prev = result.phi, a
-        accepted += 1
-        halvings = max(0, halvings - 1)
-        step = min(step_max, 2.0 * step)
-    result.iterations = iters
-    result.wall_s = wall
-    if result.converged:
-        result.message = f"converged: ramp of {accepted} increments ({rejected} rejected), {iters} steps in all"
-    if jumps:
-        result.message += f"; left the rest-shape branch (snap) near alpha = {jumps[0]:g}"
-    return result
+def relax(n, alpha, segments, *, phi0=None, params: RelaxParams | None = None, allow_coarse: bool = False) -> RelaxResult:
+    """Relax one rod from ``phi0`` (N,) [rad] (default: the rest shape) at load ``alpha``. A rod too
+    coarse for its n and alpha is refused (ValueError) unless ``allow_coarse``."""
+    return relax_batch([RodProblem(n, alpha, segments, phi0, allow_coarse)], params=params)[0]

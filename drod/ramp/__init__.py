@@ -9,8 +9,8 @@ check against the reference.
 """
 
 from drod.ramp.check import compare_jumps, expected_jumps, richardson
-from drod.ramp.engine import RampParams, RampResult, RampState, run_ramp
+from drod.ramp.engine import Jump, RampParams, RampResult, RampState, Record, relax_from_rest, run_ramp
 from drod.ramp.scenario import Scenario, load_scenario
 
-__all__ = ["RampParams", "RampResult", "RampState", "run_ramp", "compare_jumps", "expected_jumps", "richardson",
+__all__ = ["Jump", "RampParams", "RampResult", "RampState", "Record", "relax_from_rest", "run_ramp", "compare_jumps", "expected_jumps", "richardson",
            "Scenario", "load_scenario"]

@@ -1,27 +1,36 @@
-"""Quasi-static load ramps of the discrete elastic rod: follow the stable equilibria as alpha is
-raised and lowered, detect the jumps at folds, localise them, and hold them against the reference.
+"""Quasi-static load ramps of the discrete elastic rod: the one ramp engine.
 
-The engine knows the DER only through :func:`drod.relax.relax` (a warm-started relaxation) and the
-discrete Hessian's tangent / lowest eigenvalue from :mod:`drod.model`; it writes nothing itself.
-Files, rerun and progress bars are observers (:mod:`drod.observers`, :mod:`drod.output`).
+A ramp follows the stable equilibria as alpha is raised and lowered along a path of waypoints,
+detects the jumps at folds, localises them and certifies them. :func:`run_ramp` is the engine;
+:func:`relax_from_rest` is the same engine on the path (0, alpha). The engine knows the DER only
+through :func:`drod.der.relax` (a warm-started relaxation that also returns the end state's branch
+tangent, Hessian inertia and lowest eigenvalue); it writes nothing itself: files, rerun and
+progress bars are observers (:mod:`drod.ramp.output`, :mod:`drod.ramp.observers`).
 
-Stepping and jump detection
----------------------------
-From the last accepted equilibrium (phi_k at alpha_k) a step to alpha_k + d is predicted along the
-discrete tangent, phi_pred = phi_k + d * dphi/dalpha (dphi/dalpha = -H^-1 dg/dalpha, H the
-tridiagonal Hessian), and relaxed. The relaxed state is the *continuation* of phi_k when it stays
-within ``continuity_tol`` of the prediction in curvature (max over nodes of the change of the
-discrete curvature, 1/L). Otherwise the step is halved and retried from phi_k. On a smooth piece of
-branch the deviation from a tangent predictor falls like d^2, so halving always ends in an accepted
-step; across a fold the relaxed state has snapped to another branch and the deviation tends to the
-finite size of the snap however small d becomes. A **jump** is therefore declared only when the
-step has been refined down to the localisation width ``fold_tol * alpha`` and the deviation still
-exceeds the tolerance, and the landing state, relaxed back at alpha_k, does not return to phi_k
-(reversibility: a snapped state stays on the branch it landed on, which coexists with phi_k's
-branch at alpha_k). The fold is then bracketed by [alpha_k, alpha_k + d], and the relaxed state at
-alpha_k + d is the landing state. This is bisection in alpha from the last state before the jump.
+Each load step is four named steps (the methods of :class:`_Engine`):
+
+* **predict**: from the last accepted equilibrium (phi_k at alpha_k) to alpha_k + d along the
+  branch tangent, phi_pred = phi_k + d dphi/dalpha, dphi/dalpha = -H^-1 dg/dalpha (computed in the
+  kernel at the end of phi_k's relaxation); d is capped so that no edge angle is predicted to move
+  more than ``max_predictor`` (near a fold the tangent diverges like (alpha_f - alpha)^(-1/2)).
+* **classify**: relax from phi_pred and compare: the relaxed state is the *continuation* of phi_k
+  when it stays within ``continuity_tol`` of the prediction in curvature (max over nodes of the
+  change of the discrete curvature, 1/L). A failed relaxation (diverged, not converged, stalled)
+  ends the ramp; a converged but unstable one (a saddle, which Newton can reach) is refused.
+* **localise**: a deviating step is halved and retried from phi_k. On a smooth piece of branch the
+  deviation from a tangent predictor falls like d^2, so halving ends in an accepted step; across a
+  fold the relaxed state has snapped to another branch and the deviation tends to the finite size
+  of the snap however small d becomes. Halving stops at the localisation width fold_tol * alpha
+  (never below a few ulps of alpha): the fold is then bracketed by [alpha_k, alpha_k + d].
+* **certify**: the landing state relaxed back at alpha_k must *not* return to phi_k
+  (reversibility: a snapped state stays on the branch it landed on, which coexists with phi_k's at
+  alpha_k). A landing state that returns is continuation after all (just below a fold the branch
+  bends like sqrt(alpha_f - alpha), so a coarse fold_tol can make a genuine continuation step
+  deviate). A certification relaxation that fails ends the ramp: it never certifies a jump.
+
 The curvature norm is chosen because the coexisting states of the tightest fold pairs differ most
 in curvature (n = 2: < 0.1 in the clamp curvature, while their edge angles differ by < 1e-3 rad).
+Stability is the kernel's: every LDL^T pivot of the Hessian > 0 (drod.der.tridiag.inertia).
 """
 
 from __future__ import annotations
@@ -29,11 +38,15 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field, replace
-from typing import Protocol, Sequence
+from typing import Callable, Protocol, Sequence
 
 import numpy as np
 
-__all__ = ["RampParams", "RampState", "Record", "Jump", "RampResult", "RampObserver", "run_ramp", "RECORD_KEYS"]
+from drod.der import RelaxParams, relax
+from drod.der import model as dm
+
+__all__ = ["RampParams", "RampState", "Record", "Jump", "RampResult", "RampObserver", "run_ramp", "relax_from_rest",
+           "RECORD_KEYS", "DEFAULT_ALPHA_STEP"]
 
 
 @dataclass(frozen=True)
@@ -42,7 +55,8 @@ class RampParams:
 
     path: alpha waypoints, ramped in straight pieces; path[0] must be 0 (the rest shape).
     step: largest alpha increment between accepted equilibria.
-    fold_tol: relative width of the alpha bracket a jump is localised to.
+    fold_tol: relative width of the alpha bracket a jump is localised to (floored at a few ulps of
+        alpha: a bracket cannot be narrower than float64 can tell apart).
     continuity_tol: max curvature deviation (1/L) of a relaxed state from its tangent prediction
         for the step to count as continuation. 0.02 is ~1/5 of the smallest snap seen on the n = 2
         and n = 3 branches (the clamp curvature of n = 2's tight fold pair differs by < 0.1), and
@@ -51,6 +65,9 @@ class RampParams:
         (rad); near a fold the tangent diverges like (alpha_f - alpha)^(-1/2), and this caps the
         step there. 0.25 rad keeps the predictor inside its linear regime.
     growth: factor by which the step grows again after each accepted step (2: undo one halving).
+    max_relaxations: the ramp stops ("failed", saying so) after this many relaxations. A ramp
+        needs about (path length / step) + 60 per fold (bisection to 1e-6 and certification); the
+        default 10^6 only bites on a runaway (a path of 10^9 in steps of 1).
     """
 
     path: tuple[float, ...]
@@ -59,6 +76,7 @@ class RampParams:
     continuity_tol: float = 0.02
     max_predictor: float = 0.25
     growth: float = 2.0
+    max_relaxations: int = 1_000_000
 
     def __post_init__(self):
         path = tuple(float(a) for a in self.path)
@@ -69,10 +87,16 @@ class RampParams:
             raise ValueError(f"load path repeats a waypoint: {list(path)}")
         for name in ("step", "fold_tol", "continuity_tol", "max_predictor"):
             v = getattr(self, name)
-            if not (v > 0 and math.isfinite(v)):
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (v > 0 and math.isfinite(v)):
                 raise ValueError(f"ramp {name} must be a finite number > 0, got {v!r}")
-        if self.growth < 1:
-            raise ValueError(f"ramp growth must be >= 1, got {self.growth!r}")
+        if not self.growth >= 1 or not math.isfinite(self.growth):
+            raise ValueError(f"ramp growth must be a finite number >= 1, got {self.growth!r}")
+        if isinstance(self.max_relaxations, bool) or not isinstance(self.max_relaxations, int) or self.max_relaxations < 1:
+            raise ValueError(f"ramp max_relaxations must be a positive integer, got {self.max_relaxations!r}")
+
+    @property
+    def alpha_max(self) -> float:
+        return max(self.path)
 
 
 # observables written for every accepted equilibrium (equilibria.csv columns, in order)
@@ -163,6 +187,8 @@ class RampState:
     n_records: int  # accepted equilibria so far
     last_record: Record | None = None  # the last accepted equilibrium
     jumps: list[Jump] = field(default_factory=list)
+    # branch tangent dphi/dalpha at phi (N,); not checkpointed (recomputed on resume)
+    tangent: np.ndarray | None = field(default=None, repr=False)
 
 
 @dataclass
@@ -176,6 +202,8 @@ class RampResult:
     iterations: int  # relaxation iterations in all
     state: RampState | None = None
     rejected_unstable: int = 0  # converged relaxations refused because they were unstable
+    last_result: object = field(default=None, repr=False)  # RelaxResult of the last accepted equilibrium
+    failed_result: object = field(default=None, repr=False)  # RelaxResult of the relaxation that failed
 
     @property
     def success(self) -> bool:
@@ -190,10 +218,103 @@ class RampObserver(Protocol):
     def on_jump(self, jump: Jump, state: RampState) -> None: ...
 
 
-def _curvature(phi: np.ndarray, h: float) -> np.ndarray:
-    """Discrete curvature at the nodes 0..N-1, shape (N,), 1/L: 2 phi_0/h at the clamp (the ghost
-    edge -phi_0), (phi_i - phi_{i-1})/h inside."""
-    return np.concatenate(([2.0 * phi[0] / h], np.diff(phi) / h))
+class _RampFailed(Exception):
+    """Ends a ramp: a relaxation failed, an unstable state was refused at the localisation width,
+    or the relaxation budget ran out. Carries the one-line reason."""
+
+    def __init__(self, message: str, result=None):
+        super().__init__(message)
+        self.result = result
+
+
+class _Engine:
+    """The steps of one ramp (see the module docstring); counts every relaxation it runs."""
+
+    def __init__(self, n, segments, params: RampParams, relax_params: RelaxParams, allow_coarse: bool,
+                 on_relax: Callable | None):
+        self.n, self.segments = float(n), int(segments)
+        self.rod = dm.RodModel(n, segments)
+        self.p, self.rp = params, relax_params
+        self.allow_coarse = allow_coarse
+        self.on_relax = on_relax
+        self.relaxations = self.iterations = self.rejected_unstable = 0
+        self.last_result = None  # the RelaxResult of the last accepted equilibrium
+
+    def relax(self, alpha: float, phi0: np.ndarray):
+        if self.relaxations >= self.p.max_relaxations:
+            raise _RampFailed(f"stopped after max_relaxations = {self.p.max_relaxations} relaxations at "
+                              f"alpha = {alpha:.6g}: raise [load] step or the budget")
+        res = relax(self.n, alpha, self.segments, phi0=phi0, params=self.rp, allow_coarse=True)
+        self.relaxations += 1
+        self.iterations += int(res.iterations)
+        return res
+
+    def localisation_width(self, alpha: float) -> float:
+        # fold_tol relative, but never below 8 ulps of alpha: halving cannot go further in float64
+        return max(self.p.fold_tol * max(abs(alpha), 1.0), 8.0 * math.ulp(max(abs(alpha), 1.0)))
+
+    def curvature_deviation(self, a: np.ndarray, b: np.ndarray) -> float:
+        return float(np.max(np.abs(dm.curvature(self.rod, a) - dm.curvature(self.rod, b))))
+
+    def predict(self, state: "RampState", end: float, loc_width: float) -> tuple[float, float, np.ndarray]:
+        """(target alpha, step d, predicted phi) towards the leg's end ``end``."""
+        sign = 1.0 if end > state.alpha else -1.0
+        tan = state.tangent
+        if tan is None or not np.all(np.isfinite(tan)):
+            tan = np.zeros_like(state.phi)  # singular Hessian: fall back to a zeroth-order predictor
+        remaining = abs(end - state.alpha)
+        d = min(state.step, remaining)
+        tan_max = float(np.max(np.abs(tan)))
+        if tan_max * d > self.p.max_predictor:
+            d = max(self.p.max_predictor / tan_max, min(loc_width, remaining))
+        target = end if d >= remaining else state.alpha + sign * d
+        return target, abs(target - state.alpha), state.phi + (target - state.alpha) * tan
+
+    def classify(self, res, phi_pred: np.ndarray, target: float, state: "RampState") -> tuple[str, float]:
+        """("continuation" | "deviates" | "unstable", curvature deviation); raises on a failure."""
+        if res.status == "diverged":
+            raise _RampFailed(f"relaxation diverged at alpha = {target:.6g} (from alpha = {state.alpha:.6g}); "
+                              "try a smaller time step (relax dt factor)", res)
+        if not res.converged:
+            # No retry with a smaller step: a warm-started relaxation needs ~N steps far from a fold
+            # and a few times more next to one, far below the default cap; hitting the cap means the
+            # cap is too low for this rod, and smaller load steps would only crawl.
+            hint = ("Newton need not converge past a fold: use a damped method such as 'preconditioned'"
+                    if self.rp.method == "newton" else "raise relax.max_iterations")
+            raise _RampFailed(f"relaxation did not converge at alpha = {target:.6g} ({res.status}) within "
+                              f"{res.iterations} iterations (residual {res.residual:.3g}); {hint}", res)
+        if not res.stable:
+            # A converged but unstable equilibrium (a Newton-type method can find saddles): a
+            # quasi-statically loaded filament is never there, so it is never accepted.
+            self.rejected_unstable += 1
+            return "unstable", math.nan
+        dev = self.curvature_deviation(res.phi, phi_pred)
+        return ("continuation" if dev <= self.p.continuity_tol else "deviates"), dev
+
+    def certify(self, res, state: "RampState") -> bool:
+        """True if the landing state ``res`` is a jump: relaxed back at the previous load it does not
+        return to the previous equilibrium. A failed certification relaxation raises."""
+        back = self.relax(state.alpha, res.phi)
+        if not back.converged:
+            raise _RampFailed(f"the certification relaxation back at alpha = {state.alpha:.6g} failed "
+                              f"({back.status}: {back.message}); the candidate jump at alpha = {res.alpha:.6g} "
+                              "is not certified", back)
+        return self.curvature_deviation(back.phi, state.phi) > self.p.continuity_tol
+
+    def record(self, res, direction: str, index: int) -> "Record":
+        return Record(
+            index=index, alpha=float(res.alpha), direction=direction,
+            clamp_curvature=float(res.clamp_curvature), tip_angle=float(res.tip_angle),
+            tip_x=float(res.tip_x), tip_y=float(res.tip_y), energy=float(res.energy),
+            residual=float(res.residual), iterations=int(res.iterations), status=res.status,
+            stable=bool(res.stable), min_eigenvalue=float(res.min_eigenvalue),
+            hamiltonian_spread=float(res.hamiltonian_spread), wall_s=float(res.wall_s),
+            phi=np.array(res.phi), nodes=np.array(res.nodes),
+        )
+
+
+def _direction(path, leg: int) -> str:
+    return "up" if path[min(leg, len(path) - 2) + 1] > path[min(leg, len(path) - 2)] else "down"
 
 
 def run_ramp(
@@ -201,145 +322,140 @@ def run_ramp(
     segments: int,
     params: RampParams,
     *,
-    relax_params=None,
+    relax_params: RelaxParams | None = None,
     observers: Sequence[RampObserver] = (),
     resume: RampState | None = None,
+    allow_coarse: bool = False,
+    on_relax: Callable | None = None,
 ) -> RampResult:
     """Ramp alpha along ``params.path`` for the rod (n, segments), starting from the rest shape
     (or from ``resume``). Returns a :class:`RampResult`; never raises on a numerical failure (a
-    relaxation that diverges or does not converge ends the ramp with status "failed")."""
-    from drod.der import model as dm
-    from drod.der.relax import RelaxParams, relax
-
+    relaxation that diverges or does not converge ends the ramp with status "failed"). A rod too
+    coarse for n and the path's largest alpha is refused (ValueError) unless ``allow_coarse``.
+    ``on_relax(result, accepted)``, if given, sees every relaxation's RelaxResult."""
+    if not isinstance(params, RampParams):
+        raise ValueError(f"params must be a RampParams, got {type(params).__name__}")
     relax_params = relax_params if relax_params is not None else RelaxParams()
-    rod = dm.RodModel(n, segments)
-    h = 1.0 / segments
+    if not allow_coarse:
+        dm.check_resolution(dm.check_n(n), dm.check_segments(segments), params.alpha_max)
+    eng = _Engine(n, segments, params, relax_params, allow_coarse, on_relax)
     path = params.path
     t0 = time.perf_counter()
-    relaxations = 0
-    iterations = 0
-    rejected_unstable = 0
-
-    def record(res, direction: str, index: int) -> Record:
-        lam = float(dm.min_eigenvalue(rod, res.phi, res.alpha))
-        return Record(
-            index=index, alpha=float(res.alpha), direction=direction,
-            clamp_curvature=float(res.clamp_curvature), tip_angle=float(res.tip_angle),
-            tip_x=float(res.tip_x), tip_y=float(res.tip_y), energy=float(res.energy),
-            residual=float(res.residual), iterations=int(res.iterations), status=res.status,
-            stable=bool(lam > 0), min_eigenvalue=lam, hamiltonian_spread=float(res.hamiltonian_spread),
-            wall_s=float(res.wall_s), phi=np.array(res.phi), nodes=np.array(res.nodes),
-        )
-
-    def emit(rec, res, state):
-        for ob in observers:
-            ob.on_equilibrium(rec, state)
-
     records: list[Record] = []
-    if resume is None:
-        res = relax(n, 0.0, segments, phi0=None, params=relax_params)
-        relaxations += 1
-        if not res.converged:
-            return RampResult("failed", f"the rest shape did not relax at alpha = 0 ({res.status})", records, [], 0.0, 1, res.iterations)
-        rec = record(res, "up" if path[1] > path[0] else "down", 0)
-        state = RampState(leg=0, alpha=0.0, phi=np.array(res.phi), step=params.step, n_records=1, last_record=rec)
+
+    def emit(rec: Record, st: "RampState") -> None:
         records.append(rec)
-        emit(rec, res, state)
+        for ob in observers:
+            ob.on_equilibrium(rec, st)
+
+    def result(status: str, message: str, st, failed=None) -> RampResult:
+        return RampResult(status, message, records, [] if st is None else st.jumps, time.perf_counter() - t0,
+                          eng.relaxations, eng.iterations, st, eng.rejected_unstable, eng.last_result, failed)
+
+    if resume is None:
+        res = eng.relax(0.0, dm.rest_angles(eng.rod))
+        if not res.converged:
+            return result("failed", f"the rest shape did not relax at alpha = 0 ({res.status})", None, res)
+        eng.last_result = res
+        rec = eng.record(res, _direction(path, 0), 0)
+        state = RampState(leg=0, alpha=0.0, phi=np.array(res.phi), step=params.step, n_records=1, last_record=rec,
+                          tangent=res.tangent)
+        emit(rec, state)
     else:
         state = replace(resume, phi=np.array(resume.phi), jumps=list(resume.jumps))
+        if state.tangent is None:
+            state.tangent = dm.tangent(eng.rod, state.phi, state.alpha)
 
-    def fail(msg: str) -> RampResult:
-        return RampResult("failed", msg, records, state.jumps, time.perf_counter() - t0, relaxations, iterations, state, rejected_unstable)
-
-    while state.leg < len(path) - 1:
-        a, b = path[state.leg], path[state.leg + 1]
-        sign = 1.0 if b > a else -1.0
-        direction = "up" if sign > 0 else "down"
-        if (b - state.alpha) * sign <= 0.0:
-            state.leg += 1
-            continue
-        loc_width = params.fold_tol * max(abs(state.alpha), 1.0)
-        d = min(state.step, abs(b - state.alpha))
-        tan = dm.tangent(rod, state.phi, state.alpha)  # None where the Hessian is singular
-        if tan is None or not np.all(np.isfinite(tan)):
-            tan = np.zeros_like(state.phi)  # fall back to a zeroth-order predictor
-        tan_max = float(np.max(np.abs(tan)))
-        if tan_max * d > params.max_predictor:
-            d = max(params.max_predictor / tan_max, min(loc_width, abs(b - state.alpha)))
-        target = b if d >= abs(b - state.alpha) else state.alpha + sign * d
-        d = abs(target - state.alpha)
-        phi_pred = state.phi + (target - state.alpha) * tan
-        res = relax(n, target, segments, phi0=phi_pred, params=relax_params)
-        relaxations += 1
-        iterations += int(res.iterations)
-        if res.status == "diverged":
-            return fail(
-                f"relaxation diverged at alpha = {target:.6g} (from alpha = {state.alpha:.6g}); "
-                "try a smaller time step (relax dt factor)"
-            )
-        if not res.converged:
-            # No retry with a smaller step: a warm-started relaxation needs ~N steps far from a fold
-            # and a few times more next to one, far below the default cap; hitting the cap means the
-            # cap is too low for this rod, and smaller load steps would only crawl (each converging
-            # within the cap because it barely moves).
-            hint = (
-                "Newton need not converge past a fold: use a damped method such as 'preconditioned'"
-                if relax_params.method == "newton" else "raise relax.max_iterations"
-            )
-            return fail(
-                f"relaxation did not converge at alpha = {target:.6g} within {res.iterations} iterations "
-                f"(residual {res.residual:.3g}); {hint}"
-            )
-        if not res.stable:
-            # A converged but unstable equilibrium (a Newton-type method can find saddles): a
-            # quasi-statically loaded filament is never there, so it is never accepted.
-            rejected_unstable += 1
-            if d > loc_width:
-                state.step = d / 2.0
+    try:
+        while state.leg < len(path) - 1:
+            end = path[state.leg + 1]
+            direction = _direction(path, state.leg)
+            if (end - state.alpha) * (1.0 if direction == "up" else -1.0) <= 0.0:
+                state.leg += 1
                 continue
-            return fail(
-                f"the relaxation converged to an UNSTABLE equilibrium at alpha = {target:.6g} "
-                f"(method {relax_params.method!r}); not accepted - use a damped method such as 'viscous'"
-            )
-        deviation = float(np.max(np.abs(_curvature(res.phi, h) - _curvature(phi_pred, h))))
-        if deviation <= params.continuity_tol:
-            rec = record(res, direction, state.n_records)
-            state = RampState(state.leg, float(target), np.array(res.phi), min(params.step, d * params.growth), state.n_records + 1, rec, state.jumps)
-            records.append(rec)
-            emit(rec, res, state)
-            continue
-        if d > loc_width:  # not yet localised: refine the step (bisection towards the fold)
-            state.step = d / 2.0
-            continue
-        # A candidate jump: the deviation does not vanish as the step is refined to the
-        # localisation width. Certify it by reversibility: relaxed back at the previous load, a
-        # state on the same branch returns to the previous equilibrium, while a snapped state stays
-        # on the branch it landed on (both are stable there: the fold lies between the two loads).
-        # Just below a fold the branch bends like sqrt(alpha_f - alpha), so with a coarse fold_tol
-        # a step of the localisation width can deviate from the tangent prediction by more than
-        # continuity_tol without any snap; such a step is accepted as continuation here.
-        back = relax(n, state.alpha, segments, phi0=res.phi, params=relax_params)
-        relaxations += 1
-        iterations += int(back.iterations)
-        if back.converged and np.max(np.abs(_curvature(back.phi, h) - _curvature(state.phi, h))) <= params.continuity_tol:
-            rec = record(res, direction, state.n_records)
-            state = RampState(state.leg, float(target), np.array(res.phi), params.step, state.n_records + 1, rec, state.jumps)
-            records.append(rec)
-            emit(rec, res, state)
-            continue
-        before = state.last_record
-        rec_after = record(res, direction, state.n_records)
-        jump = Jump(
-            direction=direction,
-            alpha=0.5 * (state.alpha + float(target)),
-            bracket=(min(state.alpha, float(target)), max(state.alpha, float(target))),
-            before=before,
-            after=rec_after,
-            deviation=deviation,
-        )
-        state = RampState(state.leg, float(target), np.array(res.phi), params.step, state.n_records + 1, rec_after, state.jumps + [jump])
-        for ob in observers:
-            ob.on_jump(jump, state)
-        records.append(rec_after)
-        emit(rec_after, res, state)
-    return RampResult("completed", "ramp completed", records, state.jumps, time.perf_counter() - t0, relaxations, iterations, state, rejected_unstable)
+            loc_width = eng.localisation_width(state.alpha)
+            target, d, phi_pred = eng.predict(state, end, loc_width)
+            res = eng.relax(target, phi_pred)
+            verdict, deviation = eng.classify(res, phi_pred, target, state)
+            if on_relax is not None:
+                on_relax(res, verdict == "continuation")
+            if verdict == "unstable":
+                if d > loc_width:
+                    state.step = d / 2.0
+                    continue
+                raise _RampFailed(f"the relaxation converged to an UNSTABLE equilibrium at alpha = {target:.6g} "
+                                  f"(method {relax_params.method!r}); not accepted - use a damped method such as "
+                                  "'preconditioned'", res)
+            jump = None
+            if verdict == "deviates":
+                if d > loc_width:  # localise: bisection towards the fold
+                    state.step = d / 2.0
+                    continue
+                if eng.certify(res, state):
+                    before = state.last_record
+                    rec = eng.record(res, direction, state.n_records)
+                    jump = Jump(direction=direction, alpha=0.5 * (state.alpha + float(target)),
+                                bracket=(min(state.alpha, float(target)), max(state.alpha, float(target))),
+                                before=before, after=rec, deviation=deviation)
+            rec = jump.after if jump is not None else eng.record(res, direction, state.n_records)
+            step = params.step if verdict == "deviates" else min(params.step, d * params.growth)
+            eng.last_result = res
+            state = RampState(state.leg, float(target), np.array(res.phi), step, state.n_records + 1, rec,
+                              state.jumps + ([jump] if jump is not None else []), tangent=res.tangent)
+            if jump is not None:
+                for ob in observers:
+                    ob.on_jump(jump, state)
+            emit(rec, state)
+    except _RampFailed as exc:
+        return result("failed", str(exc), state, exc.result)
+    return result("completed", "ramp completed", state)
+
+
+# Largest load increment of relax_from_rest. A ramp increment costs about as many steps as a
+# relaxation from the rest shape (the count depends only logarithmically on the start error), so
+# few, large increments are cheapest; the engine's predictor cap and continuity test shrink it where
+# the branch turns.
+DEFAULT_ALPHA_STEP = 50.0
+# relax_from_rest only needs to know that a snap happened, not where to 1e-6: 1e-3 relative keeps the
+# bisection short (~10 halvings) while the bracket still names the fold to three digits.
+FROM_REST_FOLD_TOL = 1e-3
+
+
+def relax_from_rest(n, alpha, segments, *, params: RelaxParams | None = None, alpha_step=None,
+                    observer: Callable | None = None, allow_coarse: bool = False):
+    """The equilibrium at ``alpha`` on the branch connected to the rest shape (alpha = 0): the ramp
+    engine on the path (0, alpha) with steps of at most ``alpha_step`` (default
+    :data:`DEFAULT_ALPHA_STEP`). Returns the final :class:`drod.der.RelaxResult` with
+    ``iterations`` and ``wall_s`` summed over the ramp. If the ramp snapped (alpha lies past a fold
+    of that branch) the result is an equilibrium of *another* branch: its status is then "snapped"
+    (``converged`` False), and the message names the fold's bracket. A failed relaxation returns
+    its result (status "diverged", "max_iterations" or "stalled") with the reason in the message.
+    ``observer(result, accepted)``, if given, sees every relaxation of the ramp."""
+    if observer is not None and not callable(observer):
+        raise ValueError("observer must be callable")
+    alpha = dm.check_alpha(alpha)
+    step = DEFAULT_ALPHA_STEP if alpha_step is None else alpha_step
+    if isinstance(step, bool) or not isinstance(step, (int, float)) or not (math.isfinite(step) and step > 0):
+        raise ValueError(f"alpha_step must be a finite positive number, got {step!r}")
+    if alpha == 0.0:
+        return relax(n, 0.0, segments, params=params, allow_coarse=allow_coarse)
+    ramp = run_ramp(n, segments, RampParams(path=(0.0, alpha), step=float(step), fold_tol=FROM_REST_FOLD_TOL),
+                    relax_params=params, allow_coarse=allow_coarse, on_relax=observer)
+    res = ramp.last_result if ramp.success else ramp.failed_result
+    if res is None:  # the rest shape itself failed
+        res = ramp.failed_result
+    res = replace(res, iterations=ramp.iterations, wall_s=ramp.wall_s)
+    if not ramp.success:
+        res.message += f" (ramp stopped: {ramp.message})"
+        return res
+    if ramp.jumps:
+        j = ramp.jumps[0]
+        res.status, res.converged = "snapped", False
+        res.message = (f"SNAPPED: no equilibrium on the rest-shape branch at alpha = {alpha:g}; it snapped at a fold "
+                       f"in [{j.bracket[0]:.6g}, {j.bracket[1]:.6g}] ({len(ramp.jumps)} snap(s)), and this is an "
+                       f"equilibrium of another branch; ramp of {len(ramp.records)} equilibria, "
+                       f"{ramp.relaxations} relaxations, {ramp.iterations} steps")
+    else:
+        res.message = (f"converged: ramp of {len(ramp.records)} equilibria ({ramp.relaxations} relaxations), "
+                       f"{ramp.iterations} steps in all")
+    return res
