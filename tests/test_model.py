@@ -178,7 +178,9 @@ def test_unloaded_lowest_eigenvalue_converges_to_clamped_free_laplacian():
         m = RodModel(2, N)
         errs.append(abs(min_eigenvalue(m, rest_angles(m), 0.0) - (math.pi / 2) ** 2))
     slope = np.polyfit(np.log(1.0 / np.array(Ns)), np.log(errs), 1)[0]
-    assert slope >= 1.9  # second order expected; 1.9 allows the pre-asymptotic drift at N = 25
+    # second order expected: the band +-0.1 allows the pre-asymptotic drift at N = 25 and fails a
+    # first-order clamp (the usual two-node clamp) as well as an accidentally exact one
+    assert 1.9 <= slope <= 2.1
 
 
 @pytest.mark.parametrize("N", [16, 50])

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from drod.cli import main
+from drod.der.model import RodModel, gradient, hessian
 from drod.ramp import RampParams, compare_jumps, run_ramp
 from drod.reference import compute_branch
 from drod.der.relax import RelaxParams
@@ -36,6 +37,37 @@ def _landing_tol(alpha: float, n_segments: int) -> float:
     return 0.1 * alpha**1.5 / n_segments**2
 
 
+def der_fold(n: float, segments: int, phi: np.ndarray, alpha: float) -> tuple[float, np.ndarray]:
+    """The DER's own fold next to (phi, alpha), located independently of the ramp: Newton (numpy,
+    dense) on the Moore-Spence system of the discrete equations, g(phi, alpha) = 0, H(phi, alpha)
+    v = 0, v0 . v = 1, started from a state near the fold and the lowest Hessian eigenvector."""
+    m = RodModel(n, segments)
+    N = m.segments
+    hW = m.h * m.weights
+    d, o = hessian(m, phi, alpha)
+    H = np.diag(d) + np.diag(o, 1) + np.diag(o, -1)
+    w, V = np.linalg.eigh(H)
+    v0 = V[:, 0] / np.linalg.norm(V[:, 0])
+    z = np.concatenate([phi, v0, [alpha]])
+    for _ in range(60):
+        ph, v, a = z[:N], z[N:2 * N], z[-1]
+        d, o = hessian(m, ph, a)
+        H = np.diag(d) + np.diag(o, 1) + np.diag(o, -1)
+        F = np.concatenate([gradient(m, ph, a), H @ v, [v0 @ v - 1.0]])
+        J = np.zeros((2 * N + 1, 2 * N + 1))
+        J[:N, :N] = H
+        J[:N, -1] = hW * np.cos(ph)  # dg/dalpha
+        J[N:2 * N, :N] = np.diag(-a * hW * np.cos(ph) * v)  # d(Hv)/dphi: the load's diagonal only
+        J[N:2 * N, N:2 * N] = H
+        J[N:2 * N, -1] = -hW * np.sin(ph) * v  # d(Hv)/dalpha
+        J[-1, N:2 * N] = v0
+        dz = np.linalg.solve(J, -F)
+        z = z + dz
+        if np.abs(dz).max() < 1e-13 * max(1.0, abs(z[-1])):
+            break
+    return float(z[-1]), z[:N]
+
+
 @pytest.fixture(scope="module")
 def branch2():
     return compute_branch(2, alpha_max=310.0)
@@ -52,11 +84,15 @@ def test_n2_one_jump_each_way_at_the_reference_folds(ramp2, branch2):
     ups = [j for j in ramp2.jumps if j.direction == "up"]
     downs = [j for j in ramp2.jumps if j.direction == "down"]
     assert len(ups) == 1 and len(downs) == 1
+    for jump in ramp2.jumps:
+        lo, hi = jump.bracket
+        assert hi - lo <= 1e-6 * max(jump.alpha, 1.0) * 1.0000001  # localised to fold_tol
+        # the DER's own fold, located by an independent Newton on the discrete fold conditions,
+        # lies inside the bracket (to its rounding: 1e-12 relative)
+        alpha_f, _ = der_fold(2, N, jump.before.phi, jump.before.alpha)
+        assert lo - 1e-12 * alpha_f <= alpha_f <= hi + 1e-12 * alpha_f, (lo, alpha_f, hi)
     jumps = compare_jumps(ramp2.jumps, branch2.folds, n=2, branch=branch2)
     for j in jumps:
-        lo, hi = j["bracket"]
-        assert lo <= j["alpha"] <= hi
-        assert hi - lo <= 1e-6 * max(j["alpha"], 1.0) * 1.0000001  # localised to fold_tol
         assert j["relative_error"] < _fold_tol(2, N), j
         # the landing state is a stable DER equilibrium on the reference's stable branch
         assert j["after"]["stable"]
@@ -72,10 +108,10 @@ def test_coarse_localisation_gives_no_spurious_jump():
     assert [j.direction for j in res.jumps] == ["up", "down"]
 
 
-@pytest.mark.parametrize("method", ["viscous", "preconditioned"])
+@pytest.mark.parametrize("method", ["viscous", "kinetic"])
 def test_explicit_and_preconditioned_ramps_find_the_same_jumps(method, ramp2):
-    """The default (preconditioned) and the explicit scheme land on the same equilibria: the same
-    jumps to within the localisation width (fold_tol = 1e-6 relative, both brackets)."""
+    """The default (preconditioned, ``ramp2``) and the explicit schemes land on the same equilibria:
+    the same jumps to within the localisation width (fold_tol = 1e-6 relative, both brackets)."""
     res = run_ramp(2, N, RampParams(path=(0.0, 300.0, 0.0), step=5.0), relax_params=RelaxParams(method=method))
     assert [j.direction for j in res.jumps] == [j.direction for j in ramp2.jumps]
     for a, b in zip(res.jumps, ramp2.jumps):

@@ -48,9 +48,11 @@ def test_converges_to_reference_at_second_order(ladders, reference, method, alph
     assert all(r.converged and r.stable for r in results)
     for key in ("tip_x", "tip_y", "clamp_curvature", "tip_angle", "energy"):
         errors = [getattr(r, key) - getattr(ref, key) for r in results]
-        # the scheme is second order (cell-centred clamp, midpoint gravity); 1.8 leaves room for the
-        # pre-asymptotic N = 25 point; relaxation error (tol 1e-10 rad) is 1e4 below the finest error
-        assert fitted_order(RESOLUTIONS, errors) >= 1.8, (key, errors)
+        # the scheme is second order (cell-centred clamp, midpoint gravity): fitted 2.00-2.03 for
+        # these observables; the band +-0.2 leaves room for the pre-asymptotic N = 25 point and
+        # fails a first-order (or a superconvergent, i.e. suspiciously cancelling) error alike;
+        # the relaxation error (tol 1e-10 rad) is 1e4 below the finest discretisation error
+        assert 1.8 <= fitted_order(RESOLUTIONS, errors) <= 2.2, (key, errors)
 
 
 @pytest.mark.parametrize("alpha", [50.0, 100.0])
@@ -61,13 +63,14 @@ def test_stability_eigenvalue_converges_to_reference(ladders, reference, alpha):
         min_eigenvalue(RodModel(2, r.segments), r.phi, alpha) - reference[alpha].min_eigenvalue
         for r in ladders[("viscous", alpha)]
     ]
-    assert fitted_order(RESOLUTIONS, errors) >= 1.8
+    assert 1.8 <= fitted_order(RESOLUTIONS, errors) <= 2.2  # second order, band as above (measured 2.01-2.02)
 
 
 @pytest.mark.parametrize("alpha", [50.0, 100.0])
 def test_discrete_hamiltonian_spread_shrinks_at_second_order(ladders, alpha):
     spreads = [r.hamiltonian_spread for r in ladders[("viscous", alpha)]]
-    assert fitted_order(RESOLUTIONS, spreads) >= 1.8  # dH/ds = 0 in the continuum; O(h^2) discretely
+    # dH/ds = 0 in the continuum; O(h^2) discretely (measured 1.95-1.99; band as above)
+    assert 1.8 <= fitted_order(RESOLUTIONS, spreads) <= 2.2
 
 
 @pytest.mark.parametrize("N", [25, 200])
@@ -146,15 +149,29 @@ def test_ramp_past_the_fold_reports_the_snap():
 
 
 def test_ramp_observer_sees_every_increment():
+    # 175 is 5 below the fold: the one-launch samples are not one smooth branch to the continuity
+    # tolerance there (their trapezoid residual is ~0.16/L at K = 16), so the ramp runs
     seen = []
-    r = relax_from_rest(2, 120.0, 20, observer=lambda res, ok: seen.append((res.alpha, ok)))
-    assert seen[-1] == (120.0, True)
+    r = relax_from_rest(2, 175.0, 20, observer=lambda res, ok: seen.append((res.alpha, ok)))
+    assert r.converged and "ramp of" in r.message
+    assert seen[-1] == (175.0, True)
     accepted = [a for a, ok in seen if ok]
     assert accepted == sorted(accepted) and np.all(np.diff(accepted) <= DEFAULT_ALPHA_STEP + 1e-9)
     # every equilibrium but the rest shape was an accepted relaxation the observer saw
     assert f"ramp of {len(accepted) + 1} equilibria" in r.message
     with pytest.raises(ValueError, match="observer"):
         relax_from_rest(2, 10.0, 10, observer=3)
+
+
+def test_one_launch_samples_and_the_ramp_agree():
+    """Far from a fold the samples pass the smooth-branch check (one launch); the ramp through the
+    engine reaches the same equilibrium (both within tol = 1e-10 rad of it)."""
+    from drod.ramp import RampParams, run_ramp
+
+    fast = relax_from_rest(2, 60.0, 40)
+    assert fast.converged and "one launch" in fast.message
+    ramp = run_ramp(2, 40, RampParams(path=(0.0, 60.0), step=5.0))
+    assert np.abs(ramp.last_result.phi - fast.phi).max() < 1e-9
 
 
 def test_ramp_step_size_does_not_change_the_equilibrium():

@@ -353,15 +353,17 @@ def rod_finish(
     out_min_eig: wp.array(dtype=f64), out_tangent: wp.array(dtype=f64),
 ):
     """The end state's energy, kinetic energy and Hessian inertia (pivots <= 0; 0 iff stable); with
-    ``observe`` also the lowest eigenvalue of H/h (per unit length, converging to the continuum's)
-    and the branch tangent dphi/dalpha = -H^-1 dg/dalpha (NaN where H is singular)."""
+    ``observe`` >= 1 also the branch tangent dphi/dalpha = -H^-1 dg/dalpha (NaN where H is singular,
+    one Thomas sweep), with ``observe`` = 2 also the lowest eigenvalue of H/h (per unit length,
+    converging to the continuum's; a Sturm bisection, about as costly as a relaxation's steps)."""
     out_energy[b] = rod_energy(phi, start, n_edges, kappa0, alpha)
     out_kinetic[b] = rod_kinetic(vel, mass, start, n_edges)
     rod_hessian(phi, start, n_edges, alpha, hd, he)
     out_inertia[b] = wp.int32(tri_count_below(hd, he, start, n_edges, f64(0.0), 0))
     if observe != 0:
         h = f64(1.0) / f64(n_edges)
-        out_min_eig[b] = tri_min_eigenvalue(hd, he, start, n_edges, f64(0.0)) / h
+        if observe == 2:
+            out_min_eig[b] = tri_min_eigenvalue(hd, he, start, n_edges, f64(0.0)) / h
         for j in range(n_edges):
             rhs[start + j] = -load_gradient_alpha(j, h, phi[start + j])
         r = tri_ldl_solve(hd, he, rhs, start, n_edges, LDL_PLAIN, f64(0.0), cp, out_tangent)[0]
@@ -380,7 +382,8 @@ def relax_kernel(
     mass: wp.array(dtype=f64), inv_mass: wp.array(dtype=f64), phi: wp.array(dtype=f64),
     vel: wp.array(dtype=f64), grad: wp.array(dtype=f64), hd: wp.array(dtype=f64), he: wp.array(dtype=f64),
     cp: wp.array(dtype=f64), dp: wp.array(dtype=f64),
-    method: int, tol: f64, max_iterations: int, check_interval: int, divergence_factor: f64, observe: int,
+    method: int, tol: f64, max_iterations: int, check_interval: int, divergence_factor: f64,
+    observe: wp.array(dtype=wp.int32),
     out_status: wp.array(dtype=wp.int32), out_iterations: wp.array(dtype=wp.int32), out_residual: wp.array(dtype=f64),
     out_energy: wp.array(dtype=f64), out_kinetic: wp.array(dtype=f64), out_inertia: wp.array(dtype=wp.int32),
     out_min_eig: wp.array(dtype=f64), out_tangent: wp.array(dtype=f64),
@@ -470,7 +473,7 @@ def relax_kernel(
     out_status[b] = wp.int32(status)
     out_iterations[b] = wp.int32(it)
     out_residual[b] = res
-    rod_finish(b, phi, vel, mass, start, n_edges, k0, a, observe, hd, he, cp, dp,
+    rod_finish(b, phi, vel, mass, start, n_edges, k0, a, int(observe[b]), hd, he, cp, dp,
                out_energy, out_kinetic, out_inertia, out_min_eig, out_tangent)
 
 
@@ -481,7 +484,7 @@ def newton_relax_kernel(
     hd: wp.array(dtype=f64), he: wp.array(dtype=f64), cp: wp.array(dtype=f64), dp: wp.array(dtype=f64),
     trial: wp.array(dtype=f64),
     method: int, tol: f64, max_iterations: int, momentum: f64, pivot_floor_rel: f64, max_backtracks: int,
-    max_step: f64, divergence_factor: f64, observe: int,
+    max_step: f64, divergence_factor: f64, observe: wp.array(dtype=wp.int32),
     out_status: wp.array(dtype=wp.int32), out_iterations: wp.array(dtype=wp.int32), out_residual: wp.array(dtype=f64),
     out_energy: wp.array(dtype=f64), out_kinetic: wp.array(dtype=f64), out_inertia: wp.array(dtype=wp.int32),
     out_min_eig: wp.array(dtype=f64), out_tangent: wp.array(dtype=f64),
@@ -599,7 +602,7 @@ def newton_relax_kernel(
     out_status[b] = wp.int32(status)
     out_iterations[b] = wp.int32(it)
     out_residual[b] = res
-    rod_finish(b, phi, vel, mass, start, n_edges, k0, a, observe, hd, he, cp, trial,
+    rod_finish(b, phi, vel, mass, start, n_edges, k0, a, int(observe[b]), hd, he, cp, trial,
                out_energy, out_kinetic, out_inertia, out_min_eig, out_tangent)
 
 
@@ -680,7 +683,9 @@ class KernelSettings:
 class RodBatch:
     """Per-rod inputs of one launch: ``sizes`` (B,) edge counts; ``kappa0``, ``alpha``, ``dt``,
     ``damping``, ``lam`` (B,) floats (dt/damping/lam used by the explicit methods only); ``phi0``
-    and ``mass`` concatenated per-edge arrays (sum(sizes),)."""
+    and ``mass`` concatenated per-edge arrays (sum(sizes),); ``observe`` (B,) what to compute at
+    the end state besides energy and inertia: 0 nothing, 1 the tangent, 2 the tangent and the
+    lowest eigenvalue."""
 
     sizes: tuple
     kappa0: np.ndarray
@@ -690,6 +695,7 @@ class RodBatch:
     lam: np.ndarray
     phi0: np.ndarray
     mass: np.ndarray
+    observe: np.ndarray
 
 
 @dataclass
@@ -723,6 +729,7 @@ class _Workspace:
     """
 
     PER_ROD = ("kappa0", "alpha", "dt", "damping", "lam", "res", "e", "ke", "min_eig")
+    PER_ROD_INT = ("status", "iters", "inertia", "observe")
     PER_EDGE = ("mass", "inv_mass", "phi", "vel", "grad", "hd", "he", "cp", "dp", "trial", "tangent")
 
     def __init__(self, sizes: tuple):
@@ -733,7 +740,7 @@ class _Workspace:
         z = lambda n, dtype=wp.float64: wp.zeros(n, dtype=dtype, device=DEVICE)  # noqa: E731
         self.offsets = wp.array(offsets, dtype=wp.int32, device=DEVICE)
         self.rod = {k: z(B) for k in self.PER_ROD}
-        self.status, self.iters, self.inertia = z(B, wp.int32), z(B, wp.int32), z(B, wp.int32)
+        self.status, self.iters, self.inertia, self.observe = (z(B, wp.int32) for _ in self.PER_ROD_INT)
         self.edge = {k: z(int(offsets[-1])) for k in self.PER_EDGE}
         self.trace = z(1)
         # CPU Warp arrays' numpy views alias their memory and never move: take them once
@@ -741,6 +748,7 @@ class _Workspace:
         self.np_edge = {k: a.numpy() for k, a in self.edge.items()}
         self.np_rod = {k: a.numpy() for k, a in self.rod.items()}
         self.np_status, self.np_iters, self.np_inertia = self.status.numpy(), self.iters.numpy(), self.inertia.numpy()
+        self.np_observe = self.observe.numpy()
         self.commands = {}  # recorded launches, keyed by their scalar arguments
 
 
@@ -763,10 +771,9 @@ def _workspace(sizes: tuple) -> _Workspace:
     return ws
 
 
-def relax_rods(batch: RodBatch, settings: KernelSettings, *, observe: bool = True, trace_len: int = 0) -> RelaxOutput:
-    """Relax a batch of rods in one launch (one rod per thread). ``observe`` also computes each end
-    state's lowest Hessian eigenvalue and branch tangent; ``trace_len`` = K > 0 (tridiagonal methods
-    only) records the energy after each of the first K steps."""
+def relax_rods(batch: RodBatch, settings: KernelSettings, *, trace_len: int = 0) -> RelaxOutput:
+    """Relax a batch of rods in one launch (one rod per thread); ``trace_len`` = K > 0 (tridiagonal
+    methods only) records the energy after each of the first K steps."""
     _init()
     B = len(batch.sizes)
     ws = _workspace(tuple(int(n) for n in batch.sizes))
@@ -778,6 +785,7 @@ def relax_rods(batch: RodBatch, settings: KernelSettings, *, observe: bool = Tru
     pr["kappa0"][:] = batch.kappa0
     pr["alpha"][:] = batch.alpha
     pr["min_eig"][:] = math.nan
+    ws.np_observe[:] = batch.observe
     method = METHOD_NAMES[settings.method]
     tridiagonal = settings.method in TRIDIAGONAL_METHODS
     if trace_len:
@@ -789,7 +797,7 @@ def relax_rods(batch: RodBatch, settings: KernelSettings, *, observe: bool = Tru
         inputs = [ws.offsets, r["kappa0"], r["alpha"], w["mass"], w["phi"], w["vel"], w["grad"], w["hd"], w["he"],
                   w["cp"], w["dp"], w["trial"], method, float(settings.tol), int(settings.max_iterations),
                   float(settings.momentum), float(settings.pivot_floor), int(settings.max_backtracks),
-                  float(settings.newton_max_step), float(settings.divergence_factor), int(bool(observe))]
+                  float(settings.newton_max_step), float(settings.divergence_factor), ws.observe]
         outputs = outputs + [ws.trace, int(trace_len)]
     else:
         kernel = relax_kernel
@@ -800,7 +808,7 @@ def relax_rods(batch: RodBatch, settings: KernelSettings, *, observe: bool = Tru
         inputs = [ws.offsets, r["kappa0"], r["alpha"], r["dt"], r["damping"], r["lam"], w["mass"], w["inv_mass"],
                   w["phi"], w["vel"], w["grad"], w["hd"], w["he"], w["cp"], w["dp"], method, float(settings.tol),
                   int(settings.max_iterations), int(settings.check_interval), float(settings.divergence_factor),
-                  int(bool(observe))]
+                  ws.observe]
     # A recorded launch replays without re-packing ~25 arguments (a third of the Python cost of a
     # warm-started relax at N = 100); the arrays are the workspace's, so only the scalars key it.
     key = (kernel.key, B) + tuple(x for x in inputs + outputs if not isinstance(x, wp.array))

@@ -172,13 +172,16 @@ class RelaxParams:
 class RodProblem:
     """One rod to relax: ``n`` windings, load ``alpha``, ``segments`` edges, optional start angles
     (N,). A rod too coarse for its n or alpha (drod.der.model.check_resolution) is refused unless
-    ``allow_coarse``."""
+    ``allow_coarse``. ``eigenvalue`` = False skips the end state's lowest Hessian eigenvalue (a
+    bisection costing about as much as the relaxation itself; ``min_eigenvalue`` is then NaN, while
+    ``stable`` still comes from the Hessian's inertia)."""
 
     n: float
     alpha: float
     segments: int
     phi0: np.ndarray | None = None
     allow_coarse: bool = False
+    eigenvalue: bool = True
 
     def __post_init__(self):
         model = _model(check_n(self.n), check_segments(self.segments))  # validated, cached per (n, N)
@@ -333,8 +336,9 @@ def _relax_chunk(problems: list, params: RelaxParams, trace_len: int) -> list[Re
     batch = K.RodBatch(
         sizes=tuple(m.segments for m in models), kappa0=np.array([m.kappa0 for m in models]),
         alpha=np.array([float(p.alpha) for p in problems]), dt=np.full(B, dt), damping=damping, lam=lam,
-        phi0=np.concatenate(phi0), mass=np.concatenate(mass))
-    out = K.relax_rods(batch, _settings(params), observe=True, trace_len=trace_len)
+        phi0=np.concatenate(phi0), mass=np.concatenate(mass),
+        observe=np.array([2 if p.eigenvalue else 1 for p in problems], dtype=np.int32))
+    out = K.relax_rods(batch, _settings(params), trace_len=trace_len)
     results = []
     for b, (p, m) in enumerate(zip(problems, models)):
         sl = slice(out.offsets[b], out.offsets[b + 1])

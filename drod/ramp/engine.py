@@ -42,7 +42,7 @@ from typing import Callable, Protocol, Sequence
 
 import numpy as np
 
-from drod.der import RelaxParams, relax
+from drod.der import RelaxParams, RodProblem, relax, relax_batch
 from drod.der import model as dm
 
 __all__ = ["RampParams", "RampState", "Record", "Jump", "RampResult", "RampObserver", "run_ramp", "relax_from_rest",
@@ -411,26 +411,54 @@ def run_ramp(
     return result("completed", "ramp completed", state)
 
 
-# Largest load increment of relax_from_rest. A ramp increment costs about as many steps as a
-# relaxation from the rest shape (the count depends only logarithmically on the start error), so
-# few, large increments are cheapest; the engine's predictor cap and continuity test shrink it where
-# the branch turns.
+# Largest load increment of relax_from_rest's fallback ramp. A ramp increment costs about as many
+# steps as a relaxation from the rest shape (the count depends only logarithmically on the start
+# error), so few, large increments are cheapest; the engine's predictor cap and continuity test
+# shrink it where the branch turns.
 DEFAULT_ALPHA_STEP = 50.0
 # relax_from_rest only needs to know that a snap happened, not where to 1e-6: 1e-3 relative keeps the
 # bisection short (~10 halvings) while the bracket still names the fold to three digits.
 FROM_REST_FOLD_TOL = 1e-3
+# Sample counts of the one-launch path (see relax_from_rest), tried in turn: the trapezoid residual
+# of consecutive samples of a smooth branch falls like (alpha/K)^3 (measured for n = 2, N = 100: max
+# 0.022, 0.0029, 0.00036 in curvature for K = 8, 16, 32 at alpha = 100; 0.67, 0.16, 0.035 at 175, by
+# the fold), so K = 16 passes the ramps' continuity_tol 0.02 where the branch is smooth, and a second
+# try is all it costs before the ramp takes over.
+FROM_REST_SAMPLES = (8, 16)
+
+
+def _chain_is_one_branch(rod, phis, tangents, alphas, tol: float) -> bool:
+    """True if consecutive equilibria (phi_i, dphi/dalpha_i) at loads alpha_i are consistent with one
+    smooth branch: phi_{i+1} - phi_i = (alpha_{i+1} - alpha_i) (t_i + t_{i+1}) / 2 + O(d^3) (the
+    trapezoid rule on the tangent) within ``tol`` in curvature (1/L), as the ramps' continuity test.
+    A snap between two samples, or a sample on another piece, breaks it."""
+    for i in range(len(alphas) - 1):
+        if not (np.all(np.isfinite(tangents[i])) and np.all(np.isfinite(tangents[i + 1]))):
+            return False
+        d = alphas[i + 1] - alphas[i]
+        pred = phis[i] + 0.5 * d * (tangents[i] + tangents[i + 1])
+        if np.max(np.abs(dm.curvature(rod, phis[i + 1]) - dm.curvature(rod, pred))) > tol:
+            return False
+    return True
 
 
 def relax_from_rest(n, alpha, segments, *, params: RelaxParams | None = None, alpha_step=None,
                     observer: Callable | None = None, allow_coarse: bool = False):
-    """The equilibrium at ``alpha`` on the branch connected to the rest shape (alpha = 0): the ramp
-    engine on the path (0, alpha) with steps of at most ``alpha_step`` (default
-    :data:`DEFAULT_ALPHA_STEP`). Returns the final :class:`drod.der.RelaxResult` with
-    ``iterations`` and ``wall_s`` summed over the ramp. If the ramp snapped (alpha lies past a fold
-    of that branch) the result is an equilibrium of *another* branch: its status is then "snapped"
-    (``converged`` False), and the message names the fold's bracket. A failed relaxation returns
-    its result (status "diverged", "max_iterations" or "stalled") with the reason in the message.
-    ``observer(result, accepted)``, if given, sees every relaxation of the ramp."""
+    """The equilibrium at ``alpha`` on the branch connected to the rest shape (alpha = 0).
+
+    First, one launch: K equally spaced loads in (0, alpha] (K from FROM_REST_SAMPLES), each relaxed
+    from the rest shape moved along its tangent; the samples are accepted as the branch when every one is a
+    stable equilibrium and consecutive ones are consistent with one smooth branch
+    (:func:`_chain_is_one_branch`, the ramps' continuity test applied to the trapezoid rule on the
+    tangents). Otherwise (a fold nearby, a snap, a sample on another piece) the ramp engine runs on
+    the path (0, alpha) with steps of at most ``alpha_step`` (default :data:`DEFAULT_ALPHA_STEP`).
+
+    Returns the :class:`drod.der.RelaxResult` at ``alpha`` with ``iterations`` and ``wall_s`` summed
+    over all relaxations. If the ramp snapped (alpha lies past a fold of that branch) the result is
+    an equilibrium of *another* branch: its status is then "snapped" (``converged`` False), and the
+    message names the fold's bracket. A failed relaxation returns its result (status "diverged",
+    "max_iterations" or "stalled") with the reason in the message. ``observer(result, accepted)``,
+    if given, sees every relaxation of the ramp (not the samples)."""
     if observer is not None and not callable(observer):
         raise ValueError("observer must be callable")
     alpha = dm.check_alpha(alpha)
@@ -439,12 +467,32 @@ def relax_from_rest(n, alpha, segments, *, params: RelaxParams | None = None, al
         raise ValueError(f"alpha_step must be a finite positive number, got {step!r}")
     if alpha == 0.0:
         return relax(n, 0.0, segments, params=params, allow_coarse=allow_coarse)
+    n, segments = dm.check_n(n), dm.check_segments(segments)
+    if not allow_coarse:
+        dm.check_resolution(n, segments, alpha)
+    t0 = time.perf_counter()
+    rod = dm.RodModel(n, segments)
+    rest = dm.rest_angles(rod)
+    t_rest = dm.tangent(rod, rest, 0.0)
+    spent = 0
+    for k in FROM_REST_SAMPLES:
+        alphas = alpha * np.arange(1, k + 1) / k
+        problems = [RodProblem(n, float(a), segments, rest + a * t_rest, True, eigenvalue=(i == k - 1))
+                    for i, a in enumerate(alphas)]
+        samples = relax_batch(problems, params=params)
+        spent += sum(r.iterations for r in samples)
+        if not all(r.converged and r.stable for r in samples):
+            break  # a snap, a saddle or a failure: only the ramp can tell which
+        if _chain_is_one_branch(rod, [rest] + [r.phi for r in samples], [t_rest] + [r.tangent for r in samples],
+                                [0.0] + list(alphas), RampParams.continuity_tol):
+            res = replace(samples[-1], iterations=spent, wall_s=time.perf_counter() - t0)
+            res.message = (f"converged: {k} samples of the branch in (0, {alpha:g}] relaxed in one launch and "
+                           f"checked to be one smooth branch, {spent} steps in all")
+            return res
     ramp = run_ramp(n, segments, RampParams(path=(0.0, alpha), step=float(step), fold_tol=FROM_REST_FOLD_TOL),
-                    relax_params=params, allow_coarse=allow_coarse, on_relax=observer)
+                    relax_params=params, allow_coarse=True, on_relax=observer)
     res = ramp.last_result if ramp.success else ramp.failed_result
-    if res is None:  # the rest shape itself failed
-        res = ramp.failed_result
-    res = replace(res, iterations=ramp.iterations, wall_s=ramp.wall_s)
+    res = replace(res, iterations=ramp.iterations + spent, wall_s=time.perf_counter() - t0)
     if not ramp.success:
         res.message += f" (ramp stopped: {ramp.message})"
         return res
