@@ -99,6 +99,7 @@ def test_n2_one_jump_each_way_at_the_reference_folds(ramp2, branch2):
         assert j["landing_clamp_curvature_error"] < _landing_tol(j["after"]["alpha"], N), j
 
 
+@pytest.mark.slow
 def test_coarse_localisation_gives_no_spurious_jump():
     """Just below a fold the branch bends like sqrt(alpha_f - alpha): with fold_tol = 1e-4 a step
     of the localisation width deviates from the tangent prediction by more than continuity_tol
@@ -130,6 +131,7 @@ def test_n1_has_no_jumps():
     assert res.success and res.jumps == []
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("n", [3])
 def test_n3_two_jumps_each_way(n):
     br = compute_branch(n, alpha_max=720.0)

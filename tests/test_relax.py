@@ -40,6 +40,7 @@ def ladders():
 
 
 # ----------------------------------------------------------------------------- convergence
+@pytest.mark.slow
 @pytest.mark.parametrize("method", METHODS)
 @pytest.mark.parametrize("alpha", [50.0, 100.0])
 def test_converges_to_reference_at_second_order(ladders, reference, method, alpha):
@@ -55,6 +56,7 @@ def test_converges_to_reference_at_second_order(ladders, reference, method, alph
         assert 1.8 <= fitted_order(RESOLUTIONS, errors) <= 2.2, (key, errors)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("alpha", [50.0, 100.0])
 def test_stability_eigenvalue_converges_to_reference(ladders, reference, alpha):
     # the per-length Hessian's lowest eigenvalue approximates that of the continuum operator
@@ -66,6 +68,7 @@ def test_stability_eigenvalue_converges_to_reference(ladders, reference, alpha):
     assert 1.8 <= fitted_order(RESOLUTIONS, errors) <= 2.2  # second order, band as above (measured 2.01-2.02)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("alpha", [50.0, 100.0])
 def test_discrete_hamiltonian_spread_shrinks_at_second_order(ladders, alpha):
     spreads = [r.hamiltonian_spread for r in ladders[("viscous", alpha)]]
@@ -94,6 +97,7 @@ def test_methods_agree_on_the_equilibrium(ladders):
             assert abs(rv.tip_y - rk.tip_y) < 1e-9
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("method", METHODS)
 def test_iterations_grow_linearly_with_N(ladders, method):
     # the edge-angle Hessian has condition ~N^2, so damped relaxation needs ~N steps (not N^2)
