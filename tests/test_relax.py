@@ -154,17 +154,26 @@ def test_ramp_past_the_fold_reports_the_snap():
 
 def test_ramp_observer_sees_every_increment():
     # 175 is 5 below the fold: the one-launch samples are not one smooth branch to the continuity
-    # tolerance there (their trapezoid residual is ~0.16/L at K = 16), so the ramp runs
-    seen = []
-    r = relax_from_rest(2, 175.0, 20, observer=lambda res, ok: seen.append((res.alpha, ok)))
+    # tolerance there (their trapezoid residual is ~0.16/L at K = 16), so the ramp runs, and its
+    # observers see every accepted equilibrium in order
+    class Seen:
+        def __init__(self):
+            self.alphas, self.jumps = [], []
+
+        def on_equilibrium(self, record, state):
+            self.alphas.append(record.alpha)
+
+        def on_jump(self, jump, state):
+            self.jumps.append(jump)
+
+    seen = Seen()
+    r = relax_from_rest(2, 175.0, 20, observers=[seen])
     assert r.converged and "ramp of" in r.message
-    assert seen[-1] == (175.0, True)
-    accepted = [a for a, ok in seen if ok]
-    assert accepted == sorted(accepted) and np.all(np.diff(accepted) <= DEFAULT_ALPHA_STEP + 1e-9)
-    # every equilibrium but the rest shape was an accepted relaxation the observer saw
-    assert f"ramp of {len(accepted) + 1} equilibria" in r.message
-    with pytest.raises(ValueError, match="observer"):
-        relax_from_rest(2, 10.0, 10, observer=3)
+    assert seen.alphas[0] == 0.0 and seen.alphas[-1] == 175.0 and seen.jumps == []
+    assert seen.alphas == sorted(seen.alphas) and np.all(np.diff(seen.alphas) <= DEFAULT_ALPHA_STEP + 1e-9)
+    assert f"ramp of {len(seen.alphas)} equilibria" in r.message
+    with pytest.raises(ValueError, match="observers"):
+        relax_from_rest(2, 10.0, 10, observers=[3])
 
 
 def test_one_launch_samples_and_the_ramp_agree():

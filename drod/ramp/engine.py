@@ -38,7 +38,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field, replace
-from typing import Callable, Protocol, Sequence
+from typing import Protocol, Sequence
 
 import numpy as np
 
@@ -230,13 +230,10 @@ class _RampFailed(Exception):
 class _Engine:
     """The steps of one ramp (see the module docstring); counts every relaxation it runs."""
 
-    def __init__(self, n, segments, params: RampParams, relax_params: RelaxParams, allow_coarse: bool,
-                 on_relax: Callable | None):
+    def __init__(self, n, segments, params: RampParams, relax_params: RelaxParams):
         self.n, self.segments = float(n), int(segments)
         self.rod = dm.RodModel(n, segments)
         self.p, self.rp = params, relax_params
-        self.allow_coarse = allow_coarse
-        self.on_relax = on_relax
         self.relaxations = self.iterations = self.rejected_unstable = 0
         self.last_result = None  # the RelaxResult of the last accepted equilibrium
 
@@ -326,19 +323,17 @@ def run_ramp(
     observers: Sequence[RampObserver] = (),
     resume: RampState | None = None,
     allow_coarse: bool = False,
-    on_relax: Callable | None = None,
 ) -> RampResult:
     """Ramp alpha along ``params.path`` for the rod (n, segments), starting from the rest shape
     (or from ``resume``). Returns a :class:`RampResult`; never raises on a numerical failure (a
     relaxation that diverges or does not converge ends the ramp with status "failed"). A rod too
-    coarse for n and the path's largest alpha is refused (ValueError) unless ``allow_coarse``.
-    ``on_relax(result, accepted)``, if given, sees every relaxation's RelaxResult."""
+    coarse for n and the path's largest alpha is refused (ValueError) unless ``allow_coarse``."""
     if not isinstance(params, RampParams):
         raise ValueError(f"params must be a RampParams, got {type(params).__name__}")
     relax_params = relax_params if relax_params is not None else RelaxParams()
     if not allow_coarse:
         dm.check_resolution(dm.check_n(n), dm.check_segments(segments), params.alpha_max)
-    eng = _Engine(n, segments, params, relax_params, allow_coarse, on_relax)
+    eng = _Engine(n, segments, params, relax_params)
     path = params.path
     t0 = time.perf_counter()
     records: list[Record] = []
@@ -377,8 +372,6 @@ def run_ramp(
             target, d, phi_pred = eng.predict(state, end, loc_width)
             res = eng.relax(target, phi_pred)
             verdict, deviation = eng.classify(res, phi_pred, target, state)
-            if on_relax is not None:
-                on_relax(res, verdict == "continuation")
             if verdict == "unstable":
                 if d > loc_width:
                     state.step = d / 2.0
@@ -443,7 +436,7 @@ def _chain_is_one_branch(rod, phis, tangents, alphas, tol: float) -> bool:
 
 
 def relax_from_rest(n, alpha, segments, *, params: RelaxParams | None = None, alpha_step=None,
-                    observer: Callable | None = None, allow_coarse: bool = False):
+                    observers: Sequence[RampObserver] = (), allow_coarse: bool = False):
     """The equilibrium at ``alpha`` on the branch connected to the rest shape (alpha = 0).
 
     First, one launch: K equally spaced loads in (0, alpha] (K from FROM_REST_SAMPLES), each relaxed
@@ -457,10 +450,11 @@ def relax_from_rest(n, alpha, segments, *, params: RelaxParams | None = None, al
     over all relaxations. If the ramp snapped (alpha lies past a fold of that branch) the result is
     an equilibrium of *another* branch: its status is then "snapped" (``converged`` False), and the
     message names the fold's bracket. A failed relaxation returns its result (status "diverged",
-    "max_iterations" or "stalled") with the reason in the message. ``observer(result, accepted)``,
-    if given, sees every relaxation of the ramp (not the samples)."""
-    if observer is not None and not callable(observer):
-        raise ValueError("observer must be callable")
+    "max_iterations" or "stalled") with the reason in the message. ``observers`` (the ramps'
+    protocol) see the equilibria and jumps of the ramp, when it runs (not the samples)."""
+    for ob in observers:
+        if not (callable(getattr(ob, "on_equilibrium", None)) and callable(getattr(ob, "on_jump", None))):
+            raise ValueError(f"observers must have on_equilibrium and on_jump methods, got {ob!r}")
     alpha = dm.check_alpha(alpha)
     step = DEFAULT_ALPHA_STEP if alpha_step is None else alpha_step
     if isinstance(step, bool) or not isinstance(step, (int, float)) or not (math.isfinite(step) and step > 0):
@@ -490,7 +484,7 @@ def relax_from_rest(n, alpha, segments, *, params: RelaxParams | None = None, al
                            f"checked to be one smooth branch, {spent} steps in all")
             return res
     ramp = run_ramp(n, segments, RampParams(path=(0.0, alpha), step=float(step), fold_tol=FROM_REST_FOLD_TOL),
-                    relax_params=params, allow_coarse=True, on_relax=observer)
+                    relax_params=params, allow_coarse=True, observers=observers)
     res = ramp.last_result if ramp.success else ramp.failed_result
     res = replace(res, iterations=ramp.iterations + spent, wall_s=time.perf_counter() - t0)
     if not ramp.success:
