@@ -625,9 +625,6 @@ def tri_eig_kernel(d: wp.array(dtype=f64), e: wp.array(dtype=f64), n: int, rtol:
 # ---------------------------------------------------------------------------------------------
 # Host side: initialisation, workspaces, typed calls
 # ---------------------------------------------------------------------------------------------
-# Warp's greeting and per-module "compiled/loaded" lines are INFO messages; set once, here, the
-# only module that talks to Warp (warnings still show).
-wp.config.log_level = wp.LOG_WARNING
 _init_lock = threading.Lock()
 _initialised = False
 
@@ -645,6 +642,9 @@ def _init() -> None:
     with _init_lock:
         if _initialised:
             return
+        # Warp's greeting and per-module "compiled/loaded" lines are INFO messages (warnings still
+        # show); set on first use, not at import, so that importing drod changes nothing global
+        wp.config.log_level = wp.LOG_WARNING
         try:
             sys.stderr.flush()
             saved = os.dup(2)
