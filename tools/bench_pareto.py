@@ -252,7 +252,7 @@ def plot(single, loop_rows, out_png):
     colors = {"viscous": "C0", "kinetic": "C1", "preconditioned": "C2", "newton": "C3", "reference": "k"}
     for ax, alpha in zip(axes[:2], (100.0, 175.0)):
         for method, c in colors.items():
-            rs = [r for r in single if r["method"] == method and r.alpha == alpha and r.status in ("converged", "ok")]
+            rs = [r for r in single if r["method"] == method and r["alpha"] == alpha and r["status"] in ("converged", "ok")]
             if method != "reference":
                 rs = [r for r in rs if r["tol"] == min(TOLS)]
             rs.sort(key=lambda r: r["N"])
@@ -362,7 +362,7 @@ def main(argv=None):
     if "rows" in peer and peer["rows"]:
         pr = peer["rows"][0]
         # the cheapest DER run at least as accurate in tip position as the peer run
-        cands = [r for r in single if r["method"] in ("preconditioned", "newton") and r.alpha == 100.0 and r.status == "converged" and r["tip_error"] <= pr["tip_error"]]
+        cands = [r for r in single if r["method"] in ("preconditioned", "newton") and r["alpha"] == 100.0 and r["status"] == "converged" and r["tip_error"] <= pr["tip_error"]]
         best = min(cands, key=lambda r: r["wall_s"]) if cands else None
         head["peer"] = {"pyelastica": pr, "der_best": best and {k: best[k] for k in ("method", "N", "tol", "wall_s", "tip_error")},
                         "speedup": (pr["wall_s"] / best["wall_s"]) if best else None}

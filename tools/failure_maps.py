@@ -534,7 +534,7 @@ def sec_slowing(quick):
     fits = {}
     for method in METHODS:
         for start in ("fold_state", "previous_equilibrium"):
-            sel = [r for r in rows if r["method"] == method and r["start"] == start and r.status == "converged"
+            sel = [r for r in rows if r["method"] == method and r["start"] == start and r["status"] == "converged"
                    and r["delta"] <= 1e-1]
             if len(sel) >= 3:
                 fits[f"{method}/{start}"] = float(np.polyfit(np.log([r["delta"] for r in sel]),
@@ -549,7 +549,7 @@ def sec_slowing(quick):
             y = [r["iterations"] for r in sel]
             key = f"{method}/{start}"
             ax[0].loglog(x, y, mk, ms=4, label=f"{key} (slope {fits.get(key, math.nan):.2f})")
-            bad = [r for r in sel if r.status != "converged"]
+            bad = [r for r in sel if r["status"] != "converged"]
             ax[0].loglog([r["delta"] for r in bad], [r["iterations"] for r in bad], "rx")
     x = np.array(deltas)
     ax[0].loglog(x, 3e3 * x**-0.5, "k:", label="delta^-1/2")
@@ -644,13 +644,13 @@ def sec_shooting(quick):
                      "wall_s": time.perf_counter() - t0})
         print(f"  shooting alpha={a:.0f}: S={abs(dF):.2e}, {rs['1e-08']['status']}/{rs['0.001']['status']}",
               flush=True)
-    sel = [r for r in rows if r.alpha >= 200]
-    slope = float(np.polyfit([math.sqrt(r.alpha) for r in sel], np.log([r["sensitivity"] for r in sel]), 1)[0]) \
+    sel = [r for r in rows if r["alpha"] >= 200]
+    slope = float(np.polyfit([math.sqrt(r["alpha"]) for r in sel], np.log([r["sensitivity"] for r in sel]), 1)[0]) \
         if len(sel) >= 3 else math.nan
-    fails = {p: min([r.alpha for r in rows if r["newton"][p]["status"] != "converged"], default=None)
+    fails = {p: min([r["alpha"] for r in rows if r["newton"][p]["status"] != "converged"], default=None)
              for p in ("1e-08", "0.001")}
     fig, ax = plt.subplots(1, 2, figsize=(11, 4))
-    al = np.array([r.alpha for r in rows])
+    al = np.array([r["alpha"] for r in rows])
     ax[0].semilogy(al, [r["sensitivity"] for r in rows], "o-", ms=3, label=f"|d theta'(1)/d c| (fit slope in sqrt(alpha): {slope:.3f})")
     ax[0].semilogy(al, [r["wkb"] for r in rows], "k--", label="exp((2/3) sqrt(alpha))")
     ax[0].set(xlabel="alpha (along the n=2 branch)", ylabel="sensitivity", title="shooting conditioning")
