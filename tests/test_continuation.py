@@ -67,13 +67,18 @@ def test_cubic_s_curve_folds_exact():
     assert res.folds[1].point.p == pytest.approx(-prob.p_fold, rel=1e-10)
     assert res.folds[0].point.u[0] == pytest.approx(-1 / math.sqrt(3), rel=1e-5)  # u ~ sqrt(p error)
     for f in res.folds:
-        a, b = f.bracket
-        # the fold lies between its bracketing points along the branch: p is an extremum there
+        a, b = f.neighbours
+        # the fold lies between its neighbouring points along the branch: p is an extremum there
         if f.kind == "upper":
             assert f.point.p >= max(a, b)
         else:
             assert f.point.p <= min(a, b)
-        assert f.bracket == (res.points[f.index].p, res.points[f.index + 1].p)
+        assert f.neighbours == (res.points[f.index].p, res.points[f.index + 1].p)
+        # the bracket is a p interval holding the exact fold (closed form), and it is tight
+        exact = prob.p_fold if f.kind == "upper" else -prob.p_fold
+        lo, hi = f.bracket
+        assert lo <= exact <= hi and lo <= f.point.p <= hi
+        assert hi - lo < 1e-9  # final arclength bracket ~fold_tol * ds times a slope <= 1
         assert abs(f.point.t_p) < 1e-8  # tangent is vertical at a fold
     # every accepted point solves F = 0 (to the Newton tolerance squared, i.e. round-off)
     for pt in res.points:
@@ -161,8 +166,82 @@ def test_newton_fixed_p():
     dict(ds=0.0), dict(ds=1.0, ds_max=0.5), dict(ds_min=0.1, ds=0.05), dict(ds_min=-1.0),
     dict(p_min=1.0, p_max=0.0), dict(newton_tol=0.0), dict(max_steps=0), dict(max_angle=-1.0),
     dict(p_scale=float("inf")), dict(ds=float("nan")), dict(max_folds=0), dict(newton_max_iter=2.5),
-    dict(ds_grow=0.5),
+    dict(ds_grow=0.5), dict(monitor_rtol=1.0), dict(monitor_floor=0.0), dict(newton_stall_residual=0.0),
+    dict(chord_contraction=1.5),
 ])
 def test_params_validation(kw):
     with pytest.raises(ValueError):
         ContinuationParams(**kw)
+
+
+class MonitoredCubic(Cubic):
+    """The cubic with the scale-free monitor dF/du = 3 u^2 - eps^2 (its 'lowest eigenvalue':
+    zero exactly at the folds, negative between them)."""
+
+    def monitor(self, u, p):
+        return 3 * u[0] ** 2 - self.e2
+
+
+@pytest.mark.parametrize("eps", [0.3, 0.03, 3e-3])
+@pytest.mark.parametrize("p_scale", [1.0, 30.0, 1e3])
+def test_monitor_guard_catches_pair_of_any_width(eps, p_scale):
+    """A pair of width 2 eps^3/(3 sqrt 3) in p (down to 1e-8) inside a run whose metric is set for
+    a unit-size problem (or coarser): without the monitor, the run steps over the pair; with it,
+    both folds are found, whatever p_scale (the guard is scale-free)."""
+    big = dict(ds=0.5, ds_max=3.0, p_min=-6.0, p_max=6.0, p_scale=p_scale, newton_tol=1e-12)
+    u0 = _start(eps, -6.0)
+    plain = continue_branch(Cubic(eps), u0, -6.0, params=ContinuationParams(**big))
+    guarded = continue_branch(MonitoredCubic(eps), u0, -6.0, params=ContinuationParams(**big))
+    assert guarded.success
+    assert [f.kind for f in guarded.folds] == ["upper", "lower"]
+    p_fold = Cubic(eps).p_fold
+    # fold located to the locator's precision: p is quadratic in arclength at the fold
+    assert guarded.folds[0].point.p == pytest.approx(p_fold, rel=1e-6, abs=1e-13)
+    assert guarded.folds[1].point.p == pytest.approx(-p_fold, rel=1e-6, abs=1e-13)
+    if eps <= 0.03:
+        assert plain.folds == []  # the failure mode the monitor exists for
+    assert all(pt.monitor is not None for pt in guarded.points)
+
+
+def test_monitor_guard_rejects_tunnelling_step():
+    """Where the W-norm guards let a step over the pair through (eps = 0.01, unit metric), it is
+    the monitor guard (G) that rejects it: the observer sees monitor rejections."""
+    big = dict(ds=0.5, ds_max=3.0, p_min=-6.0, p_max=6.0, newton_tol=1e-12)
+    reasons = []
+    res = continue_branch(MonitoredCubic(0.01), _start(0.01, -6.0), -6.0, params=ContinuationParams(**big),
+                          observer=lambda ev, info: reasons.append(info["reason"]) if ev == "reject" else None)
+    assert [f.kind for f in res.folds] == ["upper", "lower"]
+    assert any(r.startswith("monitor") for r in reasons)
+    assert continue_branch(Cubic(0.01), _start(0.01, -6.0), -6.0, params=ContinuationParams(**big)).folds == []
+
+
+class WrongJacobian(Cubic):
+    """A Jacobian 1e6 times too large: every Newton update is tiny (~1e-7, below the stall
+    threshold 1e-6 but above the tolerance 1e-9) and does not shrink, i.e. it looks like a stall at
+    the round-off floor, but the residual never falls."""
+
+    def jacobian(self, u, p):
+        return 1e6 * super().jacobian(u, p)
+
+
+def test_stalled_newton_checks_residual():
+    assert newton_fixed_p(WrongJacobian(), np.array([2.0]), 0.0) is None
+    res = continue_branch(WrongJacobian(), _start(1.0, -2.0), -2.0,
+                          params=ContinuationParams(p_min=-2.5, p_max=2.0))
+    assert not res.success and res.status == "step_too_small"  # never a silent success
+    # the engine's corrector: start from a true solution, the first step must not be accepted
+    from drod.reference.continuation import _Engine  # noqa: F401  (engine internals under test)
+    prob = WrongJacobian()
+    eng = _Engine(prob, ContinuationParams(chord=False))
+    z0 = np.array([_start(1.0, -2.0)[0], -2.0])
+    w = eng.weights(1)
+    t = np.array([0.0, 1.0]) / math.sqrt(w[-1])
+    z, _ = eng.correct(z0 + 0.1 * t, t, w)
+    assert z is None
+
+
+def test_chord_and_full_newton_agree():
+    a = continue_branch(Cubic(), _start(1.0, -2.0), -2.0, params=ContinuationParams(p_min=-2.5, p_max=2.0))
+    b = continue_branch(Cubic(), _start(1.0, -2.0), -2.0,
+                        params=ContinuationParams(p_min=-2.5, p_max=2.0, chord=False))
+    assert [f.point.p for f in a.folds] == pytest.approx([f.point.p for f in b.folds], rel=1e-12)

@@ -143,13 +143,17 @@ def test_stability_changes_exactly_at_folds(branches, n):
     assert flips == [f.index for f in b.folds]
     lam_scale = np.max(np.abs(b.min_eigenvalue))
     for f in b.folds:
-        a0, a1 = f.bracket
+        a0, a1 = f.neighbours
         assert (a0, a1) == (b.alpha[f.index], b.alpha[f.index + 1])
-        # the fold lies between its bracketing points along the branch, so alpha is an extremum
+        # the fold lies between its neighbouring points along the branch, so alpha is an extremum
         if f.kind == "upper":
             assert f.alpha >= max(a0, a1)
         else:
             assert f.alpha <= min(a0, a1)
+        # bracket: an alpha interval holding the fold, as tight as the locator (fold_tol 1e-10
+        # of the step in arclength, p quadratic there: far below 1e-8 relative)
+        lo, hi = f.bracket
+        assert lo <= f.alpha <= hi and hi - lo < 1e-8 * f.alpha
         # the Jacobian is singular at the fold: the lowest eigenvalue vanishes (to the
         # discretisation's round-off relative to the eigenvalue scale along the branch)
         assert abs(f.solution.min_eigenvalue) < 1e-6 * lam_scale

@@ -26,9 +26,16 @@ by Clenshaw-Curtis quadrature (the same integration matrix), the Hamiltonian
 
     L = -d^2/ds^2 - alpha (1 - s) sin theta,   v(0) = 0,  v'(1) = 0                       (4)
 
-computed on the grid with the two boundary rows eliminated (v_0 = 0, v_M from the row-M
-derivative condition). L is minus the linearisation of (1), so its lowest eigenvalue crosses zero
-exactly where the continuation Jacobian is singular, i.e. at folds.
+L is self-adjoint, and it is discretised in its weak (Rayleigh-Ritz) form on the same nodes:
+int v'^2 - q v^2 ds with q = alpha (1 - s) sin theta, the derivative by the Chebyshev D and the
+integral by the Clenshaw-Curtis weights w (v_0 = 0 imposed, v'(1) = 0 natural), i.e. the
+symmetric pencil K v = lambda W v with K = D1^T W D1 - W q, or C = W^-1/2 K W^-1/2 =
+C0 - diag(q) with C0 fixed per grid. Its lowest eigenvalue agrees with the collocation
+operator's to ~1e-10 (n = 5 along the whole branch; both are spectrally accurate), costs a tenth
+of a nonsymmetric eigensolve, and is symmetric, so its inertia is exact. L is minus the
+linearisation of (1), so its lowest eigenvalue crosses zero where the continuation Jacobian is
+singular, i.e. at folds; the continuation uses it as the scale-free monitor of its tunnelling
+guard (:mod:`drod.reference.continuation`, guard (G)).
 
 Threads: all dense linear algebra here is on matrices of size ~100-300, where multithreaded
 OpenBLAS only loses (thread start-up and, on a loaded machine, spin-waiting: n = 3 measured 144 s
@@ -37,7 +44,10 @@ therefore run with ``ReferenceParams.blas_threads`` (default 1) BLAS threads and
 previous setting on return (threadpoolctl).
 
 Resolution: the solution develops layers of width ~ alpha^(-1/3) (the Airy scale of (1)), so the
-default number of intervals grows like alpha_max^(1/3) (see :func:`auto_nodes`).
+default number of intervals grows like alpha_max^(1/3) (see :func:`auto_nodes`). A run whose
+default resolution would exceed the cap (:data:`MAX_NODES`) is refused up front (ValueError), and
+a branch whose Chebyshev tail exceeds ``ReferenceParams.max_tail`` anywhere is reported with
+status "unresolved" (not a success).
 """
 
 from __future__ import annotations
@@ -55,6 +65,11 @@ from threadpoolctl import threadpool_limits
 
 from drod.reference.continuation import ContinuationParams, continue_branch, newton_fixed_p
 
+try:  # LAPACK's selected-eigenvalue symmetric solver (syevr); numpy has only all eigenvalues
+    from scipy.linalg import eigh as _eigh
+except ImportError:  # pragma: no cover - scipy optional: numpy's eigvalsh, same eigenvalue
+    _eigh = None
+
 __all__ = [
     "ReferenceParams",
     "ChebyshevGrid",
@@ -68,7 +83,12 @@ __all__ = [
     "equilibrium",
     "stable_solutions",
     "auto_nodes",
+    "MAX_NODES",
 ]
+
+# Largest default number of Chebyshev intervals: dense solves are O(M^3) per step (M = 400 is
+# ~10 ms on this machine), and round-off of the spectral D2 (entries ~M^4) reaches ~1e-9 there.
+MAX_NODES = 400
 
 
 def default_alpha_max(n: float) -> float:
@@ -116,8 +136,12 @@ def auto_nodes(n: float, alpha_max: float) -> int:
     every fold of n = 2..7 by < 1e-10 relative (tests/test_reference.py checks < 1e-8) -
     Chebyshev coefficients of theta then decay to ~1e-14 before the last mode.
     """
+    return int(min(MAX_NODES, _nodes_needed(n, alpha_max)))
+
+
+def _nodes_needed(n: float, alpha_max: float) -> int:
     m = 48 + 6.0 * (max(alpha_max, 0.0) ** (1.0 / 3.0) + 2.0 * n)
-    return int(min(400, 8 * math.ceil(m / 8)))
+    return 8 * math.ceil(m / 8)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -157,6 +181,18 @@ class ReferenceParams:
     # BLAS threads for the dense solves / eigenvalues (None = leave the process setting alone);
     # 1 is fastest for these matrix sizes, see the module docstring.
     blas_threads: int | None = 1
+    # Tunnelling guard (G) on the lowest stability eigenvalue (drod.reference.continuation):
+    # rtol < 1 is what the proof needs (0.5 leaves a factor 2); the floor 1e-6 (eigenvalue units
+    # 1/L^2; pi^2/4 at the rest shape) sits four orders above the eigenvalue's round-off
+    # (~1e-10, measured) and hides only pairs of relative width ~1e-9 or less.
+    monitor_rtol: float = 0.5
+    monitor_floor: float = 1e-6
+    # Chord (Shamanskii) Newton in the corrector (see ContinuationParams.chord).
+    chord: bool = True
+    # A branch whose Chebyshev tail (Solution.chebyshev_tail) exceeds this at any point is
+    # "unresolved": a resolved theta has its top modes at round-off (< 1e-12 at the default M,
+    # tests), while e.g. n = 2 at alpha 1e9 with M = 400 has 6e-5.
+    max_tail: float = 1e-8
 
     def __post_init__(self):
         if self.n_nodes is not None and (not isinstance(self.n_nodes, int) or isinstance(self.n_nodes, bool)
@@ -165,6 +201,8 @@ class ReferenceParams:
         if self.alpha_scale is not None and not (isinstance(self.alpha_scale, (int, float))
                                                  and 0 < self.alpha_scale < math.inf):
             raise ValueError(f"alpha_scale must be None or a positive number, got {self.alpha_scale!r}")
+        if not (isinstance(self.max_tail, (int, float)) and 0 < self.max_tail < 1):
+            raise ValueError(f"max_tail must be a number in (0, 1), got {self.max_tail!r}")
         if self.blas_threads is not None and (not isinstance(self.blas_threads, int)
                                               or isinstance(self.blas_threads, bool) or self.blas_threads < 1):
             raise ValueError(f"blas_threads must be None or a positive integer, got {self.blas_threads!r}")
@@ -177,7 +215,8 @@ class ReferenceParams:
             max_steps=self.max_steps, u_weight=1.0, p_scale=p_scale, newton_tol=self.newton_tol,
             newton_max_iter=self.newton_max_iter, ds_grow=self.ds_grow,
             newton_easy_iter=self.newton_easy_iter, max_angle=self.max_angle,
-            max_distance_ratio=self.max_distance_ratio, fold_tol=self.fold_tol, max_folds=max_folds)
+            max_distance_ratio=self.max_distance_ratio, fold_tol=self.fold_tol, max_folds=max_folds,
+            monitor_rtol=self.monitor_rtol, monitor_floor=self.monitor_floor, chord=self.chord)
 
 
 class ChebyshevGrid:
@@ -230,6 +269,36 @@ class ChebyshevGrid:
         P[1:m, :] = np.eye(m - 1)
         P[m, :] = -self.D[m, 1:m] / self.D[m, m]
         self.P = P
+        # weak form of (4) on nodes 1..M (v_0 = 0): C0 = W^-1/2 D1^T W D1 W^-1/2 (M, M)
+        d1 = self.D[:, 1:]
+        r = 1.0 / np.sqrt(self.w[1:])
+        self.B = np.sqrt(self.w)[:, None] * d1 * r[None, :]  # (M+1, M): C0 = B^T B
+        c0 = self.B.T @ self.B
+        self.C0 = 0.5 * (c0 + c0.T)  # symmetric up to round-off; make it exactly so
+        self.d2_norm = float(np.max(np.sum(np.abs(self.D2), axis=1)))  # inf-norm of D2
+
+    def stability_matrix(self, q: np.ndarray) -> np.ndarray:
+        """C = C0 - diag(q[1:]) (M, M), symmetric: the weak form of (4) for the potential
+        q = alpha (1 - s) sin theta at the nodes (M+1,)."""
+        c = self.C0.copy()
+        c[np.diag_indices(self.m)] -= q[1:]
+        return c
+
+    def lowest_eigenvalue(self, q: np.ndarray) -> float:
+        """Lowest eigenvalue of (4) for the potential q (M+1,) at the nodes (1/L^2).
+
+        The eigenvector comes from LAPACK (selected-eigenvalue syevx, or numpy's full eigh); the
+        eigenvalue is its Rayleigh quotient evaluated as (|B v|^2 - sum q v^2) / |v|^2 with
+        C0 = B^T B: a sum of squares, accurate to ~eps |q|, where the eigensolver's own value
+        is only accurate to ~eps |C0| ~ eps M^4 (4e-7 at M = 400, measured); the quotient's
+        error is quadratic in the eigenvector's."""
+        c = self.stability_matrix(q)
+        if _eigh is not None:
+            v = _eigh(c, subset_by_index=[0, 0], driver="evx", check_finite=False)[1][:, 0]
+        else:
+            v = np.linalg.eigh(c)[1][:, 0]
+        bv = self.B @ v
+        return float((bv @ bv - np.dot(q[1:] * v, v)) / (v @ v))
 
     def coefficients(self, values: np.ndarray) -> np.ndarray:
         return self.V_inv @ values
@@ -262,6 +331,17 @@ class RodBVP:
 
     def with_n(self, n: float) -> "RodBVP":
         return RodBVP(n, self.g)
+
+    def monitor(self, th, alpha) -> float:
+        """Lowest eigenvalue of the stability operator (4) at (theta, alpha): the scale-free
+        quantity of the continuation's tunnelling guard (zero exactly at folds)."""
+        with _blas_threads(1):
+            return self.g.lowest_eigenvalue(alpha * self.one_minus_s * np.sin(th))
+
+    def residual_floor(self, th, alpha) -> float:
+        """Round-off level of max|F| at (theta, alpha): 64 eps times the largest term, the
+        spectral D2 (row sums ~M^4) acting on theta, or the load alpha."""
+        return 64.0 * np.finfo(float).eps * (self.g.d2_norm * float(np.max(np.abs(th))) + alpha + self.k0)
 
     def rest_shape(self) -> np.ndarray:
         """theta = -2 pi n s at the nodes: the exact solution at alpha = 0."""
@@ -310,6 +390,8 @@ class Solution:
     alpha: float
     theta_nodes: np.ndarray
     grid: ChebyshevGrid = dataclasses.field(repr=False)
+    # lowest eigenvalue of (4) if already known (the continuation computes it at every point)
+    known_min_eigenvalue: float | None = dataclasses.field(default=None, repr=False)
 
     @property
     def s_nodes(self) -> np.ndarray:
@@ -323,12 +405,13 @@ class Solution:
         ys = g.Q @ np.sin(th)
         integrand = 0.5 * (dth + 2.0 * math.pi * self.n) ** 2 + a * (1.0 - g.s) * np.sin(th)  # (2)
         energy = float(g.w @ integrand)
-        h = -a * (1.0 - g.s) * np.sin(th) + 0.5 * dth**2 - a * ys  # (3)
-        L = -g.D2 - np.diag(a * (1.0 - g.s) * np.sin(th))  # (4)
-        A = (L @ g.P)[1:-1]
-        with _blas_threads(1):
-            ev = np.linalg.eigvals(A)
-        lam = float(np.min(ev.real))
+        q = a * (1.0 - g.s) * np.sin(th)
+        h = -q + 0.5 * dth**2 - a * ys  # (3)
+        if self.known_min_eigenvalue is not None:
+            lam = float(self.known_min_eigenvalue)
+        else:
+            with _blas_threads(1):
+                lam = g.lowest_eigenvalue(q)  # (4), weak form
         # resolution diagnostic: largest Chebyshev coefficient of theta among the top 10 % of
         # modes, relative to the largest (round-off level ~1e-15 when resolved)
         c = np.abs(g.coefficients(th))
@@ -397,15 +480,18 @@ class Solution:
 @dataclasses.dataclass(frozen=True, eq=False)
 class Fold:
     """A fold of the branch: ``kind`` "upper" (alpha local max along the branch: an up-ramp jumps
-    here) or "lower" (local min); ``bracket`` = (alpha at branch point ``index``, alpha at
-    ``index + 1``), the accepted points on either side along the branch. The fold lies between
-    them in arclength, so its alpha is >= both (upper) or <= both (lower)."""
+    here) or "lower" (local min); ``bracket`` = (lo, hi), an alpha interval that contains the
+    fold (see drod.reference.continuation.FoldPoint.bracket; width ~1e-10 relative when
+    located); ``neighbours`` = (alpha at branch point ``index``, alpha at ``index + 1``), the
+    accepted points on either side along the branch: the fold lies between them in arclength, so
+    its alpha is >= both (upper) or <= both (lower)."""
 
     solution: Solution
     kind: str
     bracket: tuple[float, float]
     index: int
     located: bool = True
+    neighbours: tuple[float, float] = (math.nan, math.nan)
 
     @property
     def alpha(self) -> float:
@@ -458,13 +544,16 @@ class Branch:
 
     @property
     def success(self) -> bool:
+        """True for status "left_domain" / "max_folds"; "unresolved" (Chebyshev tail above
+        ReferenceParams.max_tail), "step_too_small", "max_steps", "start_failed" are failures."""
         return self.status in ("left_domain", "max_folds")
 
     def __len__(self) -> int:
         return self.alpha.size
 
     def solution(self, k: int) -> Solution:
-        return Solution(self.n, float(self.alpha[k]), self.theta_nodes[k], self.grid)
+        return Solution(self.n, float(self.alpha[k]), self.theta_nodes[k], self.grid,
+                        float(self.min_eigenvalue[k]))
 
     def problem(self) -> "RodBVP":
         """The discretised problem this branch solves (same n, same grid)."""
@@ -587,19 +676,27 @@ def _stable_pieces(branch) -> "list[StablePiece]":
     return out
 
 
-def _make_branch(n, alpha_max, grid, res) -> Branch:
-    sols = [Solution(n, pt.p, pt.u, grid) for pt in res.points]
+def _make_branch(n, alpha_max, grid, res, max_tail) -> Branch:
+    sols = [Solution(n, pt.p, pt.u, grid, pt.monitor) for pt in res.points]
     arr = lambda name: np.array([getattr(s, name) for s in sols], dtype=float)  # noqa: E731
-    folds = [Fold(Solution(n, f.point.p, f.point.u, grid), f.kind, f.bracket, f.index, f.located)
-             for f in res.folds]
+    folds = [Fold(Solution(n, f.point.p, f.point.u, grid, f.point.monitor), f.kind, f.bracket, f.index,
+                  f.located, f.neighbours) for f in res.folds]
     lam = arr("min_eigenvalue")
     theta = np.array([s.theta_nodes for s in sols]) if sols else np.zeros((0, grid.m + 1))
+    tail = arr("chebyshev_tail")
+    status, message = res.status, res.message
+    if tail.size and res.success and float(np.max(tail)) > max_tail:
+        k = int(np.argmax(tail))
+        status = "unresolved"
+        message = (f"unresolved: Chebyshev tail {tail[k]:.1e} > max_tail = {max_tail:g} at alpha = "
+                   f"{res.points[k].p:.6g} with M = {grid.m} intervals (n_nodes too small for this "
+                   f"n / alpha_max); {res.message}")
     return Branch(n=n, alpha_max=alpha_max, n_nodes=grid.m, alpha=arr("alpha"),
                   clamp_curvature=arr("clamp_curvature"), tip_angle=arr("tip_angle"),
                   tip_x=arr("tip_x"), tip_y=arr("tip_y"), energy=arr("energy"),
                   min_eigenvalue=lam, stable=lam > 0, hamiltonian_spread=arr("hamiltonian_spread"),
-                  chebyshev_tail=arr("chebyshev_tail"),
-                  folds=folds, status=res.status, message=res.message, n_rejected=res.n_rejected,
+                  chebyshev_tail=tail,
+                  folds=folds, status=status, message=message, n_rejected=res.n_rejected,
                   theta_nodes=theta, grid=grid)
 
 
@@ -607,6 +704,11 @@ def _setup(n, alpha_max, params):
     prm = params if params is not None else ReferenceParams()
     if not isinstance(prm, ReferenceParams):
         raise ValueError(f"params must be a ReferenceParams, got {type(prm).__name__}")
+    if prm.n_nodes is None and _nodes_needed(n, alpha_max) > MAX_NODES:
+        raise ValueError(
+            f"n = {n:g} up to alpha_max = {alpha_max:g} needs ~{_nodes_needed(n, alpha_max)} Chebyshev "
+            f"intervals, above the cap {MAX_NODES} (the resolution grows like alpha_max^(1/3) + 2 n): "
+            f"lower n or alpha_max, or set ReferenceParams(n_nodes=...) explicitly")
     m = prm.n_nodes if prm.n_nodes is not None else auto_nodes(n, alpha_max)
     grid = ChebyshevGrid.get(m)
     scale = prm.alpha_scale if prm.alpha_scale is not None else max(alpha_max, 1.0) / (2 * math.pi * n)
@@ -620,7 +722,9 @@ def compute_branch(n, *, alpha_max, params: ReferenceParams | None = None,
 
     ``n`` windings (> 0, any real), ``alpha_max`` > 0. ``observer(event, info)`` gets the
     continuation engine's "step"/"reject"/"fold" events. Never raises on non-convergence: check
-    ``Branch.status`` ("left_domain" = success, "step_too_small", "max_steps", ...).
+    ``Branch.status`` ("left_domain" = success, "unresolved", "step_too_small", "max_steps",
+    ...). Raises ValueError for bad input, including an (n, alpha_max) whose default resolution
+    exceeds :data:`MAX_NODES`.
     """
     n = _check_n(n)
     alpha_max = _check_alpha(alpha_max, "alpha_max", allow_zero=False)
@@ -631,7 +735,7 @@ def compute_branch(n, *, alpha_max, params: ReferenceParams | None = None,
         res = continue_branch(problem, theta0, 0.0,
                               params=prm.continuation(p_scale=scale, p_max=alpha_max, max_folds=max_folds),
                               observer=observer)
-        return _make_branch(n, alpha_max, grid, res)
+        return _make_branch(n, alpha_max, grid, res, prm.max_tail)
 
 
 def _refine(branch: Branch, guess: np.ndarray, alpha: float) -> Solution | None:
@@ -646,7 +750,9 @@ def equilibrium(n, alpha, *, params: ReferenceParams | None = None) -> Solution:
     """The equilibrium at load ``alpha`` on the stable piece connected to the rest shape.
 
     Continues from alpha = 0; raises ValueError if ``alpha`` lies beyond the first (upper) fold,
-    naming that fold's alpha. Returns a :class:`Solution`.
+    naming that fold's alpha, and ValueError (never RuntimeError: the CLI reports ValueError as
+    one line) if the continuation or the final Newton refinement does not converge or the
+    solution is unresolved. Returns a :class:`Solution`.
     """
     n = _check_n(n)
     alpha = _check_alpha(alpha)
@@ -659,7 +765,8 @@ def equilibrium(n, alpha, *, params: ReferenceParams | None = None) -> Solution:
         raise ValueError(f"alpha = {alpha:g} lies beyond the first upper fold of n = {n:g} at "
                          f"alpha = {f.alpha:.10g}: no equilibrium connected to the rest shape")
     if branch.status != "left_domain":
-        raise RuntimeError(f"reference continuation failed for n = {n:g}: {branch.message}")
+        raise ValueError(f"reference continuation to alpha = {alpha:g} failed for n = {n:g} "
+                         f"({branch.status}): {branch.message}")
     a = branch.alpha
     k = int(np.searchsorted(a, alpha))  # a increasing before the first fold; a[k-1] < alpha <= a[k]
     k = min(max(k, 1), a.size - 1)
@@ -667,7 +774,7 @@ def equilibrium(n, alpha, *, params: ReferenceParams | None = None) -> Solution:
     guess = (1 - lam) * branch.theta_nodes[k - 1] + lam * branch.theta_nodes[k]
     sol = _refine(branch, guess, alpha)
     if sol is None:
-        raise RuntimeError(f"Newton refinement at alpha = {alpha:g} failed for n = {n:g}")
+        raise ValueError(f"reference Newton refinement at alpha = {alpha:g} did not converge for n = {n:g}")
     return sol
 
 

@@ -21,10 +21,28 @@ Each step: tangent t from the bordered system [F_u F_p; (W t_prev)^T] t = [0; 1]
 by <t, t_prev>_W > 0), predictor z + ds t, Newton corrector on [F(z) = 0; <t, z - z_pred>_W = 0].
 A step is rejected and ds halved when Newton fails or needs more than ``newton_max_iter``
 iterations, when the angle between successive tangents exceeds ``max_angle``, or when the
-corrector moved more than ``max_distance_ratio * |ds|`` from the predictor. These three guards
-stop the step from tunnelling through a tight fold pair (two folds in one step leave the sign of
-the tangent's p-component unchanged, but turn the tangent by ~180 degrees). Below ``ds_min`` the
+corrector moved more than ``max_distance_ratio * |ds|`` from the predictor. Below ``ds_min`` the
 run stops with status ``"step_too_small"``.
+
+Those three guards are measured in the W-norm, so whether they catch a tight fold pair depends on
+the weights (``p_scale``): with a coarse metric one step can jump across a whole S-curve, and
+both ends of such a step look alike (the tangent's p-component, the Morse index, the sign of
+det F_u are all unchanged by two folds). The **monitor guard** is the scale-free one. A problem
+may provide ``monitor(u, p) -> float``, a quantity that vanishes exactly at folds and is smooth
+along the branch (for the rod: the lowest eigenvalue lambda of the stability operator). Its
+values at the accepted points are extrapolated linearly in arclength, and a step is rejected when
+
+    |lambda_new - lambda_extrapolated| > monitor_rtol * max(|lambda_old|, |lambda_new|, monitor_floor)   (G)
+
+Why this catches a pair of any width: a step that tunnels through a pair has lambda > 0 at both
+ends and lambda < 0 somewhere inside, so lambda has a dip of depth > max(lambda_old, lambda_new)
+inside the step; to second order (lambda = a (sigma - sigma_m)^2 + lambda_m over the step H, after
+a previous step h) the linear extrapolation then misses by a H (H + h) >= a H^2 > max(lambda_old,
+lambda_new), so (G) with monitor_rtol < 1 rejects it, whatever the dip's width, p_scale or
+p_max. The only pairs (G) can let through hide in a dip shallower than monitor_rtol *
+monitor_floor in lambda (a pair of relative width ~ (monitor_floor)^(3/2), far below the fold
+accuracy). At a regular fold lambda crosses zero linearly, so (G) costs only a bounded step
+there (H ~ monitor_rtol |lambda'| / |lambda''|). The monitor values are stored on the points.
 
 Folds are detected by a sign change of the tangent's p-component between accepted points and
 located by a bracketed secant (Illinois) iteration on the arclength sigma in (0, ds) from the point
@@ -53,11 +71,43 @@ __all__ = [
 
 
 class ContinuationProblem(Protocol):
+    """The problem protocol. Optionally also ``monitor(u, p) -> float`` (see the module
+    docstring's guard (G); problems without it run without that guard) and
+    ``residual_floor(u, p) -> float``, the round-off level of max|F| (a stalled Newton iterate
+    is accepted only if its residual is below it or has fallen by newton_stall_residual)."""
+
     def residual(self, u: np.ndarray, p: float) -> np.ndarray: ...
 
     def jacobian(self, u: np.ndarray, p: float) -> np.ndarray: ...
 
     def jacobian_p(self, u: np.ndarray, p: float) -> np.ndarray: ...
+
+
+try:  # LAPACK's factor / solve split (getrf / getrs): numpy exposes only the combined gesv
+    from scipy.linalg import lu_factor as _lu_factor, lu_solve as _lu_solve
+except ImportError:  # pragma: no cover - scipy is optional; same results, one LU per solve
+    _lu_factor = _lu_solve = None
+
+
+class _Factor:
+    """An LU factorisation of a square matrix A that can be applied many times (chord Newton).
+    Without scipy it keeps A and solves afresh each time (numpy), which gives the same answers."""
+
+    def __init__(self, A: np.ndarray):
+        if not np.all(np.isfinite(A)):
+            raise np.linalg.LinAlgError("non-finite matrix")
+        if _lu_factor is None:
+            self.A = A.copy()
+        else:
+            self.lu = _lu_factor(A, check_finite=False)
+            d = np.abs(np.diag(self.lu[0]))
+            if d.min() == 0.0:
+                raise np.linalg.LinAlgError("singular matrix")
+
+    def solve(self, b: np.ndarray) -> np.ndarray:
+        if _lu_factor is None:
+            return np.linalg.solve(self.A, b)
+        return _lu_solve(self.lu, b, check_finite=False)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -91,6 +141,10 @@ class ContinuationParams:
     # with entries ~M^4, have floors ~1e-9): accept. 1e-6 is far inside the quadratic basin, so
     # a genuinely diverging iteration is not mistaken for a stall.
     newton_stall_tol: float = 1e-6
+    # ... and only if the residual max-norm has fallen to newton_stall_residual times its value
+    # at the first iterate: a stalled iterate that has not reduced F by six orders (e.g. under a
+    # wrong Jacobian, whose updates are tiny but useless) is not accepted.
+    newton_stall_residual: float = 1e-6
     # More iterations than this and the step is rejected (the predictor was too far off).
     newton_max_iter: int = 8
     # At most this many iterations counts as an "easy" step that may grow ds.
@@ -108,13 +162,34 @@ class ContinuationParams:
     fold_max_iter: int = 60
     # Stop (status "max_folds") after this many folds have been located; None = no limit.
     max_folds: int | None = None
+    # Monitor guard (G) of the module docstring (used when the problem has ``monitor``):
+    # monitor_rtol < 1 is what makes (G) reject every step that tunnels through a pair (the
+    # proof needs < 1; 0.5 leaves a factor 2 for the third-order terms); monitor_floor, in the
+    # monitor's units, is where (G) turns from relative to absolute: above the monitor's round-
+    # off (~1e-10 for the rod's eigenvalue) so that noise never rejects, and small enough that
+    # a pair hidden below monitor_rtol * monitor_floor is narrower than the fold accuracy.
+    monitor_rtol: float = 0.5
+    monitor_floor: float = 1e-6
+    # Chord (Shamanskii) Newton in the corrector: factor the bordered matrix once per step and
+    # reuse it; refactor when the update shrinks by less than chord_contraction per iteration
+    # (a rate worse than 0.3 costs more iterations than a fresh factorisation at these sizes).
+    # Each chord iteration counts as one of newton_max_iter's (x chord_iter_factor).
+    chord: bool = True
+    chord_contraction: float = 0.3
+    chord_iter_factor: int = 3
+    # ... and a chord iterate counts as converged when its update is below newton_tol and the
+    # error left by linear convergence, update * rate / (1 - rate), is below chord_error *
+    # newton_tol (1e-4: as close to the quadratic Newton's ~newton_tol^2 as round-off allows;
+    # the extra chord iterations cost O(N^2) each).
+    chord_error: float = 1e-4
 
     def __post_init__(self):
         def fail(msg):
             raise ValueError(msg)
 
         for name in ("ds", "ds_min", "ds_max", "ds_grow", "u_weight", "p_scale", "newton_tol",
-                     "newton_stall_tol",
+                     "newton_stall_tol", "newton_stall_residual", "monitor_rtol", "monitor_floor",
+                     "chord_contraction", "chord_error",
                      "max_angle", "max_distance_ratio", "fold_tol", "p_min", "p_max"):
             v = getattr(self, name)
             if not isinstance(v, (int, float)) or isinstance(v, bool) or math.isnan(v):
@@ -129,10 +204,16 @@ class ContinuationParams:
         if not self.p_min < self.p_max:
             fail(f"need p_min < p_max, got [{self.p_min}, {self.p_max}]")
         for name in ("u_weight", "p_scale", "newton_tol", "newton_stall_tol", "max_angle",
-                     "max_distance_ratio", "fold_tol"):
+                     "max_distance_ratio", "fold_tol", "newton_stall_residual", "monitor_rtol",
+                     "monitor_floor", "chord_contraction", "chord_error"):
             if not (0 < getattr(self, name) < math.inf):
                 fail(f"{name} must be positive and finite, got {getattr(self, name)}")
-        for name in ("max_steps", "newton_max_iter", "newton_easy_iter", "fold_max_iter"):
+        if not self.monitor_rtol < 1:
+            fail(f"monitor_rtol must be < 1 (the tunnelling proof needs it), got {self.monitor_rtol}")
+        if not self.chord_contraction < 1:
+            fail(f"chord_contraction must be < 1, got {self.chord_contraction}")
+        for name in ("max_steps", "newton_max_iter", "newton_easy_iter", "fold_max_iter",
+                     "chord_iter_factor"):
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < 1:
                 fail(f"{name} must be a positive integer, got {v!r}")
@@ -142,24 +223,32 @@ class ContinuationParams:
 
 @dataclasses.dataclass(frozen=True)
 class ContinuationPoint:
-    """One point of the branch: u (N,), p, unit tangent (t_u (N,), t_p) in the W-norm."""
+    """One point of the branch: u (N,), p, unit tangent (t_u (N,), t_p) in the W-norm, and the
+    problem's monitor value there (None without a monitor)."""
 
     u: np.ndarray
     p: float
     t_u: np.ndarray
     t_p: float
+    monitor: float | None = None
 
 
 @dataclasses.dataclass(frozen=True)
 class FoldPoint:
     """A located fold: ``index`` is the branch position of the accepted point before it,
-    ``bracket`` = (p at index, p at index + 1), ``kind`` "upper" (p local max) or "lower"."""
+    ``neighbours`` = (p at index, p at index + 1) (the accepted points either side along the
+    branch; an upper fold's p is >= both), ``bracket`` = (lo, hi) a p interval that contains the
+    fold's p: for an upper fold lo = the largest p met on the branch near it (p is a local max,
+    so p_fold >= lo) and hi = lo + max|dp/dsigma| * (width of the final arclength bracket)
+    (dp/dsigma is monotone across the fold, so p cannot rise more); mirrored for a lower fold.
+    ``kind`` "upper" (p local max) or "lower"."""
 
     point: ContinuationPoint
     index: int
     bracket: tuple[float, float]
     kind: str
     located: bool  # False if the secant iteration hit fold_max_iter / Newton failure
+    neighbours: tuple[float, float] = (math.nan, math.nan)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -187,6 +276,8 @@ class _Engine:
     def __init__(self, problem: ContinuationProblem, params: ContinuationParams):
         self.f = problem
         self.prm = params
+        mon = getattr(problem, "monitor", None)
+        self.monitor = mon if callable(mon) else None  # optional: guard (G)
 
     # (W) inner product on augmented vectors z = (u, p) stored as length N+1 arrays
     def weights(self, n: int) -> np.ndarray:
@@ -194,99 +285,175 @@ class _Engine:
         w[-1] = 1.0 / self.prm.p_scale**2
         return w
 
-    def tangent(self, z, t_prev, w):
-        """Unit tangent from the bordered system [F_u F_p; (W t_prev)^T] t = [0; 1]."""
+    def bordered(self, z, row):
+        """[F_u F_p; row] at z, (N+1, N+1)."""
         u, p = z[:-1], z[-1]
         n = u.size
         A = np.empty((n + 1, n + 1))
         A[:n, :n] = self.f.jacobian(u, p)
         A[:n, n] = self.f.jacobian_p(u, p)
-        A[n, :] = w * t_prev
-        rhs = np.zeros(n + 1)
-        rhs[n] = 1.0
+        A[n, :] = row
+        return A
+
+    def tangent(self, z, t_prev, w):
+        """Unit tangent from the bordered system [F_u F_p; (W t_prev)^T] t = [0; 1]."""
+        rhs = np.zeros(z.size)
+        rhs[-1] = 1.0
         try:
-            t = np.linalg.solve(A, rhs)
-        except np.linalg.LinAlgError:
+            t = _Factor(self.bordered(z, w * t_prev)).solve(rhs)
+        except (np.linalg.LinAlgError, ValueError):
             return None
         if not np.all(np.isfinite(t)):
             return None
         return t / math.sqrt(np.dot(w * t, t))
 
     def correct(self, z_pred, t, w):
-        """Newton on [F(z) = 0; <t, z - z_pred>_W = 0]; returns (z, iterations) or (None, it)."""
+        """Newton on [F(z) = 0; <t, z - z_pred>_W = 0]; returns (z, iterations) or (None, it).
+
+        Chord (Shamanskii) variant when ``params.chord``: the bordered matrix is factored at the
+        predictor and reused while the updates shrink by chord_contraction per iteration;
+        ``iterations`` is then counted in Newton equivalents (chord iterations / chord_iter_factor,
+        rounded up, plus one per extra factorisation)."""
+        prm = self.prm
         z = z_pred.copy()
         n = z.size - 1
-        A = np.empty((n + 1, n + 1))
         r = np.empty(n + 1)
+        row = w * t
         prev = math.inf
-        for it in range(1, self.prm.newton_max_iter + 1):
+        res0 = None
+        fac = None
+        max_it = prm.newton_max_iter * (prm.chord_iter_factor if prm.chord else 1)
+        n_fac = 0
+        prev_fresh = False
+        for it in range(1, max_it + 1):
             u, p = z[:-1], z[-1]
             r[:n] = self.f.residual(u, p)
-            r[n] = np.dot(w * t, z - z_pred)
-            A[:n, :n] = self.f.jacobian(u, p)
-            A[:n, n] = self.f.jacobian_p(u, p)
-            A[n, :] = w * t
+            r[n] = np.dot(row, z - z_pred)
+            if not np.all(np.isfinite(r)):
+                return None, self._count(it, n_fac)
+            rn = float(np.max(np.abs(r[:n])))
+            if res0 is None:
+                res0 = rn
             try:
-                dz = np.linalg.solve(A, -r)
-            except np.linalg.LinAlgError:
-                return None, it
+                fresh = fac is None or not prm.chord
+                if fresh:
+                    fac = _Factor(self.bordered(z, row))
+                    n_fac += 1
+                dz = fac.solve(-r)
+            except (np.linalg.LinAlgError, ValueError):
+                return None, self._count(it, n_fac)
             if not np.all(np.isfinite(dz)):
-                return None, it
+                return None, self._count(it, n_fac)
             z = z + dz
             norm = math.sqrt(np.dot(w * dz, dz))
-            if norm <= self.prm.newton_tol:
-                return z, it
-            # stall at the round-off floor: quadratic convergence has ended (the update no
-            # longer halves) although the previous update was already tiny -> converged
-            if prev <= self.prm.newton_stall_tol and norm >= 0.5 * prev:
-                return z, it
-            prev = norm
-        return None, self.prm.newton_max_iter
+            th = norm / prev if prev < math.inf else 1.0
+            if norm <= prm.newton_tol:
+                if fresh:  # a full Newton step: the error left is ~ norm^2
+                    return z, self._count(it, n_fac)
+                # chord: linear convergence at rate th leaves an error ~ norm th / (1 - th)
+                if th <= 0.5 and norm * th / (1.0 - th) <= prm.chord_error * prm.newton_tol:
+                    return z, self._count(it, n_fac)
+                if th > 0.5:  # not contracting any more: finish with one full Newton step
+                    fac = None
+            elif prev <= prm.newton_stall_tol and norm >= 0.5 * prev:
+                # stall at the round-off floor: the update no longer halves although the previous
+                # one was already tiny -> converged, provided the residual has really fallen
+                if not (fresh and prev_fresh):  # a stale chord matrix, not the floor: refactor
+                    fac = None
+                else:
+                    r_end = float(np.max(np.abs(self.f.residual(z[:-1], z[-1]))))
+                    if r_end <= max(prm.newton_stall_residual * res0, self.residual_floor(z)):
+                        return z, self._count(it, n_fac)
+                    return None, self._count(it, n_fac)
+            elif prm.chord and th > prm.chord_contraction:
+                fac = None  # slow contraction: refactor at the current iterate next time
+            prev, prev_fresh = norm, fresh
+        return None, self._count(max_it, n_fac)
+
+    def residual_floor(self, z):
+        """Round-off level of the residual max-norm at z (the problem's ``residual_floor`` if it
+        has one, else 0: then only a residual fallen by newton_stall_residual counts)."""
+        f = getattr(self.f, "residual_floor", None)
+        return float(f(z[:-1], z[-1])) if callable(f) else 0.0
+
+    def _count(self, it, n_fac):
+        if not self.prm.chord:
+            return it
+        return max(n_fac, -(-it // self.prm.chord_iter_factor))
 
     def wnorm(self, a, w):
         return math.sqrt(np.dot(w * a, a))
 
+    def monitor_at(self, z):
+        if self.monitor is None:
+            return None
+        v = self.monitor(z[:-1], z[-1])
+        return float(v) if v is not None else None
+
     def locate_fold(self, z0, t0, ds, w):
-        """Root of t_p(sigma) on sigma in (0, ds) by Illinois regula falsi with full corrections."""
+        """Root of t_p(sigma) on sigma in (0, ds) by Illinois regula falsi with full corrections.
+        Returns ((z, t), located, (zs, ts, sigmas) of the final bracket ends)."""
         a, fa = 0.0, t0[-1]
+        za, ta = z0, t0
         b = ds
         zb, _ = self.correct(z0 + b * t0, t0, w)
         if zb is None:
-            return None, False
+            return None, False, None
         tb = self.tangent(zb, t0, w)
         if tb is None:
-            return None, False
+            return None, False, None
         fb = tb[-1]
         best = (zb, tb)
         side = 0
+        ends = lambda: ((za, ta, a), (zb, tb, b))  # noqa: E731
         for _ in range(self.prm.fold_max_iter):
             if abs(b - a) <= self.prm.fold_tol * abs(ds):
-                return best, True
+                return best, True, ends()
             c = b - fb * (b - a) / (fb - fa) if fb != fa else 0.5 * (a + b)
             if not (min(a, b) < c < max(a, b)):
                 c = 0.5 * (a + b)
             zc, _ = self.correct(z0 + c * t0, t0, w)
             if zc is None:
-                return best, False
+                return best, False, ends()
             tc = self.tangent(zc, t0, w)
             if tc is None:
-                return best, False
+                return best, False, ends()
             fc = tc[-1]
             best = (zc, tc)
             if fc == 0.0:
-                return best, True
+                return best, True, ((zc, tc, c), (zc, tc, c))
             if (fc > 0) == (fb > 0):  # c replaces b, keep a (Illinois: halve fa if repeated)
-                b, fb = c, fc
+                b, fb, zb, tb = c, fc, zc, tc
                 if side == -1:
                     fa *= 0.5
                 side = -1
             else:
-                a, fa = b, fb
-                b, fb = c, fc
+                a, fa, za, ta = b, fb, zb, tb
+                b, fb, zb, tb = c, fc, zc, tc
                 if side == 1:
                     fa *= 0.5
                 side = 1
-        return best, False
+        return best, False, ends()
+
+
+def _fold_bracket(kind, zf, ends, fallback, prm):
+    """A p interval containing the fold (see FoldPoint.bracket)."""
+    pf = float(zf[-1])
+    if ends is None:
+        lo, hi = min(fallback + (pf,)), max(fallback + (pf,))
+        return (lo, hi)
+    (za, ta, sa), (zb, tb, sb) = ends
+    width = abs(sb - sa)
+    slope = max(abs(ta[-1]), abs(tb[-1]))
+    # every p here comes out of a Newton correction, exact to its convergence test only (W-norm
+    # error <= chord_error * newton_tol, i.e. that times p_scale in p) and to a few ulps
+    tiny = (64 * np.finfo(float).eps * abs(pf)
+            + (prm.chord_error if prm.chord else prm.newton_tol) * prm.newton_tol * prm.p_scale)
+    if kind == "upper":
+        lo = max(pf, float(za[-1]), float(zb[-1]))
+        return (lo - tiny, lo + slope * width + tiny)
+    hi = min(pf, float(za[-1]), float(zb[-1]))
+    return (hi - slope * width - tiny, hi + tiny)
 
 
 def continue_branch(problem: ContinuationProblem, u0: np.ndarray, p0: float, *,
@@ -297,7 +464,8 @@ def continue_branch(problem: ContinuationProblem, u0: np.ndarray, p0: float, *,
     ``u0`` need only be close to a solution: it is first corrected by Newton at fixed p0. The
     initial tangent points towards increasing p when ``params.ds > 0``. ``observer(event, info)``
     (optional) receives "step", "reject" and "fold" events. Never raises on non-convergence; the
-    returned :class:`ContinuationResult` carries ``status`` and ``message``.
+    returned :class:`ContinuationResult` carries ``status`` and ``message``. If the problem has
+    ``monitor(u, p)``, the monitor guard (G) of the module docstring is applied.
     """
     prm = params if params is not None else ContinuationParams()
     eng = _Engine(problem, prm)
@@ -319,7 +487,17 @@ def continue_branch(problem: ContinuationProblem, u0: np.ndarray, p0: float, *,
     if t is None:
         return ContinuationResult([], [], "start_failed", "singular bordered system at the start", 0)
     t = direction * t if t[-1] > 0 else -direction * t
-    points = [ContinuationPoint(z[:-1].copy(), float(z[-1]), t[:-1].copy(), float(t[-1]))]
+    mon = eng.monitor_at(z)
+    points = [ContinuationPoint(z[:-1].copy(), float(z[-1]), t[:-1].copy(), float(t[-1]), mon)]
+    mon_prev, ds_prev = None, None  # monitor at the point before z, and the step that led to z
+    if mon is not None:
+        # the first step needs a slope too (constant extrapolation cannot see a symmetric dip):
+        # probe the branch a short way ahead and mirror it into a virtual point behind the start
+        probe = max(1e-3 * abs(prm.ds), prm.ds_min)
+        zp, _ = eng.correct(z + probe * t, t, w)
+        mp = eng.monitor_at(zp) if zp is not None else None
+        if mp is not None and math.isfinite(mp):
+            mon_prev, ds_prev = 2.0 * mon - mp, probe
     folds: list[FoldPoint] = []
     ds = abs(prm.ds)
     n_rej = 0
@@ -336,6 +514,7 @@ def continue_branch(problem: ContinuationProblem, u0: np.ndarray, p0: float, *,
         z_pred = z + ds * t
         z_new, iters = eng.correct(z_pred, t, w)
         reason = None
+        mon_new = None
         if z_new is None:
             reason = f"Newton failed ({iters} iterations)"
         else:
@@ -350,6 +529,16 @@ def continue_branch(problem: ContinuationProblem, u0: np.ndarray, p0: float, *,
                     reason = f"tangent angle {angle:.3g} > max_angle"
                 elif dist > prm.max_distance_ratio * ds:
                     reason = f"corrector distance {dist:.3g} > max_distance_ratio * ds"
+                elif mon is not None:
+                    mon_new = eng.monitor_at(z_new)
+                    if mon_new is None or not math.isfinite(mon_new):
+                        reason = "monitor undefined"
+                    else:
+                        ext = mon if mon_prev is None else mon + (mon - mon_prev) * ds / ds_prev
+                        allowed = prm.monitor_rtol * max(abs(mon), abs(mon_new), prm.monitor_floor)
+                        if abs(mon_new - ext) > allowed:  # guard (G)
+                            reason = (f"monitor {mon_new:.6g} off its extrapolation {ext:.6g} by more "
+                                      f"than monitor_rtol * max(|monitor|, floor) = {allowed:.3g}")
         if reason is not None:
             n_rej += 1
             notify("reject", {"step": steps, "ds": ds, "reason": reason, "p": float(z[-1])})
@@ -363,19 +552,28 @@ def continue_branch(problem: ContinuationProblem, u0: np.ndarray, p0: float, *,
         steps += 1
         # fold detection: sign change of the tangent's p-component
         if prm.detect_folds and (t[-1] > 0) != (t_new[-1] > 0):
-            best, ok = eng.locate_fold(z, t, ds, w)
+            best, ok, ends = eng.locate_fold(z, t, ds, w)
             if best is None:
                 zf, tf, ok = 0.5 * (z + z_new), 0.5 * (t + t_new), False
             else:
                 zf, tf = best
             kind = "upper" if t[-1] > 0 else "lower"
-            fp = FoldPoint(ContinuationPoint(zf[:-1].copy(), float(zf[-1]), tf[:-1].copy(), float(tf[-1])),
-                           index=len(points) - 1, bracket=(float(z[-1]), float(z_new[-1])),
-                           kind=kind, located=ok)
+            if ends is not None:  # report the bracket end with the extreme p: p_fold is beyond it
+                sgn = 1.0 if kind == "upper" else -1.0
+                for ze, te, _ in ends:
+                    if sgn * ze[-1] > sgn * zf[-1]:
+                        zf, tf = ze, te
+            neighbours = (float(z[-1]), float(z_new[-1]))
+            fp = FoldPoint(ContinuationPoint(zf[:-1].copy(), float(zf[-1]), tf[:-1].copy(), float(tf[-1]),
+                                             eng.monitor_at(zf)),
+                           index=len(points) - 1, bracket=_fold_bracket(kind, zf, ends, neighbours, prm),
+                           kind=kind, located=ok, neighbours=neighbours)
             folds.append(fp)
             notify("fold", {"index": fp.index, "p": fp.point.p, "kind": kind, "located": ok})
+        if mon is not None:
+            mon_prev, mon, ds_prev = mon, mon_new, ds
         z, t = z_new, t_new
-        points.append(ContinuationPoint(z[:-1].copy(), float(z[-1]), t[:-1].copy(), float(t[-1])))
+        points.append(ContinuationPoint(z[:-1].copy(), float(z[-1]), t[:-1].copy(), float(t[-1]), mon))
         notify("step", {"step": steps, "p": float(z[-1]), "ds": ds, "iterations": iters})
         if not inside(z[-1]):
             status, message = "left_domain", (f"p = {z[-1]:.12g} left [{prm.p_min}, {prm.p_max}] "
@@ -390,16 +588,24 @@ def continue_branch(problem: ContinuationProblem, u0: np.ndarray, p0: float, *,
 
 
 def newton_fixed_p(problem: ContinuationProblem, u0: np.ndarray, p: float, *, tol: float = 1e-9,
-                   max_iter: int = 30, stall_tol: float = 1e-6) -> np.ndarray | None:
+                   max_iter: int = 30, stall_tol: float = 1e-6,
+                   stall_residual: float = 1e-6) -> np.ndarray | None:
     """Newton on F(u, p) = 0 at fixed p from u0 (N,); the solution, or None if not converged
     (max-norm of the update below ``tol * max(1, max|u|)``; with quadratic convergence the
     remaining error is then ~tol**2, the default 1e-9 leaving round-off only; an update that no
-    longer halves after one below ``stall_tol`` is the round-off floor and also accepted)."""
+    longer halves after one below ``stall_tol`` is the round-off floor and is accepted only if
+    the residual max-norm has fallen to ``stall_residual`` times its value at u0)."""
     u = np.asarray(u0, dtype=float).copy()
     prev = math.inf
+    res0 = None
     for _ in range(max_iter):
+        r = problem.residual(u, p)
+        if not np.all(np.isfinite(r)):
+            return None
+        if res0 is None:
+            res0 = float(np.max(np.abs(r)))
         try:
-            du = np.linalg.solve(problem.jacobian(u, p), -problem.residual(u, p))
+            du = np.linalg.solve(problem.jacobian(u, p), -r)
         except np.linalg.LinAlgError:
             return None
         if not np.all(np.isfinite(du)):
@@ -407,7 +613,13 @@ def newton_fixed_p(problem: ContinuationProblem, u0: np.ndarray, p: float, *, to
         u += du
         scale = max(1.0, np.max(np.abs(u)))
         norm = np.max(np.abs(du)) / scale
-        if norm <= tol or (prev <= stall_tol and norm >= 0.5 * prev):  # stall: see ContinuationParams
+        if norm <= tol:
             return u
+        if prev <= stall_tol and norm >= 0.5 * prev:  # stall: see ContinuationParams
+            r_end = problem.residual(u, p)
+            fl = getattr(problem, "residual_floor", None)
+            floor = float(fl(u, p)) if callable(fl) else 0.0
+            ok = np.all(np.isfinite(r_end)) and np.max(np.abs(r_end)) <= max(stall_residual * res0, floor)
+            return u if ok else None
         prev = norm
     return None
