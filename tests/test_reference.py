@@ -370,8 +370,11 @@ def test_cli_writes_files(tmp_path, capsys):
     folds = json.loads((out / "folds.json").read_text())
     assert [f["kind"] for f in folds] == ["upper", "lower"]
     for f in folds:
-        assert {"alpha", "clamp_curvature", "bracket", "kind", "tip_angle", "tip_x", "tip_y", "index"} <= set(f)
+        assert {"alpha", "clamp_curvature", "bracket", "kind", "tip_angle", "tip_x", "tip_y", "index",
+                "neighbours"} <= set(f)
         assert len(f["bracket"]) == 2
+        # issue 12 item 7: the bracket contains the fold (it used to hold the neighbours' alphas)
+        assert f["bracket"][0] <= f["alpha"] <= f["bracket"][1]
     for name in ("bifurcation.png", "shapes.png", "hamiltonian.png"):
         assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
@@ -390,6 +393,8 @@ def test_cli_default_alpha_max_passes_last_fold(branches):
     ["continue", "--n", "0"], ["continue", "--n", "-2"], ["continue", "--n", "abc"],
     ["continue", "--n", "2", "--alpha-max", "0"], ["continue", "--n", "2", "--alpha-max", "x"],
     ["continue", "--n", "nan"],
+    # issue 12: unresolvable before any work (resolution needed above the cap): refused at once
+    ["continue", "--n", "2", "--alpha-max", "1e9"], ["continue", "--n", "1000"],
 ])
 def test_cli_bad_arguments(argv, capsys, tmp_path):
     from drod.cli import main
@@ -426,3 +431,78 @@ def test_stable_pieces_lie_between_folds_and_solutions_at_finds_each(n):
         # 1e-6: Newton's tol 1e-9 on the update, times the D2 scale ~M^4 ~ 1e8 .. far below O(1)
         assert np.max(np.abs(prob.residual(s.theta_nodes, alpha))) < 1e-6
     assert abs(found[0][1].tip_angle - found[1][1].tip_angle) > 0.1
+
+
+# ------------------------------------------------------------------- tunnelling after pair births
+# (n, alpha_max, the pair's alphas as given by issue 10: shooting finds three solutions between
+# them, an independent check; rounded there to ~1e-3). alpha_max None = the CLI default 25 n^3.
+# The old arclength weight (alpha_scale ~ alpha_max) stepped over each of these pairs.
+BIRTHS = [
+    (1.478, None, (57.035, 57.037)), (1.478, 281.0, (57.035, 57.037)), (1.48, 281.0, (57.381, 57.400)),
+    (1.48, 2000.0, (57.381, 57.400)), (2.606, None, (172.67, 172.68)), (3.717, 1483.9, (345.85, 345.87)),
+    (5.924, 1200.0, (864.74, 864.76)),
+]
+
+
+@pytest.mark.parametrize("n, alpha_max, pair", BIRTHS)
+def test_tight_pair_just_after_birth_found_for_any_alpha_max(n, alpha_max, pair):
+    am = default_alpha_max(n) if alpha_max is None else alpha_max
+    b = compute_branch(n, alpha_max=am)
+    assert b.success, b.message
+    # the pair: an upper fold and the lower fold right after it, within the quoted window
+    # (tolerance 0.01: the issue's values are rounded to 2-3 decimals)
+    lo_a, hi_a = pair
+    tight = [(f, g) for f, g in zip(b.folds, b.folds[1:])
+             if f.kind == "upper" and g.kind == "lower" and abs(f.alpha - hi_a) < 0.01 and abs(g.alpha - lo_a) < 0.01]
+    assert len(tight) == 1, [f.alpha for f in b.folds]
+    assert len(b.folds) % 2 == 0 and all(f.located for f in b.folds)
+
+
+def test_fold_count_independent_of_alpha_scale_and_blas_threads():
+    """The guard is scale-free: a deliberately coarse arclength weight (alpha_scale 1e4, i.e. one
+    unit of arclength = 1e4 in alpha), a fine one, and two BLAS threads give the same folds."""
+    ref = compute_branch(1.48, alpha_max=281.0)
+    for prm in (ReferenceParams(alpha_scale=1e4, ds_max=2.0), ReferenceParams(alpha_scale=3.0),
+                ReferenceParams(blas_threads=2)):
+        b = compute_branch(1.48, alpha_max=281.0, params=prm)
+        assert [f.kind for f in b.folds] == [f.kind for f in ref.folds] == ["upper", "lower"]
+        # fold locator precision ~1e-10 relative; the two runs differ only in their steps
+        assert [f.alpha for f in b.folds] == pytest.approx([f.alpha for f in ref.folds], rel=1e-9)
+
+
+# ------------------------------------------------------------------------- issue 12 failure modes
+def test_unresolved_branch_is_not_a_success():
+    """n = 2 up to alpha 2000 on 24 Chebyshev intervals: the tail is far above round-off; the
+    branch says "unresolved" instead of "left_domain" (it used to report success)."""
+    b = compute_branch(2, alpha_max=2000.0, params=ReferenceParams(n_nodes=24))
+    assert b.status == "unresolved" and not b.success
+    assert "Chebyshev tail" in b.message and np.max(b.chebyshev_tail) > 1e-8
+
+
+def test_cli_refuses_unresolved_branch(tmp_path, capsys, monkeypatch):
+    import drod.reference as ref_mod
+    from drod.cli import main
+
+    real = ref_mod.compute_branch
+    monkeypatch.setattr(ref_mod, "compute_branch",
+                        lambda n, alpha_max: real(n, alpha_max=alpha_max, params=ReferenceParams(n_nodes=24)))
+    assert main(["continue", "--n", "2", "--alpha-max", "2000", "--out", str(tmp_path / "o")]) == 1
+    err = capsys.readouterr().err
+    assert err.startswith("drod: ") and "unresolved" in err and err.count("\n") == 1
+    assert not (tmp_path / "o").exists()  # never written out as a result
+
+
+def test_equilibrium_failure_is_value_error():
+    """A continuation that cannot reach alpha (max_steps = 2) used to raise RuntimeError, which the
+    CLI does not catch; now a ValueError naming the status."""
+    with pytest.raises(ValueError, match="max_steps"):
+        equilibrium(2, 100.0, params=ReferenceParams(max_steps=2))
+
+
+def test_too_fine_resolution_refused_up_front():
+    import time
+
+    t0 = time.perf_counter()
+    with pytest.raises(ValueError, match="cap"):
+        compute_branch(1000, alpha_max=default_alpha_max(1000))
+    assert time.perf_counter() - t0 < 1.0  # refused before any work (it used to run for minutes)

@@ -3,6 +3,14 @@
 Writes DIR/branch.csv (one row per branch point), DIR/folds.json (folds in branch order),
 DIR/bifurcation.png, DIR/shapes.png and DIR/hamiltonian.png, and prints the fold table.
 
+A branch that is not a success (status "unresolved": Chebyshev tail above max_tail; or the
+continuation stopped: "step_too_small", "max_steps", "start_failed") is not written out: one line
+``drod: ...`` on stderr, exit status 1. An (n, alpha_max) whose resolution would exceed the cap
+is refused before any work (ValueError: ``drod: error: ...``, exit 2).
+
+folds.json: ``bracket`` is an alpha interval that contains the fold; ``neighbours`` are the alphas
+of the accepted branch points on either side of it.
+
 Default --alpha-max: 25 n^3. The last (highest) upper fold of n = 2..7 sits at 22.8 n^3 to within
 0.5 % (results/reference/folds.md), and the branch must pass it before it can leave [0, alpha_max],
 so 25 n^3 goes just past the last fold with a ~10 % margin.
@@ -14,6 +22,7 @@ import argparse
 import csv
 import json
 import math
+import sys
 from pathlib import Path
 
 
@@ -47,6 +56,10 @@ def run(args) -> int:
     from drod.reference import compute_branch
 
     branch = compute_branch(n, alpha_max=alpha_max)
+    if not branch.success:
+        print(f"drod: reference continuation for n = {n:g}, alpha_max = {alpha_max:g} failed "
+              f"({branch.status}): {branch.message}; nothing written", file=sys.stderr)
+        return 1
     out.mkdir(parents=True, exist_ok=True)
 
     rows = branch.to_rows()
@@ -58,7 +71,8 @@ def run(args) -> int:
             w.writerow({k: (repr(v) if isinstance(v, float) else v) for k, v in r.items()})
     folds = [{"index": f.index, "kind": f.kind, "alpha": f.alpha, "clamp_curvature": f.clamp_curvature,
               "bracket": [f.bracket[0], f.bracket[1]], "tip_angle": f.tip_angle, "tip_x": f.tip_x,
-              "tip_y": f.tip_y, "located": f.located} for f in branch.folds]
+              "tip_y": f.tip_y, "located": f.located,
+              "neighbours": [f.neighbours[0], f.neighbours[1]]} for f in branch.folds]
     (out / "folds.json").write_text(json.dumps(folds, indent=2) + "\n")
 
     if len(branch):
@@ -72,6 +86,6 @@ def run(args) -> int:
     print(f"{'#':>3} {'index':>6} {'kind':>6} {'alpha':>18} {'clamp_curvature':>18}  bracket")
     for i, f in enumerate(branch.folds):
         print(f"{i:>3} {f.index:>6} {f.kind:>6} {f.alpha:>18.10f} {f.clamp_curvature:>18.10f}  "
-              f"[{f.bracket[0]:.6f}, {f.bracket[1]:.6f}]")
+              f"[{f.bracket[0]:.10f}, {f.bracket[1]:.10f}]")
     print(f"wrote {out}/branch.csv, folds.json, bifurcation.png, shapes.png, hamiltonian.png")
-    return 0 if branch.success else 1
+    return 0
