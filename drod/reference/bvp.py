@@ -334,9 +334,10 @@ class RodBVP:
 
     def monitor(self, th, alpha) -> float:
         """Lowest eigenvalue of the stability operator (4) at (theta, alpha): the scale-free
-        quantity of the continuation's tunnelling guard (zero exactly at folds)."""
-        with _blas_threads(1):
-            return self.g.lowest_eigenvalue(alpha * self.one_minus_s * np.sin(th))
+        quantity of the continuation's tunnelling guard (zero exactly at folds). Runs with the
+        caller's BLAS threads (compute_branch sets ReferenceParams.blas_threads around the whole
+        run; a per-call threadpool_limits re-reads the thread pools and cost ~1.5 ms a call)."""
+        return self.g.lowest_eigenvalue(alpha * self.one_minus_s * np.sin(th))
 
     def residual_floor(self, th, alpha) -> float:
         """Round-off level of max|F| at (theta, alpha): 64 eps times the largest term, the

@@ -160,6 +160,10 @@ class ContinuationParams:
     fold_tol: float = 1e-10
     # ... or after this many secant iterations (Illinois converges superlinearly; 60 is ample).
     fold_max_iter: int = 60
+    # The locator's initial bracket [0, ds] along the previous tangent is widened by x1.5 up to
+    # this many times until t_p changes sign in it (the quadratic predictor's step can end a
+    # little beyond ds on that line); no sign change then -> the fold is reported unlocated.
+    fold_max_expand: int = 4
     # Stop (status "max_folds") after this many folds have been located; None = no limit.
     max_folds: int | None = None
     # Monitor guard (G) of the module docstring (used when the problem has ``monitor``):
@@ -182,6 +186,18 @@ class ContinuationParams:
     # newton_tol (1e-4: as close to the quadratic Newton's ~newton_tol^2 as round-off allows;
     # the extra chord iterations cost O(N^2) each).
     chord_error: float = 1e-4
+    # Tangent by iterative refinement on the corrector's factorisation (chord mode): stop when
+    # the relative correction is below tangent_tol, else refactor after tangent_max_refine passes
+    # (each pass gains the chord rate, ~0.01-0.3, so 8 passes are ample when it works at all).
+    # 1e-9: above the refinement's own round-off floor (~1e-10 relative for the spectral rod, whose
+    # bordered matrix has cond ~M^4), and a tangent error of 1e-9 moves a located fold by
+    # O(1e-18) in p (p is quadratic in arclength there) and the angle guard by 1e-9 rad.
+    tangent_tol: float = 1e-9
+    tangent_max_refine: int = 8
+    # Quadratic predictor z + ds t + ds^2 (t - t_prev) / (2 ds_prev) (the second derivative from the
+    # last two tangents) instead of the linear z + ds t: its error is O(ds^3) instead of
+    # O(curvature ds^2), so the chord corrector starts closer and keeps its first factorisation.
+    quadratic_predictor: bool = True
 
     def __post_init__(self):
         def fail(msg):
@@ -189,7 +205,7 @@ class ContinuationParams:
 
         for name in ("ds", "ds_min", "ds_max", "ds_grow", "u_weight", "p_scale", "newton_tol",
                      "newton_stall_tol", "newton_stall_residual", "monitor_rtol", "monitor_floor",
-                     "chord_contraction", "chord_error",
+                     "chord_contraction", "chord_error", "tangent_tol",
                      "max_angle", "max_distance_ratio", "fold_tol", "p_min", "p_max"):
             v = getattr(self, name)
             if not isinstance(v, (int, float)) or isinstance(v, bool) or math.isnan(v):
@@ -205,7 +221,7 @@ class ContinuationParams:
             fail(f"need p_min < p_max, got [{self.p_min}, {self.p_max}]")
         for name in ("u_weight", "p_scale", "newton_tol", "newton_stall_tol", "max_angle",
                      "max_distance_ratio", "fold_tol", "newton_stall_residual", "monitor_rtol",
-                     "monitor_floor", "chord_contraction", "chord_error"):
+                     "monitor_floor", "chord_contraction", "chord_error", "tangent_tol"):
             if not (0 < getattr(self, name) < math.inf):
                 fail(f"{name} must be positive and finite, got {getattr(self, name)}")
         if not self.monitor_rtol < 1:
@@ -213,7 +229,7 @@ class ContinuationParams:
         if not self.chord_contraction < 1:
             fail(f"chord_contraction must be < 1, got {self.chord_contraction}")
         for name in ("max_steps", "newton_max_iter", "newton_easy_iter", "fold_max_iter",
-                     "chord_iter_factor"):
+                     "chord_iter_factor", "tangent_max_refine", "fold_max_expand"):
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < 1:
                 fail(f"{name} must be a positive integer, got {v!r}")
@@ -276,6 +292,8 @@ class _Engine:
     def __init__(self, problem: ContinuationProblem, params: ContinuationParams):
         self.f = problem
         self.prm = params
+        self.last_factor = None  # the corrector's latest factorisation (chord mode)
+        self.n_tangent_refined = 0  # tangents obtained without a factorisation of their own
         mon = getattr(problem, "monitor", None)
         self.monitor = mon if callable(mon) else None  # optional: guard (G)
 
@@ -295,14 +313,39 @@ class _Engine:
         A[n, :] = row
         return A
 
-    def tangent(self, z, t_prev, w):
-        """Unit tangent from the bordered system [F_u F_p; (W t_prev)^T] t = [0; 1]."""
+    def tangent(self, z, t_prev, w, fac=None):
+        """Unit tangent from the bordered system [F_u F_p; (W t_prev)^T] t = [0; 1].
+
+        ``fac``: a factorisation of a nearby bordered matrix with the same last row (the
+        corrector's, whose row is W t_prev too); the system is then solved by iterative
+        refinement on it (residual with the exact matrix at z, O(N^2) per pass) until the
+        correction is below tangent_tol, falling back to a fresh factorisation if that does not
+        happen within tangent_max_refine passes."""
         rhs = np.zeros(z.size)
         rhs[-1] = 1.0
-        try:
-            t = _Factor(self.bordered(z, w * t_prev)).solve(rhs)
-        except (np.linalg.LinAlgError, ValueError):
-            return None
+        t = None
+        if fac is not None and self.prm.chord:
+            A = self.bordered(z, w * t_prev)
+            try:
+                t = fac.solve(rhs)
+                for _ in range(self.prm.tangent_max_refine):
+                    dt = fac.solve(rhs - A @ t)
+                    t = t + dt
+                    if not np.all(np.isfinite(t)):
+                        t = None
+                        break
+                    if math.sqrt(np.dot(w * dt, dt)) <= self.prm.tangent_tol * math.sqrt(np.dot(w * t, t)):
+                        break
+                else:
+                    t = None
+                self.n_tangent_refined += t is not None
+            except (np.linalg.LinAlgError, ValueError):
+                t = None
+        if t is None:
+            try:
+                t = _Factor(self.bordered(z, w * t_prev)).solve(rhs)
+            except (np.linalg.LinAlgError, ValueError):
+                return None
         if not np.all(np.isfinite(t)):
             return None
         return t / math.sqrt(np.dot(w * t, t))
@@ -325,6 +368,8 @@ class _Engine:
         max_it = prm.newton_max_iter * (prm.chord_iter_factor if prm.chord else 1)
         n_fac = 0
         prev_fresh = False
+        th_prev = 1.0
+        self.last_factor = None
         for it in range(1, max_it + 1):
             u, p = z[:-1], z[-1]
             r[:n] = self.f.residual(u, p)
@@ -340,20 +385,30 @@ class _Engine:
                     fac = _Factor(self.bordered(z, row))
                     n_fac += 1
                 dz = fac.solve(-r)
+                self.last_factor = fac  # for the tangent at the result (same last row)
             except (np.linalg.LinAlgError, ValueError):
                 return None, self._count(it, n_fac)
             if not np.all(np.isfinite(dz)):
                 return None, self._count(it, n_fac)
             z = z + dz
             norm = math.sqrt(np.dot(w * dz, dz))
-            th = norm / prev if prev < math.inf else 1.0
+            first = prev == math.inf
+            th = 1.0 if first else norm / prev  # contraction of the last update
             if norm <= prm.newton_tol:
                 if fresh:  # a full Newton step: the error left is ~ norm^2
                     return z, self._count(it, n_fac)
                 # chord: linear convergence at rate th leaves an error ~ norm th / (1 - th)
                 if th <= 0.5 and norm * th / (1.0 - th) <= prm.chord_error * prm.newton_tol:
                     return z, self._count(it, n_fac)
-                if th > 0.5:  # not contracting any more: finish with one full Newton step
+                if th > 0.5 and th_prev <= prm.chord_contraction:
+                    # it contracted well and has now stopped below newton_tol: that is the
+                    # round-off floor of the update (the previous iterate's error was already
+                    # < norm_prev * th_prev / (1 - th_prev), below the floor), not slow chord;
+                    # accepted like any stall only if the residual has really fallen
+                    if self.residual_ok(z, res0):
+                        return z, self._count(it, n_fac)
+                    return None, self._count(it, n_fac)
+                if th > 0.5:  # slow contraction: finish with one full Newton step
                     fac = None
             elif prev <= prm.newton_stall_tol and norm >= 0.5 * prev:
                 # stall at the round-off floor: the update no longer halves although the previous
@@ -361,14 +416,21 @@ class _Engine:
                 if not (fresh and prev_fresh):  # a stale chord matrix, not the floor: refactor
                     fac = None
                 else:
-                    r_end = float(np.max(np.abs(self.f.residual(z[:-1], z[-1]))))
-                    if r_end <= max(prm.newton_stall_residual * res0, self.residual_floor(z)):
+                    if self.residual_ok(z, res0):
                         return z, self._count(it, n_fac)
                     return None, self._count(it, n_fac)
-            elif prm.chord and th > prm.chord_contraction:
+            elif prm.chord and not first and th > prm.chord_contraction:
                 fac = None  # slow contraction: refactor at the current iterate next time
-            prev, prev_fresh = norm, fresh
+            prev, prev_fresh, th_prev = norm, fresh, (th if not first else 1.0)
         return None, self._count(max_it, n_fac)
+
+    def residual_ok(self, z, res0):
+        """A stalled iterate's residual max-norm is at the problem's round-off floor or has
+        fallen to newton_stall_residual times its value at the start (res0)."""
+        r = self.f.residual(z[:-1], z[-1])
+        if not np.all(np.isfinite(r)):
+            return False
+        return float(np.max(np.abs(r))) <= max(self.prm.newton_stall_residual * res0, self.residual_floor(z))
 
     def residual_floor(self, z):
         """Round-off level of the residual max-norm at z (the problem's ``residual_floor`` if it
@@ -396,13 +458,21 @@ class _Engine:
         a, fa = 0.0, t0[-1]
         za, ta = z0, t0
         b = ds
-        zb, _ = self.correct(z0 + b * t0, t0, w)
-        if zb is None:
+        # the accepted step came from the quadratic predictor, whose hyperplane is not the one at
+        # sigma = ds of the straight line used here: the sign change may lie a little beyond ds
+        for _ in range(self.prm.fold_max_expand + 1):
+            zb, _ = self.correct(z0 + b * t0, t0, w)
+            if zb is None:
+                return None, False, None
+            tb = self.tangent(zb, t0, w, self.last_factor)
+            if tb is None:
+                return None, False, None
+            fb = tb[-1]
+            if (fb > 0) != (fa > 0):
+                break
+            b *= 1.5
+        else:
             return None, False, None
-        tb = self.tangent(zb, t0, w)
-        if tb is None:
-            return None, False, None
-        fb = tb[-1]
         best = (zb, tb)
         side = 0
         ends = lambda: ((za, ta, a), (zb, tb, b))  # noqa: E731
@@ -415,7 +485,7 @@ class _Engine:
             zc, _ = self.correct(z0 + c * t0, t0, w)
             if zc is None:
                 return best, False, ends()
-            tc = self.tangent(zc, t0, w)
+            tc = self.tangent(zc, t0, w, self.last_factor)
             if tc is None:
                 return best, False, ends()
             fc = tc[-1]
@@ -510,15 +580,18 @@ def continue_branch(problem: ContinuationProblem, u0: np.ndarray, p0: float, *,
         return ContinuationResult(points, folds, "left_domain",
                                   f"start p = {p0} lies outside [{prm.p_min}, {prm.p_max}]", 0)
     steps = 0
+    t_old, h_old = None, None  # previous tangent and the step from its point to z
     while steps < prm.max_steps:
         z_pred = z + ds * t
+        if prm.quadratic_predictor and t_old is not None:
+            z_pred = z_pred + (ds * ds / (2.0 * h_old)) * (t - t_old)
         z_new, iters = eng.correct(z_pred, t, w)
         reason = None
         mon_new = None
         if z_new is None:
             reason = f"Newton failed ({iters} iterations)"
         else:
-            t_new = eng.tangent(z_new, t, w)
+            t_new = eng.tangent(z_new, t, w, eng.last_factor)
             if t_new is None:
                 reason = "singular bordered system"
             else:
@@ -572,6 +645,7 @@ def continue_branch(problem: ContinuationProblem, u0: np.ndarray, p0: float, *,
             notify("fold", {"index": fp.index, "p": fp.point.p, "kind": kind, "located": ok})
         if mon is not None:
             mon_prev, mon, ds_prev = mon, mon_new, ds
+        t_old, h_old = t, ds
         z, t = z_new, t_new
         points.append(ContinuationPoint(z[:-1].copy(), float(z[-1]), t[:-1].copy(), float(t[-1]), mon))
         notify("step", {"step": steps, "p": float(z[-1]), "ds": ds, "iterations": iters})
