@@ -65,10 +65,12 @@ from threadpoolctl import threadpool_limits
 
 from drod.reference.continuation import ContinuationParams, continue_branch, newton_fixed_p
 
-try:  # LAPACK's selected-eigenvalue symmetric solver (syevr); numpy has only all eigenvalues
+try:  # LAPACK's selected-eigenvalue symmetric solver (syevx) and Cholesky (potrf / potrs);
+    # numpy has only all eigenvalues and no reusable factorisation
     from scipy.linalg import eigh as _eigh
-except ImportError:  # pragma: no cover - scipy optional: numpy's eigvalsh, same eigenvalue
-    _eigh = None
+    from scipy.linalg.lapack import dpotrf as _potrf, dpotrs as _potrs  # direct: no wrapper cost
+except ImportError:  # pragma: no cover - scipy optional: numpy's eigh, same eigenvalue
+    _eigh = _potrf = _potrs = None
 
 __all__ = [
     "ReferenceParams",
@@ -189,6 +191,11 @@ class ReferenceParams:
     monitor_floor: float = 1e-6
     # Chord (Shamanskii) Newton in the corrector (see ContinuationParams.chord).
     chord: bool = True
+    # equilibrium() follows the branch only to reach alpha (its answer is a final Newton solve at
+    # alpha), so it may take long steps: ds_max 4 (initial ds = ds_max / 8) with all guards on
+    # (angle, distance, monitor (G), stop at the first fold). Measured n = 2, alpha = 100: 13 ms
+    # instead of 39 ms at ds_max 0.4, the same solution to 1e-11.
+    equilibrium_ds_max: float = 4.0
     # A branch whose Chebyshev tail (Solution.chebyshev_tail) exceeds this at any point is
     # "unresolved": a resolved theta has its top modes at round-off (< 1e-12 at the default M,
     # tests), while e.g. n = 2 at alpha 1e9 with M = 400 has 6e-5.
@@ -284,6 +291,71 @@ class ChebyshevGrid:
         c[np.diag_indices(self.m)] -= q[1:]
         return c
 
+    def _rayleigh(self, q, v):
+        bv = self.B @ v
+        return float((bv @ bv - np.dot(q[1:] * v, v)) / (v @ v))
+
+    def lowest_eigenpair(self, q: np.ndarray, hint=None) -> tuple[float, np.ndarray]:
+        """(lambda_0, v) of (4) for the potential q (M+1,); ``hint`` = a previous (lambda, v) of a
+        nearby potential (along a branch) makes it ~2x cheaper: shifted inverse iteration.
+
+        With a hint: sigma = lambda_hint - (0.05 |lambda_hint| + 0.5) is certified below every
+        eigenvalue by a successful Cholesky factorisation of C - sigma I (Sylvester: C - sigma I
+        is positive definite), so inverse iteration from v_hint converges to lambda_0 (the
+        eigenvalue nearest sigma) at the rate (lambda_0 - sigma) / (lambda_1 - sigma); it stops
+        when the residual |C x - rho x| is below 1e-8 (1 + |rho|) (rho then exact to ~r^2 / gap),
+        and a second Cholesky at rho - 2 r certifies that no eigenvalue lies below, i.e. that rho is
+        lambda_0 and not a higher one. Anything failing falls back to :meth:`lowest_eigenvalue`'s
+        direct solve. Same value either way to ~1e-13."""
+        if hint is not None and _potrf is not None:
+            out = self._inverse_iteration(q, hint)
+            if out is not None:
+                return out
+        c = self.stability_matrix(q)
+        if _eigh is not None:
+            v = _eigh(c, subset_by_index=[0, 0], driver="evx", check_finite=False)[1][:, 0]
+        else:
+            v = np.linalg.eigh(c)[1][:, 0]
+        return self._rayleigh(q, v), v
+
+    def _inverse_iteration(self, q, hint):
+        lam_h, v = hint
+        c = self.stability_matrix(q)
+        idx = np.diag_indices(self.m)
+        delta = 0.05 * abs(lam_h) + 0.5  # margin below the previous eigenvalue, 1/L^2
+        cf = None
+        for _ in range(4):  # widen the margin x4 until the shift is below the spectrum
+            c_s = c.copy()
+            c_s[idx] -= lam_h - delta
+            u, info = _potrf(c_s, lower=0, clean=0, overwrite_a=1)
+            if info == 0:
+                cf = u
+                break
+            delta *= 4.0
+        if cf is None:
+            return None
+        x = v / np.linalg.norm(v)
+        qi = q[1:]
+        for _ in range(12):
+            x, info = _potrs(cf, x, lower=0)
+            if info != 0:
+                return None
+            nx = np.linalg.norm(x)
+            if not (nx > 0 and math.isfinite(nx)):
+                return None
+            x /= nx
+            bx = self.B @ x
+            rho = float(bx @ bx - np.dot(qi * x, x))
+            r = float(np.linalg.norm(self.B.T @ bx - qi * x - rho * x))
+            if r <= 1e-8 * (1.0 + abs(rho)):
+                c_s = c.copy()
+                c_s[idx] -= rho - 2.0 * r - 1e-12 * (1.0 + abs(rho))
+                # certificate: C - (rho - 2 r) I positive definite, nothing below, rho is lambda_0
+                if _potrf(c_s, lower=0, clean=0, overwrite_a=1)[1] != 0:
+                    return None
+                return rho, x
+        return None
+
     def lowest_eigenvalue(self, q: np.ndarray) -> float:
         """Lowest eigenvalue of (4) for the potential q (M+1,) at the nodes (1/L^2).
 
@@ -324,6 +396,7 @@ class RodBVP:
         self.n, self.g = float(n), grid
         self.k0 = 2.0 * math.pi * self.n
         self.one_minus_s = 1.0 - grid.s
+        self._eig_hint = None  # last (eigenvalue, eigenvector) of monitor()
 
     @property
     def grid(self) -> "ChebyshevGrid":
@@ -337,7 +410,9 @@ class RodBVP:
         quantity of the continuation's tunnelling guard (zero exactly at folds). Runs with the
         caller's BLAS threads (compute_branch sets ReferenceParams.blas_threads around the whole
         run; a per-call threadpool_limits re-reads the thread pools and cost ~1.5 ms a call)."""
-        return self.g.lowest_eigenvalue(alpha * self.one_minus_s * np.sin(th))
+        lam, v = self.g.lowest_eigenpair(alpha * self.one_minus_s * np.sin(th), self._eig_hint)
+        self._eig_hint = (lam, v)  # the next call is usually a nearby point of the same branch
+        return lam
 
     def residual_floor(self, th, alpha) -> float:
         """Round-off level of max|F| at (theta, alpha): 64 eps times the largest term, the
@@ -760,7 +835,12 @@ def equilibrium(n, alpha, *, params: ReferenceParams | None = None) -> Solution:
     if alpha == 0.0:
         prm, grid, _ = _setup(n, 1.0, params)
         return Solution(n, 0.0, -2.0 * math.pi * n * grid.s, grid)
-    branch = compute_branch(n, alpha_max=alpha, params=params, max_folds=1)
+    prm = params if params is not None else ReferenceParams()
+    if not isinstance(prm, ReferenceParams):
+        raise ValueError(f"params must be a ReferenceParams, got {type(prm).__name__}")
+    prm = dataclasses.replace(prm, ds=max(prm.equilibrium_ds_max / 8, prm.ds_min),
+                              ds_max=prm.equilibrium_ds_max)
+    branch = compute_branch(n, alpha_max=alpha, params=prm, max_folds=1)
     if branch.folds:
         f = branch.folds[0]
         raise ValueError(f"alpha = {alpha:g} lies beyond the first upper fold of n = {n:g} at "

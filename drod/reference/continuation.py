@@ -83,10 +83,11 @@ class ContinuationProblem(Protocol):
     def jacobian_p(self, u: np.ndarray, p: float) -> np.ndarray: ...
 
 
-try:  # LAPACK's factor / solve split (getrf / getrs): numpy exposes only the combined gesv
-    from scipy.linalg import lu_factor as _lu_factor, lu_solve as _lu_solve
+try:  # LAPACK's factor / solve split (getrf / getrs): numpy exposes only the combined gesv.
+    # Called directly: scipy.linalg.lu_factor's wrapper costs ~20 us a call, a tenth of a solve.
+    from scipy.linalg.lapack import dgetrf as _getrf, dgetrs as _getrs
 except ImportError:  # pragma: no cover - scipy is optional; same results, one LU per solve
-    _lu_factor = _lu_solve = None
+    _getrf = _getrs = None
 
 
 class _Factor:
@@ -96,18 +97,20 @@ class _Factor:
     def __init__(self, A: np.ndarray):
         if not np.all(np.isfinite(A)):
             raise np.linalg.LinAlgError("non-finite matrix")
-        if _lu_factor is None:
+        if _getrf is None:
             self.A = A.copy()
         else:
-            self.lu = _lu_factor(A, check_finite=False)
-            d = np.abs(np.diag(self.lu[0]))
-            if d.min() == 0.0:
+            self.lu, self.piv, info = _getrf(A)
+            if info != 0:  # info > 0: an exactly zero pivot
                 raise np.linalg.LinAlgError("singular matrix")
 
     def solve(self, b: np.ndarray) -> np.ndarray:
-        if _lu_factor is None:
+        if _getrf is None:
             return np.linalg.solve(self.A, b)
-        return _lu_solve(self.lu, b, check_finite=False)
+        x, info = _getrs(self.lu, self.piv, b)
+        if info != 0:
+            raise np.linalg.LinAlgError("getrs failed")
+        return x
 
 
 @dataclasses.dataclass(frozen=True)
