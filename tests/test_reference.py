@@ -506,3 +506,20 @@ def test_too_fine_resolution_refused_up_front():
     with pytest.raises(ValueError, match="cap"):
         compute_branch(1000, alpha_max=default_alpha_max(1000))
     assert time.perf_counter() - t0 < 1.0  # refused before any work (it used to run for minutes)
+
+
+def test_stability_eigenvalue_weak_form_matches_collocation(branches):
+    """The lowest eigenvalue along the branch (certified inverse iteration on the symmetric weak
+    form of (4)) against two independent computations: the weak form's direct symmetric solve and
+    the collocation operator's nonsymmetric eigenvalues (a different discretisation; both are
+    spectrally accurate, so they agree to round-off ~1e-10 times the eigenvalue scale)."""
+    b = branches(3)
+    g = b.grid
+    scale = max(1.0, float(np.max(np.abs(b.min_eigenvalue))))
+    for k in range(0, len(b), max(1, len(b) // 6)):
+        th, a = b.theta_nodes[k], b.alpha[k]
+        q = a * (1 - g.s) * np.sin(th)
+        assert b.min_eigenvalue[k] == pytest.approx(g.lowest_eigenvalue(q), abs=1e-10 * scale)
+        L = -g.D2 - np.diag(q)
+        colloc = float(np.min(np.linalg.eigvals((L @ g.P)[1:-1]).real))
+        assert b.min_eigenvalue[k] == pytest.approx(colloc, abs=1e-8 * scale)

@@ -7,9 +7,15 @@ Chebyshev intervals M is doubled. n = 7 is run once (plus its doubled-M check). 
 reach zero ("near folds": a fold pair that has disappeared through a cusp) are located by golden
 section in alpha.
 
-Writes results/reference/bench.json and results/reference/folds.md and prints both.
+Peers in the same run: XPPAUT's AUTO (optional extra ``auto``: xpplab) for the branch of n = 2
+(alpha 0 -> 400) and n = 5 (0 -> 25 n^3), and scipy's solve_bvp for one equilibrium (n = 2,
+alpha = 100) at equal accuracy: median wall and CPU time of --repeats warm runs, both fold
+tables, each solver's fold change at its own doubled resolution.
 
-    python tools/bench_reference.py [--repeats 3] [--out results/reference]
+Writes results/reference/bench.json, results/reference/folds.md and results/reference/peers.md
+and prints them.
+
+    python tools/bench_reference.py [--repeats 5] [--out results/reference] [--no-auto]
 """
 
 from __future__ import annotations
@@ -27,7 +33,7 @@ import numpy as np
 
 from drod.reference import default_alpha_max
 from drod.reference.continuation import newton_fixed_p
-from drod.reference import ReferenceParams, Solution, auto_nodes, compute_branch
+from drod.reference import ReferenceParams, Solution, auto_nodes, compute_branch, equilibrium
 
 
 def near_folds(branch):
@@ -83,54 +89,175 @@ b ss
 done
 """
 
+# AUTO's settings (issue 13: its best setup on the minimal three-equation system)
+AUTO_SETTINGS = dict(ncol=4, epsl=1e-8, epsu=1e-8, epss=1e-6, dsmax=5.0, ds=0.5, dsmin=1e-6, nmax=5000, npr=5000)
 
-def run_auto(n, alpha_max, repeats, ntst_list=(40, 80)):
-    """Optional peer: XPPAUT's AUTO (PyPI xpplab) on the same BVP, alpha 0 -> alpha_max.
 
-    Each run loads the model fresh (time includes the integration to the rest shape at a = 0,
-    which is exact: theta = -2 pi n s). Returns None if xpplab is not installed."""
+def timed(fn, repeats):
+    """fn() once to warm up, then ``repeats`` timed runs: (last result, walls [s], cpus [s])."""
+    out = fn()
+    walls, cpus = [], []
+    for _ in range(repeats):
+        t0, c0 = time.perf_counter(), time.process_time()
+        out = fn()
+        walls.append(time.perf_counter() - t0)
+        cpus.append(time.process_time() - c0)
+    return out, walls, cpus
+
+
+def _med(xs):
+    return statistics.median(xs)
+
+
+def _fold_diff(a, b):
+    """Max |a_i - b_i| and max relative, or None when the fold counts differ."""
+    if len(a) != len(b) or not a:
+        return None, None
+    d = [abs(x - y) for x, y in zip(a, b)]
+    return max(d), max(di / abs(y) for di, y in zip(d, b))
+
+
+def auto_folds(path, alpha_max, ntst):
+    import xpplab
+
+    m = xpplab.load(str(path))
+    m.run()
+    d = m.auto.start("bvp", "a", ntst=ntst, parmin=-1.0, parmax=alpha_max, **AUTO_SETTINGS)
+    return [p.value for p in d.special() if p.type == "LP"]
+
+
+def peer_auto(n, alpha_max, repeats):
+    """drod.reference.compute_branch against XPPAUT's AUTO (PyPI xpplab) on the same BVP and
+    alpha range, in the same process: median wall and CPU time of ``repeats`` warm runs each
+    (AUTO's run includes loading the model and integrating the rest shape, ~1 ms), both fold
+    tables, each fold's change at the solver's own doubled resolution (M -> 2M, ntst 40 -> 80).
+    None if xpplab is not installed."""
     try:
         import xpplab
     except ImportError:
         return None
     import tempfile
 
-    ref = compute_branch(n, alpha_max=alpha_max)
-    ours = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        compute_branch(n, alpha_max=alpha_max)
-        ours.append(time.perf_counter() - t0)
-    out = {"n": n, "alpha_max": alpha_max, "xpplab_version": getattr(xpplab, "__version__", "?"),
-           "reference_wall_time_s_median": statistics.median(ours),
-           "reference_folds": [f.alpha for f in ref.folds], "auto": []}
+    b, dw, dc = timed(lambda: compute_branch(n, alpha_max=alpha_max), repeats)
+    m = b.n_nodes
+    b2 = compute_branch(n, alpha_max=alpha_max, params=ReferenceParams(n_nodes=2 * m))
+    ours = [f.alpha for f in b.folds]
+    ours2 = [f.alpha for f in b2.folds]
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "rod.ode"
         path.write_text(_AUTO_ODE.format(n=n, u0=-2 * math.pi * n))
-        for ntst in ntst_list:
-            times, folds = [], []
-            for _ in range(repeats):
-                t0 = time.perf_counter()
-                m = xpplab.load(str(path))
-                m.run()
-                d = m.auto.start("bvp", "a", ntst=ntst, nmax=5000, ds=0.5, dsmin=1e-6, dsmax=5.0,
-                                 parmin=-1.0, parmax=alpha_max, npr=5000)
-                times.append(time.perf_counter() - t0)
-                folds = [p.value for p in d.special() if p.type == "LP"]
-            rel = (max(abs(a - b) / b for a, b in zip(folds, out["reference_folds"]))
-                   if len(folds) == len(ref.folds) and folds else None)
-            out["auto"].append({"ntst": ntst, "ncol": 4, "wall_time_s_median": statistics.median(times),
-                                "wall_time_s_all": times, "folds": folds, "max_rel_diff_vs_reference": rel})
-    return out
+        af, aw, ac = timed(lambda: auto_folds(path, alpha_max, 40), repeats)
+        af2 = auto_folds(path, alpha_max, 80)
+    d_abs, d_rel = _fold_diff(ours, ours2)
+    a_abs, a_rel = _fold_diff(af, af2)
+    # AUTO's folds matched to drod's (nearest): AUTO may miss folds
+    match = []
+    for a in af:
+        k = int(np.argmin([abs(a - x) for x in ours])) if ours else None
+        match.append(None if k is None else abs(a - ours[k]) / ours[k])
+    return {
+        "n": n, "alpha_max": alpha_max, "repeats": repeats, "xpplab_version": getattr(xpplab, "__version__", "?"),
+        "auto_settings": {"ntst": 40, **AUTO_SETTINGS},
+        "reference": {"n_nodes": m, "points": len(b), "rejected": b.n_rejected, "status": b.status,
+                      "wall_s_median": _med(dw), "cpu_s_median": _med(dc), "wall_s_all": dw, "cpu_s_all": dc,
+                      "folds": ours, "kinds": [f.kind for f in b.folds], "folds_doubled_M": ours2,
+                      "doubled_max_abs_change": d_abs, "doubled_max_rel_change": d_rel},
+        "auto": {"wall_s_median": _med(aw), "cpu_s_median": _med(ac), "wall_s_all": aw, "cpu_s_all": ac,
+                 "folds": af, "folds_ntst80": af2, "doubled_max_abs_change": a_abs, "doubled_max_rel_change": a_rel,
+                 "rel_diff_to_reference_fold": match, "missed_folds": len(ours) - len(af)},
+        "ratio_wall": _med(dw) / _med(aw), "ratio_cpu": _med(dc) / _med(ac),
+    }
+
+
+def _bvp_solve(n, alpha, tol):
+    from scipy.integrate import solve_bvp
+
+    k = 2 * math.pi * n
+    x = np.linspace(0.0, 1.0, 41)
+    y = np.vstack([-k * x, -k * np.ones_like(x)])  # the rest shape: exact at alpha = 0
+    return solve_bvp(lambda s, y: np.vstack([y[1], alpha * (1 - s) * np.cos(y[0])]),
+                     lambda ya, yb: np.array([ya[0], yb[1] + k]), x, y, tol=tol, max_nodes=200000)
+
+
+def peer_solve_bvp(n, alpha, repeats, tols=(1e-6, 1e-7, 1e-8, 1e-9)):
+    """reference.equilibrium(n, alpha) against scipy.integrate.solve_bvp (from the rest shape,
+    41 nodes, at each tol). Error = max |theta - theta_ref| on 201 points, theta_ref =
+    equilibrium at twice the default M (whose own uncertainty, ~1e-10, is its change from 1.5x M).
+    "Equal accuracy": the fastest solve_bvp whose error is <= drod's default error (or, if none
+    is, the most accurate one)."""
+    try:
+        from scipy.integrate import solve_bvp  # noqa: F401  (the test extra; used in _bvp_solve)
+    except ImportError:
+        return None
+    s = np.linspace(0.0, 1.0, 201)
+    m = auto_nodes(n, alpha)
+    ref = equilibrium(n, alpha, params=ReferenceParams(n_nodes=2 * m))
+    ref15 = equilibrium(n, alpha, params=ReferenceParams(n_nodes=int(8 * math.ceil(1.5 * m / 8))))
+    ref_unc = float(np.max(np.abs(ref15.theta(s) - ref.theta(s))))
+    sol, dw, dc = timed(lambda: equilibrium(n, alpha), repeats)
+    e_d = float(np.max(np.abs(sol.theta(s) - ref.theta(s))))
+    rows = []
+    for tol in tols:
+        r, bw, bc = timed(lambda: _bvp_solve(n, alpha, tol), repeats)
+        err = float(np.max(np.abs(r.sol(s)[0] - ref.theta(s)))) if r.status == 0 else math.nan
+        rows.append({"tol": tol, "status": int(r.status), "nodes": int(r.x.size), "error": err,
+                     "wall_s_median": _med(bw), "cpu_s_median": _med(bc)})
+    ok = [r for r in rows if r["error"] <= e_d]
+    pick = min(ok, key=lambda r: r["cpu_s_median"]) if ok else min(rows, key=lambda r: r["error"])
+    return {"n": n, "alpha": alpha, "repeats": repeats, "reference_uncertainty": ref_unc,
+            "equilibrium": {"n_nodes": m, "error": e_d, "wall_s_median": _med(dw), "cpu_s_median": _med(dc),
+                            "wall_s_all": dw, "cpu_s_all": dc},
+            "solve_bvp": rows, "equal_accuracy_tol": pick["tol"],
+            "ratio_wall": _med(dw) / pick["wall_s_median"], "ratio_cpu": _med(dc) / pick["cpu_s_median"]}
+
+
+def peers_markdown(autos, bvp, machine):
+    lines = ["# The reference solver against AUTO and scipy.integrate.solve_bvp", "",
+             "Generated by `python tools/bench_reference.py` (same process, warm, median of the given number "
+             "of runs; CPU = time.process_time, wall = time.perf_counter). AUTO: XPPAUT's AUTO via xpplab on "
+             "theta' = k, k' = alpha (1-s) cos theta, s' = 1, theta(0) = 0, k(1) = -2 pi n, s(0) = 0, ntst 40, "
+             "ncol 4, epsl = epsu = 1e-8, epss = 1e-6, dsmax 5. Fold accuracy: each solver's largest fold change "
+             "at its own doubled resolution (drod M -> 2M, AUTO ntst 40 -> 80).", "",
+             "| n | alpha range | drod CPU [s] | drod wall [s] | AUTO CPU [s] | AUTO wall [s] | ratio drod/AUTO (CPU, wall) | drod folds | AUTO folds | drod doubled-M rel change | AUTO doubled-ntst rel change |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for a in autos:
+        r, u = a["reference"], a["auto"]
+        f = lambda x: "n/a" if x is None else f"{x:.1e}"  # noqa: E731
+        lines.append(f"| {a['n']} | 0 - {a['alpha_max']:g} | {r['cpu_s_median']:.3f} | {r['wall_s_median']:.3f} | "
+                     f"{u['cpu_s_median']:.3f} | {u['wall_s_median']:.3f} | {a['ratio_cpu']:.2f}, {a['ratio_wall']:.2f} | "
+                     f"{len(r['folds'])} | {len(u['folds'])} | {f(r['doubled_max_rel_change'])} | "
+                     f"{f(u['doubled_max_rel_change'])} |")
+    for a in autos:
+        lines += ["", f"Folds, n = {a['n']} (alpha; AUTO's matched to the nearest drod fold):", "",
+                  "| # | kind | drod | drod at 2M | AUTO ntst 40 |", "|---|---|---|---|---|"]
+        af = list(a["auto"]["folds"])
+        for i, (x, k) in enumerate(zip(a["reference"]["folds"], a["reference"]["kinds"])):
+            x2 = a["reference"]["folds_doubled_M"][i] if i < len(a["reference"]["folds_doubled_M"]) else math.nan
+            near = min(af, key=lambda y: abs(y - x)) if af else None
+            au = f"{near:.10f}" if near is not None and abs(near - x) < 1e-4 * x else "missed"
+            lines.append(f"| {i} | {k} | {x:.10f} | {x2:.10f} | {au} |")
+    if bvp is not None:
+        e = bvp["equilibrium"]
+        lines += ["", f"Single equilibrium, n = {bvp['n']}, alpha = {bvp['alpha']:g} (below the first fold): "
+                  f"error = max |theta - theta_ref| on 201 points, theta_ref = equilibrium at 2M (its own "
+                  f"uncertainty {bvp['reference_uncertainty']:.1e}).", "",
+                  "| solver | setting | error | CPU [ms] | wall [ms] |", "|---|---|---|---|---|",
+                  f"| drod `equilibrium()` | M = {e['n_nodes']} | {e['error']:.1e} | {1e3 * e['cpu_s_median']:.1f} | "
+                  f"{1e3 * e['wall_s_median']:.1f} |"]
+        for r in bvp["solve_bvp"]:
+            lines.append(f"| solve_bvp | tol {r['tol']:g} ({r['nodes']} nodes) | {r['error']:.1e} | "
+                         f"{1e3 * r['cpu_s_median']:.1f} | {1e3 * r['wall_s_median']:.1f} |")
+        lines += ["", f"Ratio drod / solve_bvp at equal accuracy (solve_bvp tol {bvp['equal_accuracy_tol']:g}): "
+                  f"{bvp['ratio_cpu']:.2f} CPU, {bvp['ratio_wall']:.2f} wall."]
+    lines += ["", f"Machine: {machine['platform']}, {machine['cpu_count']} CPUs, load average at start/end "
+              f"{machine['loadavg_at_start'][0]:.1f}/{machine.get('loadavg_at_end', [math.nan])[0]:.1f} (shared: "
+              f"compare the ratios, measured in one run)."]
+    return "\n".join(lines) + "\n"
 
 
 def run_one(n, repeats):
     am = default_alpha_max(n)
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        b = compute_branch(n, alpha_max=am)
-        times.append(time.perf_counter() - t0)
+    b, times, cpus = timed(lambda: compute_branch(n, alpha_max=am), repeats)
     m = auto_nodes(n, am)
     b2 = compute_branch(n, alpha_max=am, params=ReferenceParams(n_nodes=2 * m))
     same = len(b2.folds) == len(b.folds)
@@ -138,7 +265,8 @@ def run_one(n, repeats):
     return b, {
         "n": n, "alpha_max": am, "n_nodes": b.n_nodes, "points": len(b), "rejected_steps": b.n_rejected,
         "status": b.status, "runs": repeats, "wall_time_s_median": statistics.median(times),
-        "wall_time_s_all": times, "folds": len(b.folds), "hypothesis_2(n-1)": len(b.folds) == 2 * (n - 1),
+        "wall_time_s_all": times, "cpu_time_s_median": statistics.median(cpus), "cpu_time_s_all": cpus,
+        "folds": len(b.folds), "hypothesis_2(n-1)": len(b.folds) == 2 * (n - 1),
         "doubled_M_same_fold_count": same, "doubled_M_max_rel_fold_change": dmax,
         "hamiltonian_spread_max": float(np.max(b.hamiltonian_spread)),
         "last_upper_fold_over_n3": max((f.alpha for f in b.folds if f.kind == "upper"), default=float("nan")) / n**3,
@@ -151,7 +279,7 @@ def run_one(n, repeats):
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--out", default="results/reference")
     ap.add_argument("--ns", default="2,3,4,5,6")
     ap.add_argument("--once", default="7", help="windings run once (comma list, may be empty)")
@@ -170,18 +298,35 @@ def main(argv=None) -> int:
         _, r = run_one(n, args.repeats if n in ns else 1)
         results.append(r)
         print(f"n = {n}: {r['folds']} folds (2(n-1) = {2 * (n - 1)}: {r['hypothesis_2(n-1)']}), "
-              f"M = {r['n_nodes']}, {r['points']} points, median {r['wall_time_s_median']:.2f} s "
+              f"M = {r['n_nodes']}, {r['points']} points, median {r['wall_time_s_median']:.2f} s wall, "
+              f"{r['cpu_time_s_median']:.2f} s CPU "
               f"over {r['runs']} runs, doubled-M max rel fold change {r['doubled_M_max_rel_fold_change']:.1e}, "
               f"near folds {r['near_folds']}", flush=True)
-    auto = None if args.no_auto else run_auto(2, 400.0, args.repeats)
-    if auto is not None:
-        print(f"AUTO peer (xpplab {auto['xpplab_version']}), n = 2, alpha 0 -> 400: reference "
-              f"{auto['reference_wall_time_s_median']:.2f} s; " + "; ".join(
-                  f"AUTO ntst={a['ntst']}: {a['wall_time_s_median']:.2f} s, folds {a['folds']}, "
-                  f"max rel diff {a['max_rel_diff_vs_reference']}" for a in auto["auto"]), flush=True)
+    autos = []
+    if not args.no_auto:
+        for n, am in ((2, 400.0), (5, default_alpha_max(5))):
+            a = peer_auto(n, am, args.repeats)
+            if a is None:
+                print("xpplab not installed: AUTO comparison skipped (pip install drod[auto])", flush=True)
+                break
+            autos.append(a)
+            print(f"n = {n}, alpha 0 -> {am:g}: drod {a['reference']['cpu_s_median']:.3f} s CPU "
+                  f"({a['reference']['wall_s_median']:.3f} s wall), AUTO {a['auto']['cpu_s_median']:.3f} s CPU "
+                  f"({a['auto']['wall_s_median']:.3f} s wall): ratio {a['ratio_cpu']:.2f} CPU, {a['ratio_wall']:.2f} "
+                  f"wall; folds drod {len(a['reference']['folds'])}, AUTO {len(a['auto']['folds'])}; doubled-resolution "
+                  f"rel change drod {a['reference']['doubled_max_rel_change']}, AUTO {a['auto']['doubled_max_rel_change']}",
+                  flush=True)
+    bvp = peer_solve_bvp(2, 100.0, args.repeats)
+    if bvp is not None:
+        print(f"equilibrium(2, 100): {1e3 * bvp['equilibrium']['cpu_s_median']:.1f} ms CPU, error "
+              f"{bvp['equilibrium']['error']:.1e}; solve_bvp at equal accuracy (tol {bvp['equal_accuracy_tol']:g}): "
+              f"ratio {bvp['ratio_cpu']:.2f} CPU, {bvp['ratio_wall']:.2f} wall", flush=True)
     machine["loadavg_at_end"] = os.getloadavg()
-    (out / "bench.json").write_text(json.dumps({"machine": machine, "results": results, "auto_peer": auto},
-                                               indent=2) + "\n")
+    (out / "bench.json").write_text(json.dumps({"machine": machine, "results": results, "auto_peer": autos,
+                                                "solve_bvp_peer": bvp}, indent=2) + "\n")
+    peers_md = peers_markdown(autos, bvp, machine)
+    (out / "peers.md").write_text(peers_md)
+    print(peers_md)
 
     lines = ["# Folds of the branch from the rest shape (drod.reference)", "",
              "Generated by `python tools/bench_reference.py` (Chebyshev collocation + pseudo-arclength "
@@ -194,24 +339,15 @@ def main(argv=None) -> int:
         for i, f in enumerate(r["fold_table"]):
             lines.append(f"| {r['n']} | {i} | {f['kind']} | {f['alpha']:.8f} | {f['clamp_curvature']:.8f} | "
                          f"{f['tip_angle']:.6f} | {f['tip_x']:.6f} | {f['tip_y']:.6f} |")
-    lines += ["", "| n | folds | 2(n-1) holds | M | points | median wall time [s] | |d| doubled M | "
+    lines += ["", "| n | folds | 2(n-1) holds | M | points | median wall (CPU) time [s] | |d| doubled M | "
               "last upper fold / n^3 | near folds (alpha, min eigenvalue > 0) |",
               "|---|---|---|---|---|---|---|---|---|"]
     for r in results:
         nf = "; ".join(f"{x['alpha']:.3f}, {x['min_eigenvalue']:.4f}" for x in r["near_folds"]) or "-"
         lines.append(f"| {r['n']} | {r['folds']} | {'yes' if r['hypothesis_2(n-1)'] else 'NO'} | {r['n_nodes']} | "
-                     f"{r['points']} | {r['wall_time_s_median']:.2f} ({r['runs']} runs) | "
+                     f"{r['points']} | {r['wall_time_s_median']:.2f} ({r['cpu_time_s_median']:.2f}), {r['runs']} runs | "
                      f"{r['doubled_M_max_rel_fold_change']:.1e} | {r['last_upper_fold_over_n3']:.3f} | {nf} |")
-    if auto is not None:
-        lines += ["", f"Peer: XPPAUT's AUTO (xpplab {auto['xpplab_version']}, orthogonal collocation, "
-                  f"ncol = 4), n = 2, alpha 0 -> 400, median of {args.repeats} runs; reference "
-                  f"(this solver, same range): {auto['reference_wall_time_s_median']:.2f} s.", "",
-                  "| AUTO ntst | wall time [s] | folds (alpha) | max rel diff vs reference |",
-                  "|---|---|---|---|"]
-        for a in auto["auto"]:
-            d = "n/a" if a["max_rel_diff_vs_reference"] is None else f"{a['max_rel_diff_vs_reference']:.1e}"
-            lines.append(f"| {a['ntst']} | {a['wall_time_s_median']:.2f} | "
-                         f"{', '.join(f'{x:.8f}' for x in a['folds'])} | {d} |")
+    lines += ["", "Peers (AUTO, scipy's solve_bvp), in the same run: peers.md."]
     lines += ["", f"Machine: {machine['platform']}, {machine['cpu_count']} CPUs, Python {machine['python']}, "
               f"numpy {machine['numpy']}, OPENBLAS_NUM_THREADS={machine['OPENBLAS_NUM_THREADS']} "
               f"(the solver itself uses 1 BLAS thread), load average at start/end "
