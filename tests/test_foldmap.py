@@ -101,9 +101,9 @@ def test_fold_count_and_alphas_agree_with_compute_branch(fmap, n):
         assert abs(mine.alpha - ref.alpha) < 1e-8 * ref.alpha
 
 
-@pytest.mark.xfail(strict=True, reason="compute_branch steps over the tight pair just after a birth "
-                                       "(issue 10 item 1, branch 'ref'); not merged here yet")
 def test_compute_branch_finds_the_tight_pair_just_after_each_birth(fmap):
+    """Issue 10 item 1 (branch 'ref''s tunnelling guard): 1e-3 past a birth the pair is ~0.005 wide
+    (alpha ~ 57 and 172); compute_branch must find it at the default alpha_max and at a small one."""
     for c in fmap.cusps:
         n = c.n + 1e-3
         pair = [f.alpha for f in fmap.folds_at(n) if abs(f.alpha - c.alpha) < 0.05 * c.alpha]

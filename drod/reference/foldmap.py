@@ -216,6 +216,12 @@ class FoldSystem:
         A[m1, m1] = -float(np.sum(w * oms * np.sin(th) * v)) * self.alpha_unit
         return A
 
+    def residual_floor(self, u, n) -> float:
+        """Round-off level of max|G| (the engine accepts a stalled Newton below it): the rod rows'
+        (RodBVP.residual_floor: D2 acting on theta); the fold row g is O(1) and far below that."""
+        th, alpha = self.unpack(u)
+        return RodBVP(n, self.grid).residual_floor(th, alpha)
+
     def jacobian_p(self, u, n):
         th, alpha = self.unpack(u)
         rod = RodBVP(n, self.grid)
