@@ -42,6 +42,12 @@ Fold order. Along the branch from the rest shape the tip angle theta(1) increase
 (``fold_index`` 0 = the first fold met from the rest shape, always an upper fold); the tests hold
 this against :func:`compute_branch`.
 
+Guards. (5) has no ``monitor``, so the engine's tunnelling guard on the stability eigenvalue is
+not used on fold curves; its angle / distance / Newton guards are, and a cusp passed within one
+step is still seen (the tangent's n-component changes sign). Two cusps within one step (a
+swallowtail) would be missed; none occurs in the maps computed (every cusp is confirmed by
+compute_branch either side, and the fold counts agree with compute_branch in the tests).
+
 Seeds. The curves are started from the folds of :func:`compute_branch` at a few n0 (the integers
 in the window and its ends, ``FoldMapParams.seed_spacing``), each followed in both directions of n
 until it leaves the window or closes on itself; a seed fold already on a traced curve is skipped.
@@ -85,9 +91,9 @@ class FoldMapParams:
     # The curves are followed over [n_min - margin, n_max + margin] so that a cusp just outside the
     # window is still seen (and a fold near the edge is never cut by the domain test).
     margin: float = 0.05
-    # Pseudo-arclength steps in the W-norm of the engine (u = (theta, a), RMS over M+2 entries;
-    # one unit of n counts like n_scale... see FoldSystem): ds_max 0.25 keeps >= ~30 points per
-    # unit of n at n = 8 (the curve's alpha changes by ~4000 there) and turns cusps in >= 5 steps.
+    # Pseudo-arclength steps in the engine's W-norm (u = (theta, a), RMS over the M+2 entries, n
+    # weighted by n_scale): a unit of n is ~5-6 long in it, so ds_max 0.25 keeps >= ~20 points
+    # per unit of n (the plotted curves are smooth at that density; every point is an exact fold).
     ds: float = 0.02
     ds_max: float = 0.25
     ds_min: float = 1e-9
@@ -103,8 +109,9 @@ class FoldMapParams:
     # ReferenceParams.newton_tol), so 1e-8: with quadratic convergence the error left is then
     # ~1e-16, and iterations do not run into the floor.
     newton_tol: float = 1e-8
-    # Iterations: the first corrector update of (5) is not yet quadratic (see the module
-    # docstring); a step needing <= newton_easy_iter may grow, > newton_max_iter is rejected.
+    # Iterations: measured, a corrector of (5) takes 3-4 iterations down to that floor, so a step
+    # needing <= 4 may grow (with the engine's default 3 the step never grew: 3x the points);
+    # more than newton_max_iter and the step is rejected.
     newton_max_iter: int = 10
     newton_easy_iter: int = 4
     # Cusp location: relative arclength bracket of the engine's secant (n is quadratic in
@@ -228,9 +235,9 @@ class FoldSystem:
         return np.concatenate([rod.jacobian_n(th, alpha), [0.0]])
 
     # --- fold properties ---------------------------------------------------------------
-    def curvature_q(self, u, n) -> float:
-        """q of (7) made scale-free: w^T F_tt[v,v] / (w^T F_alpha) / |v|^2 * alpha_unit... returned
-        as (q, q / (|F_tt[v,v]| |w| / |w^T F_alpha|)) = (value, relative size)."""
+    def curvature_q(self, u, n) -> tuple[float, float]:
+        """(q, cosine): q of (7) (its sign gives the fold's kind) and the scale-free cusp residual
+        w.F_tt[v,v] / (|w| |F_tt[v,v]|) (0 at a cusp, order 1 at a regular fold)."""
         th, alpha = self.unpack(u)
         rod, v, w, _ = self._solve(u, n)
         ftt = alpha * self.one_minus_s * self.interior * np.cos(th) * v * v
