@@ -4,13 +4,17 @@ Each subcommand lives in its own ``drod/cli/<command>.py`` module exposing ``add
 ``run(args) -> int``; they are imported lazily so that ``drod --help`` stays fast.
 
 Bad input (a ``ValueError`` raised anywhere while validating arguments or scenarios) is reported as
-one line ``drod: error: ...`` with exit status 2, never as a traceback.
+one line ``drod: error: ...`` with exit status 2, never as a traceback; so is a file-system error
+(``OSError``: a full disk, a vanished directory) with exit status 1. Output into a closed pipe
+(``drod relax ... | head -3``) ends the command quietly with status 141 (128 + SIGPIPE), as Unix
+tools do.
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 # subcommand name -> (module, one-line help)
@@ -58,13 +62,34 @@ def main(argv: list[str] | None = None) -> int:
         print(f"drod: error: '{args._missing}' is not available in this build", file=sys.stderr)
         return 2
     try:
-        return int(args._run(args) or 0)
+        rc = int(args._run(args) or 0)
+        sys.stdout.flush()  # a closed pipe shows here, not at interpreter exit
+        return rc
+    except BrokenPipeError:
+        _silence_stdout()
+        return 141
     except ValueError as exc:
         print(f"drod: error: {exc}", file=sys.stderr)
         return 2
+    except OSError as exc:
+        where = f": {exc.filename}" if getattr(exc, "filename", None) else ""
+        print(f"drod: error: {exc.strerror or type(exc).__name__}{where}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print("drod: interrupted", file=sys.stderr)
         return 130
+
+
+def _silence_stdout() -> None:
+    """After EPIPE: point stdout at /dev/null so that the interpreter's final flush does not raise
+    again (the recipe of the Python docs, signal module, 'Note on SIGPIPE')."""
+    try:
+        fd = sys.stdout.fileno()
+    except (AttributeError, OSError, ValueError):  # not a real file (captured in tests)
+        return
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, fd)
+    os.close(devnull)
 
 
 if __name__ == "__main__":

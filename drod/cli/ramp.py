@@ -1,13 +1,14 @@
 """``drod ramp SCENARIO [--out DIR] [--resume]``: run a load-ramp scenario.
 
 Writes equilibria.csv (as it goes), jumps.json, summary.json, ramp.png and ramp.rrd into DIR
-(default ``out/<scenario name>``); prints the jumps next to the reference folds.
+(default ``out/<scenario name>``); prints the jumps next to the reference folds. DIR is locked for
+the duration of the run (a second run into it refuses); a fresh run first removes every file drod
+wrote there before (drod.ramp.output.OWNED_FILES), and nothing else.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import platform
 import sys
 import time
@@ -42,24 +43,47 @@ def _versions() -> dict:
     return v
 
 
-def run(args) -> int:
-    from drod.ramp.output import RunDirectory, scenario_fingerprint
-    from drod.ramp import RampParams, compare_jumps, richardson, run_ramp
+def _numerics(sc, use_richardson: bool):
+    """The ramp and relaxation parameters of a scenario (and --richardson)."""
     from drod.der.relax import RelaxParams
+    from drod.ramp import RampParams
+    from drod.ramp.check import richardson_params
+
+    params = RampParams(path=sc.load.path, step=sc.load.step, fold_tol=sc.detect.fold_tol,
+                        continuity_tol=sc.detect.continuity_tol)
+    if use_richardson:
+        params = richardson_params(params)  # both ramps localised finer, see RICHARDSON_LOCALISATION
+    relax_kw = {k: getattr(sc.relax, k) for k in ("method", "tol", "max_iterations", "dt_factor", "damping")}
+    relax_params = RelaxParams(**{k: v for k, v in relax_kw.items() if v is not None})
+    return params, relax_params
+
+
+def run(args) -> int:
+    import dataclasses
+
+    from drod.ramp.output import RunDirectory, safe_out_dir, scenario_fingerprint
     from drod.ramp.scenario import load_scenario
 
     sc = load_scenario(args.scenario)
-    out = Path(args.out) if args.out else Path("out") / sc.name
+    out = Path(args.out) if args.out else safe_out_dir("out", sc.name)
     use_richardson = sc.detect.richardson or args.richardson
-    # With Richardson extrapolation the bisection width enters the extrapolated fold amplified by
-    # (4 + 1)/3; localising ten times finer keeps it an order below the extrapolation's own error.
-    fold_tol = sc.detect.fold_tol / 10.0 if use_richardson else sc.detect.fold_tol
-    params = RampParams(path=sc.load.path, step=sc.load.step, fold_tol=fold_tol, continuity_tol=sc.detect.continuity_tol)
-    relax_kw = {k: getattr(sc.relax, k) for k in ("method", "tol", "max_iterations", "dt_factor", "damping")}
-    relax_params = RelaxParams(**{k: v for k, v in relax_kw.items() if v is not None})
-    run_dir = RunDirectory(out, fingerprint=scenario_fingerprint(sc.to_dict()), resume=args.resume)
-    if args.resume and run_dir.finished:
+    params, relax_params = _numerics(sc, use_richardson)
+    # every option that changes the numbers is part of the fingerprint: --resume never mixes them
+    options = {"richardson": use_richardson, "ramp": dataclasses.asdict(params), "relax": dataclasses.asdict(relax_params)}
+    run_dir = RunDirectory(out, fingerprint=scenario_fingerprint(sc.to_dict(), options=options), resume=args.resume)
+    try:
+        return _run(args, sc, out, run_dir, params, relax_params, use_richardson)
+    finally:
         run_dir.close()
+
+
+def _run(args, sc, out, run_dir, params, relax_params, use_richardson) -> int:
+    """The run itself, while ``run_dir`` holds the output directory: only prints and writes; the
+    checks and the extrapolation are the library's (drod.ramp.check)."""
+    import drod.ramp as ramp_api  # run_ramp looked up at call time (tests interrupt it there)
+    from drod.ramp.check import compare_jumps, reference_branch_for, reference_check, richardson_ramp
+
+    if args.resume and run_dir.finished:
         print(f"{out}: this run is already complete (summary.json exists); nothing to resume")
         return 0
 
@@ -74,10 +98,8 @@ def run(args) -> int:
     branch = None
     ref_wall = 0.0
     if sc.reference.compare:
-        from drod.reference import compute_branch
-
         t = time.perf_counter()
-        branch = compute_branch(sc.rod.n, alpha_max=1.02 * max(sc.load.path))
+        branch = reference_branch_for(sc.load.path, sc.rod.n)
         ref_wall = time.perf_counter() - t
 
     recorder = None
@@ -91,13 +113,14 @@ def run(args) -> int:
         observers.append(recorder)
 
     try:
-        result = run_ramp(sc.rod.n, sc.rod.segments, params, relax_params=relax_params, observers=observers, resume=run_dir.resumed_state)
+        result = ramp_api.run_ramp(sc.rod.n, sc.rod.segments, params, relax_params=relax_params,
+                                   observers=observers, resume=run_dir.resumed_state)
     finally:
         if progress is not None:
             progress.close()
         if recorder is not None:
             recorder.close()
-        run_dir.close()
+        run_dir.close_records()
 
     jumps = [j.to_dict() for j in result.jumps]
     if branch is not None:
@@ -107,40 +130,25 @@ def run(args) -> int:
         print(f"drod: ramp failed: {result.message}", file=sys.stderr)
         print(f"drod: {out}/equilibria.csv holds every equilibrium accepted before the failure", file=sys.stderr)
         return 1
-    fine_wall = 0.0
+    rich = None
     if use_richardson:
-        fine = run_ramp(sc.rod.n, 2 * sc.rod.segments, params, relax_params=relax_params)
-        fine_wall = fine.wall_s
-        if not fine.success:
-            print(f"drod: the ramp at 2N = {2 * sc.rod.segments} for Richardson extrapolation failed: {fine.message}", file=sys.stderr)
+        rich = richardson_ramp(sc.rod.n, sc.rod.segments, params, jumps, relax_params=relax_params)
+        if not rich.success:
+            print(f"drod: {rich.message}", file=sys.stderr)
             return 1
-        jumps = richardson(jumps, [j.to_dict() for j in fine.jumps])
-        for j in jumps:
-            if j.get("reference_alpha"):
-                j["richardson_relative_error"] = abs(j["richardson_alpha"] - j["reference_alpha"]) / j["reference_alpha"]
+        jumps = rich.jumps
         run_dir.write_jumps(jumps)
 
     # Guard: the jumps must be the ones the reference branch predicts for this load path (in
-    # count, direction and order); otherwise a fold was stepped over or a spurious one found.
+    # count, direction and order, each at a distinct fold); otherwise a fold was stepped over or a
+    # spurious one found.
     check = None
     if branch is not None:
-        from drod.ramp import expected_jumps
-
-        exp = expected_jumps(sc.load.path, branch.folds)
-        found = [j["direction"] for j in jumps]
-        check = {
-            "expected": [{"direction": d, "reference_alpha": a} for d, a in exp],
-            "found": found,
-            "consistent": [d for d, _ in exp] == found,
-        }
-        if not check["consistent"]:
-            print(
-                f"drod: warning: the ramp found jumps {found} where the reference predicts "
-                f"{[d for d, _ in exp]} at alpha {[round(a, 4) for _, a in exp]}: a fold was skipped or "
-                "spurious; reduce [load] step or [detect] continuity_tol, or raise [rod] segments",
-                file=sys.stderr,
-            )
+        check = reference_check(sc.load.path, branch, jumps)
+        if not check.consistent:
+            print(f"drod: warning: {check.message()}", file=sys.stderr)
     records = run_dir.read_records()
+    totals = run_dir.run_totals(result)
     summary = {
         "scenario": sc.to_dict(),
         "versions": _versions(),
@@ -148,21 +156,25 @@ def run(args) -> int:
         "message": result.message,
         "wall_s": result.wall_s,
         "reference_wall_s": ref_wall,
-        "richardson_wall_s": fine_wall,
+        "richardson_wall_s": 0.0 if rich is None else rich.wall_s,
         "resumed": bool(args.resume),
         "totals": {
             "equilibria": len(records),
             "jumps": len(jumps),
             "jumps_up": sum(j["direction"] == "up" for j in jumps),
             "jumps_down": sum(j["direction"] == "down" for j in jumps),
-            "relaxations": result.relaxations,
-            "iterations": result.iterations,
+            "relaxations": totals["relaxations"],
+            "iterations": totals["iterations"],
+            "rejected_unstable": totals["rejected_unstable"],
         },
-        "reference_check": check,
+        "numerics": {"fold_tol": params.fold_tol, "richardson": use_richardson},
+        "reference_check": None if check is None else check.to_dict(),
         "reference_folds": [] if branch is None else [
             {"alpha": f.alpha, "kind": f.kind, "clamp_curvature": f.clamp_curvature} for f in branch.folds
         ],
     }
+    if rich is not None:
+        summary["richardson"] = {k: v for k, v in rich.to_dict().items() if k != "jumps_fine"}
     if sc.output.figures and not args.no_figures:
         from drod.plots import plot_ramp
 

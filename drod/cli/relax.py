@@ -50,8 +50,23 @@ def _json_value(v):
     return v
 
 
+# Most load increments of the ramp from rest that the command accepts (alpha / alpha_step): each
+# is one relaxation (>= ~1 ms); 100000 is minutes of work, and 1000 times what alpha = 5000 needs at
+# the default increment. --alpha 1e9 at the default increment (2e7 relaxations) is refused at once.
+MAX_INCREMENTS = 100_000
+
+
 def run(args) -> int:
-    from drod.der.relax import RelaxParams, relax_from_rest
+    from drod.der.relax import DEFAULT_ALPHA_STEP, RelaxParams, relax_from_rest
+
+    step = DEFAULT_ALPHA_STEP if args.alpha_step is None else args.alpha_step
+    if math.isfinite(args.alpha) and step > 0 and math.isfinite(step):
+        increments = math.ceil(abs(args.alpha) / step)
+        if increments > MAX_INCREMENTS:
+            raise ValueError(
+                f"--alpha {args.alpha:g} in increments of {step:g} is {increments} relaxations, more than "
+                f"{MAX_INCREMENTS}; raise --alpha-step"
+            )
 
     kw = {"method": args.method}
     if args.tol is not None:

@@ -3,35 +3,74 @@
 Files (all in DIR):
   - ``equilibria.csv``: one row per accepted equilibrium, appended and flushed as each is accepted;
   - ``checkpoint.npz``: the ramp's state after the last accepted equilibrium (edge angles, leg,
-    step, jumps so far, a fingerprint of the scenario), replaced atomically after each row, so that
+    step, jumps so far with their shapes, the run's totals so far, a fingerprint of the scenario
+    and of every option that changes the numbers), replaced atomically after each row, so that
     an interrupted run can resume exactly where it stopped (``--resume``);
   - ``jumps.json``: the jumps found so far, rewritten at each jump and, at the end, with the
     reference comparison;
-  - ``summary.json``: written at the end.
+  - ``summary.json``: written at the end;
+  - ``.drod.lock``: held (``fcntl.flock``, the holder's pid inside) while a run writes DIR, so that
+    a second run into the same DIR refuses instead of corrupting it. The kernel releases a flock
+    when its process dies, so a lock left by a killed run never blocks.
 Order of writes per equilibrium: the CSV row, then the checkpoint. A run interrupted between the
 two leaves one row more than the checkpoint counts; resuming truncates the CSV to the checkpoint
 and recomputes that row (the ramp is deterministic, so it is the same row).
+
+A fresh run (not ``--resume``) removes every file drod writes into DIR (:data:`OWNED_FILES`,
+:data:`OWNED_PATTERNS`: results, checkpoint, figure, recordings, their temporaries) and nothing
+else, so no stale figure or recording of an earlier run survives next to the new results.
 """
 
 from __future__ import annotations
 
 import csv
+import dataclasses
+import errno
+import fcntl
+import fnmatch
 import hashlib
 import json
 import os
+import zipfile
 from pathlib import Path
 
 import numpy as np
 
 from drod.ramp.engine import RECORD_KEYS, Jump, RampState, Record
 
-__all__ = ["RunDirectory", "scenario_fingerprint"]
+__all__ = ["RunDirectory", "scenario_fingerprint", "OWNED_FILES", "OWNED_PATTERNS", "LOCK_NAME", "safe_out_dir"]
+
+# Every file drod ramp writes into its run directory (a fresh run removes these and only these).
+OWNED_FILES = ("equilibria.csv", "checkpoint.npz", "checkpoint.tmp.npz", "jumps.json", "jumps.json.tmp",
+               "summary.json", "summary.json.tmp", "ramp.png", "ramp.rrd")
+OWNED_PATTERNS = ("ramp-resumed-*.rrd",)
+LOCK_NAME = ".drod.lock"
+
+# totals a run carries through its checkpoint (see RunDirectory.totals): exact across a resume
+# when the engine's RampState counts them (fields of these names, cumulative from the start)
+_TOTALS = ("relaxations", "iterations", "rejected_unstable")
+_COUNTED = all(f in {x.name for x in dataclasses.fields(RampState)} for f in _TOTALS)
 
 
-def scenario_fingerprint(scenario_dict: dict) -> str:
-    """SHA-256 of the scenario's canonical JSON, minus its source path (moving the file is fine)."""
+def scenario_fingerprint(scenario_dict: dict, *, options: dict | None = None) -> str:
+    """SHA-256 of the scenario's canonical JSON, minus its source path (moving the file is fine),
+    and of ``options``: every command-line option and derived numerical parameter that changes
+    the numbers (e.g. --richardson, which localises folds tenfold finer), so that --resume never
+    continues a run made with other numerics."""
     d = {k: v for k, v in scenario_dict.items() if k != "source"}
-    return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()
+    if options:
+        d = {"scenario": d, "options": options}
+    return hashlib.sha256(json.dumps(d, sort_keys=True, default=repr).encode()).hexdigest()
+
+
+def safe_out_dir(base: str | Path, name: str) -> Path:
+    """``base/name`` for a scenario name, refusing a name that is not one plain path component
+    (absolute, '.', '..', a path separator or NUL): a fresh run deletes drod's files in its
+    directory, so that must lie where the user expects, under ``base``. ValueError if not."""
+    base = Path(base)
+    if (not name or name in (".", "..") or any(c in name for c in "/\\\0") or Path(name).is_absolute()):
+        raise ValueError(f"scenario name {name!r} cannot be used as a directory name under {base}/")
+    return base / name
 
 
 def _fmt(v):
@@ -48,8 +87,17 @@ def _write_json(path: Path, obj) -> None:
     os.replace(tmp, path)
 
 
+def _os_reason(exc: OSError) -> str:
+    return exc.strerror or type(exc).__name__
+
+
 class RunDirectory:
-    """Observer that writes a ramp's results into ``root`` (see the module docstring)."""
+    """Observer that writes a ramp's results into ``root`` (see the module docstring).
+
+    Holds the directory's lock from construction until :meth:`close` (ValueError if another live
+    run holds it). With ``resume``, nothing is created or removed before the checkpoint has been
+    read and matched; ValueError (one line) if it is missing, corrupt or of another run.
+    ``totals``: the counts of the run up to the last checkpoint, carried across resumes."""
 
     def __init__(self, root, *, fingerprint: str, resume: bool = False):
         self.root = Path(root)
@@ -57,40 +105,153 @@ class RunDirectory:
         self.csv_path = self.root / "equilibria.csv"
         self.ckpt_path = self.root / "checkpoint.npz"
         self.jumps_path = self.root / "jumps.json"
-        self.root.mkdir(parents=True, exist_ok=True)
+        self.lock_path = self.root / LOCK_NAME
+        self._csv = None
+        self._lock_fd: int | None = None
         self.resumed_state: RampState | None = None
+        self.totals = {k: 0 for k in _TOTALS}  # counts up to the last checkpoint
         if resume:
-            self.resumed_state = self._load_checkpoint()
-            self._truncate_csv(self.resumed_state.n_records)
+            if not self.root.is_dir():
+                raise ValueError(f"cannot resume: {self.root} is not a run directory (run without --resume first)")
+            if not self.ckpt_path.is_file():
+                raise ValueError(f"cannot resume: no checkpoint in {self.root} (run without --resume first)")
         else:
-            for p in (self.csv_path, self.ckpt_path, self.jumps_path, self.root / "summary.json"):
-                if p.exists():
-                    p.unlink()
-            with self.csv_path.open("w", newline="") as f:
-                csv.writer(f).writerow(RECORD_KEYS)
-        self._csv = self.csv_path.open("a", newline="")
-        self._writer = csv.writer(self._csv)
+            self._make_root()
+        self._lock()
+        try:
+            if resume:
+                self.resumed_state = self._load_checkpoint()
+                self._truncate_csv(self.resumed_state.n_records)
+            else:
+                self._clear()
+                with self.csv_path.open("w", newline="") as f:
+                    csv.writer(f).writerow(RECORD_KEYS)
+            self._csv = self.csv_path.open("a", newline="")
+            self._writer = csv.writer(self._csv)
+        except BaseException:
+            self.close()
+            raise
+
+    # -- directory, lock -----------------------------------------------------------------------
+    def _make_root(self) -> None:
+        for parent in [self.root, *self.root.parents]:
+            if parent.exists() and not parent.is_dir():
+                raise ValueError(f"cannot use {self.root} as output directory: {parent} is a file, not a directory")
+        try:
+            self.root.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise ValueError(f"cannot create output directory {self.root}: {_os_reason(exc)}") from None
+
+    def _lock(self) -> None:
+        try:
+            fd = os.open(self.lock_path, os.O_RDWR | os.O_CREAT, 0o644)
+        except OSError as exc:
+            raise ValueError(f"cannot write to output directory {self.root}: {_os_reason(exc)}") from None
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as exc:
+            holder = ""
+            try:
+                holder = os.pread(fd, 64, 0).decode(errors="replace").strip()
+            except OSError:
+                pass
+            os.close(fd)
+            if exc.errno in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
+                who = f" (pid {holder})" if holder else ""
+                raise ValueError(
+                    f"{self.root} is in use by another drod run{who}; wait for it to finish or choose another --out"
+                ) from None
+            raise ValueError(f"cannot lock output directory {self.root}: {_os_reason(exc)}") from None
+        try:
+            os.ftruncate(fd, 0)
+            os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        except OSError as exc:
+            os.close(fd)
+            raise ValueError(f"cannot write to output directory {self.root}: {_os_reason(exc)}") from None
+        self._lock_fd = fd
+
+    def _unlock(self) -> None:
+        if self._lock_fd is None:
+            return
+        try:
+            os.ftruncate(self._lock_fd, 0)  # no pid: nobody holds it
+        except OSError:
+            pass
+        fcntl.flock(self._lock_fd, fcntl.LOCK_UN)
+        os.close(self._lock_fd)
+        self._lock_fd = None
+
+    def _clear(self) -> None:
+        for p in self.root.iterdir():
+            if p.is_file() and (p.name in OWNED_FILES or any(fnmatch.fnmatchcase(p.name, g) for g in OWNED_PATTERNS)):
+                p.unlink()
 
     # -- resume ------------------------------------------------------------------------------
+    def _corrupt(self, why: str) -> ValueError:
+        return ValueError(
+            f"cannot resume: {self.ckpt_path} is not a readable drod checkpoint ({why}); "
+            "run without --resume to start afresh"
+        )
+
     def _load_checkpoint(self) -> RampState:
-        if not self.ckpt_path.is_file():
-            raise ValueError(f"cannot resume: no checkpoint in {self.root} (run without --resume first)")
-        with np.load(self.ckpt_path, allow_pickle=False) as z:
-            meta = json.loads(str(z["meta"]))
-            phi = np.array(z["phi"])
+        try:
+            with np.load(self.ckpt_path, allow_pickle=False) as z:
+                if not isinstance(z, np.lib.npyio.NpzFile):
+                    raise self._corrupt("not an .npz archive")
+                arrays = {k: np.array(z[k]) for k in z.files}
+        except ValueError as exc:
+            if str(exc).startswith("cannot resume"):
+                raise
+            raise self._corrupt("corrupt or truncated") from None
+        except (OSError, EOFError, zipfile.BadZipFile, KeyError, TypeError):
+            raise self._corrupt("corrupt or truncated") from None
+        for key in ("meta", "phi"):
+            if key not in arrays:
+                raise self._corrupt(f"missing {key!r}")
+        try:
+            meta = json.loads(str(arrays["meta"]))
+        except (ValueError, TypeError):
+            raise self._corrupt("its metadata is not JSON") from None
+        if not isinstance(meta, dict):
+            raise self._corrupt("its metadata is not a table")
         if meta.get("fingerprint") != self.fingerprint:
             raise ValueError(f"cannot resume: {self.root} holds a run of a different scenario (or different settings)")
-        return RampState(
-            leg=int(meta["leg"]), alpha=float(meta["alpha"]), phi=phi, step=float(meta["step"]),
-            n_records=int(meta["n_records"]),
-            last_record=None if meta["last_record"] is None else Record.from_row(meta["last_record"]),
-            jumps=[Jump.from_dict(j) for j in meta["jumps"]],
-        )
+        try:
+            jumps = []
+            for i, jd in enumerate(meta["jumps"]):
+                j = Jump.from_dict(jd)
+                b, a = arrays.get(f"jump{i}_before_phi"), arrays.get(f"jump{i}_after_phi")
+                # the shapes matter: compare_jumps matches the landing state by its shape
+                j = dataclasses.replace(
+                    j,
+                    before=j.before if b is None else dataclasses.replace(j.before, phi=b),
+                    after=j.after if a is None else dataclasses.replace(j.after, phi=a),
+                )
+                jumps.append(j)
+            state = RampState(
+                leg=int(meta["leg"]), alpha=float(meta["alpha"]), phi=np.asarray(arrays["phi"], dtype=float),
+                step=float(meta["step"]), n_records=int(meta["n_records"]),
+                last_record=None if meta["last_record"] is None else Record.from_row(meta["last_record"]),
+                jumps=jumps,
+            )
+            totals = meta.get("totals", {})
+            self.totals = {k: int(totals.get(k, 0)) for k in _TOTALS}
+            for k in _TOTALS:  # the engine's counters carry on from the checkpoint's
+                if _COUNTED and hasattr(state, k):
+                    setattr(state, k, self.totals[k])
+        except (KeyError, TypeError, ValueError) as exc:
+            raise self._corrupt(f"missing or bad entry {exc}") from None
+        if state.phi.ndim != 1 or not np.all(np.isfinite(state.phi)) or state.n_records < 1:
+            raise self._corrupt("bad state")
+        return state
 
     def _truncate_csv(self, n_records: int) -> None:
         if not self.csv_path.is_file():
             raise ValueError(f"cannot resume: {self.csv_path} is missing")
-        lines = self.csv_path.read_text().splitlines(keepends=True)
+        try:
+            lines = self.csv_path.read_text().splitlines(keepends=True)
+        except UnicodeDecodeError:
+            raise ValueError(f"cannot resume: {self.csv_path} is not a drod CSV file") from None
         if len(lines) < n_records + 1:
             raise ValueError(f"cannot resume: {self.csv_path} holds fewer rows than its checkpoint")
         self.csv_path.write_text("".join(lines[: n_records + 1]))
@@ -110,15 +271,33 @@ class RunDirectory:
         _write_json(self.jumps_path, [j.to_dict() for j in state.jumps])
 
     def _checkpoint(self, state: RampState) -> None:
+        if _COUNTED:
+            self.totals = {k: int(getattr(state, k, 0) or 0) for k in _TOTALS}
         meta = {
             "fingerprint": self.fingerprint, "leg": state.leg, "alpha": state.alpha, "step": state.step,
             "n_records": state.n_records,
             "last_record": None if state.last_record is None else state.last_record.row(),
             "jumps": [j.to_dict() for j in state.jumps],
+            "totals": self.totals,
         }
+        arrays = {"phi": np.asarray(state.phi, dtype=float), "meta": np.array(json.dumps(meta))}
+        for i, j in enumerate(state.jumps):
+            for side in ("before", "after"):
+                phi = getattr(getattr(j, side), "phi", None)
+                if phi is not None:
+                    arrays[f"jump{i}_{side}_phi"] = np.asarray(phi, dtype=float)
         tmp = self.root / "checkpoint.tmp.npz"
-        np.savez(tmp, phi=np.asarray(state.phi, dtype=float), meta=np.array(json.dumps(meta)))
+        np.savez(tmp, **arrays)
         os.replace(tmp, self.ckpt_path)
+
+    def run_totals(self, result) -> dict:
+        """Totals of the whole run, every part before a resume included: relaxations, iterations
+        and rejected_unstable, as an uninterrupted run counts them. Exact when the engine's
+        RampState carries its counters (cumulative from the start of the ramp, resumed from the
+        checkpoint); otherwise only this part's counts from ``result`` are known."""
+        if _COUNTED and result.state is not None:
+            return {k: int(getattr(result.state, k)) for k in _TOTALS}
+        return {k: int(getattr(result, k, 0) or 0) for k in _TOTALS}
 
     # -- end ---------------------------------------------------------------------------------
     def write_jumps(self, jumps: list[dict]) -> None:
@@ -131,5 +310,19 @@ class RunDirectory:
         with self.csv_path.open(newline="") as f:
             return list(csv.DictReader(f))
 
+    def close_records(self) -> None:
+        """Close equilibria.csv (the lock stays held until :meth:`close`)."""
+        if self._csv is not None:
+            self._csv.close()
+            self._csv = None
+
     def close(self) -> None:
-        self._csv.close()
+        """Close equilibria.csv and release the directory's lock (idempotent)."""
+        self.close_records()
+        self._unlock()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()

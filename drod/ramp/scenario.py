@@ -3,7 +3,14 @@
 A scenario says which rod to load (``[rod]``), along which path in alpha (``[load]``), with which
 relaxation numerics (``[relax]``), how jumps are detected and localised (``[detect]``), and what to
 write (``[output]``). Every key is checked: an unknown key, a wrong type or an impossible value is
-rejected with one ``ValueError`` line naming the file, the key and the problem.
+rejected with one ``ValueError`` line naming the file, the key and the problem. So is what can be
+known in advance to make a run hang or grow without bound: a path and step implying more than
+``max_equilibria`` equilibria (default :data:`MAX_EQUILIBRIA`), a ``fold_tol`` below
+:data:`MIN_FOLD_TOL` (a bisection finer than round-off in alpha never ends), and a ``name`` that is
+not one plain file name (it names the output directory ``out/<name>``, which a fresh run clears of
+drod's files: ``"/tmp/x"`` or ``"../../x"`` would write and delete outside ``out/``; such names are
+rejected, not mapped to a safe one, so that two scenarios never share a directory unnoticed and the
+directory is the one the name says).
 
 Example (the keys every scenario may hold, with their defaults where they have one)::
 
@@ -14,6 +21,7 @@ Example (the keys every scenario may hold, with their defaults where they have o
     [load]
     path = [0.0, 300.0, 0.0]   # alpha waypoints, ramped in straight pieces (>= 2 values, >= 0)
     step = 2.0                 # largest alpha increment between equilibria (> 0)
+    max_equilibria = 100000    # refuse a path and step implying more equilibria than this
     [relax]
     method = "preconditioned"  # relaxation scheme: preconditioned, viscous, kinetic or newton
     tol = 1e-10                # convergence tolerance of each relaxation (drod.relax.RelaxParams)
@@ -21,7 +29,7 @@ Example (the keys every scenario may hold, with their defaults where they have o
     dt_factor = 0.9            # time step as a fraction of the stability bound
     damping = 1.0              # viscous damping as a multiple of critical for the slowest mode
     [detect]
-    fold_tol = 1e-6            # relative width of the bracket a jump is localised to
+    fold_tol = 1e-6            # relative width of the bracket a jump is localised to (>= 1e-12)
     continuity_tol = 0.02      # step control: max curvature deviation from the predictor (1/L)
     richardson = false         # also ramp at 2N; extrapolate fold alphas to N -> infinity
     [reference]
@@ -40,7 +48,40 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-__all__ = ["Scenario", "RodSpec", "LoadSpec", "RelaxSpec", "DetectSpec", "OutputSpec", "load_scenario", "parse_scenario"]
+__all__ = ["Scenario", "RodSpec", "LoadSpec", "RelaxSpec", "DetectSpec", "OutputSpec", "load_scenario", "parse_scenario",
+           "implied_equilibria", "MAX_EQUILIBRIA", "MIN_FOLD_TOL"]
+
+# Default cap on the equilibria a load path and step imply (sum |b - a| / step over its pieces, a
+# lower bound: steps only shrink near folds). 100000 is ~150 times the largest shipped scenario
+# (n5-unwinding: 640), ~25 MB of equilibria.csv and at >= ~1 ms per relaxation minutes of work;
+# a path such as [0, 1e9] at step 2, or step = 1e-12, would otherwise grow the CSV without bound.
+# A scenario may raise it explicitly ([load] max_equilibria).
+MAX_EQUILIBRIA = 100_000
+
+# Smallest relative localisation width: the jump bisection halves the alpha step until it is
+# below fold_tol * max(alpha, 1). Below a few ulps (2.2e-16 relative) alpha + step rounds to alpha
+# and the bisection never ends; 1e-12 is ~4500 ulps (450 after --richardson's tenfold refinement)
+# and far below any discretisation error a DER fold has (~1e-4 relative at N = 100).
+MIN_FOLD_TOL = 1e-12
+
+# Longest scenario name (it becomes a directory name; most file systems allow 255 bytes).
+_MAX_NAME = 200
+
+
+def implied_equilibria(path, step: float) -> int:
+    """Lower bound on the equilibria a ramp along ``path`` at largest increment ``step`` accepts:
+    1 (the rest shape) + sum over the pieces of ceil(|b - a| / step)."""
+    return 1 + sum(math.ceil(abs(b - a) / step) for a, b in zip(path, path[1:]))
+
+
+def _check_name(name: str, src: str) -> None:
+    bad = (not name.strip() or name in (".", "..") or any(c in name for c in "/\\") or
+           any(ord(c) < 32 or ord(c) == 127 for c in name) or len(name.encode()) > _MAX_NAME)
+    if bad:
+        raise ValueError(
+            f"{_where(src, 'name')} must be a plain file name (no '/', '\\', control characters, "
+            f"not '.' or '..', at most {_MAX_NAME} bytes): it names the output directory out/<name>; got {name!r}"
+        )
 
 
 @dataclass(frozen=True)
@@ -53,6 +94,7 @@ class RodSpec:
 class LoadSpec:
     path: tuple[float, ...]
     step: float
+    max_equilibria: int = MAX_EQUILIBRIA  # see MAX_EQUILIBRIA
 
 
 @dataclass(frozen=True)
@@ -170,6 +212,7 @@ def parse_scenario(data: dict[str, Any], *, source: str = "") -> Scenario:
     name = _take(data, "name", "str", src, "", required=True)
     if not name.strip():
         raise ValueError(f"{_where(src, 'name')} must not be empty")
+    _check_name(name, src)
     description = _take(data, "description", "str", src, "", default="")
 
     rod_t = _take(data, "rod", "table", src, "", required=True)
@@ -181,7 +224,7 @@ def parse_scenario(data: dict[str, Any], *, source: str = "") -> Scenario:
         raise ValueError(f"{_where(src, 'rod.segments')} must be an integer >= 4, got {segments!r}")
 
     load_t = _take(data, "load", "table", src, "", required=True)
-    _no_unknown(load_t, {"path", "step"}, src, "load")
+    _no_unknown(load_t, {"path", "step", "max_equilibria"}, src, "load")
     path = _take(load_t, "path", "numbers", src, "load", required=True)
     if len(path) < 2:
         raise ValueError(f"{_where(src, 'load.path')} needs at least two alpha waypoints, got {list(path)!r}")
@@ -195,6 +238,14 @@ def parse_scenario(data: dict[str, Any], *, source: str = "") -> Scenario:
         raise ValueError(f"{_where(src, 'load.path')} repeats a waypoint (a piece of zero length): {list(path)!r}")
     step = _take(load_t, "step", "number", src, "load", required=True)
     _positive(step, "load.step", src)
+    max_eq = _take(load_t, "max_equilibria", "int", src, "load", default=MAX_EQUILIBRIA)
+    _positive(max_eq, "load.max_equilibria", src)
+    implied = implied_equilibria(path, step)
+    if implied > max_eq:
+        raise ValueError(
+            f"{_where(src, 'load.step')} = {step!r} along path {list(path)!r} implies at least {implied} equilibria, "
+            f"more than load.max_equilibria = {max_eq}; raise the step (or max_equilibria, if you mean it)"
+        )
 
     relax_t = _take(data, "relax", "table", src, "", default={})
     _no_unknown(relax_t, {"method", "tol", "max_iterations", "dt_factor", "damping"}, src, "relax")
@@ -207,6 +258,10 @@ def parse_scenario(data: dict[str, Any], *, source: str = "") -> Scenario:
     )
     for key in ("tol", "max_iterations", "dt_factor", "damping"):
         _positive(getattr(relax, key), f"relax.{key}", src)
+    from drod.der import METHODS
+
+    if relax.method not in METHODS:
+        raise ValueError(f"{_where(src, 'relax.method')} must be one of {', '.join(sorted(METHODS))}, got {relax.method!r}")
 
     detect_t = _take(data, "detect", "table", src, "", default={})
     _no_unknown(detect_t, {"fold_tol", "continuity_tol", "richardson"}, src, "detect")
@@ -216,6 +271,11 @@ def parse_scenario(data: dict[str, Any], *, source: str = "") -> Scenario:
         richardson=_take(detect_t, "richardson", "bool", src, "detect", default=False),
     )
     _positive(detect.fold_tol, "detect.fold_tol", src)
+    if detect.fold_tol < MIN_FOLD_TOL:
+        raise ValueError(
+            f"{_where(src, 'detect.fold_tol')} = {detect.fold_tol!r} is below {MIN_FOLD_TOL:g}: a bisection that fine "
+            "in alpha is below round-off (one ulp is 2.2e-16 relative) and would never end"
+        )
     if detect.fold_tol >= 0.1:
         raise ValueError(f"{_where(src, 'detect.fold_tol')} is relative and must be < 0.1, got {detect.fold_tol!r}")
     _positive(detect.continuity_tol, "detect.continuity_tol", src)
@@ -232,7 +292,7 @@ def parse_scenario(data: dict[str, Any], *, source: str = "") -> Scenario:
     )
     return Scenario(
         name=name, description=description, rod=RodSpec(n=n, segments=segments),
-        load=LoadSpec(path=path, step=step), relax=relax, detect=detect, reference=reference,
+        load=LoadSpec(path=path, step=step, max_equilibria=max_eq), relax=relax, detect=detect, reference=reference,
         output=output, source=src,
     )
 
@@ -247,4 +307,8 @@ def load_scenario(path: str | Path) -> Scenario:
             data = tomllib.load(f)
     except tomllib.TOMLDecodeError as exc:
         raise ValueError(f"{p}: not valid TOML ({exc})") from None
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"{p}: not a text (UTF-8) TOML file (byte {exc.start} cannot be decoded)") from None
+    except OSError as exc:
+        raise ValueError(f"cannot read scenario file {p}: {exc.strerror or type(exc).__name__}") from None
     return parse_scenario(data, source=str(p))
