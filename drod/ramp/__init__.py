@@ -5,12 +5,24 @@ check against the reference.
     scenario.py   TOML scenarios, validated
     output.py     the run directory (CSV as it goes, checkpoint, resume)
     observers.py  progress bar, rerun recording
-    check.py      jumps against the reference folds, expected jumps, Richardson
+    check.py      jumps against the reference folds, expected jumps, the reference check and range, Richardson
 """
 
-from drod.ramp.check import compare_jumps, expected_jumps, richardson
+from drod.ramp.check import (
+    ReferenceCheck,
+    RichardsonResult,
+    compare_jumps,
+    expected_jumps,
+    predict_jumps,
+    reference_branch_for,
+    reference_check,
+    richardson,
+    richardson_params,
+    richardson_ramp,
+)
 from drod.ramp.engine import RampParams, RampResult, RampState, run_ramp
 from drod.ramp.scenario import Scenario, load_scenario
 
 __all__ = ["RampParams", "RampResult", "RampState", "run_ramp", "compare_jumps", "expected_jumps", "richardson",
-           "Scenario", "load_scenario"]
+           "Scenario", "load_scenario", "ReferenceCheck", "RichardsonResult", "predict_jumps", "reference_branch_for",
+           "reference_check", "richardson_params", "richardson_ramp"]
