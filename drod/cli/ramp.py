@@ -166,6 +166,8 @@ def _run(args, sc, out, run_dir, params, relax_params, use_richardson) -> int:
             "relaxations": totals["relaxations"],
             "iterations": totals["iterations"],
             "rejected_unstable": totals["rejected_unstable"],
+            # relaxations / iterations cover the whole run, or (false) only the part after a resume
+            "complete": run_dir.totals_complete(),
         },
         "numerics": {"fold_tol": params.fold_tol, "richardson": use_richardson},
         "reference_check": None if check is None else check.to_dict(),
@@ -193,13 +195,14 @@ def _print_table(sc, out, jumps, summary) -> None:
         print("  no jumps")
     else:
         rich = any("richardson_alpha" in j for j in jumps)
-        head = f"  {'dir':>4}  {'alpha (DER)':>14}  {'alpha (ref)':>14}  {'rel. error':>10}  {'landing dκ0':>11}"
+        head = f"  {'dir':>4}  {'alpha (DER)':>14}  {'alpha (ref)':>14}  {'rel. error':>10}  {'landing dκ0':>11}  {'piece':>5}"
         print(head + (f"  {'Richardson':>14}  {'rel. error':>10}" if rich else ""))
         fmt = lambda v, f: "-" if v is None else format(v, f)  # noqa: E731
         for j in jumps:
             line = (
                 f"  {j['direction']:>4}  {j['alpha']:14.8g}  {fmt(j.get('reference_alpha'), '14.8g'):>14}  "
-                f"{fmt(j.get('relative_error'), '10.2e'):>10}  {fmt(j.get('landing_clamp_curvature_error'), '11.2e'):>11}"
+                f"{fmt(j.get('relative_error'), '10.2e'):>10}  {fmt(j.get('landing_clamp_curvature_error'), '11.2e'):>11}  "
+                f"{fmt(j.get('landing_piece'), 'd'):>5}"
             )
             if rich:
                 line += f"  {j['richardson_alpha']:14.8g}  {fmt(j.get('richardson_relative_error'), '10.2e'):>10}"

@@ -299,6 +299,11 @@ class RunDirectory:
             return {k: int(getattr(result.state, k)) for k in _TOTALS}
         return {k: int(getattr(result, k, 0) or 0) for k in _TOTALS}
 
+    def totals_complete(self) -> bool:
+        """Whether :meth:`run_totals` covers the whole run (False: a resumed run whose engine
+        does not carry its counters, so only the resumed part is counted)."""
+        return _COUNTED or self.resumed_state is None
+
     # -- end ---------------------------------------------------------------------------------
     def write_jumps(self, jumps: list[dict]) -> None:
         _write_json(self.jumps_path, jumps)
