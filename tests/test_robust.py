@@ -452,3 +452,21 @@ def test_resume_without_a_checkpoint_creates_nothing(tmp_path, capsys):
     assert main(["ramp", str(_scen(tmp_path, compare=False)), "--out", str(out), "--resume"]) == 2
     assert "cannot resume" in _one_error_line(capsys.readouterr().err)
     assert not (tmp_path / "none").exists()
+
+
+def test_an_internal_error_is_one_line_not_a_traceback(tmp_path, capsys, monkeypatch):
+    """A bug anywhere below the command (here: the engine raising) gives one line and exit 70;
+    DROD_TRACEBACK=1 gives the traceback back to whoever debugs it."""
+    import drod.ramp as api
+
+    def broken(*a, **k):
+        raise ZeroDivisionError("float division by zero")
+
+    monkeypatch.setattr(api, "run_ramp", broken)
+    scen = _scen(tmp_path, compare=False)
+    assert main(["ramp", str(scen), "--out", str(tmp_path / "o"), "--quiet"]) == 70
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("drod: internal error: ZeroDivisionError") and "\n" not in err
+    monkeypatch.setenv("DROD_TRACEBACK", "1")
+    with pytest.raises(ZeroDivisionError):
+        main(["ramp", str(scen), "--out", str(tmp_path / "o"), "--quiet"])

@@ -55,6 +55,14 @@ def test_defaults():
         ("output", "rerun", "yes", "must be true or false"),
         (None, "colour", "red", "unknown key 'colour' in top level"),
         (None, "rod", 3, "must be a table"),
+        # issue 12: what would hang, grow without bound or write outside out/ is refused up front
+        ("rod", "segments", 10**7, "more than 1000000 edges"),
+        ("load", "step", 1e-12, "implies at least"),
+        ("detect", "fold_tol", 1e-16, "below round-off"),
+        ("relax", "method", "magic", "'relax.method' must be one of"),
+        (None, "name", "../../x", "must be a plain file name"),
+        (None, "name", "/tmp/x", "must be a plain file name"),
+        (None, "name", "..", "must be a plain file name"),
     ],
 )
 def test_bad_values_rejected(section, key, value, fragment):
@@ -79,3 +87,19 @@ def test_malformed_toml_file(tmp_path):
         load_scenario(p)
     with pytest.raises(ValueError, match="not found"):
         load_scenario(tmp_path / "nope.toml")
+
+
+def test_max_equilibria_can_be_raised_explicitly():
+    d = dict(GOOD, load={"path": [0.0, 1e6], "step": 1.0})  # 1e6 + 1 equilibria: over the default cap
+    with pytest.raises(ValueError, match="load.max_equilibria = 100000"):
+        parse_scenario(d)
+    d["load"]["max_equilibria"] = 2_000_000
+    assert parse_scenario(d).load.max_equilibria == 2_000_000
+
+
+def test_binary_scenario_file_names_the_file(tmp_path):
+    p = tmp_path / "b.toml"
+    p.write_bytes(b"\xff\xfe\x00binary")
+    with pytest.raises(ValueError, match="not a text") as exc:
+        load_scenario(p)
+    assert str(p) in str(exc.value)

@@ -7,7 +7,8 @@ Bad input (a ``ValueError`` raised anywhere while validating arguments or scenar
 one line ``drod: error: ...`` with exit status 2, never as a traceback; so is a file-system error
 (``OSError``: a full disk, a vanished directory) with exit status 1. Output into a closed pipe
 (``drod relax ... | head -3``) ends the command quietly with status 141 (128 + SIGPIPE), as Unix
-tools do.
+tools do. Any other exception is a bug: one line ``drod: internal error: ...`` and exit status 70
+(EX_SOFTWARE); ``DROD_TRACEBACK=1`` re-raises it with its traceback.
 """
 
 from __future__ import annotations
@@ -78,6 +79,12 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("drod: interrupted", file=sys.stderr)
         return 130
+    except Exception as exc:  # a bug, not bad input: one line (set DROD_TRACEBACK=1 for the traceback)
+        if os.environ.get("DROD_TRACEBACK"):
+            raise
+        print(f"drod: internal error: {type(exc).__name__}: {exc} (a bug: please report it; "
+              "DROD_TRACEBACK=1 shows the traceback)", file=sys.stderr)
+        return 70  # EX_SOFTWARE (sysexits.h)
 
 
 def _silence_stdout() -> None:

@@ -49,7 +49,7 @@ from pathlib import Path
 from typing import Any
 
 __all__ = ["Scenario", "RodSpec", "LoadSpec", "RelaxSpec", "DetectSpec", "OutputSpec", "load_scenario", "parse_scenario",
-           "implied_equilibria", "MAX_EQUILIBRIA", "MIN_FOLD_TOL"]
+           "implied_equilibria", "MAX_EQUILIBRIA", "MIN_FOLD_TOL", "MAX_SEGMENTS"]
 
 # Default cap on the equilibria a load path and step imply (sum |b - a| / step over its pieces, a
 # lower bound: steps only shrink near folds). 100000 is ~150 times the largest shipped scenario
@@ -63,6 +63,11 @@ MAX_EQUILIBRIA = 100_000
 # and the bisection never ends; 1e-12 is ~4500 ulps (450 after --richardson's tenfold refinement)
 # and far below any discretisation error a DER fold has (~1e-4 relative at N = 100).
 MIN_FOLD_TOL = 1e-12
+
+# Most DER edges a scenario may ask for: the ramp holds a few tens of arrays of N doubles (state,
+# Hessian, tangent, records), ~200 MB at 1e6 edges; 1e9 would exhaust memory before the first step.
+# (Every physically useful resolution is far below: N = 10 n is the README's rule.)
+MAX_SEGMENTS = 1_000_000
 
 # Longest scenario name (it becomes a directory name; most file systems allow 255 bytes).
 _MAX_NAME = 200
@@ -222,6 +227,8 @@ def parse_scenario(data: dict[str, Any], *, source: str = "") -> Scenario:
     segments = _take(rod_t, "segments", "int", src, "rod", required=True)
     if segments < 4:
         raise ValueError(f"{_where(src, 'rod.segments')} must be an integer >= 4, got {segments!r}")
+    if segments > MAX_SEGMENTS:
+        raise ValueError(f"{_where(src, 'rod.segments')} = {segments!r} is more than {MAX_SEGMENTS} edges (memory)")
 
     load_t = _take(data, "load", "table", src, "", required=True)
     _no_unknown(load_t, {"path", "step", "max_equilibria"}, src, "load")
