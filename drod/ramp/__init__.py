@@ -20,9 +20,9 @@ from drod.ramp.check import (
     richardson_params,
     richardson_ramp,
 )
-from drod.ramp.engine import RampParams, RampResult, RampState, run_ramp
+from drod.ramp.engine import Jump, RampParams, RampResult, RampState, Record, relax_from_rest, run_ramp
 from drod.ramp.scenario import Scenario, load_scenario
 
-__all__ = ["RampParams", "RampResult", "RampState", "run_ramp", "compare_jumps", "expected_jumps", "richardson",
+__all__ = ["Jump", "RampParams", "RampResult", "RampState", "Record", "relax_from_rest", "run_ramp", "compare_jumps", "expected_jumps", "richardson",
            "Scenario", "load_scenario", "ReferenceCheck", "RichardsonResult", "predict_jumps", "reference_branch_for",
            "reference_check", "richardson_params", "richardson_ramp"]
