@@ -470,3 +470,13 @@ def test_an_internal_error_is_one_line_not_a_traceback(tmp_path, capsys, monkeyp
     monkeypatch.setenv("DROD_TRACEBACK", "1")
     with pytest.raises(ZeroDivisionError):
         main(["ramp", str(scen), "--out", str(tmp_path / "o"), "--quiet"])
+
+
+def test_unresolved_rod_is_refused_before_any_output(tmp_path, capsys):
+    """n = 4 on 4 segments printed "no jumps" and exit 0; now one line naming the segments
+    needed, before the output directory is made or the reference computed."""
+    scen = _scen(tmp_path, n=4, segments=4, path="[0.0, 1000.0, 0.0]")
+    assert main(["ramp", str(scen), "--out", str(tmp_path / "o"), "--quiet"]) == 2
+    err = _one_error_line(capsys.readouterr().err)
+    assert "too coarse" in err and "rod.segments" in err and str(scen) in err
+    assert not (tmp_path / "o").exists()

@@ -63,6 +63,7 @@ def test_defaults():
         (None, "name", "../../x", "must be a plain file name"),
         (None, "name", "/tmp/x", "must be a plain file name"),
         (None, "name", "..", "must be a plain file name"),
+        ("rod", "n", 1e300, "beyond any resolution"),
     ],
 )
 def test_bad_values_rejected(section, key, value, fragment):
@@ -90,7 +91,8 @@ def test_malformed_toml_file(tmp_path):
 
 
 def test_max_equilibria_can_be_raised_explicitly():
-    d = dict(GOOD, load={"path": [0.0, 1e6], "step": 1.0})  # 1e6 + 1 equilibria: over the default cap
+    d = dict(GOOD, rod={"n": 2, "segments": 50, "allow_coarse": True},
+             load={"path": [0.0, 1e6], "step": 1.0})  # 1e6 + 1 equilibria: over the default cap
     with pytest.raises(ValueError, match="load.max_equilibria = 100000"):
         parse_scenario(d)
     d["load"]["max_equilibria"] = 2_000_000
@@ -103,3 +105,16 @@ def test_binary_scenario_file_names_the_file(tmp_path):
     with pytest.raises(ValueError, match="not a text") as exc:
         load_scenario(p)
     assert str(p) in str(exc.value)
+
+
+def test_a_rod_too_coarse_for_its_n_is_refused_unless_allowed():
+    """n = 4 on 4 segments printed "no jumps" with exit 0 (issue 12, item 4): each edge turns 360
+    degrees of the rest circle. The DER's resolution rule (drod.der.model.check_resolution) is
+    checked when the scenario is read, naming the file and key; allow_coarse overrides it."""
+    d = dict(GOOD, rod={"n": 4, "segments": 4}, load={"path": [0.0, 100.0, 0.0], "step": 5.0})
+    with pytest.raises(ValueError) as exc:
+        parse_scenario(d, source="c.toml")
+    msg = str(exc.value)
+    assert msg.startswith("c.toml: 'rod.segments'") and "too coarse" in msg and "allow_coarse" in msg
+    d["rod"]["allow_coarse"] = True
+    assert parse_scenario(d).rod.allow_coarse is True

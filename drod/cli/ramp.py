@@ -114,7 +114,8 @@ def _run(args, sc, out, run_dir, params, relax_params, use_richardson) -> int:
 
     try:
         result = ramp_api.run_ramp(sc.rod.n, sc.rod.segments, params, relax_params=relax_params,
-                                   observers=observers, resume=run_dir.resumed_state)
+                                   observers=observers, resume=run_dir.resumed_state,
+                                   allow_coarse=sc.rod.allow_coarse)
     finally:
         if progress is not None:
             progress.close()
@@ -132,7 +133,8 @@ def _run(args, sc, out, run_dir, params, relax_params, use_richardson) -> int:
         return 1
     rich = None
     if use_richardson:
-        rich = richardson_ramp(sc.rod.n, sc.rod.segments, params, jumps, relax_params=relax_params)
+        rich = richardson_ramp(sc.rod.n, sc.rod.segments, params, jumps, relax_params=relax_params,
+                               allow_coarse=sc.rod.allow_coarse)
         if not rich.success:
             print(f"drod: {rich.message}", file=sys.stderr)
             return 1

@@ -410,15 +410,16 @@ class RichardsonResult:
 
 
 def richardson_ramp(n: float, segments: int, params, jumps: Sequence[Any], *, relax_params=None,
-                    order: float = 2.0) -> RichardsonResult:
+                    order: float = 2.0, allow_coarse: bool = False) -> RichardsonResult:
     """Ramp the rod again at 2 * ``segments`` with the same ``params`` and extrapolate the folds
     of ``jumps`` (the ramp at ``segments``; Jump objects or compared dicts) with
     :func:`richardson`. ``params`` should be the ones the coarse ramp used, made with
-    :func:`richardson_params` (both ramps localised finer). Never raises on a numerical failure."""
+    :func:`richardson_params` (both ramps localised finer); ``allow_coarse`` as for run_ramp. Never
+    raises on a numerical failure."""
     from drod.ramp.engine import run_ramp
 
     t = time.perf_counter()
-    fine = run_ramp(n, 2 * segments, params, relax_params=relax_params)
+    fine = run_ramp(n, 2 * segments, params, relax_params=relax_params, allow_coarse=allow_coarse)
     wall = fine.wall_s if fine.wall_s else time.perf_counter() - t
     if not fine.success:
         return RichardsonResult("failed", f"the ramp at 2N = {2 * segments} for Richardson extrapolation failed: {fine.message}",

@@ -3,8 +3,9 @@
 A scenario says which rod to load (``[rod]``), along which path in alpha (``[load]``), with which
 relaxation numerics (``[relax]``), how jumps are detected and localised (``[detect]``), and what to
 write (``[output]``). Every key is checked: an unknown key, a wrong type or an impossible value is
-rejected with one ``ValueError`` line naming the file, the key and the problem. So is what can be
-known in advance to make a run hang or grow without bound: a path and step implying more than
+rejected with one ``ValueError`` line naming the file, the key and the problem. So is a rod too
+coarse for its n or for the path's largest alpha (drod.der.model.check_resolution; override with
+``[rod] allow_coarse = true``), and what can be known in advance to make a run hang or grow without bound: a path and step implying more than
 ``max_equilibria`` equilibria (default :data:`MAX_EQUILIBRIA`), a ``fold_tol`` below
 :data:`MIN_FOLD_TOL` (a bisection finer than round-off in alpha never ends), and a ``name`` that is
 not one plain file name (it names the output directory ``out/<name>``, which a fresh run clears of
@@ -18,6 +19,7 @@ Example (the keys every scenario may hold, with their defaults where they have o
     [rod]
     n = 2              # windings of the rest circle (real, > 0)
     segments = 100     # DER edges (integer >= 4)
+    allow_coarse = false       # run a rod too coarse for its n or the path's largest alpha anyway
     [load]
     path = [0.0, 300.0, 0.0]   # alpha waypoints, ramped in straight pieces (>= 2 values, >= 0)
     step = 2.0                 # largest alpha increment between equilibria (> 0)
@@ -93,6 +95,9 @@ def _check_name(name: str, src: str) -> None:
 class RodSpec:
     n: float
     segments: int
+    # A rod too coarse for n or for the path's largest alpha (drod.der.model.check_resolution: N >=
+    # 10 n, estimated clamp-curvature error <= 5 %) is refused unless this is set.
+    allow_coarse: bool = False
 
 
 @dataclass(frozen=True)
@@ -221,7 +226,7 @@ def parse_scenario(data: dict[str, Any], *, source: str = "") -> Scenario:
     description = _take(data, "description", "str", src, "", default="")
 
     rod_t = _take(data, "rod", "table", src, "", required=True)
-    _no_unknown(rod_t, {"n", "segments"}, src, "rod")
+    _no_unknown(rod_t, {"n", "segments", "allow_coarse"}, src, "rod")
     n = _take(rod_t, "n", "number", src, "rod", required=True)
     _positive(n, "rod.n", src)
     segments = _take(rod_t, "segments", "int", src, "rod", required=True)
@@ -229,6 +234,8 @@ def parse_scenario(data: dict[str, Any], *, source: str = "") -> Scenario:
         raise ValueError(f"{_where(src, 'rod.segments')} must be an integer >= 4, got {segments!r}")
     if segments > MAX_SEGMENTS:
         raise ValueError(f"{_where(src, 'rod.segments')} = {segments!r} is more than {MAX_SEGMENTS} edges (memory)")
+
+    allow_coarse = _take(rod_t, "allow_coarse", "bool", src, "rod", default=False)
 
     load_t = _take(data, "load", "table", src, "", required=True)
     _no_unknown(load_t, {"path", "step", "max_equilibria"}, src, "load")
@@ -297,8 +304,21 @@ def parse_scenario(data: dict[str, Any], *, source: str = "") -> Scenario:
         rerun=_take(out_t, "rerun", "bool", src, "output", default=True),
         figures=_take(out_t, "figures", "bool", src, "output", default=True),
     )
+    if not allow_coarse:
+        # the DER's own resolution rule, checked before any file is written or any work done
+        from drod.der.model import check_resolution
+
+        try:
+            check_resolution(n, segments, max(path))
+        except ValueError as exc:
+            raise ValueError(f"{_where(src, 'rod.segments')}: {exc} ([rod] allow_coarse = true)") from None
+        except OverflowError:  # the segments needed overflow a float: no resolution is enough
+            raise ValueError(
+                f"{_where(src, 'rod.n')} = {n!r} with alpha up to {max(path)!r} is beyond any resolution "
+                "(the segments needed overflow)"
+            ) from None
     return Scenario(
-        name=name, description=description, rod=RodSpec(n=n, segments=segments),
+        name=name, description=description, rod=RodSpec(n=n, segments=segments, allow_coarse=allow_coarse),
         load=LoadSpec(path=path, step=step, max_equilibria=max_eq), relax=relax, detect=detect, reference=reference,
         output=output, source=src,
     )
