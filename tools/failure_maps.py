@@ -36,6 +36,9 @@ drawn with a "*" do not), "wrong_branch" (converged to another reference
 equilibrium, or to one not on the reference branch at all), "unconverged" (max_iterations),
 "diverged".
 
+The maps pass allow_coarse=True wherever they relax rods below drod's resolution rule (N >= 10 n and
+the clamp-curvature error bound, drod.der.model.check_resolution): mapping them is the point.
+
 Usage: python tools/failure_maps.py [--quick] [--out results/failure] [--only name,name]
 --quick shrinks every grid (smoke run, ~5 min); the full run takes ~25 min of CPU on the shared
 2-core machine (~12 min wall as two processes splitting the sections with --only).
@@ -384,7 +387,7 @@ def sec_dt_damping(quick):
         if method not in METHODS:
             continue
         for v in values:
-            r = relax(n, alpha, N, params=RelaxParams(method=method, max_iterations=max_it, **{name: v}))
+            r = relax(n, alpha, N, params=RelaxParams(method=method, max_iterations=max_it, **{name: v}), allow_coarse=True)
             other.append({"method": method, "parameter": name, "value": v, **classify(r, ref, 0, tol)})
     return {"other_methods": other,"case": {"n": n, "alpha": alpha, "N": N, "tol_rad": tol, "max_iterations": max_it},
             "cells": data}, fig
@@ -425,9 +428,9 @@ def sec_n_N(quick):
             for N in Ns:
                 tol = tol_for(n, N)
                 t0 = time.perf_counter()
-                direct = relax(n, alpha, N, params=RelaxParams(method=method))
+                direct = relax(n, alpha, N, params=RelaxParams(method=method), allow_coarse=True)
                 t1 = time.perf_counter()
-                ramp = relax_from_rest(n, alpha, N, params=RelaxParams(method=method))
+                ramp = relax_from_rest(n, alpha, N, params=RelaxParams(method=method), allow_coarse=True)
                 t2 = time.perf_counter()
                 cells.append({"method": method, "n": n, "N": N, "alpha": alpha, "tol_rad": tol,
                               "direct": {**classify(direct, ref, 0, tol), "wall_s": t1 - t0},
@@ -454,8 +457,8 @@ def sec_fold_distance(quick):
             tol = tol_for(n, N)
             for dl in deltas:
                 alpha = af * (1 - dl)
-                direct = relax(n, alpha, N, params=RelaxParams(method=method))
-                ramp = relax_from_rest(n, alpha, N, params=RelaxParams(method=method))
+                direct = relax(n, alpha, N, params=RelaxParams(method=method), allow_coarse=True)
+                ramp = relax_from_rest(n, alpha, N, params=RelaxParams(method=method), allow_coarse=True)
                 cells.append({"method": method, "n": n, "delta_rel": dl, "alpha": alpha, "alpha_fold": af,
                               "direct": classify(direct, ref, 0, tol),
                               "ramp": {**classify(ramp, ref, 0, tol), "message": ramp.message}})
@@ -522,7 +525,7 @@ def sec_slowing(quick):
             probs = []
             for dl in deltas:
                 phi0 = phif if start == "fold_state" else eq[2 * dl]
-                probs.append(RodProblem(n, af - dl, N, phi0))
+                probs.append(RodProblem(n, af - dl, N, phi0, allow_coarse=True))
             rs = relax_batch(probs, params=RelaxParams(method=method, max_iterations=max_it))
             for dl, r in zip(deltas, rs):
                 ok = r.converged and eq[dl] is not None and float(np.max(np.abs(r.phi - eq[dl]))) < 1e-6
@@ -583,7 +586,7 @@ def sec_ramp_step(quick):
         exp = expected_jumps(path, ref.folds)
         for step in steps:
             t0 = time.perf_counter()
-            res = run_ramp(n, N, RampParams(path=path, step=float(step)))
+            res = run_ramp(n, N, RampParams(path=path, step=float(step)), allow_coarse=True)
             wall = time.perf_counter() - t0
             got = [(j.direction, j.alpha) for j in res.jumps]
             # DER folds sit O(h^2) from the reference's: measured 6e-4 relative at N = 100 (n = 2,
@@ -744,7 +747,7 @@ def sec_unstable(quick):
         ref = full_ref(n)
         tol = tol_for(n, N) if n in ERR_C else 0.05
         for method in METHODS:
-            rs = relax_batch([RodProblem(n, float(a), N) for a in alphas], params=RelaxParams(method=method))
+            rs = relax_batch([RodProblem(n, float(a), N, allow_coarse=True) for a in alphas], params=RelaxParams(method=method))
             for a, r in zip(alphas, rs):
                 c = classify(r, ref, "stable", tol)
                 cells.append({"n": n, "alpha": float(a), "method": method, "start": "rest", **c})
@@ -757,7 +760,7 @@ def sec_unstable(quick):
         for a in a_uns:
             sols = [sol for seg, sol in ref.candidates(float(a)) if seg == 1]
             if sols:
-                probs.append(RodProblem(n, float(a), N, sols[0].theta(s_edge) + 0.01 * np.sin(0.5 * np.pi * s_edge)))
+                probs.append(RodProblem(n, float(a), N, sols[0].theta(s_edge) + 0.01 * np.sin(0.5 * np.pi * s_edge), allow_coarse=True))
                 keep.append(float(a))
         for method in METHODS:
             if not probs:
