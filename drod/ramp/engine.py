@@ -38,11 +38,11 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field, replace
-from typing import Callable, Protocol, Sequence
+from typing import Protocol, Sequence
 
 import numpy as np
 
-from drod.der import RelaxParams, relax
+from drod.der import RelaxParams, RodProblem, relax, relax_batch
 from drod.der import model as dm
 
 __all__ = ["RampParams", "RampState", "Record", "Jump", "RampResult", "RampObserver", "run_ramp", "relax_from_rest",
@@ -230,13 +230,10 @@ class _RampFailed(Exception):
 class _Engine:
     """The steps of one ramp (see the module docstring); counts every relaxation it runs."""
 
-    def __init__(self, n, segments, params: RampParams, relax_params: RelaxParams, allow_coarse: bool,
-                 on_relax: Callable | None):
+    def __init__(self, n, segments, params: RampParams, relax_params: RelaxParams):
         self.n, self.segments = float(n), int(segments)
         self.rod = dm.RodModel(n, segments)
         self.p, self.rp = params, relax_params
-        self.allow_coarse = allow_coarse
-        self.on_relax = on_relax
         self.relaxations = self.iterations = self.rejected_unstable = 0
         self.last_result = None  # the RelaxResult of the last accepted equilibrium
 
@@ -326,19 +323,17 @@ def run_ramp(
     observers: Sequence[RampObserver] = (),
     resume: RampState | None = None,
     allow_coarse: bool = False,
-    on_relax: Callable | None = None,
 ) -> RampResult:
     """Ramp alpha along ``params.path`` for the rod (n, segments), starting from the rest shape
     (or from ``resume``). Returns a :class:`RampResult`; never raises on a numerical failure (a
     relaxation that diverges or does not converge ends the ramp with status "failed"). A rod too
-    coarse for n and the path's largest alpha is refused (ValueError) unless ``allow_coarse``.
-    ``on_relax(result, accepted)``, if given, sees every relaxation's RelaxResult."""
+    coarse for n and the path's largest alpha is refused (ValueError) unless ``allow_coarse``."""
     if not isinstance(params, RampParams):
         raise ValueError(f"params must be a RampParams, got {type(params).__name__}")
     relax_params = relax_params if relax_params is not None else RelaxParams()
     if not allow_coarse:
         dm.check_resolution(dm.check_n(n), dm.check_segments(segments), params.alpha_max)
-    eng = _Engine(n, segments, params, relax_params, allow_coarse, on_relax)
+    eng = _Engine(n, segments, params, relax_params)
     path = params.path
     t0 = time.perf_counter()
     records: list[Record] = []
@@ -377,8 +372,6 @@ def run_ramp(
             target, d, phi_pred = eng.predict(state, end, loc_width)
             res = eng.relax(target, phi_pred)
             verdict, deviation = eng.classify(res, phi_pred, target, state)
-            if on_relax is not None:
-                on_relax(res, verdict == "continuation")
             if verdict == "unstable":
                 if d > loc_width:
                     state.step = d / 2.0
@@ -411,40 +404,89 @@ def run_ramp(
     return result("completed", "ramp completed", state)
 
 
-# Largest load increment of relax_from_rest. A ramp increment costs about as many steps as a
-# relaxation from the rest shape (the count depends only logarithmically on the start error), so
-# few, large increments are cheapest; the engine's predictor cap and continuity test shrink it where
-# the branch turns.
+# Largest load increment of relax_from_rest's fallback ramp. A ramp increment costs about as many
+# steps as a relaxation from the rest shape (the count depends only logarithmically on the start
+# error), so few, large increments are cheapest; the engine's predictor cap and continuity test
+# shrink it where the branch turns.
 DEFAULT_ALPHA_STEP = 50.0
 # relax_from_rest only needs to know that a snap happened, not where to 1e-6: 1e-3 relative keeps the
 # bisection short (~10 halvings) while the bracket still names the fold to three digits.
 FROM_REST_FOLD_TOL = 1e-3
+# Sample counts of the one-launch path (see relax_from_rest), tried in turn: the trapezoid residual
+# of consecutive samples of a smooth branch falls like (alpha/K)^3 (measured for n = 2, N = 100: max
+# 0.022, 0.0029, 0.00036 in curvature for K = 8, 16, 32 at alpha = 100; 0.67, 0.16, 0.035 at 175, by
+# the fold), so K = 16 passes the ramps' continuity_tol 0.02 where the branch is smooth, and a second
+# try is all it costs before the ramp takes over.
+FROM_REST_SAMPLES = (8, 16)
+
+
+def _chain_is_one_branch(rod, phis, tangents, alphas, tol: float) -> bool:
+    """True if consecutive equilibria (phi_i, dphi/dalpha_i) at loads alpha_i are consistent with one
+    smooth branch: phi_{i+1} - phi_i = (alpha_{i+1} - alpha_i) (t_i + t_{i+1}) / 2 + O(d^3) (the
+    trapezoid rule on the tangent) within ``tol`` in curvature (1/L), as the ramps' continuity test.
+    A snap between two samples, or a sample on another piece, breaks it."""
+    for i in range(len(alphas) - 1):
+        if not (np.all(np.isfinite(tangents[i])) and np.all(np.isfinite(tangents[i + 1]))):
+            return False
+        d = alphas[i + 1] - alphas[i]
+        pred = phis[i] + 0.5 * d * (tangents[i] + tangents[i + 1])
+        if np.max(np.abs(dm.curvature(rod, phis[i + 1]) - dm.curvature(rod, pred))) > tol:
+            return False
+    return True
 
 
 def relax_from_rest(n, alpha, segments, *, params: RelaxParams | None = None, alpha_step=None,
-                    observer: Callable | None = None, allow_coarse: bool = False):
-    """The equilibrium at ``alpha`` on the branch connected to the rest shape (alpha = 0): the ramp
-    engine on the path (0, alpha) with steps of at most ``alpha_step`` (default
-    :data:`DEFAULT_ALPHA_STEP`). Returns the final :class:`drod.der.RelaxResult` with
-    ``iterations`` and ``wall_s`` summed over the ramp. If the ramp snapped (alpha lies past a fold
-    of that branch) the result is an equilibrium of *another* branch: its status is then "snapped"
-    (``converged`` False), and the message names the fold's bracket. A failed relaxation returns
-    its result (status "diverged", "max_iterations" or "stalled") with the reason in the message.
-    ``observer(result, accepted)``, if given, sees every relaxation of the ramp."""
-    if observer is not None and not callable(observer):
-        raise ValueError("observer must be callable")
+                    observers: Sequence[RampObserver] = (), allow_coarse: bool = False):
+    """The equilibrium at ``alpha`` on the branch connected to the rest shape (alpha = 0).
+
+    First, one launch: K equally spaced loads in (0, alpha] (K from FROM_REST_SAMPLES), each relaxed
+    from the rest shape moved along its tangent; the samples are accepted as the branch when every one is a
+    stable equilibrium and consecutive ones are consistent with one smooth branch
+    (:func:`_chain_is_one_branch`, the ramps' continuity test applied to the trapezoid rule on the
+    tangents). Otherwise (a fold nearby, a snap, a sample on another piece) the ramp engine runs on
+    the path (0, alpha) with steps of at most ``alpha_step`` (default :data:`DEFAULT_ALPHA_STEP`).
+
+    Returns the :class:`drod.der.RelaxResult` at ``alpha`` with ``iterations`` and ``wall_s`` summed
+    over all relaxations. If the ramp snapped (alpha lies past a fold of that branch) the result is
+    an equilibrium of *another* branch: its status is then "snapped" (``converged`` False), and the
+    message names the fold's bracket. A failed relaxation returns its result (status "diverged",
+    "max_iterations" or "stalled") with the reason in the message. ``observers`` (the ramps'
+    protocol) see the equilibria and jumps of the ramp, when it runs (not the samples)."""
+    for ob in observers:
+        if not (callable(getattr(ob, "on_equilibrium", None)) and callable(getattr(ob, "on_jump", None))):
+            raise ValueError(f"observers must have on_equilibrium and on_jump methods, got {ob!r}")
     alpha = dm.check_alpha(alpha)
     step = DEFAULT_ALPHA_STEP if alpha_step is None else alpha_step
     if isinstance(step, bool) or not isinstance(step, (int, float)) or not (math.isfinite(step) and step > 0):
         raise ValueError(f"alpha_step must be a finite positive number, got {step!r}")
     if alpha == 0.0:
         return relax(n, 0.0, segments, params=params, allow_coarse=allow_coarse)
+    n, segments = dm.check_n(n), dm.check_segments(segments)
+    if not allow_coarse:
+        dm.check_resolution(n, segments, alpha)
+    t0 = time.perf_counter()
+    rod = dm.RodModel(n, segments)
+    rest = dm.rest_angles(rod)
+    t_rest = dm.tangent(rod, rest, 0.0)
+    spent = 0
+    for k in FROM_REST_SAMPLES:
+        alphas = alpha * np.arange(1, k + 1) / k
+        problems = [RodProblem(n, float(a), segments, rest + a * t_rest, True, eigenvalue=(i == k - 1))
+                    for i, a in enumerate(alphas)]
+        samples = relax_batch(problems, params=params)
+        spent += sum(r.iterations for r in samples)
+        if not all(r.converged and r.stable for r in samples):
+            break  # a snap, a saddle or a failure: only the ramp can tell which
+        if _chain_is_one_branch(rod, [rest] + [r.phi for r in samples], [t_rest] + [r.tangent for r in samples],
+                                [0.0] + list(alphas), RampParams.continuity_tol):
+            res = replace(samples[-1], iterations=spent, wall_s=time.perf_counter() - t0)
+            res.message = (f"converged: {k} samples of the branch in (0, {alpha:g}] relaxed in one launch and "
+                           f"checked to be one smooth branch, {spent} steps in all")
+            return res
     ramp = run_ramp(n, segments, RampParams(path=(0.0, alpha), step=float(step), fold_tol=FROM_REST_FOLD_TOL),
-                    relax_params=params, allow_coarse=allow_coarse, on_relax=observer)
+                    relax_params=params, allow_coarse=True, observers=observers)
     res = ramp.last_result if ramp.success else ramp.failed_result
-    if res is None:  # the rest shape itself failed
-        res = ramp.failed_result
-    res = replace(res, iterations=ramp.iterations, wall_s=ramp.wall_s)
+    res = replace(res, iterations=ramp.iterations + spent, wall_s=time.perf_counter() - t0)
     if not ramp.success:
         res.message += f" (ramp stopped: {ramp.message})"
         return res
