@@ -276,7 +276,8 @@ def test_unbounded_ramps_are_refused_in_advance(tmp_path, kind):
 
 
 def test_relax_with_an_unbounded_ramp_is_refused(tmp_path):
-    p, wall = _drod("relax", "--n", "2", "--alpha", "1e9", "--segments", "100")
+    # (without --allow-coarse the rod is refused first as too coarse: tests/test_der_guards.py)
+    p, wall = _drod("relax", "--n", "2", "--alpha", "1e9", "--segments", "100", "--allow-coarse")
     assert p.returncode == 2 and "--alpha-step" in _one_error_line(p.stderr)
     assert wall < 30.0
 
