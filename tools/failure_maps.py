@@ -845,7 +845,7 @@ def main(argv=None):
             ap.error(f"unknown section {s!r}; choose from {', '.join(SECTIONS)}")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    relax(2, 10.0, 10)  # compile/load the Warp kernels outside any timing
+    relax(2, 10.0, 20)  # compile/load the Warp kernels outside any timing
     needs_c = {"dt_damping", "n_N", "fold_distance", "unstable"}
     if needs_c & set(names) and "der_error" not in names:
         names.insert(0, "der_error")
