@@ -219,14 +219,6 @@ def test_richardson_option_writes_extrapolated_folds(tmp_path):
     assert summary["richardson"]["segments_fine"] == 40 and summary["richardson_wall_s"] > 0
 
 
-def _counted() -> bool:
-    from drod.ramp.output import _COUNTED  # noqa: PLC2701 - test of the module's own switch
-
-    return _COUNTED
-
-
-@pytest.mark.xfail(not _counted(), strict=False,
-                   reason="needs the engine's counters (relaxations, iterations, rejected_unstable) in RampState")
 def test_resumed_totals_equal_the_uninterrupted_ones(tmp_path, monkeypatch):
     """After a resume, summary.json counted only the resumed part (436 relaxations against 866
     for an uninterrupted run); the checkpoint now carries the totals."""

@@ -169,7 +169,6 @@ def _run(args, sc, out, run_dir, params, relax_params, use_richardson) -> int:
             "iterations": totals["iterations"],
             "rejected_unstable": totals["rejected_unstable"],
             # relaxations / iterations cover the whole run, or (false) only the part after a resume
-            "complete": run_dir.totals_complete(),
         },
         "numerics": {"fold_tol": params.fold_tol, "richardson": use_richardson},
         "reference_check": None if check is None else check.to_dict(),

@@ -189,6 +189,10 @@ class RampState:
     jumps: list[Jump] = field(default_factory=list)
     # branch tangent dphi/dalpha at phi (N,); not checkpointed (recomputed on resume)
     tangent: np.ndarray | None = field(default=None, repr=False)
+    # counters since the start of the ramp, resumes included (checkpointed with the state)
+    relaxations: int = 0
+    iterations: int = 0
+    rejected_unstable: int = 0
 
 
 @dataclass
@@ -337,13 +341,21 @@ def run_ramp(
     path = params.path
     t0 = time.perf_counter()
     records: list[Record] = []
+    base = (0, 0, 0) if resume is None else (resume.relaxations, resume.iterations, resume.rejected_unstable)
+
+    def count(st: "RampState") -> None:
+        st.relaxations, st.iterations, st.rejected_unstable = (
+            base[0] + eng.relaxations, base[1] + eng.iterations, base[2] + eng.rejected_unstable)
 
     def emit(rec: Record, st: "RampState") -> None:
+        count(st)
         records.append(rec)
         for ob in observers:
             ob.on_equilibrium(rec, st)
 
     def result(status: str, message: str, st, failed=None) -> RampResult:
+        if st is not None:
+            count(st)
         return RampResult(status, message, records, [] if st is None else st.jumps, time.perf_counter() - t0,
                           eng.relaxations, eng.iterations, st, eng.rejected_unstable, eng.last_result, failed)
 
@@ -396,6 +408,7 @@ def run_ramp(
             state = RampState(state.leg, float(target), np.array(res.phi), step, state.n_records + 1, rec,
                               state.jumps + ([jump] if jump is not None else []), tangent=res.tangent)
             if jump is not None:
+                count(state)
                 for ob in observers:
                     ob.on_jump(jump, state)
             emit(rec, state)

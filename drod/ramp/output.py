@@ -46,10 +46,10 @@ OWNED_FILES = ("equilibria.csv", "checkpoint.npz", "checkpoint.tmp.npz", "jumps.
 OWNED_PATTERNS = ("ramp-resumed-*.rrd",)
 LOCK_NAME = ".drod.lock"
 
-# totals a run carries through its checkpoint (see RunDirectory.totals): exact across a resume
-# when the engine's RampState counts them (fields of these names, cumulative from the start)
+# totals a run carries through its checkpoint: the engine's RampState counters, cumulative from the
+# start of the ramp and resumed from the checkpoint, so a resumed run counts what an uninterrupted
+# one does
 _TOTALS = ("relaxations", "iterations", "rejected_unstable")
-_COUNTED = all(f in {x.name for x in dataclasses.fields(RampState)} for f in _TOTALS)
 
 
 def scenario_fingerprint(scenario_dict: dict, *, options: dict | None = None) -> str:
@@ -237,8 +237,7 @@ class RunDirectory:
             totals = meta.get("totals", {})
             self.totals = {k: int(totals.get(k, 0)) for k in _TOTALS}
             for k in _TOTALS:  # the engine's counters carry on from the checkpoint's
-                if _COUNTED and hasattr(state, k):
-                    setattr(state, k, self.totals[k])
+                setattr(state, k, self.totals[k])
         except (KeyError, TypeError, ValueError) as exc:
             raise self._corrupt(f"missing or bad entry {exc}") from None
         if state.phi.ndim != 1 or not np.all(np.isfinite(state.phi)) or state.n_records < 1:
@@ -271,8 +270,7 @@ class RunDirectory:
         _write_json(self.jumps_path, [j.to_dict() for j in state.jumps])
 
     def _checkpoint(self, state: RampState) -> None:
-        if _COUNTED:
-            self.totals = {k: int(getattr(state, k, 0) or 0) for k in _TOTALS}
+        self.totals = {k: int(getattr(state, k)) for k in _TOTALS}
         meta = {
             "fingerprint": self.fingerprint, "leg": state.leg, "alpha": state.alpha, "step": state.step,
             "n_records": state.n_records,
@@ -292,17 +290,11 @@ class RunDirectory:
 
     def run_totals(self, result) -> dict:
         """Totals of the whole run, every part before a resume included: relaxations, iterations
-        and rejected_unstable, as an uninterrupted run counts them. Exact when the engine's
-        RampState carries its counters (cumulative from the start of the ramp, resumed from the
-        checkpoint); otherwise only this part's counts from ``result`` are known."""
-        if _COUNTED and result.state is not None:
+        and rejected_unstable, as an uninterrupted run counts them (the state's cumulative
+        counters; a run that failed before its first equilibrium has only this part's)."""
+        if result.state is not None:
             return {k: int(getattr(result.state, k)) for k in _TOTALS}
         return {k: int(getattr(result, k, 0) or 0) for k in _TOTALS}
-
-    def totals_complete(self) -> bool:
-        """Whether :meth:`run_totals` covers the whole run (False: a resumed run whose engine
-        does not carry its counters, so only the resumed part is counted)."""
-        return _COUNTED or self.resumed_state is None
 
     # -- end ---------------------------------------------------------------------------------
     def write_jumps(self, jumps: list[dict]) -> None:
