@@ -55,6 +55,15 @@ def test_defaults():
         ("output", "rerun", "yes", "must be true or false"),
         (None, "colour", "red", "unknown key 'colour' in top level"),
         (None, "rod", 3, "must be a table"),
+        # issue 12: what would hang, grow without bound or write outside out/ is refused up front
+        ("rod", "segments", 10**7, "more than 1000000 edges"),
+        ("load", "step", 1e-12, "implies at least"),
+        ("detect", "fold_tol", 1e-16, "below round-off"),
+        ("relax", "method", "magic", "'relax.method' must be one of"),
+        (None, "name", "../../x", "must be a plain file name"),
+        (None, "name", "/tmp/x", "must be a plain file name"),
+        (None, "name", "..", "must be a plain file name"),
+        ("rod", "n", 1e300, "beyond any resolution"),
     ],
 )
 def test_bad_values_rejected(section, key, value, fragment):
@@ -79,3 +88,33 @@ def test_malformed_toml_file(tmp_path):
         load_scenario(p)
     with pytest.raises(ValueError, match="not found"):
         load_scenario(tmp_path / "nope.toml")
+
+
+def test_max_equilibria_can_be_raised_explicitly():
+    d = dict(GOOD, rod={"n": 2, "segments": 50, "allow_coarse": True},
+             load={"path": [0.0, 1e6], "step": 1.0})  # 1e6 + 1 equilibria: over the default cap
+    with pytest.raises(ValueError, match="load.max_equilibria = 100000"):
+        parse_scenario(d)
+    d["load"]["max_equilibria"] = 2_000_000
+    assert parse_scenario(d).load.max_equilibria == 2_000_000
+
+
+def test_binary_scenario_file_names_the_file(tmp_path):
+    p = tmp_path / "b.toml"
+    p.write_bytes(b"\xff\xfe\x00binary")
+    with pytest.raises(ValueError, match="not a text") as exc:
+        load_scenario(p)
+    assert str(p) in str(exc.value)
+
+
+def test_a_rod_too_coarse_for_its_n_is_refused_unless_allowed():
+    """n = 4 on 4 segments printed "no jumps" with exit 0 (issue 12, item 4): each edge turns 360
+    degrees of the rest circle. The DER's resolution rule (drod.der.model.check_resolution) is
+    checked when the scenario is read, naming the file and key; allow_coarse overrides it."""
+    d = dict(GOOD, rod={"n": 4, "segments": 4}, load={"path": [0.0, 100.0, 0.0], "step": 5.0})
+    with pytest.raises(ValueError) as exc:
+        parse_scenario(d, source="c.toml")
+    msg = str(exc.value)
+    assert msg.startswith("c.toml: 'rod.segments'") and "too coarse" in msg and "allow_coarse" in msg
+    d["rod"]["allow_coarse"] = True
+    assert parse_scenario(d).rod.allow_coarse is True
