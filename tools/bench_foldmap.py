@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import platform
 import resource
@@ -42,8 +43,7 @@ def main(argv=None) -> int:
     ap.add_argument("--check", default="", help="comma-separated n at which to compare with compute_branch")
     ap.add_argument("--store", default=None, help="work directory to keep / reuse")
     args = ap.parse_args(argv)
-    if args.store is not None and Path(args.store).exists():
-        return check_only(args)
+    reuse = args.store is not None and Path(args.store).exists()
 
     import numpy as np
 
@@ -54,7 +54,7 @@ def main(argv=None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     load0 = os.getloadavg()
     walls, cpus, fmap = [], [], None
-    for _ in range(args.runs):
+    for _ in range(0 if reuse else args.runs):
         work = Path(tempfile.mkdtemp(prefix="foldmap-bench-"))
         if args.store is not None:
             shutil.rmtree(args.store, ignore_errors=True)
@@ -71,17 +71,21 @@ def main(argv=None) -> int:
         else:
             shutil.rmtree(work, ignore_errors=True)
         print(f"run: wall {wall:.1f} s, CPU {cpu:.1f} s", flush=True)
+    if reuse:  # the map from a kept work directory: outputs and tables, no timings
+        fmap = compute_fold_map(args.n_min, args.n_max, store=args.store, workers=args.workers, confirm=True)
+        walls, cpus = [math.nan], [math.nan]
     load1 = os.getloadavg()
-    write_outputs(fmap, out, extra={"wall_s": statistics.median(walls), "cpu_s": statistics.median(cpus),
-                                    "workers": args.workers})
+    timed = {"wall_s": None if reuse else statistics.median(walls),
+             "cpu_s": None if reuse else statistics.median(cpus), "workers": args.workers}
+    write_outputs(fmap, out, extra=timed)
 
     births = [c for c in fmap.cusps if c.kind == "birth"]
     spacing = [b.n - a.n for a, b in zip(births, births[1:])]
     counts = [(k, fmap.fold_count(float(k))) for k in range(int(np.ceil(args.n_min)), int(args.n_max) + 1)]
     result = {
         "n_min": args.n_min, "n_max": args.n_max, "workers": args.workers, "runs": args.runs,
-        "wall_s": walls, "cpu_s": cpus, "median_wall_s": statistics.median(walls),
-        "median_cpu_s": statistics.median(cpus), "n_nodes": fmap.n_nodes, "curves": len(fmap.curves),
+        "wall_s": [] if reuse else walls, "cpu_s": [] if reuse else cpus,
+        "median_wall_s": timed["wall_s"], "median_cpu_s": timed["cpu_s"], "n_nodes": fmap.n_nodes, "curves": len(fmap.curves),
         "points": int(sum(len(c.n) for c in fmap.curves)),
         "cusps": [c.to_json() for c in fmap.cusps], "birth_spacing": spacing,
         "fold_counts_integer_n": [{"n": k, "folds": f, "seed_rule": seed_rule(k)} for k, f in counts],
@@ -102,6 +106,7 @@ def main(argv=None) -> int:
         f"|---|---|---|---|---|---|---|---|",
         f"| {args.n_min:g} - {args.n_max:g} | {args.workers} | {args.runs} | {statistics.median(walls):.1f} | "
         f"{statistics.median(cpus):.1f} | {fmap.n_nodes} | {len(fmap.curves)} | {result['points']} |",
+        "" if not reuse else f"(Timings not measured: the map was read back from the kept work directory {args.store}.)",
         "",
         "Cusps (kind birth: a fold pair exists for n above the cusp; q_rel: the cusp condition's "
         "residual, 0 at an exact cusp; folds within 5 % of the cusp's alpha found by compute_branch at "
@@ -118,6 +123,13 @@ def main(argv=None) -> int:
         fmt = lambda v: "-" if v is None else (", ".join(f"{a:.3f}" for a in v) or "none")  # noqa: E731
         lines.append(f"| {i} | {c.n:.9f} | {c.alpha:.6f} | {c.kind} | {sp} | {c.q_relative:.1e} | "
                      f"{c.confirm_dn} | {fmt(c.folds_below)} | {fmt(c.folds_above)} | {c.confirmed} |")
+    fit = spacing_fit(spacing)
+    if fit is not None:
+        result["birth_spacing_fit"] = fit
+        (out / "bench.json").write_text(json.dumps(result, indent=2) + "\n")
+        lines += ["", f"Spacing between births, fitted s_k = s_inf + c k^(-p) (k = 1.. the k-th spacing, least "
+                      f"squares in s_inf and c, p scanned): s_inf = {fit['s_inf']:.4f}, c = {fit['c']:.4f}, "
+                      f"p = {fit['p']:.2f}, max residual {fit['max_residual']:.1e}."]
     lines += ["", "| n | folds (map) | seed's rule 2(n-1) |", "|---|---|---|"]
     lines += [f"| {k} | {f} | {seed_rule(k)}{'' if f == seed_rule(k) else ' (fails)'} |" for k, f in counts]
     lines += ["", f"Machine: {platform.platform()}, {os.cpu_count()} CPUs, Python {sys.version.split()[0]}, "
@@ -130,12 +142,23 @@ def main(argv=None) -> int:
     return 0
 
 
-def check_only(args) -> int:
-    from drod.reference.foldmap import compute_fold_map
+def spacing_fit(spacing):
+    """s_k = s_inf + c k^(-p) fitted to the birth spacings (>= 4 of them): p on a grid, (s_inf, c)
+    by linear least squares at each p; the p of the smallest residual."""
+    import numpy as np
 
-    fmap = compute_fold_map(args.n_min, args.n_max, store=args.store, workers=args.workers, confirm=True)
-    check(fmap, args)
-    return 0
+    if len(spacing) < 4:
+        return None
+    s = np.asarray(spacing)
+    k = np.arange(1, s.size + 1, dtype=float)
+    best = None
+    for p in np.linspace(0.3, 4.0, 371):
+        A = np.stack([np.ones_like(k), k**-p], axis=1)
+        coef, *_ = np.linalg.lstsq(A, s, rcond=None)
+        r = float(np.max(np.abs(A @ coef - s)))
+        if best is None or r < best["max_residual"]:
+            best = {"s_inf": float(coef[0]), "c": float(coef[1]), "p": float(p), "max_residual": r}
+    return best
 
 
 def check(fmap, args) -> None:

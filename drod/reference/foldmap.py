@@ -302,10 +302,10 @@ class FoldCurve:
         cuts = [0] + [k for k in range(1, len(self.n) - 1) if self.is_cusp[k]] + [len(self.n) - 1]
         return [(cuts[i], cuts[i + 1]) for i in range(len(cuts) - 1)]
 
-    def crossings(self, n: float) -> list[tuple[float, float, str, np.ndarray]]:
+    def crossings(self, n: float) -> list[tuple[float, float, str, np.ndarray, int]]:
         """Every point of the curve at windings ``n``, linearly interpolated between the bracketing
-        points: (alpha, tip_angle, kind, theta guess (M+1,)). Exactly one per monotonic piece whose
-        open n-range holds n."""
+        points: (alpha, tip_angle, kind, theta guess (M+1,), index of the bracketing curve point
+        nearer in n). Exactly one per monotonic piece whose open n-range holds n."""
         out = []
         for i, j in self.pieces():
             seg = self.n[i:j + 1]
@@ -323,9 +323,10 @@ class FoldCurve:
             na, nb = self.n[ka], self.n[kb]
             lam = 0.0 if nb == na else (n - na) / (nb - na)
             kind = self.kind[ka] if self.kind[ka] != "cusp" else self.kind[kb]
+            near = ka if lam <= 0.5 else kb
             out.append(((1 - lam) * self.alpha[ka] + lam * self.alpha[kb],
                         (1 - lam) * self.tip_angle[ka] + lam * self.tip_angle[kb], str(kind),
-                        (1 - lam) * self.theta[ka] + lam * self.theta[kb]))
+                        (1 - lam) * self.theta[ka] + lam * self.theta[kb], near))
         return out
 
     def to_npz(self, path) -> None:
@@ -384,13 +385,10 @@ class FoldMap:
         system = FoldSystem(self.grid, alpha_ref=self.alpha_ref)
         with threadpool_limits(limits=1, user_api="blas"):
             for c in self.curves:
-                for alpha, tip, kind, th in c.crossings(n):
+                for alpha, tip, kind, th, near in c.crossings(n):
                     ok = False
                     if refine:
-                        u0 = system.pack(th, alpha)
-                        system.b = None
-                        system.set_borders(u0, n)
-                        u = newton_fixed_p(system, u0, n, tol=1e-11, max_iter=30)
+                        u = _walk_to(system, c, near, n)
                         if u is not None:
                             th, alpha = system.unpack(u)
                             q, _ = system.curvature_q(u, n)
@@ -424,7 +422,7 @@ class FoldMap:
                 # branch order at this n: how many other folds have a lower tip angle
                 below = 0
                 for d in self.curves:
-                    for _, t, _, _ in d.crossings(n):
+                    for _, t, _, _, _ in d.crossings(n):
                         if d.index == c.index and abs(t - tip) < 1e-9:
                             continue
                         below += t < tip
@@ -436,6 +434,36 @@ class FoldMap:
 
 # ------------------------------------------------------------------------------------------
 # tracing
+
+
+def _walk_to(system: FoldSystem, curve: FoldCurve, k: int, n: float, *, substeps: int = 4,
+             max_substeps: int = 256):
+    """The fold of ``curve`` at windings ``n`` exactly: natural continuation of (5) in n from curve
+    point ``k`` (same monotonic piece) in ``substeps`` equal steps with a secant predictor, the
+    steps doubled on a Newton failure (the fold system is singular at a cusp, so a point close to
+    one needs short steps). Newton as the engine's (W-norm floor ~1e-9, see newton_tol). Returns
+    u (M+2,) or None."""
+    n0 = float(curve.n[k])
+    u_start = system.pack(curve.theta[k], curve.alpha[k])
+    if n0 == n:
+        return u_start
+    while substeps <= max_substeps:
+        u, u_prev, ok = u_start.copy(), None, True
+        system.b = None
+        system.set_borders(u, n0)
+        for j in range(1, substeps + 1):
+            nj = n0 + (n - n0) * j / substeps
+            guess = u if u_prev is None else 2 * u - u_prev
+            new = newton_fixed_p(system, guess, nj, tol=1e-10, max_iter=20)
+            if new is None:
+                ok = False
+                break
+            u_prev, u = u, new
+            system.set_borders(u, nj)
+        if ok:
+            return u
+        substeps *= 2
+    return None
 
 
 def _continuation_params(prm: FoldMapParams, ds, n_lo, n_hi, steps) -> ContinuationParams:
@@ -572,7 +600,7 @@ def _seed_ns(n_min, n_max, spacing) -> list[float]:
 def _on_curve(curve: FoldCurve, n0, alpha0, tip0) -> bool:
     """Whether the fold (n0, alpha0, tip0) lies on ``curve`` (interpolated: 2 % in alpha, 0.5 rad
     in tip angle; folds of different curves at one n differ by >= ~1.5 rad in tip angle)."""
-    for a, t, _, _ in curve.crossings(n0):
+    for a, t, _, _, _ in curve.crossings(n0):
         if abs(a - alpha0) < 0.02 * alpha0 and abs(t - tip0) < 0.5:
             return True
     # the seed may be a curve's end point (n0 at the window's edge) or its start
