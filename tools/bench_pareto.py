@@ -12,11 +12,18 @@
    N = 100 and 200 (fold_tol / 10, as `drod ramp --richardson` does).
 3. Scaling: fitted exponents of wall time vs N (one equilibrium, the loop); batch throughput
    (rods/s) vs batch size 1..256, one thread vs two (relax_batch(threads=2)).
-4. Peer: PyElastica (tools/peers/pyelastica_scene.py, optional extra `peers`), same scene, tip error
-   and wall time at --peer-N; skipped (and said so) when pyelastica is not installed.
+4. Peer: PyElastica at its best settings (tools/peers/pyelastica_scene.py, optional extra `peers`),
+   same scene, n = 2, alpha = 100, N = --peer-N: tip error against drod.equilibrium, CPU and wall
+   time (median of --peer-repeats), a curve on the chart. Ratios at equal tip accuracy against DER
+   runs timed in the same invocation (preconditioned / newton, N = 25..400, tol 1e-4 and 1e-10):
+   the interpolated DER curve and the cheapest DER run at least as accurate. Skipped (and said so)
+   when pyelastica is not installed.
 
-Writes results/pareto/pareto.json, pareto.png, summary.md and prints the tables.
+Writes results/pareto/pareto.json, pareto.png, tables.md, the generated parts of summary.md, and
+prints the tables.
 Usage: python tools/bench_pareto.py [--repeats 3] [--out results/pareto] [--quick] [--no-peers]
+       python tools/bench_pareto.py --peer-only   # re-run part 4 alone, merged into the existing
+                                                  # pareto.json; chart, tables, summary regenerated
 """
 
 from __future__ import annotations
@@ -35,10 +42,8 @@ from pathlib import Path
 import numpy as np
 import warp as wp
 
-from drod.der.model import RodModel
-from drod.ramp import RampParams, run_ramp
-from drod.reference import ReferenceParams, compute_branch, equilibrium
-from drod.der.relax import RelaxParams, RodProblem, relax, relax_batch
+from drod import (RampParams, ReferenceParams, RelaxParams, RodModel, RodProblem, compute_branch, equilibrium, relax,
+                  relax_batch, run_ramp)
 
 N_LIST = [25, 50, 100, 200, 400]
 TOLS = [1e-4, 1e-7, 1e-10]
@@ -221,37 +226,158 @@ def throughput(repeats, log, N=100, method="preconditioned", batches=BATCHES):
 
 
 # ------------------------------------------------------------------------------------------- 4
-def peers(Ns, alpha, log):
+PEER_ALPHA = 100.0
+PEER_N = [25, 50, 100, 200]
+# DER runs the peer is compared with, timed in the same invocation (same machine load): the two fast
+# methods at the loosest and the tightest tolerance of part 1 (tol 1e-4 already reaches the DER's
+# discretisation error, see summary.md), N as in part 1.
+PEER_DER_METHODS = ("preconditioned", "newton")
+PEER_DER_TOLS = (1e-4, 1e-10)
+# the DER calls take ~0.3 ms: a median of 7 costs nothing and steadies it on a shared machine
+PEER_DER_REPEATS = 7
+# A stiffer PyElastica series beside the issue's EA/EI = 1e6: 16x stiffer makes the extensibility part
+# of the tip error (~1.5e-4 at 1e6, measured by the extensibility check, ~1/EA) ~1e-5, about the
+# discretisation part at N = 100 (the N = 50 one is ~5e-5 and falls like h^2); dt shrinks 4x.
+PEER_STIFF_EA_OVER_EI = 1.6e7
+PEER_STIFF_N = [50, 100]
+
+
+def der_tip_runs(alpha, Ns, log):
+    """Tip error, CPU and wall time (median of PEER_DER_REPEATS) of DER equilibria from the rest shape."""
+    ref = equilibrium(N_WINDINGS, alpha)
+    rows = []
+    for method in PEER_DER_METHODS:
+        for N in Ns:
+            for tol in PEER_DER_TOLS:
+                p = RelaxParams(method=method, tol=tol)
+                relax(N_WINDINGS, alpha, N, params=p)  # warm (kernel load, workspace)
+                r, wall, cpu, walls = timed(lambda: relax(N_WINDINGS, alpha, N, params=p), PEER_DER_REPEATS)
+                rows.append({"method": method, "alpha": alpha, "N": N, "tol": tol, "status": r.status,
+                             "converged": bool(r.converged), "iterations": r.iterations, "wall_s": wall, "cpu_s": cpu,
+                             "tip_error": float(math.hypot(r.tip_x - ref.tip_x, r.tip_y - ref.tip_y))})
+                log(f"  der {method:>14s} N={N:4d} tol={tol:.0e}: {r.status} tip err {rows[-1]['tip_error']:.3e} "
+                    f"CPU {1e3 * cpu:.3f} ms wall {1e3 * wall:.3f} ms")
+    for M in REF_NODES:  # the continuum solver, for the chart (3 repeats: 20-70 ms each)
+        try:
+            sol, wall, cpu, walls = timed(lambda: equilibrium(N_WINDINGS, alpha, params=ReferenceParams(n_nodes=M)), 3)
+        except ValueError:  # too coarse: its fold lies below alpha
+            continue
+        rows.append({"method": "reference", "alpha": alpha, "N": M, "tol": None, "status": "ok", "converged": True,
+                     "iterations": None, "wall_s": wall, "cpu_s": cpu,
+                     "tip_error": float(math.hypot(sol.tip_x - ref.tip_x, sol.tip_y - ref.tip_y))})
+    return rows
+
+
+def equal_accuracy(err, der_rows, method="preconditioned", tol=min(PEER_DER_TOLS)):
+    """DER cost at the tip error ``err``: (a) the ``method``/``tol`` curve (sorted by N; tip error ~ h^2
+    decreasing, time increasing) interpolated linearly in log(time) vs log(error) between the two runs
+    bracketing ``err`` (None outside the measured range: no extrapolation); (b) the cheapest converged
+    run (CPU), any method / tol, at least as accurate."""
+    curve = sorted((r for r in der_rows if r["method"] == method and r["tol"] == tol and r["converged"]),
+                   key=lambda r: r["N"])
+    interp = None
+    for r0, r1 in zip(curve, curve[1:]):
+        if r0["tip_error"] >= err >= r1["tip_error"]:
+            w = math.log(r0["tip_error"] / err) / math.log(r0["tip_error"] / r1["tip_error"])
+            interp = {"method": method, "tol": tol, "between_N": [r0["N"], r1["N"]],
+                      **{k: math.exp((1 - w) * math.log(r0[k]) + w * math.log(r1[k])) for k in ("cpu_s", "wall_s")}}
+            break
+    ok = [r for r in der_rows if r["method"] in PEER_DER_METHODS and r["converged"] and r["tip_error"] <= err]
+    best = min(ok, key=lambda r: r["cpu_s"]) if ok else None
+    return {"interpolated": interp,
+            "cheapest_as_accurate": best and {k: best[k] for k in ("method", "N", "tol", "cpu_s", "wall_s", "tip_error")}}
+
+
+def peers(Ns, alpha, log, repeats=3, issue5=True, extensibility=True, stiff_N=PEER_STIFF_N):
+    """PyElastica at its best settings for each N, the issue-5 setup at N = 25 (``issue5``), DER runs
+    timed alongside, and the ratios at equal tip accuracy. Returns the "peers" part of pareto.json."""
     if importlib.util.find_spec("elastica") is None:
         log("  pyelastica not installed (pip install -e '.[peers]'): peer skipped")
         return {"skipped": "pyelastica not installed"}
     sys.path.insert(0, str(Path(__file__).parent / "peers"))
+    import dataclasses
+
     import pyelastica_scene as pe
 
-    ref = equilibrium(N_WINDINGS, alpha)
-    s = np.linspace(0.0, 1.0, 4001)
-    th = ref.theta(s)
-    refd = {"tip_x": ref.tip_x, "tip_y": ref.tip_y, "clamp_curvature": ref.clamp_curvature,
-            "s": tuple(s), "dtheta": tuple(np.gradient(th, s, edge_order=2))}
-    rows = []
-    for N in Ns:
-        r = pe.run_pyelastica(int(N_WINDINGS), alpha, N, reference=refd)
-        rows.append({k: r.get(k) for k in ("status", "success", "tip_error", "wall_s", "loop_s", "loop_cpu_s", "steps", "dt")} | {"N": N})
-        log(f"  pyelastica N={N}: {r.get('status')} tip err {r.get('tip_error'):.2e} wall {r.get('wall_s'):.2f} s {r.get('steps')} steps")
-    return {"alpha": alpha, "rows": rows}
+    info = pe.machine_info()
+    t0 = time.perf_counter()
+    jit_s = pe.warm_up()
+    ref = pe.reference_from_drod(int(N_WINDINGS), alpha)
+    log(f"  pyelastica {info['pyelastica']}, numba JIT warm-up {jit_s:.1f} s (not charged), load {os.getloadavg()}")
+    settings = pe.PyElasticaSettings()
+    rows = pe.sweep(int(N_WINDINGS), alpha, Ns, repeats=repeats, settings=settings, reference=ref, log=log)
+    old = None
+    if issue5:
+        log("  issue-5 setup (first-node clamp, physical rotational inertia, r = 0.015 sqrt(h)), N = 25, one run:")
+        old = pe.sweep(int(N_WINDINGS), alpha, [25], repeats=1, settings=pe.ISSUE5_SETTINGS, reference=ref, log=log)[0]
+    ext = None
+    if extensibility and settings.ea_over_ei is not None:
+        # error ~ 1/EA: the EA-part of the tip error is 4/3 of the change EA -> 4 EA
+        N_ext = 50
+        base = next((r for r in rows if r["N"] == N_ext), None)
+        stiff = dataclasses.replace(settings, ea_over_ei=4 * settings.ea_over_ei)
+        log(f"  extensibility check: N = {N_ext}, EA/EI = {stiff.ea_over_ei:g}, one run:")
+        four = pe.sweep(int(N_WINDINGS), alpha, [N_ext], repeats=1, settings=stiff, reference=ref, log=log)[0]
+        if base is None:
+            base = pe.sweep(int(N_WINDINGS), alpha, [N_ext], repeats=1, settings=settings, reference=ref, log=log)[0]
+        d = float(math.hypot(base["tip_x"] - four["tip_x"], base["tip_y"] - four["tip_y"]))
+        ext = {"N": N_ext, "ea_over_ei": settings.ea_over_ei, "tip_change_ea_x4": d, "extensibility_error_estimate": 4.0 / 3.0 * d,
+               "tip_error": base["tip_error"], "tip_error_ea_x4": four["tip_error"], "cpu_ea_x4_s": four["cpu_s"]}
+        log(f"  -> tip moves by {d:.2e}: extensibility part of the tip error at EA/EI = {settings.ea_over_ei:g} ~ {4 * d / 3:.2e}")
+    stiff = []
+    if stiff_N:
+        st = dataclasses.replace(settings, ea_over_ei=PEER_STIFF_EA_OVER_EI)
+        log(f"  stiffer series EA/EI = {PEER_STIFF_EA_OVER_EI:g}, one run per N:")
+        stiff = pe.sweep(int(N_WINDINGS), alpha, stiff_N, repeats=1, settings=st, reference=ref, log=log)
+    log("  DER runs timed alongside:")
+    der = der_tip_runs(alpha, N_LIST, log)
+    for r in rows + ([old] if old else []) + stiff:
+        r["equal_accuracy"] = eq = equal_accuracy(r["tip_error"], der)
+        i, c = eq["interpolated"], eq["cheapest_as_accurate"]
+        r["ratio_cpu_interpolated"] = i and r["cpu_s"] / i["cpu_s"]
+        r["ratio_wall_interpolated"] = i and r["wall_s"] / i["wall_s"]
+        r["ratio_cpu_cheapest"] = c and r["cpu_s"] / c["cpu_s"]
+        r["ratio_wall_cheapest"] = c and r["wall_s"] / c["wall_s"]
+        si = "-" if not i else f"{1e3 * i['cpu_s']:.3f} ms CPU -> {r['ratio_cpu_interpolated']:.0f}x"
+        sc = "-" if not c else f"{c['method']} N={c['N']} tol={c['tol']:g} {1e3 * c['cpu_s']:.3f} ms -> {r['ratio_cpu_cheapest']:.0f}x"
+        log(f"  pyelastica N={r['N']} ({r['settings']['clamp']} clamp): tip err {r['tip_error']:.2e}, CPU {r['cpu_s']:.2f} s; "
+            f"DER interpolated {si}; cheapest as accurate {sc}")
+    info["loadavg_end"] = os.getloadavg()
+    info["peer_wall_s"] = time.perf_counter() - t0
+    return {"alpha": alpha, "n": N_WINDINGS, "machine": info, "jit_warmup_s": jit_s,
+            "reference": {k: v for k, v in ref.items() if not callable(v)},
+            "settings": dataclasses.asdict(settings), "settings_issue5": dataclasses.asdict(pe.ISSUE5_SETTINGS),
+            "repeats": repeats, "rows": rows, "issue5": old, "stiff": stiff, "extensibility_check": ext, "der": der}
+
+
+def peer_headline(peer):
+    keys = ("N", "status", "tip_error", "shape_error", "cpu_s", "wall_s", "steps", "dt", "repeats", "equal_accuracy",
+            "ratio_cpu_interpolated", "ratio_wall_interpolated", "ratio_cpu_cheapest", "ratio_wall_cheapest")
+    if not peer.get("rows"):
+        return {"skipped": peer.get("skipped")}
+    out = {"pyelastica": [{k: r.get(k) for k in keys} for r in peer["rows"]]}
+    if peer.get("issue5"):
+        out["pyelastica_issue5"] = {k: peer["issue5"].get(k) for k in keys}
+    if peer.get("stiff"):
+        out["pyelastica_stiff"] = [{k: r.get(k) for k in keys} for r in peer["stiff"]]
+    return out
 
 
 # ------------------------------------------------------------------------------------------- plot
-def plot(single, loop_rows, out_png):
+COLORS = {"viscous": "C0", "kinetic": "C1", "preconditioned": "C2", "newton": "C3", "reference": "k"}
+
+
+def plot(data, out_png):
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 3, figsize=(16, 5))
-    colors = {"viscous": "C0", "kinetic": "C1", "preconditioned": "C2", "newton": "C3", "reference": "k"}
+    single, loop_rows, peer = data["single"], data["loops"], data.get("peers", {})
+    fig, axes = plt.subplots(2, 2, figsize=(14, 10))
+    axes = axes.ravel()
     for ax, alpha in zip(axes[:2], (100.0, 175.0)):
-        for method, c in colors.items():
+        for method, c in COLORS.items():
             rs = [r for r in single if r["method"] == method and r["alpha"] == alpha and r["status"] in ("converged", "ok")]
             if method != "reference":
                 rs = [r for r in rs if r["tol"] == min(TOLS)]
@@ -266,7 +392,7 @@ def plot(single, loop_rows, out_png):
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=8)
     ax = axes[2]
-    for method, c in colors.items():
+    for method, c in COLORS.items():
         rs = sorted([r for r in loop_rows if r["method"] == method and np.isfinite(r.get("fold_error", np.nan))], key=lambda r: r["N"])
         if rs:
             ax.loglog([r["wall_s"] for r in rs], [r["fold_error"] for r in rs], "o-", color=c, label=method)
@@ -277,8 +403,50 @@ def plot(single, loop_rows, out_png):
     ax.set_title("n = 2 hysteresis loop")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
+    # tip error vs CPU time, alpha = 100: the DER runs timed with the peer (same load), the continuum
+    # solver (part 1) and PyElastica
+    ax = axes[3]
+    alpha = peer.get("alpha", PEER_ALPHA)
+    der = peer.get("der") or [r | {"converged": r["status"] == "converged"} for r in single
+                              if r["alpha"] == alpha and r["method"] in PEER_DER_METHODS]
+    for method in PEER_DER_METHODS:
+        rs = sorted((r for r in der if r["method"] == method and r["tol"] == min(TOLS) and r["converged"]), key=lambda r: r["N"])
+        if rs:
+            ax.loglog([r["cpu_s"] for r in rs], [r["tip_error"] for r in rs], "o-", color=COLORS[method], label=f"drod {method}")
+            for r in rs:
+                ax.annotate(str(r["N"]), (r["cpu_s"], r["tip_error"]), fontsize=6, color=COLORS[method])
+    rs = sorted((r for r in (der if peer.get("der") else single) if r["alpha"] == alpha and r["method"] == "reference"),
+                key=lambda r: r["N"])
+    if rs:
+        ax.loglog([r["cpu_s"] for r in rs], [r["tip_error"] for r in rs], "o-", color="k", label="drod reference (Chebyshev M)")
+        for r in rs:
+            ax.annotate(str(r["N"]), (r["cpu_s"], r["tip_error"]), fontsize=6, color="k")
+    if peer.get("rows"):
+        rs = sorted(peer["rows"], key=lambda r: r["N"])
+        ax.loglog([r["cpu_s"] for r in rs], [r["tip_error"] for r in rs], "s-", color="C4", label="PyElastica, best settings")
+        for r in rs:
+            ax.annotate(str(r["N"]), (r["cpu_s"], r["tip_error"]), fontsize=6, color="C4")
+        rs = sorted(peer.get("stiff") or [], key=lambda r: r["N"])
+        if rs:
+            ax.loglog([r["cpu_s"] for r in rs], [r["tip_error"] for r in rs], "s--", color="C4", mfc="none",
+                      label=f"PyElastica, best but EA/EI = {rs[0]['settings']['ea_over_ei']:g}")
+            for r in rs:
+                ax.annotate(str(r["N"]), (r["cpu_s"], r["tip_error"]), fontsize=6, color="C4")
+        if peer.get("issue5"):
+            r = peer["issue5"]
+            ax.loglog([r["cpu_s"]], [r["tip_error"]], "x", color="C4", ms=8, label="PyElastica, issue-5 setup")
+            ax.annotate(str(r["N"]), (r["cpu_s"], r["tip_error"]), fontsize=6, color="C4")
+        title = f"n = 2, alpha = {alpha:g}: tip error vs CPU time (labels: N; drod tol 1e-10)"
+    else:
+        title = f"n = 2, alpha = {alpha:g}: tip error vs CPU time (PyElastica: {peer.get('skipped', 'not run')})"
+    ax.set_xlabel("CPU time per equilibrium from the rest shape [s]")
+    ax.set_ylabel("tip error |x(1) - x_ref(1)| [L]")
+    ax.set_title(title, fontsize=9)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(out_png, dpi=120)
+    plt.close(fig)
 
 
 # ------------------------------------------------------------------------------------------- main
@@ -289,7 +457,13 @@ def main(argv=None):
     ap.add_argument("--fold-tol", type=float, default=1e-4)
     ap.add_argument("--quick", action="store_true", help="N <= 100, one tolerance, no peers (smoke run)")
     ap.add_argument("--no-peers", action="store_true")
-    ap.add_argument("--peer-N", type=int, nargs="*", default=[25])
+    ap.add_argument("--peer-only", action="store_true",
+                    help="run part 4 (PyElastica) alone and merge it into the existing <out>/pareto.json")
+    ap.add_argument("--peer-N", type=int, nargs="*", default=PEER_N)
+    ap.add_argument("--peer-repeats", type=int, default=3, help="PyElastica runs per N (median); ~9 s CPU each at N = 100")
+    ap.add_argument("--no-issue5", action="store_true", help="skip the issue-5 PyElastica setup (N = 25, ~20 s CPU)")
+    ap.add_argument("--peer-stiff-N", type=int, nargs="*", default=PEER_STIFF_N,
+                    help=f"N of the EA/EI = {PEER_STIFF_EA_OVER_EI:g} series (one run each; ~40 s CPU at N = 100); none: skip")
     args = ap.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -298,6 +472,22 @@ def main(argv=None):
     def log(s):
         print(s, flush=True)
         lines.append(s)
+
+    if args.peer_only:
+        src = out / "pareto.json"
+        if not src.exists():
+            sys.exit(f"--peer-only needs an existing {src} (run the whole benchmark once first)")
+        data = json.loads(src.read_text())
+        log(f"== peers only (merged into {src})")
+        relax(N_WINDINGS, 10.0, 20)  # load kernels outside the timings
+        peer = peers(args.peer_N, PEER_ALPHA, log, repeats=args.peer_repeats, issue5=not args.no_issue5, stiff_N=args.peer_stiff_N)
+        if "skipped" in peer:
+            log(f"  nothing merged: {src} and the chart are left as they were")
+            return
+        data["peers"] = peer
+        data["headline"]["peer"] = peer_headline(peer)
+        write_outputs(data, out)
+        return
 
     Ns = N_LIST[:3] if args.quick else N_LIST
     tols = TOLS[-1:] if args.quick else TOLS
@@ -324,7 +514,8 @@ def main(argv=None):
     log("== batch throughput")
     batch = throughput(args.repeats, log) + throughput(args.repeats, log, method="viscous", batches=[1, 4, 16, 64])
     log("== peers")
-    peer = {"skipped": "--quick/--no-peers"} if (args.quick or args.no_peers) else peers(args.peer_N, 100.0, log)
+    peer = ({"skipped": "--quick/--no-peers"} if (args.quick or args.no_peers)
+            else peers(args.peer_N, PEER_ALPHA, log, repeats=args.peer_repeats, issue5=not args.no_issue5, stiff_N=args.peer_stiff_N))
 
     # ---------------------------------------------------------------- headline numbers
     def pick(rows, **kw):
@@ -359,20 +550,122 @@ def main(argv=None):
                 for m in ("preconditioned", "viscous") if len(pick(loop_rows, method=m)) > 1}
     eq_exp = {m: fit_exponent(Ns, [pick(single, method=m, alpha=100.0, N=N, tol=min(tols))[0]["wall_s"] for N in Ns]) for m in METHODS}
     head["exponents"] = {"loop_wall_vs_N": loop_exp, "equilibrium_wall_vs_N_alpha100": eq_exp}
-    if "rows" in peer and peer["rows"]:
-        pr = peer["rows"][0]
-        # the cheapest DER run at least as accurate in tip position as the peer run
-        cands = [r for r in single if r["method"] in ("preconditioned", "newton") and r["alpha"] == 100.0 and r["status"] == "converged" and r["tip_error"] <= pr["tip_error"]]
-        best = min(cands, key=lambda r: r["wall_s"]) if cands else None
-        head["peer"] = {"pyelastica": pr, "der_best": best and {k: best[k] for k in ("method", "N", "tol", "wall_s", "tip_error")},
-                        "speedup": (pr["wall_s"] / best["wall_s"]) if best else None}
+    head["peer"] = peer_headline(peer)
     info["loadavg_end"] = os.getloadavg()
     info["bench_wall_s"] = time.perf_counter() - t_start
     data = {"machine": info, "single": single, "loops": loop_rows, "richardson": rich, "batch": batch, "peers": peer,
             "headline": head, "reference_branch_s": ref_branch_s, "reference_folds": [(f.kind, f.alpha) for f in folds]}
+    write_outputs(data, out)
+
+
+SUMMARY_BEGIN = "<!-- peer: generated by tools/bench_pareto.py (part 4); edits inside are overwritten -->"
+SUMMARY_END = "<!-- /peer -->"
+TARGET_ROW = "| >= 10x faster than PyElastica"
+
+
+def peer_summary(peer):
+    L = ["## PyElastica peer at its best settings (issue 13)", ""]
+    if not peer.get("rows"):
+        return L + [f"Not run: {peer.get('skipped', 'not run')}."]
+    rows = sorted(peer["rows"], key=lambda r: r["N"])
+    st = peer["settings"]
+    L += ["Reproduce: `python tools/bench_pareto.py --peer-only` (re-runs only this part, " f"{peer['machine']['peer_wall_s']:.0f} s wall here, "
+          "and merges it into `pareto.json`, `pareto.png`, `tables.md` and this section); the scene and every setting, with "
+          "its reason, are in `tools/peers/pyelastica_scene.py` (`PyElasticaSettings`). Same scene as drod: n = 2, "
+          f"alpha = {peer['alpha']:g}, clamped at s = 0, relaxed from the rest shape; tip error against `drod.equilibrium`.", "",
+          f"Settings: clamp at the midpoint of the first element (element 0 centred on s = 0 and held rigid, h = 1/(N - 1/2)), "
+          f"EA/EI = {st['ea_over_ei']:g}, rotational inertia inflated to {st['rotational_inertia_scale']:g} rho A h^2 per length "
+          f"(the smallest value at which the measured PositionVerlet limit reaches the axial-wave limit), uniform damping "
+          f"2 sqrt(alpha) = {rows[0]['material']['damping']:g}, gravity ramped 0 -> alpha over {st['ramp_time']:g}, static when "
+          f"|v_tip| < {st['tip_speed_tol']:g}, dt = {st['dt_safety']:g} x the measured stability limit.", ""]
+    L += peer_table(peer)
+    best = min(rows, key=lambda r: r["tip_error"])
+    ratios = [r["ratio_cpu_interpolated"] for r in rows if r["ratio_cpu_interpolated"]]
+    L += ["", "Findings (all from this run):", ""]
+    L.append(f"- PyElastica's tip error at N = {', '.join(str(r['N']) for r in rows)}: "
+             + ", ".join(f"{r['tip_error']:.2e}" for r in rows) + "; CPU " + ", ".join(f"{r['cpu_s']:.1f}" for r in rows)
+             + " s (wall " + ", ".join(f"{r['wall_s']:.1f}" for r in rows) + " s).")
+    ext = peer.get("extensibility_check")
+    if ext:
+        L.append(f"- Extensibility floor: at N = {ext['N']}, EA/EI x 4 moves the tip by {ext['tip_change_ea_x4']:.2e}, so the "
+                 f"EA/EI = {ext['ea_over_ei']:g} part of the tip error is ~{ext['extensibility_error_estimate']:.1e} (error ~ 1/EA). "
+                 "With EA/EI fixed at the issue's value the PyElastica curve therefore flattens at about that level however fine "
+                 "the mesh; going lower needs a stiffer EA, whose time step shrinks like 1/sqrt(EA).")
+    if ratios:
+        L.append(f"- At equal tip accuracy drod is {_ratio(min(ratios))}x - {_ratio(max(ratios))}x faster in CPU time (interpolated "
+                 "preconditioned curve, tol 1e-10); the cheapest DER run at least as accurate gives "
+                 + ", ".join(f"N={r['N']}: {_ratio(r['ratio_cpu_cheapest'])}x" for r in rows) + ".")
+    else:
+        L.append("- No PyElastica run fell inside the DER curve's error range: no equal-accuracy ratio by interpolation.")
+    d25 = [r for r in peer["der"] if r["method"] == "preconditioned" and r["tol"] == min(PEER_DER_TOLS) and r["N"] == rows[0]["N"]]
+    if d25:
+        L.append(f"- Where the peer wins: accuracy per element. At N = {rows[0]['N']} PyElastica's tip error is {rows[0]['tip_error']:.2e}, "
+                 f"the DER's {d25[0]['tip_error']:.2e} ({d25[0]['tip_error'] / rows[0]['tip_error']:.2g}x larger): the Cosserat "
+                 "discretisation with the cell-centred clamp has a much smaller error constant for the tip (it also carries "
+                 "more unknowns per element: 3 positions per node, a director per element)."
+                 + (" Per unit of CPU time it wins nowhere on this chart (every ratio above is > 1)."
+                    if all(v > 1 for x in rows + (peer.get("stiff") or []) for v in (x["ratio_cpu_interpolated"], x["ratio_cpu_cheapest"])
+                           if v is not None) else ""))
+    for r in peer.get("stiff") or []:
+        L.append(f"- Stiffer series (EA/EI = {r['settings']['ea_over_ei']:g}, else the same), N = {r['N']}: tip error "
+                 f"{r['tip_error']:.2e} in {r['cpu_s']:.1f} s CPU ({r['wall_s']:.1f} s wall), dt {r['dt']:.2e}; "
+                 f"DER at equal accuracy: {_ratio(r['ratio_cpu_interpolated'])}x (interpolated), "
+                 f"{_ratio(r['ratio_cpu_cheapest'])}x (cheapest as accurate) in CPU.")
+    if peer.get("issue5"):
+        o = peer["issue5"]
+        L.append(f"- Issue-5 setup for comparison (first-node clamp, physical rotational inertia, r = 0.015 sqrt(h)), N = {o['N']}: "
+                 f"tip error {o['tip_error']:.2e} in {o['cpu_s']:.1f} s CPU ({o['wall_s']:.1f} s wall, dt {o['dt']:.2e}); "
+                 f"the best settings reach {best['tip_error']:.2e} (N = {best['N']}) in {best['cpu_s']:.1f} s CPU.")
+    L.append("- Times exclude numba's JIT warm-up and the dt bisection (a one-off tuning per N, listed above); "
+             "including the bisection would raise the PyElastica side by that much.")
+    return L
+
+
+def peer_target_row(peer):
+    rows = sorted(peer.get("rows") or [], key=lambda r: r["N"])
+    if not rows:
+        return None
+    r = next((r for r in rows if r["N"] == 100), rows[-1])
+    i, c = r["equal_accuracy"]["interpolated"], r["equal_accuracy"]["cheapest_as_accurate"]
+    ratios = [x["ratio_cpu_interpolated"] for x in rows if x["ratio_cpu_interpolated"]]
+    txt = (f"PyElastica at its best settings (midpoint clamp, EA/EI 1e6, inflated rotational inertia, gravity ramp), N = {r['N']}: "
+           f"tip error {r['tip_error']:.2e} in {r['cpu_s']:.1f} s CPU ({r['wall_s']:.1f} s wall).")
+    if i:
+        txt += f" DER at that tip error (interpolated preconditioned curve): {_ms(i['cpu_s'])} ms CPU -> **{_ratio(r['ratio_cpu_interpolated'])}x**"
+    if c:
+        txt += (f"; cheapest DER run as accurate: {c['method']} N = {c['N']} (tol {c['tol']:g}, {c['tip_error']:.1e}) "
+                f"{_ms(c['cpu_s'])} ms -> {_ratio(r['ratio_cpu_cheapest'])}x CPU, {_ratio(r['ratio_wall_cheapest'])}x wall")
+    if ratios:
+        txt += f". Over N = {rows[0]['N']}..{rows[-1]['N']}: {_ratio(min(ratios))}x - {_ratio(max(ratios))}x (section below)"
+    met = "yes" if ratios and min(ratios) >= 10 else "no"
+    return f"{TARGET_ROW} at the same tip accuracy | {txt} | {met} |"
+
+
+def update_summary(path, data):
+    """Regenerate the peer section (between SUMMARY_BEGIN/END) and the PyElastica target row of summary.md;
+    the rest of the file is hand-written and left alone."""
+    peer = data.get("peers", {})
+    text = path.read_text() if path.exists() else "# Speed against accuracy: summary\n"
+    block = "\n".join([SUMMARY_BEGIN, *peer_summary(peer), SUMMARY_END])
+    if SUMMARY_BEGIN in text and SUMMARY_END in text:
+        a, b = text.index(SUMMARY_BEGIN), text.index(SUMMARY_END) + len(SUMMARY_END)
+        text = text[:a] + block + text[b:]
+    elif "\n## Pareto chart" in text:
+        a = text.index("\n## Pareto chart") + 1
+        text = text[:a] + block + "\n\n" + text[a:]
+    else:
+        text = text.rstrip("\n") + "\n\n" + block + "\n"
+    row = peer_target_row(peer)
+    if row:
+        text = "\n".join(row if ln.startswith(TARGET_ROW) else ln for ln in text.split("\n"))
+    path.write_text(text)
+
+
+def write_outputs(data, out):
     (out / "pareto.json").write_text(json.dumps(data, indent=1, default=float))
-    plot(single, loop_rows, out / "pareto.png")
+    plot(data, out / "pareto.png")
     (out / "tables.md").write_text(tables_md(data))
+    update_summary(out / "summary.md", data)
     print(tables_md(data))
 
 
@@ -396,8 +689,42 @@ def tables_md(d) -> str:
           "| method | rods | threads | wall [ms] | CPU [ms] | rods/s (wall) |", "|---|---:|---:|---:|---:|---:|"]
     for r in d["batch"]:
         L.append(f"| {r['method']} | {r['rods']} | {r['threads']} | {1e3 * r['wall_s']:.2f} | {1e3 * r['cpu_s']:.2f} | {r['rods_per_s']:.0f} |")
+    L += ["", "## Peer: PyElastica (n = 2, alpha = 100, from the rest shape; tip error against drod.equilibrium)", ""]
+    L += peer_table(d.get("peers", {}))
     L += ["", "## Headline", "", "```", json.dumps(d["headline"], indent=1, default=float), "```", ""]
     return "\n".join(L)
+
+
+def _ms(x):
+    return "-" if x is None else f"{1e3 * x:.3f}"
+
+
+def _ratio(x):
+    return "-" if x is None else (f"{x:.3g}" if x < 100 else f"{x:,.0f}")
+
+
+def peer_table(peer):
+    if not peer.get("rows"):
+        return [f"PyElastica skipped: {peer.get('skipped', 'not run')}"]
+    L = ["| setup | N | status | tip err | shape err | steps | dt | PyElastica CPU [s] | wall [s] | runs | DER at equal tip err: "
+         "interpolated (preconditioned, tol 1e-10) CPU [ms] | CPU ratio | cheapest DER as accurate | its CPU [ms] | CPU ratio | wall ratio |",
+         "|---|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|---:|---:|---:|"]
+    series = ([("best", r) for r in peer["rows"]] + ([("issue 5", peer["issue5"])] if peer.get("issue5") else [])
+              + [(f"best, EA/EI {r['settings']['ea_over_ei']:g}", r) for r in peer.get("stiff") or []])
+    for tag, r in series:
+        i, c = r["equal_accuracy"]["interpolated"], r["equal_accuracy"]["cheapest_as_accurate"]
+        cheap = "-" if not c else f"{c['method']} N={c['N']} tol={c['tol']:g} ({c['tip_error']:.1e})"
+        L.append(f"| {tag} | {r['N']} | {r['status']} | {r['tip_error']:.2e} | {r['shape_error']:.2e} | {r['steps']} | {r['dt']:.2e} | "
+                 f"{r['cpu_s']:.2f} | {r['wall_s']:.2f} | {r['repeats']} | {_ms(i and i['cpu_s'])} | {_ratio(r['ratio_cpu_interpolated'])} | "
+                 f"{cheap} | {_ms(c and c['cpu_s'])} | {_ratio(r['ratio_cpu_cheapest'])} | {_ratio(r['ratio_wall_cheapest'])} |")
+    m = peer["machine"]
+    search = ", ".join(f"{t} N={r['N']}: {r['dt_search']['cpu_seconds']:.1f} s" for t, r in series)
+    L += ["", f"Peer run machine: {m['platform']}, {m['cpu_count']} CPUs, PyElastica {m['pyelastica']}, numpy {m['numpy']}; "
+          f"1/5/15-min load average {tuple(round(x, 2) for x in m['loadavg_at_start'])} at start, "
+          f"{tuple(round(x, 2) for x in m['loadavg_end'])} at end; whole peer part {m['peer_wall_s']:.0f} s wall. "
+          f"PyElastica times: build + relaxation, median of the runs (numba JIT and the dt bisection excluded; "
+          f"dt bisection CPU {search}). DER: median of {PEER_DER_REPEATS} relax() calls timed in the same invocation."]
+    return L
 
 
 if __name__ == "__main__":

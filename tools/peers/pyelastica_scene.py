@@ -15,9 +15,10 @@ Best settings (drod issue 13, part 4; every value is in ``PyElasticaSettings`` w
      quantity, so this is the cell-centred clamp theta(0) = 0 that drod itself uses: the clamp is
      then second order in h.  The issue-5 setup (node 0 at s = 0, whole element 0 rigid along its
      rest direction) was first order: 3.6e-3 tip error at N = 25.
-  2. EA/EI = 1e6 (solid circular section of radius r = 2 sqrt(EI/EA) = 2e-3): the
-     extensibility/shear part of the tip error is then ~1e-5 (measured, ``--check-extensibility``),
-     below the discretisation error up to N ~ 200.
+  2. EA/EI = 1e6 (solid circular section of radius r = 2 sqrt(EI/EA) = 2e-3).  Its
+     extensibility/shear part of the tip error is ~1.5e-4 at alpha = 100 (measured with
+     ``--check-extensibility``: EA x 4 moves the tip by 1.09e-4 at N = 50; the error goes like
+     1/EA), so from N ~ 50 on it, not the mesh, sets PyElastica's tip error.
   3. damping with *inflated rotational inertia*: the statics do not depend on the mass matrix, so
      the element's mass second moment of inertia (physically rho A r^2/4 per length, r = 2e-3) is
      raised to ``rotational_inertia_scale`` * rho A h^2 per length.  That slows the stiff
@@ -69,18 +70,20 @@ class PyElasticaSettings:
     # -pi n h and held there (issue 5's OneEndFixedBC): the clamp angle is off by O(h), first order.
     clamp: str = "midpoint"
     # Axial stiffness over bending stiffness; fixes the radius r = 2 sqrt(EI/EA) of the solid
-    # circular section (EI = 1).  1e6 is the issue's value: extensibility part of the tip error
-    # ~1e-5 at alpha = 100 (measured with --check-extensibility, EA x 4 changes the tip by 3/4 of
-    # it), an order below the discretisation error at N <= 100.  Larger EA costs sqrt(EA) in steps
-    # (the axial wave sets dt).  None: issue 5's rule r = 0.015 sqrt(h) (EA/EI = 17778 N).
+    # circular section (EI = 1).  1e6 is the issue's value.  Its extensibility part of the tip
+    # error is ~1.5e-4 at alpha = 100 (measured with --check-extensibility: EA x 4 moves the tip by
+    # 1.09e-4 at N = 50, the error ~ 1/EA), above the discretisation part from N ~ 50 on (which is
+    # ~5e-5 at N = 50, from EA/EI = 1.6e7 runs).  Larger EA costs sqrt(EA) in steps (the axial
+    # wave sets dt).  None: issue 5's rule r = 0.015 sqrt(h) (EA/EI = 17778 N).
     ea_over_ei: Optional[float] = 1e6
     # Mass second moment of inertia per unit length, all three axes, = scale * rho A h^2 (None:
     # the physical rho I = rho A r^2 / 4, ~1e-4 .. 1e-2 of that).  Static equilibria do not
     # depend on it.  At the physical value the shear-rotation mode (omega^2 = 4 k G / (rho r^2),
     # omega ~ 5.7e5) limits dt to ~3e-6 independent of N; at scale = 1/12 (the inertia of a
     # slender bar of length h) its frequency equals the axial one (omega^2 ~ 4 EA / (rho A h^2)).
-    # Chosen by the measured stability limit (--inertia-sweep at N = 50, n = 2, alpha = 100):
-    # see INERTIA_SWEEP_NOTE below.
+    # Chosen by the measured stability limit (--inertia-sweep, N = 50, n = 2, alpha = 100):
+    # physical 3.46e-6, scale 1/48 9.76e-6, 1/12 1.77e-5, 1/4 2.03e-5, 1 2.04e-5: 1/4 is the
+    # smallest scale on the axial-wave plateau (5.9x the physical dt); more buys nothing.
     rotational_inertia_scale: Optional[float] = 0.25
     # PyElastica's own default Poisson ratio (G = E / (2 (1 + nu)), shear stiffness
     # (27/28) G A); irrelevant for statics except through the (large) shear stiffness.
@@ -158,8 +161,6 @@ class PyElasticaSettings:
 # The issue-5 setup (tip error 3.6e-3 at N = 25 in 19.8 s), kept for comparison runs.
 ISSUE5_SETTINGS = PyElasticaSettings(clamp="first_node", ea_over_ei=None,
                                      rotational_inertia_scale=None)
-
-INERTIA_SWEEP_NOTE = "filled in below from the measured sweep"
 
 
 def _validate(n: int, alpha: float, N: int) -> None:
