@@ -14,10 +14,11 @@
    (rods/s) vs batch size 1..256, one thread vs two (relax_batch(threads=2)).
 4. Peer: PyElastica at its best settings (tools/peers/pyelastica_scene.py, optional extra `peers`),
    same scene, n = 2, alpha = 100, N = --peer-N: tip error against drod.equilibrium, CPU and wall
-   time (median of --peer-repeats), a curve on the chart. Ratios at equal tip accuracy against DER
-   runs timed in the same invocation (preconditioned / newton, N = 25..400, tol 1e-4 and 1e-10):
-   the interpolated DER curve and the cheapest DER run at least as accurate. Skipped (and said so)
-   when pyelastica is not installed.
+   time (median of --peer-repeats), a curve on the chart; also the issue-5 setup (N = 25), a check
+   of its extensibility error (EA x 4) and a stiffer series (EA/EI = 1.6e7). Ratios at equal tip
+   accuracy against DER runs timed in the same invocation (relax() and relax_from_rest(),
+   preconditioned / newton, N = 25..400, tol 1e-4 and 1e-10): the interpolated DER curve and the
+   cheapest DER run at least as accurate. Skipped (and said so) when pyelastica is not installed.
 
 Writes results/pareto/pareto.json, pareto.png, tables.md, the generated parts of summary.md, and
 prints the tables.
@@ -43,7 +44,7 @@ import numpy as np
 import warp as wp
 
 from drod import (RampParams, ReferenceParams, RelaxParams, RodModel, RodProblem, compute_branch, equilibrium, relax,
-                  relax_batch, run_ramp)
+                  relax_batch, relax_from_rest, run_ramp)
 
 N_LIST = [25, 50, 100, 200, 400]
 TOLS = [1e-4, 1e-7, 1e-10]
@@ -233,8 +234,8 @@ PEER_N = [25, 50, 100, 200]
 # discretisation error, see summary.md), N as in part 1.
 PEER_DER_METHODS = ("preconditioned", "newton")
 PEER_DER_TOLS = (1e-4, 1e-10)
-# the DER calls take ~0.3 ms: a median of 7 costs nothing and steadies it on a shared machine
-PEER_DER_REPEATS = 7
+# the DER calls take ~0.1-2 ms: a median of 15 costs ~2 s in all and steadies them on a shared machine
+PEER_DER_REPEATS = 15
 # A stiffer PyElastica series beside the issue's EA/EI = 1e6: 16x stiffer makes the extensibility part
 # of the tip error (~1.5e-4 at 1e6, measured by the extensibility check, ~1/EA) ~1e-5, about the
 # discretisation part at N = 100 (the N = 50 one is ~5e-5 and falls like h^2); dt shrinks 4x.
@@ -242,39 +243,49 @@ PEER_STIFF_EA_OVER_EI = 1.6e7
 PEER_STIFF_N = [50, 100]
 
 
+# The two DER calls the peer is compared with. "relax": one relaxation from the rest shape with the load
+# applied at once (as in part 1; at alpha = 100 it lands on the rest-shape branch: same tip as the ramp).
+# "relax_from_rest": the load ramped 0 -> alpha along the branch (drod's guaranteed rest-shape-branch
+# call; like PyElastica's gravity ramp, so the like-for-like and the conservative comparison).
+DER_CALLS = {"relax": relax, "relax_from_rest": relax_from_rest}
+
+
 def der_tip_runs(alpha, Ns, log):
-    """Tip error, CPU and wall time (median of PEER_DER_REPEATS) of DER equilibria from the rest shape."""
+    """Tip error, CPU and wall time (median of PEER_DER_REPEATS) of DER equilibria from the rest shape, for
+    each call of DER_CALLS, method of PEER_DER_METHODS, N of Ns and tol of PEER_DER_TOLS; plus the continuum
+    solver at the Chebyshev sizes REF_NODES (3 repeats, for the chart)."""
     ref = equilibrium(N_WINDINGS, alpha)
     rows = []
-    for method in PEER_DER_METHODS:
-        for N in Ns:
-            for tol in PEER_DER_TOLS:
-                p = RelaxParams(method=method, tol=tol)
-                relax(N_WINDINGS, alpha, N, params=p)  # warm (kernel load, workspace)
-                r, wall, cpu, walls = timed(lambda: relax(N_WINDINGS, alpha, N, params=p), PEER_DER_REPEATS)
-                rows.append({"method": method, "alpha": alpha, "N": N, "tol": tol, "status": r.status,
-                             "converged": bool(r.converged), "iterations": r.iterations, "wall_s": wall, "cpu_s": cpu,
-                             "tip_error": float(math.hypot(r.tip_x - ref.tip_x, r.tip_y - ref.tip_y))})
-                log(f"  der {method:>14s} N={N:4d} tol={tol:.0e}: {r.status} tip err {rows[-1]['tip_error']:.3e} "
-                    f"CPU {1e3 * cpu:.3f} ms wall {1e3 * wall:.3f} ms")
-    for M in REF_NODES:  # the continuum solver, for the chart (3 repeats: 20-70 ms each)
+    for call, fn in DER_CALLS.items():
+        for method in PEER_DER_METHODS:
+            for N in Ns:
+                for tol in PEER_DER_TOLS:
+                    p = RelaxParams(method=method, tol=tol)
+                    fn(N_WINDINGS, alpha, N, params=p)  # warm (kernel load, workspace)
+                    r, wall, cpu, walls = timed(lambda: fn(N_WINDINGS, alpha, N, params=p), PEER_DER_REPEATS)
+                    rows.append({"call": call, "method": method, "alpha": alpha, "N": N, "tol": tol, "status": r.status,
+                                 "converged": bool(r.converged), "iterations": r.iterations, "wall_s": wall, "cpu_s": cpu,
+                                 "tip_error": float(math.hypot(r.tip_x - ref.tip_x, r.tip_y - ref.tip_y))})
+                    log(f"  der {call:>15s} {method:>14s} N={N:4d} tol={tol:.0e}: {r.status} {r.iterations:4d} steps "
+                        f"tip err {rows[-1]['tip_error']:.3e} CPU {1e3 * cpu:.3f} ms wall {1e3 * wall:.3f} ms")
+    for M in REF_NODES:
         try:
             sol, wall, cpu, walls = timed(lambda: equilibrium(N_WINDINGS, alpha, params=ReferenceParams(n_nodes=M)), 3)
         except ValueError:  # too coarse: its fold lies below alpha
             continue
-        rows.append({"method": "reference", "alpha": alpha, "N": M, "tol": None, "status": "ok", "converged": True,
-                     "iterations": None, "wall_s": wall, "cpu_s": cpu,
+        rows.append({"call": "equilibrium", "method": "reference", "alpha": alpha, "N": M, "tol": None, "status": "ok",
+                     "converged": True, "iterations": None, "wall_s": wall, "cpu_s": cpu,
                      "tip_error": float(math.hypot(sol.tip_x - ref.tip_x, sol.tip_y - ref.tip_y))})
     return rows
 
 
-def equal_accuracy(err, der_rows, method="preconditioned", tol=min(PEER_DER_TOLS)):
-    """DER cost at the tip error ``err``: (a) the ``method``/``tol`` curve (sorted by N; tip error ~ h^2
-    decreasing, time increasing) interpolated linearly in log(time) vs log(error) between the two runs
-    bracketing ``err`` (None outside the measured range: no extrapolation); (b) the cheapest converged
-    run (CPU), any method / tol, at least as accurate."""
-    curve = sorted((r for r in der_rows if r["method"] == method and r["tol"] == tol and r["converged"]),
-                   key=lambda r: r["N"])
+def equal_accuracy(err, der_rows, call, method="preconditioned", tol=min(PEER_DER_TOLS)):
+    """DER cost of ``call`` at the tip error ``err``: (a) the ``method``/``tol`` curve (sorted by N; tip
+    error ~ h^2 decreasing) interpolated linearly in log(time) vs log(error) between the two runs bracketing
+    ``err`` (None outside the measured range: no extrapolation); (b) the cheapest converged run (CPU), any
+    method / tol of that call, at least as accurate."""
+    mine = [r for r in der_rows if r.get("call") == call and r["converged"]]
+    curve = sorted((r for r in mine if r["method"] == method and r["tol"] == tol), key=lambda r: r["N"])
     interp = None
     for r0, r1 in zip(curve, curve[1:]):
         if r0["tip_error"] >= err >= r1["tip_error"]:
@@ -282,10 +293,23 @@ def equal_accuracy(err, der_rows, method="preconditioned", tol=min(PEER_DER_TOLS
             interp = {"method": method, "tol": tol, "between_N": [r0["N"], r1["N"]],
                       **{k: math.exp((1 - w) * math.log(r0[k]) + w * math.log(r1[k])) for k in ("cpu_s", "wall_s")}}
             break
-    ok = [r for r in der_rows if r["method"] in PEER_DER_METHODS and r["converged"] and r["tip_error"] <= err]
+    ok = [r for r in mine if r["tip_error"] <= err]
     best = min(ok, key=lambda r: r["cpu_s"]) if ok else None
     return {"interpolated": interp,
             "cheapest_as_accurate": best and {k: best[k] for k in ("method", "N", "tol", "cpu_s", "wall_s", "tip_error")}}
+
+
+def compare(r, der):
+    """Equal-accuracy comparison of one PyElastica run with each DER call; ratios = PyElastica / DER."""
+    out = {}
+    for call in DER_CALLS:
+        eq = equal_accuracy(r["tip_error"], der, call)
+        i, c = eq["interpolated"], eq["cheapest_as_accurate"]
+        out[call] = eq | {"ratio_cpu_interpolated": i and r["cpu_s"] / i["cpu_s"],
+                          "ratio_wall_interpolated": i and r["wall_s"] / i["wall_s"],
+                          "ratio_cpu_cheapest": c and r["cpu_s"] / c["cpu_s"],
+                          "ratio_wall_cheapest": c and r["wall_s"] / c["wall_s"]}
+    return out
 
 
 def peers(Ns, alpha, log, repeats=3, issue5=True, extensibility=True, stiff_N=PEER_STIFF_N):
@@ -332,16 +356,13 @@ def peers(Ns, alpha, log, repeats=3, issue5=True, extensibility=True, stiff_N=PE
     log("  DER runs timed alongside:")
     der = der_tip_runs(alpha, N_LIST, log)
     for r in rows + ([old] if old else []) + stiff:
-        r["equal_accuracy"] = eq = equal_accuracy(r["tip_error"], der)
-        i, c = eq["interpolated"], eq["cheapest_as_accurate"]
-        r["ratio_cpu_interpolated"] = i and r["cpu_s"] / i["cpu_s"]
-        r["ratio_wall_interpolated"] = i and r["wall_s"] / i["wall_s"]
-        r["ratio_cpu_cheapest"] = c and r["cpu_s"] / c["cpu_s"]
-        r["ratio_wall_cheapest"] = c and r["wall_s"] / c["wall_s"]
-        si = "-" if not i else f"{1e3 * i['cpu_s']:.3f} ms CPU -> {r['ratio_cpu_interpolated']:.0f}x"
-        sc = "-" if not c else f"{c['method']} N={c['N']} tol={c['tol']:g} {1e3 * c['cpu_s']:.3f} ms -> {r['ratio_cpu_cheapest']:.0f}x"
-        log(f"  pyelastica N={r['N']} ({r['settings']['clamp']} clamp): tip err {r['tip_error']:.2e}, CPU {r['cpu_s']:.2f} s; "
-            f"DER interpolated {si}; cheapest as accurate {sc}")
+        r["equal_accuracy"] = compare(r, der)
+        for call, e in r["equal_accuracy"].items():
+            i, c = e["interpolated"], e["cheapest_as_accurate"]
+            si = "-" if not i else f"{1e3 * i['cpu_s']:.3f} ms CPU -> {e['ratio_cpu_interpolated']:.0f}x"
+            sc = "-" if not c else f"{c['method']} N={c['N']} tol={c['tol']:g} {1e3 * c['cpu_s']:.3f} ms -> {e['ratio_cpu_cheapest']:.0f}x"
+            log(f"  pyelastica N={r['N']} ({r['settings']['clamp']}, EA/EI {r['settings']['ea_over_ei']}): tip err "
+                f"{r['tip_error']:.2e}, CPU {r['cpu_s']:.2f} s; {call}: interpolated {si}; cheapest as accurate {sc}")
     info["loadavg_end"] = os.getloadavg()
     info["peer_wall_s"] = time.perf_counter() - t0
     return {"alpha": alpha, "n": N_WINDINGS, "machine": info, "jit_warmup_s": jit_s,
@@ -350,17 +371,17 @@ def peers(Ns, alpha, log, repeats=3, issue5=True, extensibility=True, stiff_N=PE
             "repeats": repeats, "rows": rows, "issue5": old, "stiff": stiff, "extensibility_check": ext, "der": der}
 
 
+def peer_series(peer):
+    """(tag, run) for every PyElastica run: the best-settings sweep, the issue-5 setup, the stiffer series."""
+    return ([("best", r) for r in peer.get("rows") or []] + ([("issue 5", peer["issue5"])] if peer.get("issue5") else [])
+            + [(f"best, EA/EI {r['settings']['ea_over_ei']:g}", r) for r in peer.get("stiff") or []])
+
+
 def peer_headline(peer):
-    keys = ("N", "status", "tip_error", "shape_error", "cpu_s", "wall_s", "steps", "dt", "repeats", "equal_accuracy",
-            "ratio_cpu_interpolated", "ratio_wall_interpolated", "ratio_cpu_cheapest", "ratio_wall_cheapest")
+    keys = ("N", "status", "tip_error", "shape_error", "cpu_s", "wall_s", "steps", "dt", "repeats", "equal_accuracy")
     if not peer.get("rows"):
         return {"skipped": peer.get("skipped")}
-    out = {"pyelastica": [{k: r.get(k) for k in keys} for r in peer["rows"]]}
-    if peer.get("issue5"):
-        out["pyelastica_issue5"] = {k: peer["issue5"].get(k) for k in keys}
-    if peer.get("stiff"):
-        out["pyelastica_stiff"] = [{k: r.get(k) for k in keys} for r in peer["stiff"]]
-    return out
+    return {"pyelastica": [{"setup": tag} | {k: r.get(k) for k in keys} for tag, r in peer_series(peer)]}
 
 
 # ------------------------------------------------------------------------------------------- plot
@@ -407,14 +428,17 @@ def plot(data, out_png):
     # solver (part 1) and PyElastica
     ax = axes[3]
     alpha = peer.get("alpha", PEER_ALPHA)
-    der = peer.get("der") or [r | {"converged": r["status"] == "converged"} for r in single
+    der = peer.get("der") or [r | {"converged": r["status"] == "converged", "call": "relax"} for r in single
                               if r["alpha"] == alpha and r["method"] in PEER_DER_METHODS]
-    for method in PEER_DER_METHODS:
-        rs = sorted((r for r in der if r["method"] == method and r["tol"] == min(TOLS) and r["converged"]), key=lambda r: r["N"])
-        if rs:
-            ax.loglog([r["cpu_s"] for r in rs], [r["tip_error"] for r in rs], "o-", color=COLORS[method], label=f"drod {method}")
-            for r in rs:
-                ax.annotate(str(r["N"]), (r["cpu_s"], r["tip_error"]), fontsize=6, color=COLORS[method])
+    for call, style in (("relax", "o-"), ("relax_from_rest", "^--")):
+        for method in PEER_DER_METHODS:
+            rs = sorted((r for r in der if r.get("call") == call and r["method"] == method and r["tol"] == min(TOLS)
+                         and r["converged"]), key=lambda r: r["N"])
+            if rs:
+                ax.loglog([r["cpu_s"] for r in rs], [r["tip_error"] for r in rs], style, color=COLORS[method],
+                          mfc="none" if call != "relax" else None, label=f"drod {method}, {call}()")
+                for r in rs:
+                    ax.annotate(str(r["N"]), (r["cpu_s"], r["tip_error"]), fontsize=6, color=COLORS[method])
     rs = sorted((r for r in (der if peer.get("der") else single) if r["alpha"] == alpha and r["method"] == "reference"),
                 key=lambda r: r["N"])
     if rs:
@@ -563,6 +587,11 @@ SUMMARY_END = "<!-- /peer -->"
 TARGET_ROW = "| >= 10x faster than PyElastica"
 
 
+def _ratios(peer, call, kind="interpolated"):
+    """CPU ratios PyElastica / DER(call) over the best-settings sweep (None where not measurable)."""
+    return [r["equal_accuracy"][call][f"ratio_cpu_{kind}"] for r in sorted(peer["rows"], key=lambda r: r["N"])]
+
+
 def peer_summary(peer):
     L = ["## PyElastica peer at its best settings (issue 13)", ""]
     if not peer.get("rows"):
@@ -579,8 +608,6 @@ def peer_summary(peer):
           f"2 sqrt(alpha) = {rows[0]['material']['damping']:g}, gravity ramped 0 -> alpha over {st['ramp_time']:g}, static when "
           f"|v_tip| < {st['tip_speed_tol']:g}, dt = {st['dt_safety']:g} x the measured stability limit.", ""]
     L += peer_table(peer)
-    best = min(rows, key=lambda r: r["tip_error"])
-    ratios = [r["ratio_cpu_interpolated"] for r in rows if r["ratio_cpu_interpolated"]]
     L += ["", "Findings (all from this run):", ""]
     L.append(f"- PyElastica's tip error at N = {', '.join(str(r['N']) for r in rows)}: "
              + ", ".join(f"{r['tip_error']:.2e}" for r in rows) + "; CPU " + ", ".join(f"{r['cpu_s']:.1f}" for r in rows)
@@ -590,32 +617,40 @@ def peer_summary(peer):
         L.append(f"- Extensibility floor: at N = {ext['N']}, EA/EI x 4 moves the tip by {ext['tip_change_ea_x4']:.2e}, so the "
                  f"EA/EI = {ext['ea_over_ei']:g} part of the tip error is ~{ext['extensibility_error_estimate']:.1e} (error ~ 1/EA). "
                  "With EA/EI fixed at the issue's value the PyElastica curve therefore flattens at about that level however fine "
-                 "the mesh; going lower needs a stiffer EA, whose time step shrinks like 1/sqrt(EA).")
-    if ratios:
-        L.append(f"- At equal tip accuracy drod is {_ratio(min(ratios))}x - {_ratio(max(ratios))}x faster in CPU time (interpolated "
-                 "preconditioned curve, tol 1e-10); the cheapest DER run at least as accurate gives "
-                 + ", ".join(f"N={r['N']}: {_ratio(r['ratio_cpu_cheapest'])}x" for r in rows) + ".")
-    else:
-        L.append("- No PyElastica run fell inside the DER curve's error range: no equal-accuracy ratio by interpolation.")
-    d25 = [r for r in peer["der"] if r["method"] == "preconditioned" and r["tol"] == min(PEER_DER_TOLS) and r["N"] == rows[0]["N"]]
-    if d25:
+                 "the mesh; going lower needs a stiffer EA, whose time step shrinks like 1/sqrt(EA) (stiffer series below).")
+    for call, what in (("relax_from_rest", "drod.relax_from_rest (load ramped along the branch, like PyElastica's gravity ramp)"),
+                       ("relax", "drod.relax (one relaxation from the rest shape, load at once; same branch and tip here)")):
+        ri, rc = _ratios(peer, call), _ratios(peer, call, "cheapest")
+        L.append(f"- Against {what}: PyElastica CPU time / drod CPU time at equal tip accuracy = "
+                 + ", ".join(f"{_ratio(x)}x" for x in ri) + " (interpolated preconditioned tol 1e-10 curve) and "
+                 + ", ".join(f"{_ratio(x)}x" for x in rc) + " (cheapest run at least as accurate) at N = "
+                 + ", ".join(str(r["N"]) for r in rows) + ".")
+    der = peer["der"]
+    d0 = [r for r in der if r.get("call") == "relax" and r["method"] == "preconditioned" and r["tol"] == min(PEER_DER_TOLS)
+          and r["N"] == rows[0]["N"]]
+    every = [v for _, r in peer_series(peer) for e in r["equal_accuracy"].values() for k, v in e.items()
+             if k.startswith("ratio_") and v is not None]
+    if d0:
         L.append(f"- Where the peer wins: accuracy per element. At N = {rows[0]['N']} PyElastica's tip error is {rows[0]['tip_error']:.2e}, "
-                 f"the DER's {d25[0]['tip_error']:.2e} ({d25[0]['tip_error'] / rows[0]['tip_error']:.2g}x larger): the Cosserat "
+                 f"the DER's {d0[0]['tip_error']:.2e} ({d0[0]['tip_error'] / rows[0]['tip_error']:.2g}x larger): the Cosserat "
                  "discretisation with the cell-centred clamp has a much smaller error constant for the tip (it also carries "
                  "more unknowns per element: 3 positions per node, a director per element)."
-                 + (" Per unit of CPU time it wins nowhere on this chart (every ratio above is > 1)."
-                    if all(v > 1 for x in rows + (peer.get("stiff") or []) for v in (x["ratio_cpu_interpolated"], x["ratio_cpu_cheapest"])
-                           if v is not None) else ""))
+                 + (" Per unit of CPU or wall time it wins nowhere on this chart (every ratio above is > 1)."
+                    if every and min(every) > 1 else ""))
+    L.append("- The DER times are ~0.1-0.3 ms per relax() and ~1-2 ms per relax_from_rest() for N <= 400, mostly fixed "
+             "per-call overhead, so the ratios grow with the PyElastica time and their spread between the interpolated "
+             "and the cheapest figure is timing jitter of sub-millisecond calls on a shared machine.")
     for r in peer.get("stiff") or []:
+        e = r["equal_accuracy"]["relax_from_rest"]
         L.append(f"- Stiffer series (EA/EI = {r['settings']['ea_over_ei']:g}, else the same), N = {r['N']}: tip error "
                  f"{r['tip_error']:.2e} in {r['cpu_s']:.1f} s CPU ({r['wall_s']:.1f} s wall), dt {r['dt']:.2e}; "
-                 f"DER at equal accuracy: {_ratio(r['ratio_cpu_interpolated'])}x (interpolated), "
-                 f"{_ratio(r['ratio_cpu_cheapest'])}x (cheapest as accurate) in CPU.")
+                 f"drod relax_from_rest at equal accuracy: {_ratio(e['ratio_cpu_interpolated'])}x (interpolated), "
+                 f"{_ratio(e['ratio_cpu_cheapest'])}x (cheapest as accurate) in CPU.")
     if peer.get("issue5"):
         o = peer["issue5"]
         L.append(f"- Issue-5 setup for comparison (first-node clamp, physical rotational inertia, r = 0.015 sqrt(h)), N = {o['N']}: "
-                 f"tip error {o['tip_error']:.2e} in {o['cpu_s']:.1f} s CPU ({o['wall_s']:.1f} s wall, dt {o['dt']:.2e}); "
-                 f"the best settings reach {best['tip_error']:.2e} (N = {best['N']}) in {best['cpu_s']:.1f} s CPU.")
+                 f"tip error {o['tip_error']:.2e} in {o['cpu_s']:.1f} s CPU ({o['wall_s']:.1f} s wall, dt {o['dt']:.2e}), against "
+                 f"{rows[0]['tip_error']:.2e} in {rows[0]['cpu_s']:.1f} s with the best settings at the same N.")
     L.append("- Times exclude numba's JIT warm-up and the dt bisection (a one-off tuning per N, listed above); "
              "including the bisection would raise the PyElastica side by that much.")
     return L
@@ -626,18 +661,20 @@ def peer_target_row(peer):
     if not rows:
         return None
     r = next((r for r in rows if r["N"] == 100), rows[-1])
-    i, c = r["equal_accuracy"]["interpolated"], r["equal_accuracy"]["cheapest_as_accurate"]
-    ratios = [x["ratio_cpu_interpolated"] for x in rows if x["ratio_cpu_interpolated"]]
     txt = (f"PyElastica at its best settings (midpoint clamp, EA/EI 1e6, inflated rotational inertia, gravity ramp), N = {r['N']}: "
            f"tip error {r['tip_error']:.2e} in {r['cpu_s']:.1f} s CPU ({r['wall_s']:.1f} s wall).")
-    if i:
-        txt += f" DER at that tip error (interpolated preconditioned curve): {_ms(i['cpu_s'])} ms CPU -> **{_ratio(r['ratio_cpu_interpolated'])}x**"
-    if c:
-        txt += (f"; cheapest DER run as accurate: {c['method']} N = {c['N']} (tol {c['tol']:g}, {c['tip_error']:.1e}) "
-                f"{_ms(c['cpu_s'])} ms -> {_ratio(r['ratio_cpu_cheapest'])}x CPU, {_ratio(r['ratio_wall_cheapest'])}x wall")
-    if ratios:
-        txt += f". Over N = {rows[0]['N']}..{rows[-1]['N']}: {_ratio(min(ratios))}x - {_ratio(max(ratios))}x (section below)"
-    met = "yes" if ratios and min(ratios) >= 10 else "no"
+    for call in ("relax_from_rest", "relax"):
+        e = r["equal_accuracy"][call]
+        i, c = e["interpolated"], e["cheapest_as_accurate"]
+        if i:
+            txt += f" drod {call}() at that tip error (interpolated): {_ms(i['cpu_s'])} ms CPU -> **{_ratio(e['ratio_cpu_interpolated'])}x**"
+        if c:
+            txt += (f" (cheapest as accurate: {c['method']} N = {c['N']}, {c['tip_error']:.1e}, {_ms(c['cpu_s'])} ms -> "
+                    f"{_ratio(e['ratio_cpu_cheapest'])}x CPU, {_ratio(e['ratio_wall_cheapest'])}x wall).")
+    allr = [x for call in DER_CALLS for x in _ratios(peer, call) + _ratios(peer, call, "cheapest") if x]
+    if allr:
+        txt += f" Over N = {rows[0]['N']}..{rows[-1]['N']}: {_ratio(min(allr))}x - {_ratio(max(allr))}x (section below)"
+    met = "yes" if allr and min(allr) >= 10 else "no"
     return f"{TARGET_ROW} at the same tip accuracy | {txt} | {met} |"
 
 
@@ -706,24 +743,31 @@ def _ratio(x):
 def peer_table(peer):
     if not peer.get("rows"):
         return [f"PyElastica skipped: {peer.get('skipped', 'not run')}"]
-    L = ["| setup | N | status | tip err | shape err | steps | dt | PyElastica CPU [s] | wall [s] | runs | DER at equal tip err: "
-         "interpolated (preconditioned, tol 1e-10) CPU [ms] | CPU ratio | cheapest DER as accurate | its CPU [ms] | CPU ratio | wall ratio |",
-         "|---|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|---:|---:|---:|"]
-    series = ([("best", r) for r in peer["rows"]] + ([("issue 5", peer["issue5"])] if peer.get("issue5") else [])
-              + [(f"best, EA/EI {r['settings']['ea_over_ei']:g}", r) for r in peer.get("stiff") or []])
+    series = peer_series(peer)
+    L = ["| PyElastica setup | N | status | tip err | shape err | steps | dt | CPU [s] | wall [s] | runs |",
+         "|---|---:|---|---:|---:|---:|---:|---:|---:|---:|"]
     for tag, r in series:
-        i, c = r["equal_accuracy"]["interpolated"], r["equal_accuracy"]["cheapest_as_accurate"]
-        cheap = "-" if not c else f"{c['method']} N={c['N']} tol={c['tol']:g} ({c['tip_error']:.1e})"
         L.append(f"| {tag} | {r['N']} | {r['status']} | {r['tip_error']:.2e} | {r['shape_error']:.2e} | {r['steps']} | {r['dt']:.2e} | "
-                 f"{r['cpu_s']:.2f} | {r['wall_s']:.2f} | {r['repeats']} | {_ms(i and i['cpu_s'])} | {_ratio(r['ratio_cpu_interpolated'])} | "
-                 f"{cheap} | {_ms(c and c['cpu_s'])} | {_ratio(r['ratio_cpu_cheapest'])} | {_ratio(r['ratio_wall_cheapest'])} |")
+                 f"{r['cpu_s']:.2f} | {r['wall_s']:.2f} | {r['repeats']} |")
+    L += ["", "Equal tip accuracy (ratio = PyElastica time / drod time). Interpolated: the drod preconditioned tol 1e-10 "
+          "curve in log time vs log error at PyElastica's error; cheapest: the cheapest drod run (preconditioned or newton, "
+          "tol 1e-4 or 1e-10, N = 25..400) at least as accurate.", "",
+          "| PyElastica setup | N | tip err | drod call | interpolated CPU [ms] | CPU ratio | wall ratio | cheapest as accurate | "
+          "its CPU [ms] | CPU ratio | wall ratio |", "|---|---:|---:|---|---:|---:|---:|---|---:|---:|---:|"]
+    for tag, r in series:
+        for call, e in r["equal_accuracy"].items():
+            i, c = e["interpolated"], e["cheapest_as_accurate"]
+            cheap = "-" if not c else f"{c['method']} N={c['N']} tol={c['tol']:g} ({c['tip_error']:.1e})"
+            L.append(f"| {tag} | {r['N']} | {r['tip_error']:.2e} | {call} | {_ms(i and i['cpu_s'])} | {_ratio(e['ratio_cpu_interpolated'])} | "
+                     f"{_ratio(e['ratio_wall_interpolated'])} | {cheap} | {_ms(c and c['cpu_s'])} | {_ratio(e['ratio_cpu_cheapest'])} | "
+                     f"{_ratio(e['ratio_wall_cheapest'])} |")
     m = peer["machine"]
     search = ", ".join(f"{t} N={r['N']}: {r['dt_search']['cpu_seconds']:.1f} s" for t, r in series)
-    L += ["", f"Peer run machine: {m['platform']}, {m['cpu_count']} CPUs, PyElastica {m['pyelastica']}, numpy {m['numpy']}; "
+    L += ["", f"Peer run machine: {m['platform']}, {m['cpu_count']} CPUs (shared), PyElastica {m['pyelastica']}, numpy {m['numpy']}; "
           f"1/5/15-min load average {tuple(round(x, 2) for x in m['loadavg_at_start'])} at start, "
           f"{tuple(round(x, 2) for x in m['loadavg_end'])} at end; whole peer part {m['peer_wall_s']:.0f} s wall. "
           f"PyElastica times: build + relaxation, median of the runs (numba JIT and the dt bisection excluded; "
-          f"dt bisection CPU {search}). DER: median of {PEER_DER_REPEATS} relax() calls timed in the same invocation."]
+          f"dt bisection CPU {search}). drod: median of {PEER_DER_REPEATS} calls timed in the same invocation."]
     return L
 
 
