@@ -100,8 +100,9 @@ class PyElasticaSettings:
     # EI = rho A = 1.  Issue 5's sweep at N = 25 (gamma = 10, 20, 40, 80) settled fastest at 20.
     damping: Optional[float] = None
     # Static when |v_tip| < tip_speed_tol.  Residual distance to equilibrium ~ v / lambda with
-    # the slowest decay rate lambda ~ 10, i.e. ~1e-7, two or more orders below the tip errors
-    # measured here (>= 3e-5).
+    # the slowest decay rate lambda ~ 10, i.e. ~1e-7 (checked: at N = 50, tol 1e-8 moves the tip
+    # by 1.0e-7 and costs 17 % more simulated time), two orders below the smallest tip error
+    # measured here (2.2e-5).
     tip_speed_tol: float = 1e-6
     # Check the stop criterion every this many steps (100 steps ~ 1e-3 time units at our dt,
     # far below the relaxation time ~0.1; the check itself is negligible).
