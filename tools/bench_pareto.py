@@ -651,6 +651,9 @@ def peer_summary(peer):
         L.append(f"- Issue-5 setup for comparison (first-node clamp, physical rotational inertia, r = 0.015 sqrt(h)), N = {o['N']}: "
                  f"tip error {o['tip_error']:.2e} in {o['cpu_s']:.1f} s CPU ({o['wall_s']:.1f} s wall, dt {o['dt']:.2e}), against "
                  f"{rows[0]['tip_error']:.2e} in {rows[0]['cpu_s']:.1f} s with the best settings at the same N.")
+    wc = [r["wall_s"] / r["cpu_s"] for r in rows]
+    L.append(f"- Load: PyElastica's wall / CPU time was {min(wc):.2g} - {max(wc):.2g} in this run (the 2 cores were shared); "
+             "the CPU ratios are the comparison, the wall ratios mostly measure the load.")
     L.append("- Times exclude numba's JIT warm-up and the dt bisection (a one-off tuning per N, listed above); "
              "including the bisection would raise the PyElastica side by that much.")
     return L
