@@ -637,9 +637,10 @@ def peer_summary(peer):
                  "more unknowns per element: 3 positions per node, a director per element)."
                  + (" Per unit of CPU or wall time it wins nowhere on this chart (every ratio above is > 1)."
                     if every and min(every) > 1 else ""))
-    L.append("- The DER times are ~0.1-0.3 ms per relax() and ~1-2 ms per relax_from_rest() for N <= 400, mostly fixed "
-             "per-call overhead, so the ratios grow with the PyElastica time and their spread between the interpolated "
-             "and the cheapest figure is timing jitter of sub-millisecond calls on a shared machine.")
+    span = {call: [r["cpu_s"] for r in der if r.get("call") == call and r["converged"]] for call in DER_CALLS}
+    L.append("- The drod CPU times are " + " and ".join(f"{_ms(min(v))}-{_ms(max(v))} ms per {call}()" for call, v in span.items() if v)
+             + f" over N = {min(N_LIST)}..{max(N_LIST)}: they grow far slower than N, so the ratios grow with the PyElastica time; the "
+             "spread between the interpolated and the cheapest figure is timing jitter of millisecond calls on a shared machine.")
     for r in peer.get("stiff") or []:
         e = r["equal_accuracy"]["relax_from_rest"]
         L.append(f"- Stiffer series (EA/EI = {r['settings']['ea_over_ei']:g}, else the same), N = {r['N']}: tip error "
