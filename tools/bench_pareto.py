@@ -485,7 +485,7 @@ def main(argv=None):
                     help="run part 4 (PyElastica) alone and merge it into the existing <out>/pareto.json")
     ap.add_argument("--peer-N", type=int, nargs="*", default=PEER_N)
     ap.add_argument("--peer-repeats", type=int, default=3, help="PyElastica runs per N (median); ~9 s CPU each at N = 100")
-    ap.add_argument("--no-issue5", action="store_true", help="skip the issue-5 PyElastica setup (N = 25, ~20 s CPU)")
+    ap.add_argument("--no-issue5", action="store_true", help="skip the issue-5 PyElastica setup (N = 25, ~8 s CPU)")
     ap.add_argument("--peer-stiff-N", type=int, nargs="*", default=PEER_STIFF_N,
                     help=f"N of the EA/EI = {PEER_STIFF_EA_OVER_EI:g} series (one run each; ~40 s CPU at N = 100); none: skip")
     args = ap.parse_args(argv)
