@@ -192,3 +192,11 @@ def test_n7p1_tight_pair_scenario_jumps_converge_at_second_order():
         assert 1.7 < order < 2.3  # O(h^2): the DER is second order (README, tests/test_relax.py)
         # the error at the scenario's N is below the pair's relative width: the DER resolves it
         assert ef < 0.5 * (up - down) / up
+
+
+def test_results_do_not_depend_on_the_number_of_workers():
+    maps = [compute_fold_map(1.4, 1.6, workers=w, confirm=False) for w in (1, 2)]
+    assert len(maps[0].curves) == len(maps[1].curves) == 1
+    for a, b in zip(maps[0].curves, maps[1].curves):
+        np.testing.assert_array_equal(a.n, b.n)  # bit-identical: each task is deterministic
+        np.testing.assert_array_equal(a.theta, b.theta)
