@@ -167,7 +167,8 @@ def test_rrd_reads_back(full_run):
         if chunk.is_static:
             static.add(path)
         if path == "/rod/shape":
-            assert "step" in chunk.timeline_names and "alpha" in chunk.timeline_names
+            # the step timeline only (alpha is a scalar): scrubbing never flips branches
+            assert "step" in chunk.timeline_names and "alpha" not in chunk.timeline_names
             col = rb.column("LineStrips2D:strips").to_pylist()
             shapes += len(col)
             pts = np.asarray(col[0][0])

@@ -82,13 +82,12 @@ def run(args) -> int:
 
     recorder = None
     if sc.output.rerun and not args.no_rerun:
-        from drod.ramp.observers import RerunRecorder
+        from drod.ramp.observers import RerunRecorder, run_recording_id
 
         name = "ramp.rrd" if not args.resume else f"ramp-resumed-{run_dir.resumed_state.n_records}.rrd"
-        recorder = RerunRecorder(out / name, name=sc.name)
-        if branch is not None:
-            recorder.log_reference(branch)
-        observers.append(recorder)
+        recorder = RerunRecorder(out / name, name=sc.name, recording_id=run_recording_id(out, resume=args.resume),
+                                 n=sc.rod.n, load_path=sc.load.path, branch=branch)
+        observers.insert(0, recorder)  # on disk before the run directory checkpoints a step
 
     try:
         result = run_ramp(sc.rod.n, sc.rod.segments, params, relax_params=relax_params, observers=observers, resume=run_dir.resumed_state)
