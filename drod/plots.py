@@ -3,6 +3,9 @@
 Each function takes result objects (drod.reference's Branch / Solution, a ramp's records and
 jumps), returns the matplotlib Figure and writes it to ``path`` when given. Physics modules never
 import this one.
+
+Sections: shared helpers; the reference branch (bifurcation, shapes, Hamiltonian); the load ramp.
+Further analyses append their own section at the end.
 """
 
 from __future__ import annotations
@@ -13,80 +16,167 @@ from typing import Sequence
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
+from matplotlib.ticker import MaxNLocator
+from threadpoolctl import threadpool_limits
 
-__all__ = ["bifurcation_figure", "shapes_figure", "hamiltonian_figure", "pick_solutions", "plot_ramp"]
+__all__ = ["bifurcation_figure", "shapes_figure", "hamiltonian_figure", "pick_solutions", "pick_shapes",
+           "smooth_branch", "plot_ramp"]
+
+# ---------------------------------------------------------------------------------------------
+# shared helpers
+
+# Figures are read in the README at ~800 px wide and in a paper at one or two columns: a width of
+# 8-9 in at this resolution and fonts of 9-11 pt stay legible at both.
+DPI = 130
+_ALPHA_LABEL = r"load $\alpha = \rho g L^3 / K$"
+_TIP_LABEL = r"tip angle $\theta(1)$ (rad)"
+_CLAMP_LABEL = r"clamp curvature $\theta'(0)$ ($1/L$)"
+_STABLE, _UNSTABLE = "C0", "C3"
+_UP, _DOWN, _JUMP = "tab:blue", "tab:orange", "tab:purple"
 
 
-def _finish(fig: Figure, path) -> Figure:
+def _finish(fig: Figure, path, *, tight: bool = True) -> Figure:
     FigureCanvasAgg(fig)
-    fig.tight_layout()
+    if tight:
+        fig.tight_layout()
     if path is not None:
-        fig.savefig(Path(path), dpi=130)
+        fig.savefig(Path(path), dpi=DPI)
     return fig
 
 
-def _draw_branch(ax, branch, *, annotate: bool, quantity: str = "clamp_curvature") -> None:
-    a, c, st = branch.alpha, getattr(branch, quantity), branch.stable
-    # split into runs of equal stability; the fold point joins consecutive runs
-    fold_at = {f.index: f for f in branch.folds}
-    drawn = {True: False, False: False}
+def _clamp(ax, *, size: float = 0.04) -> None:
+    """The clamp at the origin: a wall at x = 0 with hatching behind it (rod leaves along +x)."""
+    ax.plot([0, 0], [-size, size], color="k", lw=1.5, zorder=5)
+    for y in np.linspace(-size, size * 0.6, 5):
+        ax.plot([0, -0.4 * size], [y, y + 0.4 * size], color="k", lw=0.8, zorder=5)
 
-    def flush(sa, sc, stable):
-        ax.plot(sa, sc, "-" if stable else "--", color="C0" if stable else "C3", lw=1.6,
-                label=None if drawn[stable] else ("stable" if stable else "unstable"))
-        drawn[stable] = True
 
-    seg_a, seg_c, seg_s = [a[0]], [c[0]], st[0]
-    for k in range(1, a.size):
-        if st[k] != seg_s:
-            f = fold_at.get(k - 1)
-            ja, jc = (f.alpha, getattr(f, quantity)) if f is not None else (a[k - 1], c[k - 1])
-            seg_a.append(ja)
-            seg_c.append(jc)
-            flush(seg_a, seg_c, seg_s)
-            seg_a, seg_c, seg_s = [ja], [jc], st[k]
-        seg_a.append(a[k])
-        seg_c.append(c[k])
-    flush(seg_a, seg_c, seg_s)
-    for f in branch.folds:
-        ax.plot(f.alpha, getattr(f, quantity), "v" if f.kind == "upper" else "^", color="k", ms=6)
-        if annotate:
+# ---------------------------------------------------------------------------------------------
+# the reference branch
+
+
+def smooth_branch(branch, quantity: str = "clamp_curvature", *, per_segment: int = 12):
+    """The branch as a smooth curve (alpha, q) for ``quantity`` "clamp_curvature" or "tip_angle":
+    cubic Hermite interpolation between consecutive branch points (the located folds inserted),
+    with the exact tangent of the branch at each point (the null vector of [dF/dtheta, dF/dalpha]
+    of the collocation problem), in the branch's own arclength. Returns a list of runs
+    ``(stable, alpha (K,), q (K,))`` in branch order; consecutive runs meet at the folds.
+    Polylines through the branch points show kinks where the points are sparse (at the folds the
+    curve turns within a few points); this curve is exact to O(h^4) in the point spacing h."""
+    if quantity not in ("clamp_curvature", "tip_angle"):
+        raise ValueError(f"quantity must be 'clamp_curvature' or 'tip_angle', got {quantity!r}")
+    prob = branch.problem()
+    g = branch.grid
+    # q is linear in theta: clamp curvature = D[0] . theta, tip angle = theta[M]
+    w = g.D[0] if quantity == "clamp_curvature" else np.eye(g.m + 1)[-1]
+    fold_after = {f.index: f for f in branch.folds}
+    nodes = []  # (alpha, theta, stable or None at a fold)
+    for k in range(len(branch)):
+        nodes.append((float(branch.alpha[k]), branch.theta_nodes[k], bool(branch.stable[k])))
+        f = fold_after.get(k)
+        if f is not None and k + 1 < len(branch):
+            nodes.append((f.alpha, f.solution.theta_nodes, None))
+    if len(nodes) < 2:
+        return [(bool(branch.stable[0]), branch.alpha.copy(), np.asarray(getattr(branch, quantity)))] if len(branch) else []
+    U = np.array([np.concatenate((th, [a])) for a, th, _ in nodes])  # (K, M+2): theta nodes, alpha
+    T = np.empty_like(U)
+    rhs = np.zeros(U.shape[1])
+    rhs[-1] = 1.0
+    # one BLAS thread: threaded LAPACK on these ~100-400 unknowns is up to 25x slower on a
+    # loaded machine (measured: 99 s against 4 s for n = 5), as the reference solver found
+    with threadpool_limits(limits=1, user_api="blas"):
+        for i, (a, th, _) in enumerate(nodes):
+            sec = U[min(i + 1, len(U) - 1)] - U[max(i - 1, 0)]
+            # the tangent solves [dF/dtheta, dF/dalpha] t = 0, normalised by sec . t = 1: the
+            # bordered matrix is regular on the branch, folds included (pseudo-arclength's own)
+            A = np.vstack([np.column_stack([prob.jacobian(th, a), prob.jacobian_p(th, a)]), sec])
+            t = np.linalg.solve(A, rhs)
+            T[i] = t / np.linalg.norm(t)
+    tau = np.linspace(0.0, 1.0, per_segment + 1)[:-1]
+    h00, h10, h01, h11 = 2 * tau**3 - 3 * tau**2 + 1, tau**3 - 2 * tau**2 + tau, -2 * tau**3 + 3 * tau**2, tau**3 - tau**2
+    proj = lambda u: np.array([u[:-1] @ w, u[-1]])  # noqa: E731  (q, alpha) of a state or tangent
+    runs, cur_a, cur_q, cur_st = [], [], [], None
+    for i in range(len(nodes) - 1):
+        st_i = nodes[i][2] if nodes[i][2] is not None else nodes[i + 1][2]
+        st_i = bool(st_i) if st_i is not None else True
+        if cur_st is not None and st_i != cur_st:
+            runs.append((cur_st, np.array(cur_a), np.array(cur_q)))
+            cur_a, cur_q = [cur_a[-1]], [cur_q[-1]]
+        cur_st = st_i
+        L = float(np.linalg.norm(U[i + 1] - U[i]))
+        p0, p1 = proj(U[i]), proj(U[i + 1])
+        m0, m1 = L * proj(T[i]), L * proj(T[i + 1])
+        seg = np.outer(h00, p0) + np.outer(h10, m0) + np.outer(h01, p1) + np.outer(h11, m1)
+        cur_q.extend(seg[:, 0])
+        cur_a.extend(seg[:, 1])
+    last = proj(U[-1])
+    cur_q.append(last[0])
+    cur_a.append(last[1])
+    runs.append((cur_st, np.array(cur_a), np.array(cur_q)))
+    return runs
+
+
+def _draw_branch(ax, runs, *, labels: bool = True, lw: float = 1.6) -> None:
+    drawn = set()
+    for stable, a, q in runs:
+        lab = None
+        if labels and stable not in drawn:
+            lab = "stable" if stable else "unstable"
+            drawn.add(stable)
+        ax.plot(a, q, "-" if stable else "--", color=_STABLE if stable else _UNSTABLE, lw=lw, label=lab)
+
+
+def _draw_folds(ax, branch, quantity: str, *, annotate: bool, labels: bool = False) -> None:
+    for kind, marker, lab in (("upper", "v", r"upper fold (local max of $\alpha$)"),
+                              ("lower", "^", r"lower fold (local min of $\alpha$)")):
+        fs = [f for f in branch.folds if f.kind == kind]
+        if fs:
+            ax.plot([f.alpha for f in fs], [getattr(f, quantity) for f in fs], marker, color="k", ms=6, ls="none",
+                    label=lab if labels else None, zorder=4)
+    if annotate:
+        for f in branch.folds:
             ax.annotate(f"{f.alpha:.1f}", (f.alpha, getattr(f, quantity)), textcoords="offset points",
-                        xytext=(5, 2) if f.kind == "upper" else (-34, 2), fontsize=7)
+                        xytext=(6, -3) if f.kind == "upper" else (-8, 3), ha="left" if f.kind == "upper" else "right",
+                        fontsize=8)
 
 
 def bifurcation_figure(branch, path=None) -> Figure:
-    """Clamp curvature theta'(0) vs alpha (top; an inset zooms on the first fold pair, the loops
-    are thin at full scale) and tip angle theta(1) vs alpha (bottom): stable solid, unstable
-    dashed, folds marked."""
-    fig = Figure(figsize=(8.0, 9.0))
-    ax, ax2 = fig.add_subplot(2, 1, 1), fig.add_subplot(2, 1, 2)
-    # the tip angle separates coexisting solutions far better than theta'(0), whose boundary
-    # layer at the clamp barely feels the tip at large alpha
-    _draw_branch(ax2, branch, annotate=True, quantity="tip_angle")
-    ax2.set_xlabel(r"$\alpha = \rho g L^3 / K$")
-    ax2.set_ylabel(r"tip angle $\theta(1)$ (unwrapped)")
-    ax2.grid(alpha=0.3)
-    _draw_branch(ax, branch, annotate=True)
-    ax.plot([], [], "v", color="k", label="upper fold (alpha max)")
-    ax.plot([], [], "^", color="k", label="lower fold (alpha min)")
-    ax.set_xlabel(r"$\alpha = \rho g L^3 / K$")
-    ax.set_ylabel(r"clamp curvature $\theta'(0)$")
-    ax.set_title(f"n = {branch.n:g}: branch from the rest shape, {len(branch.folds)} folds")
-    ax.legend(fontsize=8, loc="upper right")
-    ax.grid(alpha=0.3)
+    """Tip angle theta(1) vs alpha (top: the coexisting states stand apart, each snap changes it
+    by ~3 rad) and clamp curvature theta'(0) vs alpha (bottom, with an inset on the first fold
+    pair, whose loop is thin at full scale): stable solid, unstable dashed, folds marked and their
+    alpha written. Curves are the branch's smooth interpolant (:func:`smooth_branch`)."""
+    fig = Figure(figsize=(8.0, 8.4))
+    ax_tip, ax_k = fig.add_subplot(2, 1, 1), fig.add_subplot(2, 1, 2)
+    _draw_branch(ax_tip, smooth_branch(branch, "tip_angle"))
+    _draw_folds(ax_tip, branch, "tip_angle", annotate=True, labels=True)
+    ax_tip.set_ylabel(r"tip angle $\theta(1)$ (rad, unwrapped)")
+    ax_tip.set_title(rf"(a) $n = {branch.n:g}$: branch from the rest shape, {len(branch.folds)} folds", loc="left")
+    ax_tip.legend(fontsize=8, loc="lower right")
+    runs_k = smooth_branch(branch, "clamp_curvature")
+    _draw_branch(ax_k, runs_k, labels=False)
+    _draw_folds(ax_k, branch, "clamp_curvature", annotate=False)
+    ax_k.set_ylabel(_CLAMP_LABEL)
+    ax_k.set_title(r"(b) the same branch in clamp curvature", loc="left")
+    for ax in (ax_tip, ax_k):
+        ax.set_xlabel(_ALPHA_LABEL)
+        ax.grid(alpha=0.3)
     if len(branch.folds) >= 2:
         f0, f1 = branch.folds[0], branch.folds[1]
         da = max(abs(f0.alpha - f1.alpha), 1e-6 * f0.alpha)
         dc = max(abs(f0.clamp_curvature - f1.clamp_curvature), 1e-9)
-        ins = ax.inset_axes([0.06, 0.08, 0.38, 0.38])
-        _draw_branch(ins, branch, annotate=False)
-        ins.set_xlim(min(f0.alpha, f1.alpha) - 0.6 * da, max(f0.alpha, f1.alpha) + 0.6 * da)
-        ins.set_ylim(min(f0.clamp_curvature, f1.clamp_curvature) - 0.6 * dc,
-                     max(f0.clamp_curvature, f1.clamp_curvature) + 0.6 * dc)
-        ins.set_title("first fold pair", fontsize=7)
-        ins.tick_params(labelsize=6)
+        # the inset sits in the empty upper right of the panel (theta'(0) falls with alpha)
+        ins = ax_k.inset_axes([0.58, 0.56, 0.39, 0.39])
+        _draw_branch(ins, runs_k, labels=False, lw=1.3)
+        _draw_folds(ins, branch, "clamp_curvature", annotate=True)
+        ins.set_xlim(min(f0.alpha, f1.alpha) - 0.5 * da, max(f0.alpha, f1.alpha) + 0.5 * da)
+        ins.set_ylim(min(f0.clamp_curvature, f1.clamp_curvature) - 0.8 * dc,
+                     max(f0.clamp_curvature, f1.clamp_curvature) + 0.8 * dc)
+        ins.set_title("first fold pair", fontsize=8)
+        ins.tick_params(labelsize=7)
+        ins.xaxis.set_major_locator(MaxNLocator(4))
+        ins.yaxis.set_major_locator(MaxNLocator(4))
         ins.grid(alpha=0.3)
+        ax_k.indicate_inset_zoom(ins, edgecolor="0.4")
     return _finish(fig, path)
 
 
@@ -96,29 +186,67 @@ def pick_solutions(branch, count: int = 6) -> list:
     return [branch.solution(int(k)) for k in ks]
 
 
+def pick_shapes(branch, *, count: int = 6) -> list:
+    """Up to ``count`` stable equilibria that show the unwinding: the rest shape, then the middle
+    point (in branch order) of each stable piece, thinned evenly if there are more pieces."""
+    pieces = []
+    fold_at = sorted(f.index for f in branch.folds)
+    bounds = [0] + [k + 1 for k in fold_at] + [len(branch)]
+    for lo, hi in zip(bounds, bounds[1:]):
+        ks = [k for k in range(lo, hi) if branch.stable[k]]
+        if ks:
+            pieces.append(ks[len(ks) // 2])
+    picks = [0] + [k for k in pieces if k != 0]
+    if len(picks) > count:
+        keep = np.unique(np.linspace(0, len(picks) - 1, count).round().astype(int))
+        picks = [picks[i] for i in keep]
+    return [branch.solution(int(k)) for k in picks]
+
+
 def shapes_figure(solutions: Sequence, path=None) -> Figure:
-    """Configurations (x(s), y(s)) of the given solutions; solid if stable, dashed if not."""
-    fig = Figure(figsize=(7.0, 6.0))
-    ax = fig.add_subplot()
-    s = np.linspace(0.0, 1.0, 600)
-    for i, sol in enumerate(solutions):
-        ax.plot(sol.x(s), sol.y(s), "-" if sol.stable else "--", color=f"C{i % 10}", lw=1.4,
-                label=rf"$\alpha$ = {sol.alpha:.1f}" + ("" if sol.stable else " (unstable)"))
-    ax.plot([0], [0], "ks", ms=6)
-    ax.set_aspect("equal")
-    ax.set_xlabel("x / L")
-    ax.set_ylabel("y / L")
-    n = solutions[0].n if solutions else float("nan")
-    ax.set_title(f"n = {n:g}: equilibrium shapes along the branch (clamp at origin)")
-    ax.legend(fontsize=7, loc="best")
-    ax.grid(alpha=0.3)
+    """Configurations (x(s), y(s)) as small multiples, one panel per solution, on common axes with
+    equal scales (clamp at the origin, gravity down); an unstable solution is dashed and says so."""
+    sols = list(solutions)
+    if not sols:
+        raise ValueError("shapes_figure needs at least one solution")
+    s = np.linspace(0.0, 1.0, 800)
+    xy = [(sol.x(s), sol.y(s)) for sol in sols]
+    x0 = min(min(x.min() for x, _ in xy), -0.02)
+    x1 = max(max(x.max() for x, _ in xy), 0.02)
+    y0 = min(min(y.min() for _, y in xy), -0.05)
+    y1 = max(max(y.max() for _, y in xy), 0.0)
+    pad = 0.06 * max(x1 - x0, y1 - y0)
+    x0, x1, y0, y1 = x0 - pad, x1 + pad, y0 - pad, y1 + pad
+    k = len(sols)
+    height = 4.8
+    # each panel as wide as its data at equal scale, but never so narrow that its ticks collide
+    panel_w = max(height * 0.82 * (x1 - x0) / (y1 - y0), 1.15)
+    fig = Figure(figsize=(min(max(panel_w * k + 0.9, 5.0), 12.0), height))
+    axes = fig.subplots(1, k, sharex=True, sharey=True, squeeze=False)[0]
+    for i, (ax, sol, (x, y)) in enumerate(zip(axes, sols, xy)):
+        ax.plot(x, y, "-" if sol.stable else "--", color=f"C{i % 10}" if sol.stable else _UNSTABLE, lw=1.5)
+        ax.plot(x[-1], y[-1], "o", color=f"C{i % 10}" if sol.stable else _UNSTABLE, ms=3.5)  # the free end
+        _clamp(ax, size=0.03 * (y1 - y0))
+        ax.set_title(rf"$\alpha = {sol.alpha:.4g}$" + ("" if sol.stable else "\n(unstable)"), fontsize=10)
+        ax.set_aspect("equal", adjustable="box")
+        ax.set_xlim(x0, x1)
+        ax.set_ylim(y0, y1)
+        ax.xaxis.set_major_locator(MaxNLocator(2, symmetric=False))
+        ax.tick_params(labelsize=8)
+        ax.grid(alpha=0.3)
+        ax.set_xlabel(r"$x / L$", fontsize=9)
+    axes[0].set_ylabel(r"$y / L$")
+    fig.suptitle(rf"$n = {sols[0].n:g}$: equilibrium shapes along the branch (clamp at the origin; dot: free end)",
+                 fontsize=11)
     return _finish(fig, path)
 
 
 def hamiltonian_figure(solutions: Sequence, path=None) -> Figure:
-    """(H(s) - mean H) / scale for the given solutions, scale = sum of the magnitudes of H's terms
-    (alpha max|(1-s) sin theta| + max theta'^2/2 + alpha max|y|): the relative flatness."""
-    fig = Figure(figsize=(7.5, 4.5))
+    """(H(s) - mean H) / H_scale along s for the given solutions, where H = n3 + theta'^2/2 -
+    alpha y is the first integral (constant along s for an exact solution) and H_scale = alpha
+    max|(1-s) sin theta| + max theta'^2/2 + alpha max|y| is the sum of its three terms'
+    magnitudes: the relative flatness, i.e. how far below round-off-of-the-terms H varies."""
+    fig = Figure(figsize=(8.0, 4.4))
     ax = fig.add_subplot()
     s = np.linspace(0.0, 1.0, 400)
     worst = 0.0
@@ -129,61 +257,133 @@ def hamiltonian_figure(solutions: Sequence, path=None) -> Figure:
         h = sol.hamiltonian(s)
         rel = (h - h.mean()) / scale
         worst = max(worst, float(np.max(np.abs(rel))))
-        ax.plot(s, rel, color=f"C{i % 10}", lw=1.0, label=rf"$\alpha$ = {sol.alpha:.1f}")
-    ax.set_xlabel("s")
-    ax.set_ylabel(r"$(H(s) - \overline{H}) / |H|_{terms}$")
-    ax.set_title(f"Hamiltonian along s: relative deviation <= {worst:.1e}")
+        ax.plot(s, rel, color=f"C{i % 10}", lw=1.0, label=rf"$\alpha = {sol.alpha:.1f}$")
+    ax.set_xlabel(r"arclength $s$ (units of $L$)")
+    ax.set_ylabel(r"$(H(s) - \overline{H})\;/\;H_{\mathrm{scale}}$")
+    ax.set_title(rf"First integral $H = n_3 + \theta'^2/2 - \alpha y$ along the rod: flat to {worst:.1e}",
+                 fontsize=11)
+    ax.text(0.01, 0.03, r"$H_{\mathrm{scale}} = \alpha\max|(1-s)\sin\theta| + \max\theta'^2/2 + \alpha\max|y|$"
+            "\n(the sum of the magnitudes of $H$'s three terms)", transform=ax.transAxes, fontsize=8,
+            va="bottom", bbox=dict(boxstyle="round", fc="white", ec="0.7", alpha=0.9))
     ax.ticklabel_format(axis="y", style="sci", scilimits=(0, 0))
-    ax.legend(fontsize=7)
+    ax.legend(fontsize=8, ncol=2, loc="upper left")
     ax.grid(alpha=0.3)
     return _finish(fig, path)
 
 
-# (record / branch field, axis label): the tip angle shows a snap best (a loop unwinds: theta(1)
-# changes by ~3 rad), the clamp curvature is the measure the folds are tabulated in.
-_PANELS = (("tip_angle", r"tip angle $\theta(1)$ (rad)"), ("clamp_curvature", r"clamp curvature $\theta'(0)$"))
+# ---------------------------------------------------------------------------------------------
+# the load ramp
 
 
-def _branch_lines(ax, branch, key):
-    a = np.asarray(branch.alpha, float)
-    y = np.asarray(getattr(branch, key), float)
-    st = np.asarray(branch.stable, bool)
-    # each run of equal stability, sharing its first point with the previous run (no gaps)
-    edges = np.flatnonzero(np.diff(st.astype(int))) + 1
-    for s0, e0 in zip(np.concatenate(([0], edges)), np.concatenate((edges, [len(a)]))):
-        sl = slice(max(s0 - 1, 0), e0)
-        ax.plot(a[sl], y[sl], "-" if st[s0] else "--", color="0.35", lw=1.2)
-    ax.plot([], [], "-", color="0.35", label="reference, stable")
-    ax.plot([], [], "--", color="0.35", label="reference, unstable")
-    if branch.folds:
-        ax.plot([f.alpha for f in branch.folds], [getattr(f, key) for f in branch.folds], "o",
-                mfc="none", mec="k", ms=7, ls="none", label="reference folds")
+def _row_value(row, key) -> float:
+    return float(row[key])
 
 
-def plot_ramp(path, records, jumps, *, branch=None, title: str = "") -> Figure:
-    """Tip angle and clamp curvature against alpha: the reference branch (stable solid, unstable
-    dashed, folds circled), the DER equilibria of the up and down ramps, and each jump as an arrow
-    from the last state before it to its landing state. ``records`` are equilibria.csv rows (dicts
-    of strings or numbers); ``jumps`` are jumps.json objects."""
-    fig = Figure(figsize=(12, 4.8), dpi=110)
-    axes = [fig.add_subplot(1, 2, 1), fig.add_subplot(1, 2, 2)]
-    for ax, (key, label) in zip(axes, _PANELS):
-        if branch is not None:
-            _branch_lines(ax, branch, key)
-        for direction, color, marker in (("up", "tab:blue", "^"), ("down", "tab:orange", "v")):
-            rows = [r for r in records if r["direction"] == direction]
-            if rows:
-                ax.plot([float(r["alpha"]) for r in rows], [float(r[key]) for r in rows], marker,
-                        color=color, ms=3, ls="none", label=f"DER, ramp {direction}")
-        for j in jumps:
-            b, e = j["before"], j["after"]
-            ax.annotate("", xy=(e["alpha"], e[key]), xytext=(b["alpha"], b[key]),
-                        arrowprops=dict(arrowstyle="->", color="tab:red", lw=1.6))
-        if jumps:
-            ax.plot([], [], color="tab:red", label="jump (DER)")
-        ax.set_xlabel(r"$\alpha = \rho g L^3 / K$")
-        ax.set_ylabel(label)
-        ax.grid(alpha=0.3)
-    axes[0].legend(loc="best", fontsize=8)
-    fig.suptitle(title)
-    return _finish(fig, path)
+def _snap_shapes(jumps, snaps, branch):
+    """(before (K, 2), after (K, 2)) node positions for each jump, or None where unknown: from
+    ``snaps`` (the ramp's Jump objects, whose records carry ``nodes``) where they have them, else
+    the reference's stable solution at the jump's alpha nearest in tip angle to the DER's."""
+    out = []
+    for i, j in enumerate(jumps):
+        pair = None
+        if snaps is not None and i < len(snaps):
+            b, a = snaps[i].before, snaps[i].after
+            if getattr(b, "nodes", None) is not None and getattr(a, "nodes", None) is not None:
+                pair = (np.asarray(b.nodes, float), np.asarray(a.nodes, float))
+        if pair is None and branch is not None:
+            sides = []
+            for side in ("before", "after"):
+                row = j[side]
+                # the DER's fold is O(h^2) past the reference's: its last state before a jump may
+                # have no reference counterpart at its alpha; the reference fold stands in for it
+                cands = [sol for _, sol in branch.solutions_at(float(row["alpha"]))] + [f.solution for f in branch.folds]
+                sol = min(cands, key=lambda sol: abs(sol.tip_angle - float(row["tip_angle"]))
+                          + abs(sol.alpha - float(row["alpha"])) / max(float(row["alpha"]), 1.0))
+                s = np.linspace(0.0, 1.0, 400)
+                sides.append(np.column_stack([sol.x(s), sol.y(s)]))
+            if len(sides) == 2:
+                pair = (sides[0], sides[1])
+        out.append(pair)
+    return out
+
+
+def plot_ramp(path, records, jumps, *, branch=None, title: str = "", snaps=None) -> Figure:
+    """A load ramp in two panels: (a) tip angle theta(1) against alpha: the reference branch
+    (stable solid, unstable dashed, folds marked), the DER equilibria of the up and down ramps,
+    and each jump as an arrow from the last state before it to its landing state; (b) small
+    multiples, one per jump, of the shape just before (dashed) and just after (solid) it.
+    ``records`` are equilibria.csv rows (dicts of strings or numbers); ``jumps`` are jumps.json
+    objects; ``snaps`` (optional) the ramp's Jump objects, whose records carry the DER shapes
+    (else the reference's shapes at the same alpha are drawn, matched by tip angle)."""
+    jumps = list(jumps)
+    n_j = len(jumps)
+    cols = min(n_j, 4) if n_j else 0
+    rows_ = -(-n_j // cols) if cols else 0
+    fig = Figure(figsize=(11.0 if n_j else 7.5, 4.8 if rows_ <= 1 else 2.6 + 2.3 * rows_))
+    if n_j:
+        gs = fig.add_gridspec(max(rows_, 1), 1 + cols, width_ratios=[2.4] + [1.0] * cols, wspace=0.35)
+        ax = fig.add_subplot(gs[:, 0])
+    else:
+        ax = fig.add_subplot()
+    if branch is not None:
+        _draw_branch(ax, smooth_branch(branch, "tip_angle"), labels=False, lw=1.2)
+        ax.plot([], [], "-", color=_STABLE, label="reference, stable")
+        ax.plot([], [], "--", color=_UNSTABLE, label="reference, unstable")
+        if branch.folds:
+            ax.plot([f.alpha for f in branch.folds], [f.tip_angle for f in branch.folds], "o", mfc="none",
+                    mec="k", ms=7, ls="none", label="reference folds")
+    for direction, color, marker in (("up", _UP, "^"), ("down", _DOWN, "v")):
+        rs = [r for r in records if r["direction"] == direction]
+        if rs:
+            ax.plot([_row_value(r, "alpha") for r in rs], [_row_value(r, "tip_angle") for r in rs], marker,
+                    color=color, ms=3, ls="none", label=f"DER, loading {direction}", alpha=0.8)
+    for k, j in enumerate(jumps, start=1):
+        b, e = j["before"], j["after"]
+        ax.annotate("", xy=(e["alpha"], e["tip_angle"]), xytext=(b["alpha"], b["tip_angle"]),
+                    arrowprops=dict(arrowstyle="-|>", color=_JUMP, lw=1.6))
+        ax.annotate(str(k), (b["alpha"], 0.5 * (b["tip_angle"] + e["tip_angle"])), textcoords="offset points",
+                    xytext=(5 if j["direction"] == "up" else -5, 0), ha="left" if j["direction"] == "up" else "right",
+                    va="center", fontsize=9, color=_JUMP)
+    if jumps:
+        ax.plot([], [], color=_JUMP, label="jump (DER), numbered")
+    ax.set_xlabel(_ALPHA_LABEL)
+    ax.set_ylabel(_TIP_LABEL)
+    ax.grid(alpha=0.3)
+    ax.legend(loc="lower right", fontsize=8)
+    if n_j:
+        shapes = _snap_shapes(jumps, snaps, branch)
+        known = [p for p in shapes if p is not None]
+        allp = np.concatenate([np.concatenate(p) for p in known]) if known else np.zeros((1, 2))
+        x0, x1 = min(allp[:, 0].min(), -0.05), max(allp[:, 0].max(), 0.05)
+        y0, y1 = min(allp[:, 1].min(), -0.05), max(allp[:, 1].max(), 0.0)
+        pad = 0.08 * max(x1 - x0, y1 - y0)
+        first = None
+        for k, (j, pair) in enumerate(zip(jumps, shapes)):
+            sub = fig.add_subplot(gs[k // cols, 1 + k % cols], sharex=first, sharey=first)
+            first = first or sub
+            color = _UP if j["direction"] == "up" else _DOWN
+            if pair is not None:
+                sub.plot(pair[0][:, 0], pair[0][:, 1], "--", color="0.45", lw=1.2, label="just before")
+                sub.plot(pair[1][:, 0], pair[1][:, 1], "-", color=color, lw=1.6, label="just after")
+            _clamp(sub, size=0.03 * (y1 - y0))
+            sub.set_aspect("equal", adjustable="box")
+            sub.set_xlim(x0 - pad, x1 + pad)
+            sub.set_ylim(y0 - pad, y1 + pad)
+            sub.set_title(rf"{k + 1}: {j['direction']}, $\alpha = {j['alpha']:.5g}$", fontsize=9)
+            sub.tick_params(labelsize=8)
+            sub.xaxis.set_major_locator(MaxNLocator(3))
+            sub.grid(alpha=0.3)
+            sub.set_xlabel(r"$x / L$", fontsize=8)
+            if k % cols == 0:
+                sub.set_ylabel(r"$y / L$", fontsize=8)
+            if k == 0:
+                sub.legend(fontsize=7, loc="lower left")
+    fig.subplots_adjust(left=0.07, right=0.98, bottom=0.11, top=0.86 if n_j else 0.9)
+    # panel titles in one row above the panels, each aligned with its panel's left edge
+    FigureCanvasAgg(fig).draw()
+    fig.text(ax.get_position().x0, 0.97, "(a) tip angle along the load path" + (f" ({title})" if title else ""),
+             fontsize=11, ha="left", va="top")
+    if n_j:
+        left = min(a.get_position().x0 for a in fig.axes[1:])
+        fig.text(left, 0.97, "(b) the shape just before and just after each jump", fontsize=11, ha="left", va="top")
+    return _finish(fig, path, tight=False)

@@ -64,7 +64,7 @@ def run(args) -> int:
     if len(branch):
         plots.bifurcation_figure(branch, out / "bifurcation.png")
         sols = plots.pick_solutions(branch, 6)
-        plots.shapes_figure(sols, out / "shapes.png")
+        plots.shapes_figure(plots.pick_shapes(branch), out / "shapes.png")
         plots.hamiltonian_figure(sols, out / "hamiltonian.png")
 
     print(f"n = {n:g}, alpha in [0, {alpha_max:g}], M = {branch.n_nodes} Chebyshev intervals: "

@@ -165,7 +165,7 @@ def run(args) -> int:
     if sc.output.figures and not args.no_figures:
         from drod.plots import plot_ramp
 
-        plot_ramp(out / "ramp.png", records, jumps, branch=branch, title=sc.name)
+        plot_ramp(out / "ramp.png", records, jumps, branch=branch, title=sc.name, snaps=result.jumps)
     run_dir.write_summary(summary)
     if not args.quiet:
         _print_table(sc, out, jumps, summary)

@@ -1,0 +1,63 @@
+"""Regenerate every figure the README shows, from the CLI's own outputs.
+
+    python tools/figures.py [--scratch DIR] [--docs DIR]
+
+Runs the commands a user would run, into a scratch directory (default results/tmp/figures, which
+git ignores), and copies the figures into docs/:
+
+    drod ramp scenarios/quick.toml   -> ramp.png        -> docs/ramp-quick.png
+    drod continue --n 5              -> bifurcation.png -> docs/bifurcation-n5.png
+                                        shapes.png      -> docs/shapes-n5.png
+
+About 30 s on one core (the n = 5 reference branch ~8 s, the quick ramp a few seconds after Warp's
+one-off kernel compile). Nothing here draws a figure itself: what the README shows is exactly what
+the commands write.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+# (command line, output subdirectory, [(file the command writes, name in docs/)])
+JOBS = (
+    (["ramp", str(ROOT / "scenarios" / "quick.toml"), "--quiet", "--no-rerun"], "quick",
+     [("ramp.png", "ramp-quick.png")]),
+    (["continue", "--n", "5"], "continue-n5",
+     [("bifurcation.png", "bifurcation-n5.png"), ("shapes.png", "shapes-n5.png")]),
+)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scratch", type=Path, default=ROOT / "results" / "tmp" / "figures",
+                    help="where the commands write their outputs (default results/tmp/figures)")
+    ap.add_argument("--docs", type=Path, default=ROOT / "docs", help="where the README's figures go (default docs/)")
+    args = ap.parse_args(argv)
+
+    from drod.cli import main as drod
+
+    args.docs.mkdir(parents=True, exist_ok=True)
+    for cmd, sub, files in JOBS:
+        out = args.scratch / sub
+        if out.exists():
+            shutil.rmtree(out)  # a fresh run, never a resumed or stale one
+        t = time.perf_counter()
+        code = drod(cmd + ["--out", str(out)])
+        wall = time.perf_counter() - t
+        if code != 0:
+            print(f"figures: `drod {' '.join(cmd)}` failed (exit {code})", file=sys.stderr)
+            return code
+        for src, dst in files:
+            shutil.copyfile(out / src, args.docs / dst)
+            print(f"figures: {args.docs / dst}  <- drod {cmd[0]} ({wall:.1f} s)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
