@@ -36,6 +36,9 @@ drawn with a "*" do not), "wrong_branch" (converged to another reference
 equilibrium, or to one not on the reference branch at all), "unconverged" (max_iterations),
 "diverged".
 
+The maps pass allow_coarse=True wherever they relax rods below drod's resolution rule (N >= 10 n and
+the clamp-curvature error bound, drod.der.model.check_resolution): mapping them is the point.
+
 Usage: python tools/failure_maps.py [--quick] [--out results/failure] [--only name,name]
 --quick shrinks every grid (smoke run, ~5 min); the full run takes ~25 min of CPU on the shared
 2-core machine (~12 min wall as two processes splitting the sections with --only).
@@ -66,8 +69,10 @@ import matplotlib.pyplot as plt  # noqa: E402
 
 from drod import reference as R  # noqa: E402
 from drod.reference.continuation import ContinuationParams, continue_branch, newton_fixed_p  # noqa: E402
-from drod.der.model import RodModel, gradient, hessian, min_eigenvalue, rest_angles, thomas_solve  # noqa: E402
-from drod.der.relax import METHODS, RelaxParams, RodProblem, relax, relax_batch, relax_from_rest  # noqa: E402
+from drod.der.model import RodModel, gradient, hessian, min_eigenvalue, rest_angles  # noqa: E402
+from drod.der.tridiag import thomas_solve  # noqa: E402
+from drod.der.relax import METHODS, RelaxParams, RodProblem, relax, relax_batch
+from drod.ramp import relax_from_rest  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # tools/ is not a package
 from shooting import ShootingParams, shoot, solve_shooting  # noqa: E402
@@ -382,7 +387,7 @@ def sec_dt_damping(quick):
         if method not in METHODS:
             continue
         for v in values:
-            r = relax(n, alpha, N, params=RelaxParams(method=method, max_iterations=max_it, **{name: v}))
+            r = relax(n, alpha, N, params=RelaxParams(method=method, max_iterations=max_it, **{name: v}), allow_coarse=True)
             other.append({"method": method, "parameter": name, "value": v, **classify(r, ref, 0, tol)})
     return {"other_methods": other,"case": {"n": n, "alpha": alpha, "N": N, "tol_rad": tol, "max_iterations": max_it},
             "cells": data}, fig
@@ -423,9 +428,9 @@ def sec_n_N(quick):
             for N in Ns:
                 tol = tol_for(n, N)
                 t0 = time.perf_counter()
-                direct = relax(n, alpha, N, params=RelaxParams(method=method))
+                direct = relax(n, alpha, N, params=RelaxParams(method=method), allow_coarse=True)
                 t1 = time.perf_counter()
-                ramp = relax_from_rest(n, alpha, N, params=RelaxParams(method=method))
+                ramp = relax_from_rest(n, alpha, N, params=RelaxParams(method=method), allow_coarse=True)
                 t2 = time.perf_counter()
                 cells.append({"method": method, "n": n, "N": N, "alpha": alpha, "tol_rad": tol,
                               "direct": {**classify(direct, ref, 0, tol), "wall_s": t1 - t0},
@@ -452,8 +457,8 @@ def sec_fold_distance(quick):
             tol = tol_for(n, N)
             for dl in deltas:
                 alpha = af * (1 - dl)
-                direct = relax(n, alpha, N, params=RelaxParams(method=method))
-                ramp = relax_from_rest(n, alpha, N, params=RelaxParams(method=method))
+                direct = relax(n, alpha, N, params=RelaxParams(method=method), allow_coarse=True)
+                ramp = relax_from_rest(n, alpha, N, params=RelaxParams(method=method), allow_coarse=True)
                 cells.append({"method": method, "n": n, "delta_rel": dl, "alpha": alpha, "alpha_fold": af,
                               "direct": classify(direct, ref, 0, tol),
                               "ramp": {**classify(ramp, ref, 0, tol), "message": ramp.message}})
@@ -520,7 +525,7 @@ def sec_slowing(quick):
             probs = []
             for dl in deltas:
                 phi0 = phif if start == "fold_state" else eq[2 * dl]
-                probs.append(RodProblem(n, af - dl, N, phi0))
+                probs.append(RodProblem(n, af - dl, N, phi0, allow_coarse=True))
             rs = relax_batch(probs, params=RelaxParams(method=method, max_iterations=max_it))
             for dl, r in zip(deltas, rs):
                 ok = r.converged and eq[dl] is not None and float(np.max(np.abs(r.phi - eq[dl]))) < 1e-6
@@ -532,7 +537,7 @@ def sec_slowing(quick):
     fits = {}
     for method in METHODS:
         for start in ("fold_state", "previous_equilibrium"):
-            sel = [r for r in rows if r["method"] == method and r["start"] == start and r.status == "converged"
+            sel = [r for r in rows if r["method"] == method and r["start"] == start and r["status"] == "converged"
                    and r["delta"] <= 1e-1]
             if len(sel) >= 3:
                 fits[f"{method}/{start}"] = float(np.polyfit(np.log([r["delta"] for r in sel]),
@@ -547,7 +552,7 @@ def sec_slowing(quick):
             y = [r["iterations"] for r in sel]
             key = f"{method}/{start}"
             ax[0].loglog(x, y, mk, ms=4, label=f"{key} (slope {fits.get(key, math.nan):.2f})")
-            bad = [r for r in sel if r.status != "converged"]
+            bad = [r for r in sel if r["status"] != "converged"]
             ax[0].loglog([r["delta"] for r in bad], [r["iterations"] for r in bad], "rx")
     x = np.array(deltas)
     ax[0].loglog(x, 3e3 * x**-0.5, "k:", label="delta^-1/2")
@@ -581,7 +586,7 @@ def sec_ramp_step(quick):
         exp = expected_jumps(path, ref.folds)
         for step in steps:
             t0 = time.perf_counter()
-            res = run_ramp(n, N, RampParams(path=path, step=float(step)))
+            res = run_ramp(n, N, RampParams(path=path, step=float(step)), allow_coarse=True)
             wall = time.perf_counter() - t0
             got = [(j.direction, j.alpha) for j in res.jumps]
             # DER folds sit O(h^2) from the reference's: measured 6e-4 relative at N = 100 (n = 2,
@@ -642,13 +647,13 @@ def sec_shooting(quick):
                      "wall_s": time.perf_counter() - t0})
         print(f"  shooting alpha={a:.0f}: S={abs(dF):.2e}, {rs['1e-08']['status']}/{rs['0.001']['status']}",
               flush=True)
-    sel = [r for r in rows if r.alpha >= 200]
-    slope = float(np.polyfit([math.sqrt(r.alpha) for r in sel], np.log([r["sensitivity"] for r in sel]), 1)[0]) \
+    sel = [r for r in rows if r["alpha"] >= 200]
+    slope = float(np.polyfit([math.sqrt(r["alpha"]) for r in sel], np.log([r["sensitivity"] for r in sel]), 1)[0]) \
         if len(sel) >= 3 else math.nan
-    fails = {p: min([r.alpha for r in rows if r["newton"][p]["status"] != "converged"], default=None)
+    fails = {p: min([r["alpha"] for r in rows if r["newton"][p]["status"] != "converged"], default=None)
              for p in ("1e-08", "0.001")}
     fig, ax = plt.subplots(1, 2, figsize=(11, 4))
-    al = np.array([r.alpha for r in rows])
+    al = np.array([r["alpha"] for r in rows])
     ax[0].semilogy(al, [r["sensitivity"] for r in rows], "o-", ms=3, label=f"|d theta'(1)/d c| (fit slope in sqrt(alpha): {slope:.3f})")
     ax[0].semilogy(al, [r["wkb"] for r in rows], "k--", label="exp((2/3) sqrt(alpha))")
     ax[0].set(xlabel="alpha (along the n=2 branch)", ylabel="sensitivity", title="shooting conditioning")
@@ -742,7 +747,7 @@ def sec_unstable(quick):
         ref = full_ref(n)
         tol = tol_for(n, N) if n in ERR_C else 0.05
         for method in METHODS:
-            rs = relax_batch([RodProblem(n, float(a), N) for a in alphas], params=RelaxParams(method=method))
+            rs = relax_batch([RodProblem(n, float(a), N, allow_coarse=True) for a in alphas], params=RelaxParams(method=method))
             for a, r in zip(alphas, rs):
                 c = classify(r, ref, "stable", tol)
                 cells.append({"n": n, "alpha": float(a), "method": method, "start": "rest", **c})
@@ -755,7 +760,7 @@ def sec_unstable(quick):
         for a in a_uns:
             sols = [sol for seg, sol in ref.candidates(float(a)) if seg == 1]
             if sols:
-                probs.append(RodProblem(n, float(a), N, sols[0].theta(s_edge) + 0.01 * np.sin(0.5 * np.pi * s_edge)))
+                probs.append(RodProblem(n, float(a), N, sols[0].theta(s_edge) + 0.01 * np.sin(0.5 * np.pi * s_edge), allow_coarse=True))
                 keep.append(float(a))
         for method in METHODS:
             if not probs:
@@ -840,7 +845,7 @@ def main(argv=None):
             ap.error(f"unknown section {s!r}; choose from {', '.join(SECTIONS)}")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    relax(2, 10.0, 10)  # compile/load the Warp kernels outside any timing
+    relax(2, 10.0, 20)  # compile/load the Warp kernels outside any timing
     needs_c = {"dt_damping", "n_N", "fold_distance", "unstable"}
     if needs_c & set(names) and "der_error" not in names:
         names.insert(0, "der_error")
