@@ -130,7 +130,7 @@ class SnapMotion:
 def _softest_mode(diag: np.ndarray, off: np.ndarray, guess: np.ndarray) -> np.ndarray:
     """Eigenvector of the lowest eigenvalue of the tridiagonal (diag, off), by inverse iteration
     from ``guess``; near a fold that eigenvalue is ~0 and the iteration converges in a few steps."""
-    from drod.der.model import thomas_solve
+    from drod.der.tridiag import thomas_solve
 
     x = guess / max(float(np.max(np.abs(guess))), 1e-300)
     for _ in range(6):  # the fold-side state's lowest eigenvalue is ~1e-3 of the next: 6 steps suffice
@@ -146,6 +146,7 @@ def snap_motion(n: float, jump, *, params: SnapParams | None = None) -> SnapMoti
     ``phi``) at its landing load: from the fold-side state ``jump.before.phi`` nudged along its
     softest mode to the landing state ``jump.after.phi``; see :class:`SnapParams`."""
     from drod.der import model as dm
+    from drod.der import tridiag
 
     p = params if params is not None else SnapParams()
     b, a = np.asarray(jump.before.phi, float), np.asarray(jump.after.phi, float)
@@ -157,7 +158,7 @@ def snap_motion(n: float, jump, *, params: SnapParams | None = None) -> SnapMoti
     mass = model.gershgorin(alpha)
     r = 1.0 / np.sqrt(mass)
     diag, off = dm.hessian(model, a, alpha)
-    lam = dm.tridiagonal_min_eigenvalue(diag * r * r, off * r[:-1] * r[1:])  # slowest mode of M^-1 H
+    lam = tridiag.min_eigenvalue(diag * r * r, off * r[:-1] * r[1:])  # slowest mode of M^-1 H
     c = 2.0 * p.damping_ratio * math.sqrt(max(lam, 0.0))
     dt = 2.0 * p.dt_factor
     keep, kick = (1.0 - 0.5 * c * dt) / (1.0 + 0.5 * c * dt), dt / (1.0 + 0.5 * c * dt)  # semi-implicit drag
