@@ -317,9 +317,10 @@ def plot_ramp(path, records, jumps, *, branch=None, title: str = "", snaps=None)
     (else the reference's shapes at the same alpha are drawn, matched by tip angle)."""
     jumps = list(jumps)
     n_j = len(jumps)
-    cols = min(n_j, 4) if n_j else 0
+    # small multiples: one row for up to two jumps, else two (or more) rows of at most four
+    cols = n_j if n_j <= 2 else min(4, -(-n_j // 2))
     rows_ = -(-n_j // cols) if cols else 0
-    fig = Figure(figsize=(11.0 if n_j else 7.5, 4.8 if rows_ <= 1 else 2.6 + 2.3 * rows_))
+    fig = Figure(figsize=(11.0 if n_j else 7.5, 4.8 if rows_ <= 1 else 1.4 + 3.2 * rows_))
     if n_j:
         gs = fig.add_gridspec(max(rows_, 1), 1 + cols, width_ratios=[2.4] + [1.0] * cols, wspace=0.35)
         ax = fig.add_subplot(gs[:, 0])
@@ -349,7 +350,7 @@ def plot_ramp(path, records, jumps, *, branch=None, title: str = "", snaps=None)
     ax.set_xlabel(_ALPHA_LABEL)
     ax.set_ylabel(_TIP_LABEL)
     ax.grid(alpha=0.3)
-    ax.legend(loc="lower right", fontsize=8)
+    ax.legend(loc="upper left", fontsize=8)  # the branch climbs from lower left to upper right
     if n_j:
         shapes = _snap_shapes(jumps, snaps, branch)
         known = [p for p in shapes if p is not None]
@@ -378,7 +379,8 @@ def plot_ramp(path, records, jumps, *, branch=None, title: str = "", snaps=None)
                 sub.set_ylabel(r"$y / L$", fontsize=8)
             if k == 0:
                 sub.legend(fontsize=7, loc="lower left")
-    fig.subplots_adjust(left=0.07, right=0.98, bottom=0.11, top=0.86 if n_j else 0.9)
+    fig.subplots_adjust(left=0.07, right=0.98, bottom=0.11 if rows_ <= 1 else 0.08, top=0.86 if rows_ <= 1 else 0.9,
+                        hspace=0.35)
     # panel titles in one row above the panels, each aligned with its panel's left edge
     FigureCanvasAgg(fig).draw()
     fig.text(ax.get_position().x0, 0.97, "(a) tip angle along the load path" + (f" ({title})" if title else ""),
