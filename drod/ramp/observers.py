@@ -440,12 +440,14 @@ class RerunRecorder:
         leg = int(getattr(state, "leg", 0))
         color = _UP if record.direction == "up" else _DOWN
         if leg != self._leg:
+            # a resumed part's first record is not where its leg began
+            where = "resumed at" if self._leg is None and record.index > 0 else "from"
             self._leg = leg
             if self.load_path and leg + 1 < len(self.load_path):
                 a, b = self.load_path[leg], self.load_path[leg + 1]
-                text = f"leg {leg}: ramp {record.direction} from α = {a:g} to {b:g} (from step {record.index})"
+                text = f"leg {leg}: ramp {record.direction} from α = {a:g} to {b:g} ({where} step {record.index})"
             else:
-                text = f"leg {leg}: ramp {record.direction} (from step {record.index})"
+                text = f"leg {leg}: ramp {record.direction} ({where} step {record.index})"
             rec.log("events/legs", rr.TextLog(text, level=rr.TextLogLevel.INFO))
         label = f"step {record.index}, leg {leg} ({record.direction}), α = {record.alpha:.6g}"
         xy = np.asarray(record.nodes, dtype=float) * np.array([1.0, -1.0])
@@ -488,9 +490,9 @@ class RerunRecorder:
         )
         rec.log("events/jumps", rr.TextLog(text, level=rr.TextLogLevel.WARN))
         p0, p1 = self._dxy(b.alpha, b.tip_angle), self._dxy(a.alpha, a.tip_angle)
-        rec.log(f"diagram/jumps/{k}", rr.Arrows2D(origins=[p0], vectors=[[p1[0] - p0[0], p1[1] - p0[1]]],
-                                                 colors=[_SNAP], radii=[2e-3 * self.alpha_max],
-                                                 labels=[f"snap{k}: {jump.direction} at α = {jump.alpha:.6g}"]))
+        arrow = rr.Arrows2D(origins=[p0], vectors=[[p1[0] - p0[0], p1[1] - p0[1]]], colors=[_SNAP],
+                            radii=[2e-3 * self.alpha_max], labels=[f"snap{k}: {jump.direction} at α = {jump.alpha:.6g}"])
+        rec.log(f"diagram/jumps/{k}", arrow)
         self._segment = None  # the next equilibrium starts a new strip
         if b.phi is None or a.phi is None or self.n is None:
             return
@@ -499,6 +501,8 @@ class RerunRecorder:
         rec.reset_time()
         rec.set_time(line, sequence=0)
         ends = [np.asarray(b.nodes, float) * [1.0, -1.0], np.asarray(a.nodes, float) * [1.0, -1.0]]
+        # the jump's arrow on its own timeline too, for the diagram's dot to run along
+        rec.log(f"diagram/jumps/{k}", arrow)
         rec.log("rod/snap_ends", rr.LineStrips2D(ends, colors=[(190, 190, 190), (120, 120, 120)], radii=[0.003],
                                                  labels=["before (fold side)", "after (landing)"]))
         from drod.der.model import nodes as der_nodes
