@@ -139,6 +139,15 @@ def test_shapes_hang_down_in_view_coordinates(run):
     assert allpts[:, 1].min() >= y0 and allpts[:, 1].max() <= y1
 
 
+def test_finished_recording_is_compacted(run):
+    """Each step is flushed on its own (see the kill -9 test), leaving one chunk per entity and
+    step; a finished run's file is compacted: far fewer chunks than steps, the same rows."""
+    rows = list(csv.DictReader((run / "equilibria.csv").open()))
+    chunks = [c for c in RrdReader(run / "ramp.rrd").stream() if c.entity_path == "/rod/shape"]
+    assert len(chunks) < len(rows) / 10
+    assert sum(c.to_record_batch().num_rows for c in chunks) == len(rows)
+
+
 def test_scrubbing_the_step_timeline_never_flips_branches(run):
     """Consecutive steps differ by a load step's worth of shape, except at the jumps' landing
     steps; ordered by alpha instead (the old alpha timeline), the coexisting branches of the

@@ -222,6 +222,8 @@ _CURRENT, _SNAP = (0, 0, 0), (148, 103, 189)
 # theta at the edge midpoints for the two to be drawn as the same equilibrium: coexisting stable
 # states differ by a coil's worth (~3 rad at the tip); the DER's own error is ~0.7 n^2 h^2 rad.
 _MATCH_TOL = 0.5
+# points per logged block of a diagram strip: a step's log stays O(1) instead of O(steps so far)
+_BLOCK = 64
 # within this relative distance in alpha of a fold, the reference shape is Newton-refined; elsewhere
 # the branch's linear interpolation (error < 4e-3 rad for n = 2, 67 branch points) is drawn
 _REFINE_NEAR_FOLD = 0.03
@@ -248,8 +250,8 @@ class RerunRecorder:
         (on the ``snap{k}`` timelines);
       - ``scalars/<name>``: alpha, leg, clamp_curvature, tip_x, tip_y, tip_angle, energy,
         residual, iterations;
-      - ``diagram/der/seg<i>``: the DER equilibria so far as strips, one per stretch of the path
-        without a jump (i = its first step), ``diagram/current``: the current state,
+      - ``diagram/der/seg<i>/<b>``: the DER equilibria so far as strips, one per stretch of the
+        path without a jump (i = its first step), in blocks b of 64 points, ``diagram/current``: the current state,
         ``diagram/jumps/<k>``: one arrow per jump, ``diagram/axes``: static frame and ticks;
       - ``reference/branch/stable``, ``reference/branch/unstable``, ``reference/folds``: the
         reference diagram in the same coordinates, static;
@@ -283,6 +285,7 @@ class RerunRecorder:
         self.recording_id = recording_id if recording_id is not None else str(uuid.uuid4())
         self.rec = rr.RecordingStream(application_id="drod", recording_id=self.recording_id)
         self.rec.set_log_time_enabled(False)  # only the step and snap timelines: nothing to confuse
+        self.path = Path(path)
         self.rec.save(str(path), default_blueprint=self.blueprint())
         self.branch = None
         self._segment = None  # (first step, points so far, colour) of the current diagram strip
@@ -467,7 +470,11 @@ class RerunRecorder:
         else:
             self._segment[1].append(p)
         first, pts, _ = self._segment
-        rec.log(f"diagram/der/seg{first}", rr.LineStrips2D([pts], colors=[color], radii=[1.5e-3 * self.alpha_max]))
+        # the strip in blocks of _BLOCK points (each block starts at the previous one's last point),
+        # so that a step logs at most _BLOCK points, not the whole stretch so far
+        block = (len(pts) - 1) // _BLOCK
+        part = pts[max(block * _BLOCK - 1, 0):]
+        rec.log(f"diagram/der/seg{first}/{block}", rr.LineStrips2D([part], colors=[color], radii=[1.5e-3 * self.alpha_max]))
         rec.log("diagram/current", rr.Points2D([p], radii=[6e-3 * self.alpha_max], colors=[_CURRENT],
                                                labels=[f"α = {record.alpha:.5g}, θ(1) = {record.tip_angle:.4g} rad"],
                                                show_labels=True))
@@ -520,10 +527,34 @@ class RerunRecorder:
             rec.log("scalars/snap_tip_angle", rr.Scalars(float(motion.tip_angle[f])))
         rec.flush()
 
-    def close(self) -> None:
+    def close(self, *, compact: bool = True) -> None:
+        """Flush and close the file; then, with ``compact``, merge its per-step chunks with
+        ``rerun rrd optimize`` (same data, same stores and ids: the per-step flushes that make a
+        killed run's file complete leave ~14 tiny chunks per step, ~6x the payload; n5-unwinding:
+        30 MiB -> 4.9 MiB in ~3 s). If compaction fails for any reason the flushed file stays."""
         self.rec.flush()
-        # Dropping the stream closes the file sink.
+        self.rec.disconnect()
         del self.rec
+        if compact:
+            _compact(self.path)
+
+
+def _compact(path: Path) -> None:
+    import os
+    import subprocess
+
+    tmp = path.with_name(path.name + ".optimized")
+    try:
+        # rerun_cli ships with rerun-sdk; the module entry point avoids depending on PATH
+        proc = subprocess.run([sys.executable, "-m", "rerun_cli", "rrd", "optimize", str(path), "-o", str(tmp)],
+                              capture_output=True, timeout=600)
+        if proc.returncode == 0 and tmp.is_file() and tmp.stat().st_size > 0:
+            os.replace(tmp, path)
+    except (OSError, subprocess.SubprocessError):
+        pass
+    finally:
+        if tmp.exists():
+            tmp.unlink()
 
 
 def _nice_ticks(lo: float, hi: float, count: int = 5) -> list[float]:
