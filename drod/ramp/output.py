@@ -42,8 +42,8 @@ __all__ = ["RunDirectory", "scenario_fingerprint", "OWNED_FILES", "OWNED_PATTERN
 
 # Every file drod ramp writes into its run directory (a fresh run removes these and only these).
 OWNED_FILES = ("equilibria.csv", "checkpoint.npz", "checkpoint.tmp.npz", "jumps.json", "jumps.json.tmp",
-               "summary.json", "summary.json.tmp", "ramp.png", "ramp.rrd")
-OWNED_PATTERNS = ("ramp-resumed-*.rrd",)
+               "summary.json", "summary.json.tmp", "ramp.png", "ramp.rrd", "recording_id.txt")
+OWNED_PATTERNS = ("ramp-resumed-*.rrd", "*.rrd.optimized")
 LOCK_NAME = ".drod.lock"
 
 # totals a run carries through its checkpoint: the engine's RampState counters, cumulative from the
