@@ -104,13 +104,12 @@ def _run(args, sc, out, run_dir, params, relax_params, use_richardson) -> int:
 
     recorder = None
     if sc.output.rerun and not args.no_rerun:
-        from drod.ramp.observers import RerunRecorder
+        from drod.ramp.observers import RerunRecorder, run_recording_id
 
         name = "ramp.rrd" if not args.resume else f"ramp-resumed-{run_dir.resumed_state.n_records}.rrd"
-        recorder = RerunRecorder(out / name, name=sc.name)
-        if branch is not None:
-            recorder.log_reference(branch)
-        observers.append(recorder)
+        recorder = RerunRecorder(out / name, name=sc.name, recording_id=run_recording_id(out, resume=args.resume),
+                                 n=sc.rod.n, load_path=sc.load.path, branch=branch)
+        observers.insert(0, recorder)  # on disk before the run directory checkpoints a step
 
     try:
         result = ramp_api.run_ramp(sc.rod.n, sc.rod.segments, params, relax_params=relax_params,
@@ -181,7 +180,7 @@ def _run(args, sc, out, run_dir, params, relax_params, use_richardson) -> int:
     if sc.output.figures and not args.no_figures:
         from drod.plots import plot_ramp
 
-        plot_ramp(out / "ramp.png", records, jumps, branch=branch, title=sc.name)
+        plot_ramp(out / "ramp.png", records, jumps, branch=branch, title=sc.name, snaps=result.jumps)
     run_dir.write_summary(summary)
     if not args.quiet:
         _print_table(sc, out, jumps, summary)
