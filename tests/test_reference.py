@@ -105,12 +105,21 @@ def test_energy_matches_quadrature_of_interpolant(branches):
 
 # ------------------------------------------------------------------------------ folds, stability
 @pytest.mark.parametrize("n", [2, 3, 4, 5])
-def test_fold_count_hypothesis(branches, n):
+def test_folds_are_where_stability_changes(branches, n):
+    """The folds (found from the sign of the tangent's alpha-component) are exactly where the
+    lowest eigenvalue of the stability operator (computed separately at every point) changes sign,
+    and they alternate upper / lower. The count is not asserted from the seed's 2(n - 1) rule,
+    which fails at n = 7 (tests/test_foldmap.py checks the counts against the fold map's births)."""
     b = branches(n)
     assert b.success, b.message
-    assert len(b.folds) == 2 * (n - 1)
-    assert [f.kind for f in b.folds] == ["upper", "lower"] * (n - 1)
     assert all(f.located for f in b.folds)
+    kinds = [f.kind for f in b.folds]
+    assert kinds == ["upper", "lower"] * (len(kinds) // 2) + ["upper"] * (len(kinds) % 2)
+    lam = np.asarray(b.min_eigenvalue)
+    changes = np.flatnonzero(np.sign(lam[1:]) != np.sign(lam[:-1]))
+    assert len(changes) == len(b.folds) > 0
+    # each sign change lies between the branch points that bracket its fold in arclength
+    assert [int(k) for k in changes] == [f.index for f in b.folds]
 
 
 @pytest.mark.parametrize("n", [1, 2, 3, 4, 5])
