@@ -187,3 +187,97 @@ def plot_ramp(path, records, jumps, *, branch=None, title: str = "") -> Figure:
     axes[0].legend(loc="best", fontsize=8)
     fig.suptitle(title)
     return _finish(fig, path)
+
+
+# --------------------------------------------------------------------------------------------
+# drod fit: the fitted filament (fit.png), curvature against arclength (curvature.png) and the
+# misfit profile in alpha per stable piece (profile.png). Each takes a drod.fit FitResult.
+# (Kept out of __all__ above so this section merges as one appended block.)
+# --------------------------------------------------------------------------------------------
+
+
+def fit_figure(result, path=None, *, image=None) -> Figure:
+    """The photo (``image`` (H, W[, 3]) array, or a blank canvas for a CSV) with the extracted
+    centreline (used points, rejected points) and the fitted model placed over it."""
+    pts = result.centreline.points
+    s = np.linspace(0.0, 1.0, 1500)
+    sol = result.solution
+    model = result.placement.to_image(np.stack([sol.x(s), sol.y(s)], axis=-1))
+    allp = np.vstack([pts, model])
+    if image is not None:
+        h, w = image.shape[:2]
+    else:
+        w, h = allp[:, 0].max() + 20, allp[:, 1].max() + 20
+    aspect = h / max(w, 1)
+    fig = Figure(figsize=(7.0, min(max(7.0 * aspect, 4.0), 11.0) + 0.6))
+    ax = fig.add_subplot()
+    if image is not None:
+        ax.imshow(image, cmap="gray" if image.ndim == 2 else None, interpolation="nearest")
+    used = result.used
+    ax.plot(pts[used, 0], pts[used, 1], ".", color="tab:orange", ms=1.5, label="centreline (used)")
+    if np.any(~used):
+        ax.plot(pts[~used, 0], pts[~used, 1], "x", color="tab:red", ms=3, label="rejected")
+    ax.plot(model[:, 0], model[:, 1], "-", color="tab:cyan", lw=0.8, label="fitted model")
+    cx, cy = result.placement.clamp_px
+    ax.plot([cx], [cy], "s", mfc="none", mec="k", ms=4, label="clamp (fitted)")
+    if image is None:
+        ax.set_xlim(min(allp[:, 0].min() - 20, 0), w)
+        ax.set_ylim(h, min(allp[:, 1].min() - 20, 0))
+        ax.grid(alpha=0.3)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (px)")
+    ax.set_ylabel("y (px)")
+    lo, hi = result.alpha_interval
+    ax.set_title(f"n = {result.n:g}: alpha = {result.alpha:.4g} [{lo:.4g}, {hi:.4g}], stable piece "
+                 f"{result.piece}, rms {result.rms_px:.2g} px", fontsize=9)
+    ax.legend(fontsize=7, loc="best", markerscale=2)
+    return _finish(fig, path)
+
+
+def curvature_figure(result, path=None) -> Figure:
+    """Curvature against arclength (units of 1/L against s in units of L): the data (cubic
+    Savitzky-Golay over 4 % of L along each stretch of used points) against the model's
+    theta'(s). Independent of placement and scale except through the arclength."""
+    fig = Figure(figsize=(8.0, 4.5))
+    ax = fig.add_subplot()
+    s = np.linspace(0.0, 1.0, 800)
+    first = True
+    for ss, kap in result.data_curvature():
+        ax.plot(ss, kap, ".", color="tab:orange", ms=1.5, label="data" if first else None)
+        first = False
+    ax.plot(s, result.solution.curvature(s), "-", color="tab:blue", lw=1.2,
+            label=rf"model, $\alpha$ = {result.alpha:.4g}")
+    ax.axhline(-2 * np.pi * result.n, color="0.5", lw=0.8, ls=":", label=r"rest curvature $-2\pi n$")
+    ax.set_xlabel("s / L")
+    ax.set_ylabel(r"curvature $\theta'(s)$ (1/L)")
+    ax.set_title(f"n = {result.n:g}, stable piece {result.piece}: curvature against arclength")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    return _finish(fig, path)
+
+
+def profile_figure(result, path=None) -> Figure:
+    """RMS misfit (px) of the best placement against alpha, one curve per stable piece (left:
+    every piece, coarse grid; right: the fitted piece at the points the interval search
+    evaluated, every inlier), with the 95 % interval and its threshold marked."""
+    fig = Figure(figsize=(11.0, 4.5))
+    ax, az = fig.add_subplot(1, 2, 1), fig.add_subplot(1, 2, 2)
+    lo, hi = result.alpha_interval
+    for k in sorted(result.profile):
+        a, rms = result.profile[k]
+        style = "-" if k == result.piece else "--"
+        ax.semilogy(a, rms, style, marker=".", ms=3, color=f"C{k % 10}", label=f"piece {k}")
+    a, rms = result.interval_profile
+    az.plot(a, rms, "-", marker=".", ms=4, color=f"C{result.piece % 10}", label=f"piece {result.piece}")
+    for axx in (ax, az):
+        axx.axvspan(lo, hi, color="tab:green", alpha=0.25, label="95 % interval")
+        axx.axvline(result.alpha, color="k", lw=0.8)
+        axx.set_xlabel(r"$\alpha$")
+        axx.grid(alpha=0.3)
+    az.axhline(result.profile_threshold_rms_px, color="tab:green", ls=":", lw=1.0, label="interval threshold")
+    ax.set_ylabel("RMS misfit (px), placement refitted")
+    ax.set_title(f"n = {result.n:g}: misfit against alpha per stable piece", fontsize=9)
+    az.set_title(f"fitted piece {result.piece}: alpha = {result.alpha:.5g} [{lo:.5g}, {hi:.5g}]", fontsize=9)
+    ax.legend(fontsize=7)
+    az.legend(fontsize=7)
+    return _finish(fig, path)

@@ -63,10 +63,10 @@ class FitParams:
     # alpha, where the shape moves linearly with it; uniform in log alpha at large alpha, where
     # the boundary layer scales like alpha^(-1/3)); at least grid_min points per piece
     grid_alpha_ref: float = 10.0
-    grid_step: float = 0.12
+    grid_step: float = 0.15
     grid_min: int = 5
     # the coarse stage uses at most this many points (every k-th): placement only needs shape
-    coarse_points: int = 250
+    coarse_points: int = 120
     # ... and the refinement on each piece at most this many (the final fit and the interval
     # use every point)
     search_points: int = 600
@@ -99,8 +99,10 @@ class FitParams:
     # CSV gaps: a jump > gap_factor x the median spacing starts a new segment
     gap_factor: float = 4.0
     # the fit is refused (ValueError: fits no equilibrium) when the inlier RMS exceeds this
-    # fraction of the filament length in pixels, or fewer than min_inlier_fraction are inliers
-    max_rms_fraction: float = 0.01
+    # fraction of the filament length in pixels (0.5 %: a filament diameter at L ~ 350 d; the
+    # synthetic photos fit to 0.005 %), when fewer than min_inlier_fraction are inliers, or when
+    # the rotation or the scale ends on its bound
+    max_rms_fraction: float = 0.005
     min_inlier_fraction: float = 0.6
     min_points: int = 20
     # interval: profile search starts at this relative step from the optimum, bisection to xtol
@@ -110,7 +112,7 @@ class FitParams:
     # sequence, Geyer 1992)
     max_lag: int = 400
     # least_squares budgets
-    max_nfev_coarse: int = 30
+    max_nfev_coarse: int = 20
     max_nfev: int = 200
 
     def __post_init__(self):
@@ -421,7 +423,10 @@ class PieceFit:
 class FitResult:
     """Outcome of :func:`fit_centreline`. ``residual_px`` (N,) signed misfit of every point,
     ``used`` (N,) bool, ``s_foot`` (N,) each point's model arclength; ``profile`` maps each piece
-    index to (alphas (K,), rms_px (K,)); ``solution`` is the fitted reference Solution."""
+    index to (alphas (K,), rms_px (K,)) on the coarse grid (at most ``search_points`` inliers, each
+    placement refitted within ``max_nfev_coarse``), ``interval_profile`` is (alphas, rms_px) of
+    every inlier at the points the interval search evaluated; ``solution`` is the fitted
+    reference Solution."""
 
     n: float
     alpha: float
@@ -439,6 +444,7 @@ class FitResult:
     tau: float
     pieces: list[PieceFit]
     profile: dict
+    interval_profile: tuple
     profile_threshold_rms_px: float
     alpha_search_max: float
     scale_given: bool
@@ -644,6 +650,14 @@ def _fit_centreline(centreline, n, *, k_px_per_length, params, branch, log):
                          f"{100 * rms / best.placement.k:.2g} % of the filament length "
                          f"(limit {100 * prm.max_rms_fraction:g} %)")
     alpha_fit, phi, cx, cy, k = prob.unpack(x)
+    if abs(phi) >= prob.max_rotation * (1 - 1e-6):
+        raise ValueError(f"the centreline fits no equilibrium of n = {n:g}: the best fit (piece {best.piece}, "
+                         f"alpha = {alpha_fit:.4g}) needs the largest rotation allowed, "
+                         f"{prm.max_rotation_deg:g} degrees (a level camera is within a few)")
+    if k_px_per_length is None and not (prob.logk_range[0] + 1e-6 < math.log(k) < prob.logk_range[1] - 1e-6):
+        raise ValueError(f"the centreline fits no equilibrium of n = {n:g}: the best fit's size ({k:.4g} px "
+                         f"per length) ends on its bound, {prm.scale_below:g}x below to {prm.scale_above:g}x "
+                         f"above the data's path length")
     placement = Placement(phi=float(phi), c_up=(float(cx), float(cy)), k=float(k),
                           sigma=best.placement.sigma, clamp_first=best.placement.clamp_first)
     sigma2 = cost / max(n_used - n_par, 1)
@@ -754,6 +768,8 @@ def _fit_centreline(centreline, n, *, k_px_per_length, params, branch, log):
                      piece=best.piece, placement=placement, solution=final_sol, centreline=centreline,
                      residual_px=r_all, used=used, s_foot=s_all, rms_px=rms, sigma_px=math.sqrt(sigma2),
                      tau=tau, pieces=pieces, profile=profiles,
+                     interval_profile=(np.array(sorted(prof_pts)),
+                                       np.sqrt(np.array([prof_pts[a] for a in sorted(prof_pts)]) / n_used)),
                      profile_threshold_rms_px=math.sqrt((cost + threshold) / n_used),
                      alpha_search_max=float(branch.alpha_max), scale_given=k_px_per_length is not None,
                      wall_s=time.perf_counter() - t_start)

@@ -1,0 +1,166 @@
+"""``drod fit INPUT --n N [--mm-per-px S] [--length-mm L] [--diameter-mm D] [--density RHO] [--out DIR]``
+
+Fit the reference model to a photographed filament (INPUT .jpg/.jpeg/.png: the filament against a
+plain light background, the clamp sleeve in view) or to a digitised centreline (INPUT .csv with
+header ``x,y``, image pixels, y down, in order along the filament; gaps allowed).
+
+Writes DIR (default ``out/fit-<stem>``): fit.json (alpha, its 95 % interval, the stable piece,
+placement, scale, residuals, the best fit on every other stable piece and, with L, d and rho,
+Young's modulus with its error budget), centreline.csv (x, y, used, residual_px, s), fit.png,
+curvature.png and profile.png.
+
+Scale: with both ``--mm-per-px`` and ``--length-mm`` the model's size in the image is fixed;
+otherwise pixels per L is fitted and reported (``scale_mm_per_px`` = L / fitted size when only L is
+given; the filament's length when only the pixel scale is).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+from pathlib import Path
+
+_PHOTO = (".jpg", ".jpeg", ".png")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("input", metavar="INPUT", help="photo (.jpg/.jpeg/.png) or centreline (.csv, header x,y)")
+    parser.add_argument("--n", required=True, metavar="N", help="windings of the rest shape (real > 0)")
+    parser.add_argument("--mm-per-px", default=None, metavar="S", help="pixel scale (mm per pixel); fitted when absent")
+    parser.add_argument("--length-mm", default=None, metavar="L", help="filament length L from the clamp to the tip (mm)")
+    parser.add_argument("--diameter-mm", default=None, metavar="D", help="filament diameter d (mm)")
+    parser.add_argument("--density", default=None, metavar="RHO", help="material density (kg/m^3)")
+    parser.add_argument("--length-tol-mm", default="1.0", metavar="TL",
+                        help="95 %% uncertainty of L for the error budget (default 1 mm: a tape measure)")
+    parser.add_argument("--diameter-tol-mm", default="0.02", metavar="TD",
+                        help="95 %% uncertainty of d (default 0.02 mm: a 1.75 mm filament's usual tolerance)")
+    parser.add_argument("--out", default=None, metavar="DIR", help="output directory (default out/fit-<stem>)")
+    parser.add_argument("--quiet", action="store_true", help="print only the result line")
+
+
+def _number(text, name: str, *, allow_zero: bool = False) -> float | None:
+    if text is None:
+        return None
+    try:
+        v = float(text)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a number, got {text!r}") from None
+    if not math.isfinite(v) or v < 0 or (v == 0 and not allow_zero):
+        raise ValueError(f"{name} must be a finite number {'>=' if allow_zero else '>'} 0, got {text!r}")
+    return v
+
+
+def run(args) -> int:
+    n = _number(args.n, "--n")
+    mm_per_px = _number(args.mm_per_px, "--mm-per-px")
+    length_mm = _number(args.length_mm, "--length-mm")
+    diameter_mm = _number(args.diameter_mm, "--diameter-mm")
+    density = _number(args.density, "--density")
+    tol_l = _number(args.length_tol_mm, "--length-tol-mm", allow_zero=True)
+    tol_d = _number(args.diameter_tol_mm, "--diameter-tol-mm", allow_zero=True)
+    src = Path(args.input)
+    if not src.is_file():
+        raise ValueError(f"no such input file: {src}")
+    suffix = src.suffix.lower()
+    if suffix not in _PHOTO + (".csv",):
+        raise ValueError(f"INPUT must be a photo ({', '.join(_PHOTO)}) or a .csv centreline, got {src.name!r}")
+    out = Path(args.out) if args.out is not None else Path("out") / f"fit-{src.stem}"
+    say = (lambda msg: None) if args.quiet else (lambda msg: print(msg, flush=True))
+
+    from drod.fit import fit_centreline, read_centreline_csv, young_modulus
+
+    image, extracted = None, None
+    if suffix == ".csv":
+        centreline = read_centreline_csv(src)
+    else:
+        try:
+            from drod.fit.image import extract_centreline, read_photo
+        except ModuleNotFoundError as exc:
+            raise ValueError(f"reading photos needs the 'fit' extra ({exc.name} is missing): "
+                             "pip install 'drod[fit]'") from None
+        image = read_photo(src)
+        extracted = extract_centreline(image)
+        centreline = extracted.centreline
+        say(f"{src.name}: {len(centreline.points)} centreline points in {int(centreline.segment.max()) + 1} "
+            f"stretches, filament {extracted.diameter_px:.2f} px wide"
+            + (", sleeve found" if extracted.sleeve_px is not None else ""))
+
+    k_fixed = length_mm / mm_per_px if (length_mm is not None and mm_per_px is not None) else None
+    try:
+        res = fit_centreline(centreline, n, k_px_per_length=k_fixed, log=say)
+    except RuntimeError as exc:  # the reference did not converge: a solver failure, not bad input
+        print(f"drod: {exc}")
+        return 1
+
+    k = res.placement.k
+    scale = mm_per_px if mm_per_px is not None else (length_mm / k if length_mm is not None else None)
+    length = length_mm if length_mm is not None else (k * mm_per_px if mm_per_px is not None else None)
+    mm = (lambda px: px * scale) if scale is not None else (lambda px: None)
+    data = {
+        "input": str(src),
+        "n": n,
+        "alpha": res.alpha,
+        "alpha_interval": list(res.alpha_interval),
+        "alpha_interval_reaches_fold": list(res.interval_at_fold),
+        "stable_piece": res.piece,
+        "rms_residual_mm": mm(res.rms_px),
+        "rms_residual_px": res.rms_px,
+        "rotation_deg": res.rotation_deg,
+        "clamp_px": list(res.placement.clamp_px),
+        "clamped_end": "first" if res.placement.clamp_first else "last",
+        "mirrored": res.placement.sigma < 0,
+        "scale_mm_per_px": scale,
+        "scale_source": "given" if mm_per_px is not None else ("fitted" if scale is not None else None),
+        "px_per_length": k,
+        "length_mm": length,
+        "length_source": "given" if length_mm is not None else ("fitted" if length is not None else None),
+        "points_used": res.points_used,
+        "points_rejected": res.points_rejected,
+        "residual_autocorrelation_tau": res.tau,
+        "alpha_search_max": res.alpha_search_max,
+        "other_pieces": [
+            {"stable_piece": p.piece, "alpha": p.alpha, "alpha_range": list(p.alpha_range),
+             "rms_residual_px": p.rms_px, "rms_residual_mm": mm(p.rms_px), "at_end_of_piece": p.at_bound}
+            for p in res.pieces if p.piece != res.piece],
+        "wall_s": res.wall_s,
+    }
+    if extracted is not None:
+        data["diameter_px"] = extracted.diameter_px
+        data["diameter_mm_measured"] = mm(extracted.diameter_px)
+        data["sleeve_px"] = extracted.sleeve_px
+    if length_mm is not None and diameter_mm is not None and density is not None:
+        data.update(young_modulus(res.alpha, res.alpha_interval, length_mm=length_mm, diameter_mm=diameter_mm,
+                                  density=density, length_tol_mm=tol_l, diameter_tol_mm=tol_d))
+        data["error_budget_tolerances_mm"] = {"length": tol_l, "diameter": tol_d}
+
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "fit.json").write_text(json.dumps(data, indent=2) + "\n")
+    with open(out / "centreline.csv", "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["x", "y", "used", "residual_px", "s", "segment"])
+        for (x, y), u, r, s, g in zip(centreline.points, res.used, res.residual_px, res.s_foot,
+                                      centreline.segment):
+            w.writerow([repr(float(x)), repr(float(y)), int(bool(u)), repr(float(r)), repr(float(s)), int(g)])
+
+    from drod import plots
+
+    plots.fit_figure(res, out / "fit.png", image=image)
+    plots.curvature_figure(res, out / "curvature.png")
+    plots.profile_figure(res, out / "profile.png")
+
+    lo, hi = res.alpha_interval
+    line = (f"n = {n:g}: alpha = {res.alpha:.5g} (95 % [{lo:.5g}, {hi:.5g}]), stable piece {res.piece}, "
+            f"rms {res.rms_px:.3g} px" + (f" = {mm(res.rms_px):.3g} mm" if scale is not None else "")
+            + f", rotation {res.rotation_deg:.2f} deg")
+    if "young_modulus_pa" in data:
+        elo, ehi = data["young_modulus_interval"]
+        line += f"; E = {data['young_modulus_pa'] / 1e9:.4g} GPa [{elo / 1e9:.4g}, {ehi / 1e9:.4g}]"
+    print(line)
+    for p in res.pieces:
+        if p.piece != res.piece:
+            say(f"  piece {p.piece}: best alpha = {p.alpha:.5g}, rms {p.rms_px:.3g} px"
+                + (" (at the end of its range)" if p.at_bound else ""))
+    say(f"wrote {out}/fit.json, centreline.csv, fit.png, curvature.png, profile.png ({res.wall_s:.1f} s)")
+    return 0
