@@ -9,9 +9,11 @@ import numpy as np
 import pytest
 
 from drod.cli import main
-from drod.der.model import RodModel, gradient, hessian, min_eigenvalue, rest_angles, thomas_solve
+from drod.der.model import RodModel, gradient, hessian, min_eigenvalue, rest_angles
+from drod.der.tridiag import thomas_solve
 from drod.reference import equilibrium
-from drod.der.relax import DEFAULT_ALPHA_STEP, RelaxParams, RelaxResult, RodProblem, relax, relax_batch, relax_from_rest
+from drod.der.relax import RelaxParams, RelaxResult, RodProblem, relax, relax_batch
+from drod.ramp.engine import DEFAULT_ALPHA_STEP, relax_from_rest
 
 METHODS = ["viscous", "kinetic"]
 RESOLUTIONS = [25, 50, 100, 200]
@@ -38,6 +40,7 @@ def ladders():
 
 
 # ----------------------------------------------------------------------------- convergence
+@pytest.mark.slow
 @pytest.mark.parametrize("method", METHODS)
 @pytest.mark.parametrize("alpha", [50.0, 100.0])
 def test_converges_to_reference_at_second_order(ladders, reference, method, alpha):
@@ -46,11 +49,14 @@ def test_converges_to_reference_at_second_order(ladders, reference, method, alph
     assert all(r.converged and r.stable for r in results)
     for key in ("tip_x", "tip_y", "clamp_curvature", "tip_angle", "energy"):
         errors = [getattr(r, key) - getattr(ref, key) for r in results]
-        # the scheme is second order (cell-centred clamp, midpoint gravity); 1.8 leaves room for the
-        # pre-asymptotic N = 25 point; relaxation error (tol 1e-10 rad) is 1e4 below the finest error
-        assert fitted_order(RESOLUTIONS, errors) >= 1.8, (key, errors)
+        # the scheme is second order (cell-centred clamp, midpoint gravity): fitted 2.00-2.03 for
+        # these observables; the band +-0.2 leaves room for the pre-asymptotic N = 25 point and
+        # fails a first-order (or a superconvergent, i.e. suspiciously cancelling) error alike;
+        # the relaxation error (tol 1e-10 rad) is 1e4 below the finest discretisation error
+        assert 1.8 <= fitted_order(RESOLUTIONS, errors) <= 2.2, (key, errors)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("alpha", [50.0, 100.0])
 def test_stability_eigenvalue_converges_to_reference(ladders, reference, alpha):
     # the per-length Hessian's lowest eigenvalue approximates that of the continuum operator
@@ -59,13 +65,15 @@ def test_stability_eigenvalue_converges_to_reference(ladders, reference, alpha):
         min_eigenvalue(RodModel(2, r.segments), r.phi, alpha) - reference[alpha].min_eigenvalue
         for r in ladders[("viscous", alpha)]
     ]
-    assert fitted_order(RESOLUTIONS, errors) >= 1.8
+    assert 1.8 <= fitted_order(RESOLUTIONS, errors) <= 2.2  # second order, band as above (measured 2.01-2.02)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("alpha", [50.0, 100.0])
 def test_discrete_hamiltonian_spread_shrinks_at_second_order(ladders, alpha):
     spreads = [r.hamiltonian_spread for r in ladders[("viscous", alpha)]]
-    assert fitted_order(RESOLUTIONS, spreads) >= 1.8  # dH/ds = 0 in the continuum; O(h^2) discretely
+    # dH/ds = 0 in the continuum; O(h^2) discretely (measured 1.95-1.99; band as above)
+    assert 1.8 <= fitted_order(RESOLUTIONS, spreads) <= 2.2
 
 
 @pytest.mark.parametrize("N", [25, 200])
@@ -89,6 +97,7 @@ def test_methods_agree_on_the_equilibrium(ladders):
             assert abs(rv.tip_y - rk.tip_y) < 1e-9
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("method", METHODS)
 def test_iterations_grow_linearly_with_N(ladders, method):
     # the edge-angle Hessian has condition ~N^2, so damped relaxation needs ~N steps (not N^2)
@@ -104,7 +113,7 @@ def test_batch_is_bit_identical_to_one_by_one():
         RodProblem(1, 30.0, 25),
         RodProblem(1.5, 0.0, 33),
         RodProblem(2, 50.0, 64, phi0=rest_angles(RodModel(2, 64)) + 0.01),
-        RodProblem(0.7, -20.0, 17),
+        RodProblem(0.7, 20.0, 17),
     ]
     for method in METHODS:
         params = RelaxParams(method=method)
@@ -132,25 +141,50 @@ def test_relax_from_rest_matches_direct_warm_start():
 
 
 def test_ramp_past_the_fold_reports_the_snap():
-    # n = 2's primary branch folds near alpha ~ 181 (drod.reference); ramping to 220 must jump there
+    # n = 2's primary branch folds near alpha ~ 181 (drod.reference); ramping to 220 must jump there,
+    # and the result says so in its status: it is an equilibrium of another branch
     r = relax_from_rest(2, 220.0, 30)
-    assert r.converged
-    assert "left the rest-shape branch" in r.message
-    snap_alpha = float(r.message.rsplit("alpha = ", 1)[1])
-    assert 170.0 < snap_alpha < 190.0  # N = 30 shifts the fold by O(h^2), well inside this window
+    assert r.status == "snapped" and not r.converged and r.stable
+    assert "SNAPPED" in r.message
+    lo, hi = (float(v) for v in r.message.split("fold in [", 1)[1].split("]", 1)[0].split(","))
+    assert 170.0 < lo < hi < 190.0  # N = 30 shifts the fold by O(h^2), well inside this window
     quiet = relax_from_rest(2, 175.0, 30)  # just below the fold: no false alarm
-    assert "left" not in quiet.message
+    assert quiet.status == "converged" and "SNAPPED" not in quiet.message
 
 
 def test_ramp_observer_sees_every_increment():
-    seen = []
-    r = relax_from_rest(2, 120.0, 20, observer=lambda res, ok: seen.append((res.alpha, ok)))
-    assert seen[-1] == (120.0, True)
-    accepted = [a for a, ok in seen if ok]
-    assert accepted == sorted(accepted) and np.all(np.diff(accepted) <= DEFAULT_ALPHA_STEP + 1e-9)
-    assert f"ramp of {len(accepted)} increments ({len(seen) - len(accepted)} rejected)" in r.message
-    with pytest.raises(ValueError, match="observer"):
-        relax_from_rest(2, 10.0, 10, observer=3)
+    # 175 is 5 below the fold: the one-launch samples are not one smooth branch to the continuity
+    # tolerance there (their trapezoid residual is ~0.16/L at K = 16), so the ramp runs, and its
+    # observers see every accepted equilibrium in order
+    class Seen:
+        def __init__(self):
+            self.alphas, self.jumps = [], []
+
+        def on_equilibrium(self, record, state):
+            self.alphas.append(record.alpha)
+
+        def on_jump(self, jump, state):
+            self.jumps.append(jump)
+
+    seen = Seen()
+    r = relax_from_rest(2, 175.0, 20, observers=[seen])
+    assert r.converged and "ramp of" in r.message
+    assert seen.alphas[0] == 0.0 and seen.alphas[-1] == 175.0 and seen.jumps == []
+    assert seen.alphas == sorted(seen.alphas) and np.all(np.diff(seen.alphas) <= DEFAULT_ALPHA_STEP + 1e-9)
+    assert f"ramp of {len(seen.alphas)} equilibria" in r.message
+    with pytest.raises(ValueError, match="observers"):
+        relax_from_rest(2, 10.0, 10, observers=[3])
+
+
+def test_one_launch_samples_and_the_ramp_agree():
+    """Far from a fold the samples pass the smooth-branch check (one launch); the ramp through the
+    engine reaches the same equilibrium (both within tol = 1e-10 rad of it)."""
+    from drod.ramp import RampParams, run_ramp
+
+    fast = relax_from_rest(2, 60.0, 40)
+    assert fast.converged and "one launch" in fast.message
+    ramp = run_ramp(2, 40, RampParams(path=(0.0, 60.0), step=5.0))
+    assert np.abs(ramp.last_result.phi - fast.phi).max() < 1e-9
 
 
 def test_ramp_step_size_does_not_change_the_equilibrium():
@@ -187,7 +221,8 @@ def test_too_few_iterations_is_not_converged(method):
 def test_ramp_stops_at_first_unconverged_increment():
     r = relax_from_rest(2, 100.0, 30, params=RelaxParams(method="viscous", max_iterations=5))
     assert r.status == "max_iterations"
-    assert "ramp stopped" in r.message and r.alpha == pytest.approx(DEFAULT_ALPHA_STEP)
+    # it stops at the first increment (its load capped by the predictor), not later
+    assert "ramp stopped" in r.message and 0.0 < r.alpha <= DEFAULT_ALPHA_STEP
 
 
 @pytest.mark.parametrize(
@@ -217,7 +252,7 @@ def test_bad_problems_rejected():
     with pytest.raises(ValueError, match="segments"):
         relax(2, 1.0, 1)
     with pytest.raises(ValueError, match="shape"):
-        relax(2, 1.0, 10, phi0=np.zeros(9))
+        relax(2, 1.0, 20, phi0=np.zeros(9))
     with pytest.raises(ValueError, match="empty"):
         relax_batch([])
     with pytest.raises(ValueError, match="RodProblem"):
@@ -225,7 +260,7 @@ def test_bad_problems_rejected():
     with pytest.raises(ValueError, match="alpha_step"):
         relax_from_rest(2, 10.0, 10, alpha_step=0.0)
     with pytest.raises(ValueError, match="params"):
-        relax(2, 1.0, 10, params={"tol": 1e-3})
+        relax(2, 1.0, 20, params={"tol": 1e-3})
 
 
 def test_result_type_and_dict():
@@ -250,7 +285,7 @@ def test_cli_json(capsys):
 def test_cli_text_and_unconverged_exit_code(capsys):
     assert main(["relax", "--n", "2", "--alpha", "50", "--segments", "30", "--method", "kinetic"]) == 0
     assert "equilibrium" in capsys.readouterr().out
-    rc = main(["relax", "--n", "2", "--alpha", "50", "--segments", "30", "--max-iterations", "3"])
+    rc = main(["relax", "--n", "2", "--alpha", "50", "--segments", "30", "--max-iterations", "3", "--method", "viscous"])
     assert rc == 1
     assert "NOT AN EQUILIBRIUM (max_iterations)" in capsys.readouterr().out
 

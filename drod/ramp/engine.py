@@ -1,27 +1,36 @@
-"""Quasi-static load ramps of the discrete elastic rod: follow the stable equilibria as alpha is
-raised and lowered, detect the jumps at folds, localise them, and hold them against the reference.
+"""Quasi-static load ramps of the discrete elastic rod: the one ramp engine.
 
-The engine knows the DER only through :func:`drod.relax.relax` (a warm-started relaxation) and the
-discrete Hessian's tangent / lowest eigenvalue from :mod:`drod.model`; it writes nothing itself.
-Files, rerun and progress bars are observers (:mod:`drod.observers`, :mod:`drod.output`).
+A ramp follows the stable equilibria as alpha is raised and lowered along a path of waypoints,
+detects the jumps at folds, localises them and certifies them. :func:`run_ramp` is the engine;
+:func:`relax_from_rest` is the same engine on the path (0, alpha). The engine knows the DER only
+through :func:`drod.der.relax` (a warm-started relaxation that also returns the end state's branch
+tangent, Hessian inertia and lowest eigenvalue); it writes nothing itself: files, rerun and
+progress bars are observers (:mod:`drod.ramp.output`, :mod:`drod.ramp.observers`).
 
-Stepping and jump detection
----------------------------
-From the last accepted equilibrium (phi_k at alpha_k) a step to alpha_k + d is predicted along the
-discrete tangent, phi_pred = phi_k + d * dphi/dalpha (dphi/dalpha = -H^-1 dg/dalpha, H the
-tridiagonal Hessian), and relaxed. The relaxed state is the *continuation* of phi_k when it stays
-within ``continuity_tol`` of the prediction in curvature (max over nodes of the change of the
-discrete curvature, 1/L). Otherwise the step is halved and retried from phi_k. On a smooth piece of
-branch the deviation from a tangent predictor falls like d^2, so halving always ends in an accepted
-step; across a fold the relaxed state has snapped to another branch and the deviation tends to the
-finite size of the snap however small d becomes. A **jump** is therefore declared only when the
-step has been refined down to the localisation width ``fold_tol * alpha`` and the deviation still
-exceeds the tolerance, and the landing state, relaxed back at alpha_k, does not return to phi_k
-(reversibility: a snapped state stays on the branch it landed on, which coexists with phi_k's
-branch at alpha_k). The fold is then bracketed by [alpha_k, alpha_k + d], and the relaxed state at
-alpha_k + d is the landing state. This is bisection in alpha from the last state before the jump.
+Each load step is four named steps (the methods of :class:`_Engine`):
+
+* **predict**: from the last accepted equilibrium (phi_k at alpha_k) to alpha_k + d along the
+  branch tangent, phi_pred = phi_k + d dphi/dalpha, dphi/dalpha = -H^-1 dg/dalpha (computed in the
+  kernel at the end of phi_k's relaxation); d is capped so that no edge angle is predicted to move
+  more than ``max_predictor`` (near a fold the tangent diverges like (alpha_f - alpha)^(-1/2)).
+* **classify**: relax from phi_pred and compare: the relaxed state is the *continuation* of phi_k
+  when it stays within ``continuity_tol`` of the prediction in curvature (max over nodes of the
+  change of the discrete curvature, 1/L). A failed relaxation (diverged, not converged, stalled)
+  ends the ramp; a converged but unstable one (a saddle, which Newton can reach) is refused.
+* **localise**: a deviating step is halved and retried from phi_k. On a smooth piece of branch the
+  deviation from a tangent predictor falls like d^2, so halving ends in an accepted step; across a
+  fold the relaxed state has snapped to another branch and the deviation tends to the finite size
+  of the snap however small d becomes. Halving stops at the localisation width fold_tol * alpha
+  (never below a few ulps of alpha): the fold is then bracketed by [alpha_k, alpha_k + d].
+* **certify**: the landing state relaxed back at alpha_k must *not* return to phi_k
+  (reversibility: a snapped state stays on the branch it landed on, which coexists with phi_k's at
+  alpha_k). A landing state that returns is continuation after all (just below a fold the branch
+  bends like sqrt(alpha_f - alpha), so a coarse fold_tol can make a genuine continuation step
+  deviate). A certification relaxation that fails ends the ramp: it never certifies a jump.
+
 The curvature norm is chosen because the coexisting states of the tightest fold pairs differ most
 in curvature (n = 2: < 0.1 in the clamp curvature, while their edge angles differ by < 1e-3 rad).
+Stability is the kernel's: every LDL^T pivot of the Hessian > 0 (drod.der.tridiag.inertia).
 """
 
 from __future__ import annotations
@@ -29,11 +38,15 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field, replace
-from typing import Any, Protocol, Sequence
+from typing import Protocol, Sequence
 
 import numpy as np
 
-__all__ = ["RampParams", "RampState", "Jump", "RampResult", "RampObserver", "run_ramp", "RECORD_KEYS"]
+from drod.der import RelaxParams, RodProblem, relax, relax_batch
+from drod.der import model as dm
+
+__all__ = ["RampParams", "RampState", "Record", "Jump", "RampResult", "RampObserver", "run_ramp", "relax_from_rest",
+           "RECORD_KEYS", "DEFAULT_ALPHA_STEP"]
 
 
 @dataclass(frozen=True)
@@ -42,7 +55,8 @@ class RampParams:
 
     path: alpha waypoints, ramped in straight pieces; path[0] must be 0 (the rest shape).
     step: largest alpha increment between accepted equilibria.
-    fold_tol: relative width of the alpha bracket a jump is localised to.
+    fold_tol: relative width of the alpha bracket a jump is localised to (floored at a few ulps of
+        alpha: a bracket cannot be narrower than float64 can tell apart).
     continuity_tol: max curvature deviation (1/L) of a relaxed state from its tangent prediction
         for the step to count as continuation. 0.02 is ~1/5 of the smallest snap seen on the n = 2
         and n = 3 branches (the clamp curvature of n = 2's tight fold pair differs by < 0.1), and
@@ -51,6 +65,9 @@ class RampParams:
         (rad); near a fold the tangent diverges like (alpha_f - alpha)^(-1/2), and this caps the
         step there. 0.25 rad keeps the predictor inside its linear regime.
     growth: factor by which the step grows again after each accepted step (2: undo one halving).
+    max_relaxations: the ramp stops ("failed", saying so) after this many relaxations. A ramp
+        needs about (path length / step) + 60 per fold (bisection to 1e-6 and certification); the
+        default 10^6 only bites on a runaway (a path of 10^9 in steps of 1).
     """
 
     path: tuple[float, ...]
@@ -59,6 +76,7 @@ class RampParams:
     continuity_tol: float = 0.02
     max_predictor: float = 0.25
     growth: float = 2.0
+    max_relaxations: int = 1_000_000
 
     def __post_init__(self):
         path = tuple(float(a) for a in self.path)
@@ -69,65 +87,16 @@ class RampParams:
             raise ValueError(f"load path repeats a waypoint: {list(path)}")
         for name in ("step", "fold_tol", "continuity_tol", "max_predictor"):
             v = getattr(self, name)
-            if not (v > 0 and math.isfinite(v)):
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (v > 0 and math.isfinite(v)):
                 raise ValueError(f"ramp {name} must be a finite number > 0, got {v!r}")
-        if self.growth < 1:
-            raise ValueError(f"ramp growth must be >= 1, got {self.growth!r}")
-
-
-@dataclass
-class RampState:
-    """Where a ramp is: enough to resume it exactly (see :mod:`drod.output`)."""
-
-    leg: int  # index of the path piece being ramped: path[leg] -> path[leg + 1]
-    alpha: float
-    phi: np.ndarray  # edge angles of the last accepted equilibrium, shape (N,), rad
-    step: float  # the step to try next
-    n_records: int  # accepted equilibria so far
-    last_record: dict = field(default_factory=dict)  # observables of the last accepted equilibrium
-    jumps: list[dict] = field(default_factory=list)
-
-
-@dataclass(frozen=True)
-class Jump:
-    direction: str  # "up" | "down"
-    alpha: float  # localised fold: midpoint of the bracket
-    bracket: tuple[float, float]  # [last alpha before the jump, alpha of the landing state]
-    before: dict  # observables of the last state before the jump
-    after: dict  # observables of the landing state
-    deviation: float  # curvature deviation of the landing state from the prediction (1/L)
-
-    def to_dict(self) -> dict:
-        return {
-            "direction": self.direction,
-            "alpha": self.alpha,
-            "bracket": list(self.bracket),
-            "deviation": self.deviation,
-            "before": self.before,
-            "after": self.after,
-        }
-
-
-@dataclass
-class RampResult:
-    status: str  # "completed" | "failed"
-    message: str
-    records: list[dict]
-    jumps: list[dict]
-    wall_s: float  # solver wall time of this run (relaxations and stepping), s
-    relaxations: int  # relaxations run, accepted or not
-    iterations: int  # relaxation iterations in all
-    state: RampState | None = None
-    rejected_unstable: int = 0  # converged relaxations refused because they were unstable
+        if not self.growth >= 1 or not math.isfinite(self.growth):
+            raise ValueError(f"ramp growth must be a finite number >= 1, got {self.growth!r}")
+        if isinstance(self.max_relaxations, bool) or not isinstance(self.max_relaxations, int) or self.max_relaxations < 1:
+            raise ValueError(f"ramp max_relaxations must be a positive integer, got {self.max_relaxations!r}")
 
     @property
-    def success(self) -> bool:
-        return self.status == "completed"
-
-
-class RampObserver(Protocol):
-    def on_equilibrium(self, record: dict, nodes: np.ndarray, state: RampState) -> None: ...
-    def on_jump(self, jump: dict, state: RampState) -> None: ...
+    def alpha_max(self) -> float:
+        return max(self.path)
 
 
 # observables written for every accepted equilibrium (equilibria.csv columns, in order)
@@ -137,10 +106,212 @@ RECORD_KEYS = (
 )
 
 
-def _curvature(phi: np.ndarray, h: float) -> np.ndarray:
-    """Discrete curvature at the nodes 0..N-1, shape (N,), 1/L: 2 phi_0/h at the clamp (the ghost
-    edge -phi_0), (phi_i - phi_{i-1})/h inside."""
-    return np.concatenate(([2.0 * phi[0] / h], np.diff(phi) / h))
+@dataclass(frozen=True, eq=False)
+class Record:
+    """One accepted equilibrium of a ramp (a row of equilibria.csv, plus its shape).
+
+    Lengths in L, angles in rad, curvature in 1/L, energy in K/L; ``index`` counts accepted
+    equilibria from 0 (the rest shape); ``direction`` "up" | "down" is the leg's loading sense;
+    ``phi`` (N,) edge angles and ``nodes`` (N+1, 2) node positions (None for a record read back from
+    a file)."""
+
+    index: int
+    alpha: float
+    direction: str
+    clamp_curvature: float
+    tip_angle: float
+    tip_x: float
+    tip_y: float
+    energy: float
+    residual: float
+    iterations: int
+    status: str
+    stable: bool
+    min_eigenvalue: float
+    hamiltonian_spread: float
+    wall_s: float
+    phi: np.ndarray | None = field(default=None, repr=False)
+    nodes: np.ndarray | None = field(default=None, repr=False)
+
+    def row(self) -> dict:
+        """The scalars, keyed as the columns of equilibria.csv (RECORD_KEYS)."""
+        return {k: getattr(self, k) for k in RECORD_KEYS}
+
+    @classmethod
+    def from_row(cls, row: dict) -> "Record":
+        """A record from :meth:`row` (JSON round trip; no shape)."""
+        return cls(**{k: row[k] for k in RECORD_KEYS})
+
+
+@dataclass(frozen=True, eq=False)
+class Jump:
+    """A snap: the ramp left its branch between ``bracket`` = (lower, upper alpha), the last
+    accepted load before the jump and the load of the landing state (in either order of
+    loading). ``alpha`` is the bracket's midpoint, the localised fold; ``before`` is the last
+    equilibrium before the jump and ``after`` the landing equilibrium; ``deviation`` the landing
+    state's curvature deviation from the tangent prediction (1/L)."""
+
+    direction: str  # "up" | "down"
+    alpha: float
+    bracket: tuple[float, float]
+    before: Record
+    after: Record
+    deviation: float
+
+    def to_dict(self) -> dict:
+        """The jumps.json form: before/after as their scalar rows."""
+        return {
+            "direction": self.direction,
+            "alpha": self.alpha,
+            "bracket": list(self.bracket),
+            "deviation": self.deviation,
+            "before": self.before.row(),
+            "after": self.after.row(),
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "Jump":
+        return cls(direction=d["direction"], alpha=float(d["alpha"]), bracket=tuple(d["bracket"]),
+                   before=Record.from_row(d["before"]), after=Record.from_row(d["after"]),
+                   deviation=float(d["deviation"]))
+
+
+@dataclass
+class RampState:
+    """Where a ramp is: enough to resume it exactly (see :mod:`drod.ramp.output`)."""
+
+    leg: int  # index of the path piece being ramped: path[leg] -> path[leg + 1]
+    alpha: float
+    phi: np.ndarray  # edge angles of the last accepted equilibrium, shape (N,), rad
+    step: float  # the step to try next
+    n_records: int  # accepted equilibria so far
+    last_record: Record | None = None  # the last accepted equilibrium
+    jumps: list[Jump] = field(default_factory=list)
+    # branch tangent dphi/dalpha at phi (N,); not checkpointed (recomputed on resume)
+    tangent: np.ndarray | None = field(default=None, repr=False)
+
+
+@dataclass
+class RampResult:
+    status: str  # "completed" | "failed"
+    message: str
+    records: list[Record]
+    jumps: list[Jump]
+    wall_s: float  # solver wall time of this run (relaxations and stepping), s
+    relaxations: int  # relaxations run, accepted or not
+    iterations: int  # relaxation iterations in all
+    state: RampState | None = None
+    rejected_unstable: int = 0  # converged relaxations refused because they were unstable
+    last_result: object = field(default=None, repr=False)  # RelaxResult of the last accepted equilibrium
+    failed_result: object = field(default=None, repr=False)  # RelaxResult of the relaxation that failed
+
+    @property
+    def success(self) -> bool:
+        return self.status == "completed"
+
+
+class RampObserver(Protocol):
+    """What a ramp reports to: every accepted equilibrium (its record carries the shape), every
+    jump. Observers write, draw or print; they never change the ramp."""
+
+    def on_equilibrium(self, record: Record, state: RampState) -> None: ...
+    def on_jump(self, jump: Jump, state: RampState) -> None: ...
+
+
+class _RampFailed(Exception):
+    """Ends a ramp: a relaxation failed, an unstable state was refused at the localisation width,
+    or the relaxation budget ran out. Carries the one-line reason."""
+
+    def __init__(self, message: str, result=None):
+        super().__init__(message)
+        self.result = result
+
+
+class _Engine:
+    """The steps of one ramp (see the module docstring); counts every relaxation it runs."""
+
+    def __init__(self, n, segments, params: RampParams, relax_params: RelaxParams):
+        self.n, self.segments = float(n), int(segments)
+        self.rod = dm.RodModel(n, segments)
+        self.p, self.rp = params, relax_params
+        self.relaxations = self.iterations = self.rejected_unstable = 0
+        self.last_result = None  # the RelaxResult of the last accepted equilibrium
+
+    def relax(self, alpha: float, phi0: np.ndarray):
+        if self.relaxations >= self.p.max_relaxations:
+            raise _RampFailed(f"stopped after max_relaxations = {self.p.max_relaxations} relaxations at "
+                              f"alpha = {alpha:.6g}: raise [load] step or the budget")
+        res = relax(self.n, alpha, self.segments, phi0=phi0, params=self.rp, allow_coarse=True)
+        self.relaxations += 1
+        self.iterations += int(res.iterations)
+        return res
+
+    def localisation_width(self, alpha: float) -> float:
+        # fold_tol relative, but never below 8 ulps of alpha: halving cannot go further in float64
+        return max(self.p.fold_tol * max(abs(alpha), 1.0), 8.0 * math.ulp(max(abs(alpha), 1.0)))
+
+    def curvature_deviation(self, a: np.ndarray, b: np.ndarray) -> float:
+        return float(np.max(np.abs(dm.curvature(self.rod, a) - dm.curvature(self.rod, b))))
+
+    def predict(self, state: "RampState", end: float, loc_width: float) -> tuple[float, float, np.ndarray]:
+        """(target alpha, step d, predicted phi) towards the leg's end ``end``."""
+        sign = 1.0 if end > state.alpha else -1.0
+        tan = state.tangent
+        if tan is None or not np.all(np.isfinite(tan)):
+            tan = np.zeros_like(state.phi)  # singular Hessian: fall back to a zeroth-order predictor
+        remaining = abs(end - state.alpha)
+        d = min(state.step, remaining)
+        tan_max = float(np.max(np.abs(tan)))
+        if tan_max * d > self.p.max_predictor:
+            d = max(self.p.max_predictor / tan_max, min(loc_width, remaining))
+        target = end if d >= remaining else state.alpha + sign * d
+        return target, abs(target - state.alpha), state.phi + (target - state.alpha) * tan
+
+    def classify(self, res, phi_pred: np.ndarray, target: float, state: "RampState") -> tuple[str, float]:
+        """("continuation" | "deviates" | "unstable", curvature deviation); raises on a failure."""
+        if res.status == "diverged":
+            raise _RampFailed(f"relaxation diverged at alpha = {target:.6g} (from alpha = {state.alpha:.6g}); "
+                              "try a smaller time step (relax dt factor)", res)
+        if not res.converged:
+            # No retry with a smaller step: a warm-started relaxation needs ~N steps far from a fold
+            # and a few times more next to one, far below the default cap; hitting the cap means the
+            # cap is too low for this rod, and smaller load steps would only crawl.
+            hint = ("Newton need not converge past a fold: use a damped method such as 'preconditioned'"
+                    if self.rp.method == "newton" else "raise relax.max_iterations")
+            raise _RampFailed(f"relaxation did not converge at alpha = {target:.6g} ({res.status}) within "
+                              f"{res.iterations} iterations (residual {res.residual:.3g}); {hint}", res)
+        if not res.stable:
+            # A converged but unstable equilibrium (a Newton-type method can find saddles): a
+            # quasi-statically loaded filament is never there, so it is never accepted.
+            self.rejected_unstable += 1
+            return "unstable", math.nan
+        dev = self.curvature_deviation(res.phi, phi_pred)
+        return ("continuation" if dev <= self.p.continuity_tol else "deviates"), dev
+
+    def certify(self, res, state: "RampState") -> bool:
+        """True if the landing state ``res`` is a jump: relaxed back at the previous load it does not
+        return to the previous equilibrium. A failed certification relaxation raises."""
+        back = self.relax(state.alpha, res.phi)
+        if not back.converged:
+            raise _RampFailed(f"the certification relaxation back at alpha = {state.alpha:.6g} failed "
+                              f"({back.status}: {back.message}); the candidate jump at alpha = {res.alpha:.6g} "
+                              "is not certified", back)
+        return self.curvature_deviation(back.phi, state.phi) > self.p.continuity_tol
+
+    def record(self, res, direction: str, index: int) -> "Record":
+        return Record(
+            index=index, alpha=float(res.alpha), direction=direction,
+            clamp_curvature=float(res.clamp_curvature), tip_angle=float(res.tip_angle),
+            tip_x=float(res.tip_x), tip_y=float(res.tip_y), energy=float(res.energy),
+            residual=float(res.residual), iterations=int(res.iterations), status=res.status,
+            stable=bool(res.stable), min_eigenvalue=float(res.min_eigenvalue),
+            hamiltonian_spread=float(res.hamiltonian_spread), wall_s=float(res.wall_s),
+            phi=np.array(res.phi), nodes=np.array(res.nodes),
+        )
+
+
+def _direction(path, leg: int) -> str:
+    return "up" if path[min(leg, len(path) - 2) + 1] > path[min(leg, len(path) - 2)] else "down"
 
 
 def run_ramp(
@@ -148,154 +319,185 @@ def run_ramp(
     segments: int,
     params: RampParams,
     *,
-    relax_params=None,
+    relax_params: RelaxParams | None = None,
     observers: Sequence[RampObserver] = (),
     resume: RampState | None = None,
+    allow_coarse: bool = False,
 ) -> RampResult:
     """Ramp alpha along ``params.path`` for the rod (n, segments), starting from the rest shape
     (or from ``resume``). Returns a :class:`RampResult`; never raises on a numerical failure (a
-    relaxation that diverges or does not converge ends the ramp with status "failed")."""
-    from drod.der import model as dm
-    from drod.der.relax import RelaxParams, relax
-
+    relaxation that diverges or does not converge ends the ramp with status "failed"). A rod too
+    coarse for n and the path's largest alpha is refused (ValueError) unless ``allow_coarse``."""
+    if not isinstance(params, RampParams):
+        raise ValueError(f"params must be a RampParams, got {type(params).__name__}")
     relax_params = relax_params if relax_params is not None else RelaxParams()
-    rod = dm.RodModel(n, segments)
-    h = 1.0 / segments
+    if not allow_coarse:
+        dm.check_resolution(dm.check_n(n), dm.check_segments(segments), params.alpha_max)
+    eng = _Engine(n, segments, params, relax_params)
     path = params.path
     t0 = time.perf_counter()
-    relaxations = 0
-    iterations = 0
-    rejected_unstable = 0
+    records: list[Record] = []
 
-    def record(res, direction: str, index: int) -> dict:
-        lam = float(dm.min_eigenvalue(rod, res.phi, res.alpha))
-        return {
-            "index": index,
-            "alpha": float(res.alpha),
-            "direction": direction,
-            "clamp_curvature": float(res.clamp_curvature),
-            "tip_angle": float(res.tip_angle),
-            "tip_x": float(res.tip_x),
-            "tip_y": float(res.tip_y),
-            "energy": float(res.energy),
-            "residual": float(res.residual),
-            "iterations": int(res.iterations),
-            "status": res.status,
-            "stable": bool(lam > 0),
-            "min_eigenvalue": lam,
-            "hamiltonian_spread": float(res.hamiltonian_spread),
-            "wall_s": float(res.wall_s),
-        }
-
-    def emit(rec, res, state):
-        for ob in observers:
-            ob.on_equilibrium(rec, res.nodes, state)
-
-    records: list[dict] = []
-    if resume is None:
-        res = relax(n, 0.0, segments, phi0=None, params=relax_params)
-        relaxations += 1
-        if not res.converged:
-            return RampResult("failed", f"the rest shape did not relax at alpha = 0 ({res.status})", records, [], 0.0, 1, res.iterations)
-        rec = record(res, "up" if path[1] > path[0] else "down", 0)
-        state = RampState(leg=0, alpha=0.0, phi=np.array(res.phi), step=params.step, n_records=1, last_record=rec)
+    def emit(rec: Record, st: "RampState") -> None:
         records.append(rec)
-        emit(rec, res, state)
-    else:
-        state = replace(resume, phi=np.array(resume.phi), jumps=list(resume.jumps), last_record=dict(resume.last_record))
-
-    def fail(msg: str) -> RampResult:
-        return RampResult("failed", msg, records, state.jumps, time.perf_counter() - t0, relaxations, iterations, state, rejected_unstable)
-
-    while state.leg < len(path) - 1:
-        a, b = path[state.leg], path[state.leg + 1]
-        sign = 1.0 if b > a else -1.0
-        direction = "up" if sign > 0 else "down"
-        if (b - state.alpha) * sign <= 0.0:
-            state.leg += 1
-            continue
-        loc_width = params.fold_tol * max(abs(state.alpha), 1.0)
-        d = min(state.step, abs(b - state.alpha))
-        tan = dm.tangent(rod, state.phi, state.alpha)  # None where the Hessian is singular
-        if tan is None or not np.all(np.isfinite(tan)):
-            tan = np.zeros_like(state.phi)  # fall back to a zeroth-order predictor
-        tan_max = float(np.max(np.abs(tan)))
-        if tan_max * d > params.max_predictor:
-            d = max(params.max_predictor / tan_max, min(loc_width, abs(b - state.alpha)))
-        target = b if d >= abs(b - state.alpha) else state.alpha + sign * d
-        d = abs(target - state.alpha)
-        phi_pred = state.phi + (target - state.alpha) * tan
-        res = relax(n, target, segments, phi0=phi_pred, params=relax_params)
-        relaxations += 1
-        iterations += int(res.iterations)
-        if res.status == "diverged":
-            return fail(
-                f"relaxation diverged at alpha = {target:.6g} (from alpha = {state.alpha:.6g}); "
-                "try a smaller time step (relax dt factor)"
-            )
-        if not res.converged:
-            # No retry with a smaller step: a warm-started relaxation needs ~N steps far from a fold
-            # and a few times more next to one, far below the default cap; hitting the cap means the
-            # cap is too low for this rod, and smaller load steps would only crawl (each converging
-            # within the cap because it barely moves).
-            hint = (
-                "Newton need not converge past a fold: use a damped method such as 'preconditioned'"
-                if relax_params.method == "newton" else "raise relax.max_iterations"
-            )
-            return fail(
-                f"relaxation did not converge at alpha = {target:.6g} within {res.iterations} iterations "
-                f"(residual {res.residual:.3g}); {hint}"
-            )
-        if not res.stable:
-            # A converged but unstable equilibrium (a Newton-type method can find saddles): a
-            # quasi-statically loaded filament is never there, so it is never accepted.
-            rejected_unstable += 1
-            if d > loc_width:
-                state.step = d / 2.0
-                continue
-            return fail(
-                f"the relaxation converged to an UNSTABLE equilibrium at alpha = {target:.6g} "
-                f"(method {relax_params.method!r}); not accepted - use a damped method such as 'viscous'"
-            )
-        deviation = float(np.max(np.abs(_curvature(res.phi, h) - _curvature(phi_pred, h))))
-        if deviation <= params.continuity_tol:
-            rec = record(res, direction, state.n_records)
-            state = RampState(state.leg, float(target), np.array(res.phi), min(params.step, d * params.growth), state.n_records + 1, rec, state.jumps)
-            records.append(rec)
-            emit(rec, res, state)
-            continue
-        if d > loc_width:  # not yet localised: refine the step (bisection towards the fold)
-            state.step = d / 2.0
-            continue
-        # A candidate jump: the deviation does not vanish as the step is refined to the
-        # localisation width. Certify it by reversibility: relaxed back at the previous load, a
-        # state on the same branch returns to the previous equilibrium, while a snapped state stays
-        # on the branch it landed on (both are stable there: the fold lies between the two loads).
-        # Just below a fold the branch bends like sqrt(alpha_f - alpha), so with a coarse fold_tol
-        # a step of the localisation width can deviate from the tangent prediction by more than
-        # continuity_tol without any snap; such a step is accepted as continuation here.
-        back = relax(n, state.alpha, segments, phi0=res.phi, params=relax_params)
-        relaxations += 1
-        iterations += int(back.iterations)
-        if back.converged and np.max(np.abs(_curvature(back.phi, h) - _curvature(state.phi, h))) <= params.continuity_tol:
-            rec = record(res, direction, state.n_records)
-            state = RampState(state.leg, float(target), np.array(res.phi), params.step, state.n_records + 1, rec, state.jumps)
-            records.append(rec)
-            emit(rec, res, state)
-            continue
-        before = state.last_record
-        rec_after = record(res, direction, state.n_records)
-        jump = Jump(
-            direction=direction,
-            alpha=0.5 * (state.alpha + float(target)),
-            bracket=(min(state.alpha, float(target)), max(state.alpha, float(target))),
-            before={k: before[k] for k in ("alpha", "clamp_curvature", "tip_angle", "tip_x", "tip_y", "energy")},
-            after={k: rec_after[k] for k in ("alpha", "clamp_curvature", "tip_angle", "tip_x", "tip_y", "energy", "stable")},
-            deviation=deviation,
-        ).to_dict()
-        state = RampState(state.leg, float(target), np.array(res.phi), params.step, state.n_records + 1, rec_after, state.jumps + [jump])
         for ob in observers:
-            ob.on_jump(jump, state)
-        records.append(rec_after)
-        emit(rec_after, res, state)
-    return RampResult("completed", "ramp completed", records, state.jumps, time.perf_counter() - t0, relaxations, iterations, state, rejected_unstable)
+            ob.on_equilibrium(rec, st)
+
+    def result(status: str, message: str, st, failed=None) -> RampResult:
+        return RampResult(status, message, records, [] if st is None else st.jumps, time.perf_counter() - t0,
+                          eng.relaxations, eng.iterations, st, eng.rejected_unstable, eng.last_result, failed)
+
+    if resume is None:
+        res = eng.relax(0.0, dm.rest_angles(eng.rod))
+        if not res.converged:
+            return result("failed", f"the rest shape did not relax at alpha = 0 ({res.status})", None, res)
+        eng.last_result = res
+        rec = eng.record(res, _direction(path, 0), 0)
+        state = RampState(leg=0, alpha=0.0, phi=np.array(res.phi), step=params.step, n_records=1, last_record=rec,
+                          tangent=res.tangent)
+        emit(rec, state)
+    else:
+        state = replace(resume, phi=np.array(resume.phi), jumps=list(resume.jumps))
+        if state.tangent is None:
+            state.tangent = dm.tangent(eng.rod, state.phi, state.alpha)
+
+    try:
+        while state.leg < len(path) - 1:
+            end = path[state.leg + 1]
+            direction = _direction(path, state.leg)
+            if (end - state.alpha) * (1.0 if direction == "up" else -1.0) <= 0.0:
+                state.leg += 1
+                continue
+            loc_width = eng.localisation_width(state.alpha)
+            target, d, phi_pred = eng.predict(state, end, loc_width)
+            res = eng.relax(target, phi_pred)
+            verdict, deviation = eng.classify(res, phi_pred, target, state)
+            if verdict == "unstable":
+                if d > loc_width:
+                    state.step = d / 2.0
+                    continue
+                raise _RampFailed(f"the relaxation converged to an UNSTABLE equilibrium at alpha = {target:.6g} "
+                                  f"(method {relax_params.method!r}); not accepted - use a damped method such as "
+                                  "'preconditioned'", res)
+            jump = None
+            if verdict == "deviates":
+                if d > loc_width:  # localise: bisection towards the fold
+                    state.step = d / 2.0
+                    continue
+                if eng.certify(res, state):
+                    before = state.last_record
+                    rec = eng.record(res, direction, state.n_records)
+                    jump = Jump(direction=direction, alpha=0.5 * (state.alpha + float(target)),
+                                bracket=(min(state.alpha, float(target)), max(state.alpha, float(target))),
+                                before=before, after=rec, deviation=deviation)
+            rec = jump.after if jump is not None else eng.record(res, direction, state.n_records)
+            step = params.step if verdict == "deviates" else min(params.step, d * params.growth)
+            eng.last_result = res
+            state = RampState(state.leg, float(target), np.array(res.phi), step, state.n_records + 1, rec,
+                              state.jumps + ([jump] if jump is not None else []), tangent=res.tangent)
+            if jump is not None:
+                for ob in observers:
+                    ob.on_jump(jump, state)
+            emit(rec, state)
+    except _RampFailed as exc:
+        return result("failed", str(exc), state, exc.result)
+    return result("completed", "ramp completed", state)
+
+
+# Largest load increment of relax_from_rest's fallback ramp. A ramp increment costs about as many
+# steps as a relaxation from the rest shape (the count depends only logarithmically on the start
+# error), so few, large increments are cheapest; the engine's predictor cap and continuity test
+# shrink it where the branch turns.
+DEFAULT_ALPHA_STEP = 50.0
+# relax_from_rest only needs to know that a snap happened, not where to 1e-6: 1e-3 relative keeps the
+# bisection short (~10 halvings) while the bracket still names the fold to three digits.
+FROM_REST_FOLD_TOL = 1e-3
+# Sample counts of the one-launch path (see relax_from_rest), tried in turn: the trapezoid residual
+# of consecutive samples of a smooth branch falls like (alpha/K)^3 (measured for n = 2, N = 100: max
+# 0.022, 0.0029, 0.00036 in curvature for K = 8, 16, 32 at alpha = 100; 0.67, 0.16, 0.035 at 175, by
+# the fold), so K = 16 passes the ramps' continuity_tol 0.02 where the branch is smooth, and a second
+# try is all it costs before the ramp takes over.
+FROM_REST_SAMPLES = (8, 16)
+
+
+def _chain_is_one_branch(rod, phis, tangents, alphas, tol: float) -> bool:
+    """True if consecutive equilibria (phi_i, dphi/dalpha_i) at loads alpha_i are consistent with one
+    smooth branch: phi_{i+1} - phi_i = (alpha_{i+1} - alpha_i) (t_i + t_{i+1}) / 2 + O(d^3) (the
+    trapezoid rule on the tangent) within ``tol`` in curvature (1/L), as the ramps' continuity test.
+    A snap between two samples, or a sample on another piece, breaks it."""
+    for i in range(len(alphas) - 1):
+        if not (np.all(np.isfinite(tangents[i])) and np.all(np.isfinite(tangents[i + 1]))):
+            return False
+        d = alphas[i + 1] - alphas[i]
+        pred = phis[i] + 0.5 * d * (tangents[i] + tangents[i + 1])
+        if np.max(np.abs(dm.curvature(rod, phis[i + 1]) - dm.curvature(rod, pred))) > tol:
+            return False
+    return True
+
+
+def relax_from_rest(n, alpha, segments, *, params: RelaxParams | None = None, alpha_step=None,
+                    observers: Sequence[RampObserver] = (), allow_coarse: bool = False):
+    """The equilibrium at ``alpha`` on the branch connected to the rest shape (alpha = 0).
+
+    First, one launch: K equally spaced loads in (0, alpha] (K from FROM_REST_SAMPLES), each relaxed
+    from the rest shape moved along its tangent; the samples are accepted as the branch when every one is a
+    stable equilibrium and consecutive ones are consistent with one smooth branch
+    (:func:`_chain_is_one_branch`, the ramps' continuity test applied to the trapezoid rule on the
+    tangents). Otherwise (a fold nearby, a snap, a sample on another piece) the ramp engine runs on
+    the path (0, alpha) with steps of at most ``alpha_step`` (default :data:`DEFAULT_ALPHA_STEP`).
+
+    Returns the :class:`drod.der.RelaxResult` at ``alpha`` with ``iterations`` and ``wall_s`` summed
+    over all relaxations. If the ramp snapped (alpha lies past a fold of that branch) the result is
+    an equilibrium of *another* branch: its status is then "snapped" (``converged`` False), and the
+    message names the fold's bracket. A failed relaxation returns its result (status "diverged",
+    "max_iterations" or "stalled") with the reason in the message. ``observers`` (the ramps'
+    protocol) see the equilibria and jumps of the ramp, when it runs (not the samples)."""
+    for ob in observers:
+        if not (callable(getattr(ob, "on_equilibrium", None)) and callable(getattr(ob, "on_jump", None))):
+            raise ValueError(f"observers must have on_equilibrium and on_jump methods, got {ob!r}")
+    alpha = dm.check_alpha(alpha)
+    step = DEFAULT_ALPHA_STEP if alpha_step is None else alpha_step
+    if isinstance(step, bool) or not isinstance(step, (int, float)) or not (math.isfinite(step) and step > 0):
+        raise ValueError(f"alpha_step must be a finite positive number, got {step!r}")
+    if alpha == 0.0:
+        return relax(n, 0.0, segments, params=params, allow_coarse=allow_coarse)
+    n, segments = dm.check_n(n), dm.check_segments(segments)
+    if not allow_coarse:
+        dm.check_resolution(n, segments, alpha)
+    t0 = time.perf_counter()
+    rod = dm.RodModel(n, segments)
+    rest = dm.rest_angles(rod)
+    t_rest = dm.tangent(rod, rest, 0.0)
+    spent = 0
+    for k in FROM_REST_SAMPLES:
+        alphas = alpha * np.arange(1, k + 1) / k
+        problems = [RodProblem(n, float(a), segments, rest + a * t_rest, True, eigenvalue=(i == k - 1))
+                    for i, a in enumerate(alphas)]
+        samples = relax_batch(problems, params=params)
+        spent += sum(r.iterations for r in samples)
+        if not all(r.converged and r.stable for r in samples):
+            break  # a snap, a saddle or a failure: only the ramp can tell which
+        if _chain_is_one_branch(rod, [rest] + [r.phi for r in samples], [t_rest] + [r.tangent for r in samples],
+                                [0.0] + list(alphas), RampParams.continuity_tol):
+            res = replace(samples[-1], iterations=spent, wall_s=time.perf_counter() - t0)
+            res.message = (f"converged: {k} samples of the branch in (0, {alpha:g}] relaxed in one launch and "
+                           f"checked to be one smooth branch, {spent} steps in all")
+            return res
+    ramp = run_ramp(n, segments, RampParams(path=(0.0, alpha), step=float(step), fold_tol=FROM_REST_FOLD_TOL),
+                    relax_params=params, allow_coarse=True, observers=observers)
+    res = ramp.last_result if ramp.success else ramp.failed_result
+    res = replace(res, iterations=ramp.iterations + spent, wall_s=time.perf_counter() - t0)
+    if not ramp.success:
+        res.message += f" (ramp stopped: {ramp.message})"
+        return res
+    if ramp.jumps:
+        j = ramp.jumps[0]
+        res.status, res.converged = "snapped", False
+        res.message = (f"SNAPPED: no equilibrium on the rest-shape branch at alpha = {alpha:g}; it snapped at a fold "
+                       f"in [{j.bracket[0]:.6g}, {j.bracket[1]:.6g}] ({len(ramp.jumps)} snap(s)), and this is an "
+                       f"equilibrium of another branch; ramp of {len(ramp.records)} equilibria, "
+                       f"{ramp.relaxations} relaxations, {ramp.iterations} steps")
+    else:
+        res.message = (f"converged: ramp of {len(ramp.records)} equilibria ({ramp.relaxations} relaxations), "
+                       f"{ramp.iterations} steps in all")
+    return res
