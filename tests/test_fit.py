@@ -55,16 +55,16 @@ def _check(res, spec, tol):
     assert abs(res.rotation_deg - spec.tilt_deg) < 0.1
 
 
-@pytest.mark.parametrize("n, alpha, piece, tol", [
-    (2.0, 15.3, 0, 0.02),    # the seed's own case (2 %: see the module docstring)
-    (2.0, 170.0, 1, 0.01),   # bistable window (158.5 < alpha < 180.5), the state after the snap
-    (1.5, 400.0, 1, 0.01),   # large alpha, past n = 1.5's only fold pair
-    (3.0, 400.0, 1, 0.01),   # n = 3, first snapped piece
+@pytest.mark.parametrize("n, alpha, piece, tol, noise", [
+    (2.0, 15.3, 0, 0.02, 0.5),    # the seed's own case (2 %: see the module docstring)
+    (2.0, 170.0, 1, 0.01, 0.5),   # bistable window (158.5 < alpha < 180.5), the state after the snap
+    (1.5, 400.0, 1, 0.01, 2.0),   # large alpha, past n = 1.5's only fold pair; coarse digitising
+    (3.0, 400.0, 1, 0.01, 0.5),   # n = 3, first snapped piece
 ])
-def test_csv_fit_recovers_alpha_piece_and_interval(n, alpha, piece, tol):
+def test_csv_fit_recovers_alpha_piece_and_interval(n, alpha, piece, tol, noise):
     spec = SyntheticFilament(n=n, alpha=alpha, piece=piece, tilt_deg=2.5)
     branch = _branch(n)
-    pts, placed = digitised_points(spec, model_solution(spec, branch=branch), noise_px=0.5, seed=3)
+    pts, placed = digitised_points(spec, model_solution(spec, branch=branch), noise_px=noise, seed=3)
     res = fit_centreline(Centreline.from_ordered(pts), n, branch=branch)
     _check(res, spec, tol)
     # the fitted pixels per L and clamp: sub-pixel data, so within 0.5 % and 2 px

@@ -37,6 +37,11 @@ PHOTO_SWEEPS = {
 }
 
 
+# the coverage: n = 1.5, 2, 3, alpha from ~15 to 400, the seed's case, a snapped state
+# in a bistable window (n = 2 at 170 on piece 1), as photos and as CSVs (base settings otherwise)
+CASES = [(1.5, 15.0, 0), (1.5, 400.0, 1), (2.0, 15.3, 0), (2.0, 170.0, 1), (3.0, 60.0, 0), (3.0, 400.0, 1)]
+
+
 def _key(kind, cfg, seed):
     return json.dumps({"kind": kind, **cfg, "seed": seed}, sort_keys=True)
 
@@ -69,6 +74,17 @@ def run_one(kind, cfg, seed):
             "points": int(len(cl.points)), "wall_s": time.perf_counter() - t0, "cpu_s": time.process_time() - c0}
 
 
+def _cfg(p, v):
+    if p == "case":
+        n, alpha, piece = v
+        return dict(BASE, n=n, alpha=alpha, piece=piece)
+    return dict(BASE, **{p: v})
+
+
+def _fmt(v):
+    return "n={:g} a={:g} piece {}".format(*v) if isinstance(v, (tuple, list)) else f"{v:g}"
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=3)
@@ -85,9 +101,10 @@ def main(argv=None) -> int:
     plan = [("csv", name, p, v) for name, (p, vals) in CSV_SWEEPS.items() for v in vals]
     if not a.quick:
         plan += [("photo", name, p, v) for name, (p, vals) in PHOTO_SWEEPS.items() for v in vals]
+    plan += [(kind, "case", "case", c) for c in CASES for kind in ("csv", "photo")]
     for kind, name, p, v in plan:
-        cfg = dict(BASE, **{p: v})
-        for seed in seeds:
+        cfg = _cfg(p, v)
+        for seed in (seeds if p != "case" else range(1)):  # cases: one seed each (time)
             key = _key(kind, cfg, seed)
             if key in done:
                 continue
@@ -96,15 +113,15 @@ def main(argv=None) -> int:
             done[key] = rec
             with open(log, "a") as fh:
                 fh.write(json.dumps(rec) + "\n")
-            print(f"{kind:5s} {p}={v:<5g} seed {seed}: "
+            print(f"{kind:5s} {p}={_fmt(v)} seed {seed}: "
                   + (f"alpha error {100 * rec['rel_error']:+.3f} %, covers {rec['covers']}, "
                      f"{rec['wall_s']:.1f} s wall / {rec['cpu_s']:.1f} s CPU" if "error" not in rec
                      else f"refused: {rec['error']}"), flush=True)
 
     rows = []
     for kind, name, p, v in plan:
-        recs = [r for r in done.values() if r["kind"] == kind and r["param"] == p and r["value"] == v
-                and json.loads(r["key"]) == json.loads(_key(kind, dict(BASE, **{p: v}), r["seed"]))]
+        keys = {_key(kind, _cfg(p, v), seed) for seed in (seeds if p != "case" else range(1))}
+        recs = [r for r in done.values() if r["key"] in keys]
         ok = [r for r in recs if "error" not in r]
         if not recs:
             continue
@@ -126,7 +143,7 @@ def main(argv=None) -> int:
              "| rms (px) | wall (s) | CPU (s) | load |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for kind, p, v, nr, nok, med, mx, cov, pc, wall, cpu, rms, load in rows:
-        lines.append(f"| {kind} | {p} | {v:g} | {nok}/{nr} | {100 * med:.3f} % | {100 * mx:.3f} % | {cov}/{nok} | "
+        lines.append(f"| {kind} | {p} | {_fmt(v)} | {nok}/{nr} | {100 * med:.3f} % | {100 * mx:.3f} % | {cov}/{nok} | "
                      f"{pc}/{nok} | {rms:.3g} | {wall:.1f} | {cpu:.1f} | {load:.1f} |")
     (OUT / "bench.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))

@@ -28,7 +28,7 @@ _PHOTO = (".jpg", ".jpeg", ".png")
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("input", metavar="INPUT", help="photo (.jpg/.jpeg/.png) or centreline (.csv, header x,y)")
     parser.add_argument("--n", required=True, metavar="N", help="windings of the rest shape (real > 0)")
-    parser.add_argument("--mm-per-px", default=None, metavar="S", help="pixel scale (mm per pixel); fitted when absent")
+    parser.add_argument("--mm-per-px", default=None, metavar="S", help="pixel scale (mm per pixel); with --length-mm it fixes the model's size, else that size is fitted")
     parser.add_argument("--length-mm", default=None, metavar="L", help="filament length L from the clamp to the tip (mm)")
     parser.add_argument("--diameter-mm", default=None, metavar="D", help="filament diameter d (mm)")
     parser.add_argument("--density", default=None, metavar="RHO", help="material density (kg/m^3)")

@@ -158,8 +158,20 @@ class Centreline:
 
     @property
     def path_length(self) -> float:
-        """Length of the polyline through the points in order, gaps bridged straight (px)."""
-        return float(np.sum(np.hypot(*np.diff(self.points, axis=0).T)))
+        """Length of the polyline through the points in order, gaps bridged straight (px),
+        decimated to steps of >= 3 % of the data's extent so that noise does not inflate it (a
+        noise sigma adds ~sigma^2 / step per step; a chord of 3 % of a coil's extent is short
+        of its arc by ~0.1 %)."""
+        p = self.points
+        if len(p) < 2:
+            return 0.0
+        step = 0.03 * float(np.max(np.ptp(p, axis=0)))
+        kept = [p[0]]
+        for q in p[1:-1]:
+            if np.hypot(*(q - kept[-1])) >= step:
+                kept.append(q)
+        kept.append(p[-1])
+        return float(np.sum(np.hypot(*np.diff(np.array(kept), axis=0).T)))
 
 
 def read_centreline_csv(path, *, gap_factor: float = 4.0) -> Centreline:
@@ -469,12 +481,29 @@ class FitResult:
         from scipy.signal import savgol_filter
 
         q = self.placement.to_model(self.centreline.points)
-        out = []
-        for sg in np.unique(self.centreline.segment):
-            sel = (self.centreline.segment == sg) & self.used
-            idx = np.flatnonzero(sel)
-            if idx.size < min_points:
+        # stretches: runs of used points in data order whose feet advance steadily along s (a
+        # jump in s, e.g. points that project onto a neighbouring strand, starts a new run)
+        seg = self.centreline.segment
+        runs, cur = [], []
+        for i in np.flatnonzero(self.used):
+            if cur and (seg[i] != seg[cur[-1]] or i != cur[-1] + 1):
+                runs.append(cur)
+                cur = []
+            cur.append(i)
+        if cur:
+            runs.append(cur)
+        pieces = []
+        for run in runs:
+            run = np.array(run)
+            ds = np.diff(self.s_foot[run])
+            if ds.size == 0:
                 continue
+            med = np.median(np.abs(ds))
+            sign = 1.0 if np.median(ds) >= 0 else -1.0
+            cut = np.flatnonzero((ds * sign <= 0) | (np.abs(ds) > 5.0 * max(med, 1e-12))) + 1
+            pieces += [p for p in np.split(run, cut) if p.size >= min_points]
+        out = []
+        for idx in pieces:
             qq, ss = q[idx], self.s_foot[idx]
             order = np.argsort(ss)
             qq, ss = qq[order], ss[order]

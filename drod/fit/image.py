@@ -80,10 +80,6 @@ class ExtractedCentreline:
     mask: np.ndarray
     skeleton: np.ndarray
 
-    @property
-    def diameter_px_value(self) -> float:
-        return self.diameter_px
-
 
 def read_photo(path) -> np.ndarray:
     """The photo as an (H, W, 3) uint8 array; ValueError if it cannot be read."""
