@@ -104,6 +104,8 @@ def run(args) -> int:
         "alpha": res.alpha,
         "alpha_interval": list(res.alpha_interval),
         "alpha_interval_reaches_fold": list(res.interval_at_fold),
+        "alpha_interval_profile": list(res.profile_interval),
+        "alpha_jackknife_sd": res.jackknife_sd,
         "stable_piece": res.piece,
         "rms_residual_mm": mm(res.rms_px),
         "rms_residual_px": res.rms_px,

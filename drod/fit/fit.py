@@ -28,7 +28,9 @@ best misfits are reported.
 Interval: the profile of the misfit S(alpha) = min over the placement of sum r^2 (inliers),
 crossing S_min + chi2_1(0.95) sigma^2 tau: sigma^2 the residual variance and tau = 1 + 2 sum rho_j
 the integrated autocorrelation of the residuals along the centreline (neighbouring pixels of a
-centreline do not err independently; tau counts how many of them make one independent point).
+centreline do not err independently; tau counts how many of them make one independent point),
+widened where needed to alpha +- t x the standard deviation of a block jackknife (10 stretches
+of the centreline left out in turn), which also sees errors correlated over long stretches.
 """
 
 from __future__ import annotations
@@ -63,10 +65,13 @@ class FitParams:
     # alpha, where the shape moves linearly with it; uniform in log alpha at large alpha, where
     # the boundary layer scales like alpha^(-1/3)); at least grid_min points per piece
     grid_alpha_ref: float = 10.0
-    grid_step: float = 0.15
+    grid_step: float = 0.12
     grid_min: int = 5
     # the coarse stage uses at most this many points (every k-th): placement only needs shape
-    coarse_points: int = 120
+    coarse_points: int = 250
+    # refinements started per piece from its best coarse points (a second start guards against
+    # a coarse grid point that lands in a neighbouring basin)
+    refine_starts: int = 2
     # ... and the refinement on each piece at most this many (the final fit and the interval
     # use every point)
     search_points: int = 600
@@ -108,11 +113,14 @@ class FitParams:
     # interval: profile search starts at this relative step from the optimum, bisection to xtol
     interval_step: float = 2e-3
     interval_xtol: float = 1e-4
+    # block jackknife over this many stretches of the centreline; the interval is the wider of
+    # the profile's and alpha +- t(0.975, K-1) x the jackknife's standard deviation
+    jackknife_blocks: int = 10
     # autocorrelation: lags up to max_lag points, summed while rho_j > 0 (initial positive
     # sequence, Geyer 1992)
     max_lag: int = 400
     # least_squares budgets
-    max_nfev_coarse: int = 20
+    max_nfev_coarse: int = 30
     max_nfev: int = 200
 
     def __post_init__(self):
@@ -444,6 +452,8 @@ class FitResult:
     alpha: float
     alpha_interval: tuple[float, float]
     interval_at_fold: tuple[bool, bool]
+    profile_interval: tuple[float, float]
+    jackknife_sd: float
     piece: int
     placement: Placement
     solution: object
@@ -751,8 +761,38 @@ def _fit_centreline(centreline, n, *, k_px_per_length, params, branch, log):
                 inner = mid
         edges.append(0.5 * (inner + outer))
         at_fold.append(False)
-    interval = (min(edges), max(edges))
+    interval_profile = (min(edges), max(edges))
     interval_at_fold = (at_fold[1], at_fold[0])
+
+    # block jackknife: refit with each of `jackknife_blocks` stretches of the centreline (equal
+    # counts of used points in arclength order) left out. Errors that are correlated along the
+    # filament over more than tau points (pixel locking of a centreline, a local misfit of the
+    # physics) move whole blocks, so the spread of these refits sees them where the profile,
+    # which assumes errors independent beyond tau, does not.
+    _, _, s_used, _ = prob.evaluate(x)
+    order = np.argsort(s_used)
+    blocks = np.array_split(order, prm.jackknife_blocks)
+    p_in = p_up[used]
+    jack = []
+    for blk in blocks:
+        keep = np.ones(n_used, bool)
+        keep[blk] = False
+        pj = _Problem(p_in[keep], placement.sigma, models=models, k_guess=k0, k=k_px_per_length)
+        try:
+            rj = _solve(pj, x, lower=lo, upper=hi, loss="linear", f_scale=1.0, max_nfev=prm.max_nfev)
+        except _ModelFailure:
+            continue
+        jack.append(float(rj.x[0]))
+    jack_sd = math.nan
+    interval = interval_profile
+    if len(jack) >= 3:
+        kb = len(jack)
+        jack_sd = math.sqrt((kb - 1) / kb * float(np.sum((np.array(jack) - np.mean(jack)) ** 2)))
+        from scipy.stats import t as student_t
+
+        half = float(student_t.ppf(0.975, kb - 1)) * jack_sd
+        interval = (max(min(interval_profile[0], alpha_fit - half), models.lo),
+                    min(max(interval_profile[1], alpha_fit + half), models.hi))
 
     # every point's residual and foot at the final placement (used or not)
     prob_all.alpha_fixed = None
@@ -794,6 +834,7 @@ def _fit_centreline(centreline, n, *, k_px_per_length, params, branch, log):
 
     final_sol = mdl.sol
     return FitResult(n=n, alpha=float(alpha_fit), alpha_interval=interval, interval_at_fold=interval_at_fold,
+                     profile_interval=interval_profile, jackknife_sd=jack_sd,
                      piece=best.piece, placement=placement, solution=final_sol, centreline=centreline,
                      residual_px=r_all, used=used, s_foot=s_all, rms_px=rms, sigma_px=math.sqrt(sigma2),
                      tau=tau, pieces=pieces, profile=profiles,
@@ -846,7 +887,7 @@ def _fit_on_branch(branch, p_up, seg, centreline, k0, k_fixed, prm: FitParams, s
         models = _PieceModels(branch, piece, prm, sampler)
         models_by_piece[piece.index] = models
         # coarse: placement fitted at each grid alpha, for every start
-        best = None
+        coarse = []
         for pl in starts:
             prob = _Problem(p_coarse, pl.sigma, models=models, k_guess=k0, k=k_fixed,
                             clamp_box=(pl.c_up, prm.clamp_box_fraction * k0))
@@ -860,23 +901,38 @@ def _fit_on_branch(branch, p_up, seg, centreline, k0, k_fixed, prm: FitParams, s
                                  f_scale=prm.coarse_loss_fraction * k0, max_nfev=prm.max_nfev_coarse)
                 except _ModelFailure:
                     continue
-                if best is None or res.cost < best[0]:
-                    best = (res.cost, a, res.x.copy(), pl)
+                coarse.append((res.cost, a, res.x.copy(), pl))
+        if not coarse:
+            continue
+        # refine the best `refine_starts` coarse points (distinct alphas), alpha free, robust
+        # loss; then once more at the MAD scale; keep the best
+        coarse.sort(key=lambda c: c[0])
+        picked = []
+        for c in coarse:
+            if all(c[1] != p[1] for p in picked):
+                picked.append(c)
+            if len(picked) == prm.refine_starts:
+                break
+        best = None
+        for _, a, xp, pl in picked:
+            prob = _Problem(p_search, pl.sigma, models=models, k_guess=k0, k=k_fixed)
+            lo, hi = _bounds(prob, models)
+            x0 = np.concatenate([[a], xp])
+            try:
+                res = _solve(prob, x0, lower=lo, upper=hi, loss="soft_l1", f_scale=prm.loss_scale_px,
+                             max_nfev=prm.max_nfev)
+                r = prob.fun(res.x)
+                fs = max(prm.loss_scale_mad * _mad_sigma(r), prm.loss_scale_floor)
+                res = _solve(prob, res.x, lower=lo, upper=hi, loss="soft_l1", f_scale=fs, max_nfev=prm.max_nfev)
+            except _ModelFailure:
+                continue
+            r = prob.fun(res.x)
+            score = float(np.sum(2.0 * (np.sqrt(1.0 + (r / prm.loss_scale_px) ** 2) - 1.0)))
+            if best is None or score < best[0]:
+                best = (score, res, pl)
         if best is None:
             continue
-        _, a, xp, pl = best
-        # refine with alpha free, robust loss, all points; then once more at the MAD scale
-        prob = _Problem(p_search, pl.sigma, models=models, k_guess=k0, k=k_fixed)
-        lo, hi = _bounds(prob, models)
-        x0 = np.concatenate([[a], xp])
-        try:
-            res = _solve(prob, x0, lower=lo, upper=hi, loss="soft_l1", f_scale=prm.loss_scale_px,
-                         max_nfev=prm.max_nfev)
-            r = prob.fun(res.x)
-            fs = max(prm.loss_scale_mad * _mad_sigma(r), prm.loss_scale_floor)
-            res = _solve(prob, res.x, lower=lo, upper=hi, loss="soft_l1", f_scale=fs, max_nfev=prm.max_nfev)
-        except _ModelFailure:
-            continue
+        _, res, pl = best
         prob = _Problem(p_up, pl.sigma, models=models, k_guess=k0, k=k_fixed)
         r = prob.fun(res.x)
         sig = _mad_sigma(r)
