@@ -54,9 +54,32 @@ def _json_value(v):
     return v
 
 
+# Most load increments of the ramp from rest that the command accepts (alpha / alpha_step): each
+# is one relaxation (>= ~1 ms); 100000 is minutes of work, and 1000 times what alpha = 5000 needs at
+# the default increment. --alpha 1e9 at the default increment (2e7 relaxations) is refused at once.
+MAX_INCREMENTS = 100_000
+
+
 def run(args) -> int:
     from drod.der import RelaxParams
     from drod.ramp import relax_from_rest
+    from drod.ramp.engine import DEFAULT_ALPHA_STEP
+
+    from drod.der import model as dm
+
+    if not args.allow_coarse:  # a rod too coarse is the more basic refusal: say that first
+        try:
+            dm.check_resolution(dm.check_n(args.n), dm.check_segments(args.segments), dm.check_alpha(args.alpha))
+        except OverflowError:  # the segments needed overflow a float: no resolution is enough
+            raise ValueError(f"--n {args.n:g} with --alpha {args.alpha:g} is beyond any resolution") from None
+    step = DEFAULT_ALPHA_STEP if args.alpha_step is None else args.alpha_step
+    if math.isfinite(args.alpha) and step > 0 and math.isfinite(step):
+        increments = math.ceil(abs(args.alpha) / step)
+        if increments > MAX_INCREMENTS:
+            raise ValueError(
+                f"--alpha {args.alpha:g} in increments of {step:g} is {increments} relaxations, more than "
+                f"{MAX_INCREMENTS}; raise --alpha-step"
+            )
 
     kw = {"method": args.method}
     if args.tol is not None:
