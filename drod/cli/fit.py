@@ -91,7 +91,9 @@ def run(args) -> int:
     try:
         res = fit_centreline(centreline, n, k_px_per_length=k_fixed, log=say)
     except RuntimeError as exc:  # the reference did not converge: a solver failure, not bad input
-        print(f"drod: {exc}")
+        import sys
+
+        print(f"drod: {exc}", file=sys.stderr)
         return 1
 
     k = res.placement.k
