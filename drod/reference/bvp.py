@@ -154,7 +154,9 @@ class ReferenceParams:
     n_nodes: int | None = None
     # Arclength weight: alpha_scale is the change in alpha counting like an RMS change of 1 rad
     # in theta (p_scale of drod.continuation). None = alpha_max / (2 pi n): over the whole run alpha
-    # sweeps alpha_max while theta changes by O(2 pi n), so both parts weigh alike.
+    # sweeps alpha_max while theta changes by O(2 pi n), so both parts weigh alike. This weight
+    # sets the step economy only: which folds are found does not depend on it (guard (G) on the
+    # stability eigenvalue, tests with alpha_scale 3 and 1e4).
     alpha_scale: float | None = None
     # Initial / maximal step in that weighted arclength. The whole branch has length
     # ~ 2 pi n * sqrt(2) * (1 + number of folds); ds_max = 0.4 gives >= ~20 points per fold

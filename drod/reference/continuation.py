@@ -18,7 +18,13 @@ u), and ``p_scale`` is the parameter change that counts as much as an RMS change
 step degenerates to natural continuation (fails at folds), if u dominates the steps crawl in p.
 
 Each step: tangent t from the bordered system [F_u F_p; (W t_prev)^T] t = [0; 1] (orientation kept
-by <t, t_prev>_W > 0), predictor z + ds t, Newton corrector on [F(z) = 0; <t, z - z_pred>_W = 0].
+by <t, t_prev>_W > 0), predictor z + ds t (+ ds^2 (t - t_prev) / (2 ds_prev) with
+``quadratic_predictor``), Newton corrector on [F(z) = 0; <t, z - z_pred>_W = 0] - a chord
+(Shamanskii) Newton with ``chord``: the bordered matrix is factored once at the predictor and
+refactored only when the updates stop contracting; the next tangent is solved by iterative
+refinement on that same factorisation (same last row W t). A stalled iterate is accepted only
+if its residual has fallen to newton_stall_residual of its start or to the problem's
+``residual_floor``.
 A step is rejected and ds halved when Newton fails or needs more than ``newton_max_iter``
 iterations, when the angle between successive tangents exceeds ``max_angle``, or when the
 corrector moved more than ``max_distance_ratio * |ds|`` from the predictor. Below ``ds_min`` the
