@@ -8,7 +8,7 @@ reach zero ("near folds": a fold pair that has disappeared through a cusp) are l
 section in alpha.
 
 Peers in the same run: XPPAUT's AUTO (optional extra ``auto``: xpplab) for the branch of n = 2
-(alpha 0 -> 400) and n = 5 (0 -> 25 n^3), and scipy's solve_bvp for one equilibrium (n = 2,
+(alpha 0 -> 400) and n = 3..7 (0 -> 25 n^3; --auto-ns), and scipy's solve_bvp for one equilibrium (n = 2,
 alpha = 100) at equal accuracy: median wall and CPU time of --repeats warm runs, both fold
 tables, each solver's fold change at its own doubled resolution.
 
@@ -284,6 +284,8 @@ def main(argv=None) -> int:
     ap.add_argument("--ns", default="2,3,4,5,6")
     ap.add_argument("--once", default="7", help="windings run once (comma list, may be empty)")
     ap.add_argument("--no-auto", action="store_true", help="skip the optional XPPAUT/AUTO peer timing")
+    ap.add_argument("--auto-ns", default="2,3,4,5,6,7",
+                    help="windings timed against AUTO (n = 2: alpha 0 -> 400, else 0 -> 25 n^3)")
     args = ap.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -304,7 +306,8 @@ def main(argv=None) -> int:
               f"near folds {r['near_folds']}", flush=True)
     autos = []
     if not args.no_auto:
-        for n, am in ((2, 400.0), (5, default_alpha_max(5))):
+        for n in [int(x) for x in args.auto_ns.split(",") if x]:
+            am = 400.0 if n == 2 else default_alpha_max(n)  # n = 2: the range 0 -> 400
             a = peer_auto(n, am, args.repeats)
             if a is None:
                 print("xpplab not installed: AUTO comparison skipped (pip install drod[auto])", flush=True)
