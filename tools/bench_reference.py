@@ -319,7 +319,9 @@ def main(argv=None) -> int:
                   f"wall; folds drod {len(a['reference']['folds'])}, AUTO {len(a['auto']['folds'])}; doubled-resolution "
                   f"rel change drod {a['reference']['doubled_max_rel_change']}, AUTO {a['auto']['doubled_max_rel_change']}",
                   flush=True)
-    bvp = peer_solve_bvp(2, 100.0, args.repeats)
+    # a single solve takes ~10 ms: three times the repeats, so that one noisy run on the shared
+    # machine cannot move the median
+    bvp = peer_solve_bvp(2, 100.0, 3 * args.repeats)
     if bvp is not None:
         print(f"equilibrium(2, 100): {1e3 * bvp['equilibrium']['cpu_s_median']:.1f} ms CPU, error "
               f"{bvp['equilibrium']['error']:.1e}; solve_bvp at equal accuracy (tol {bvp['equal_accuracy_tol']:g}): "
