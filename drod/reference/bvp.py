@@ -65,12 +65,11 @@ from threadpoolctl import threadpool_limits
 
 from drod.reference.continuation import ContinuationParams, continue_branch, newton_fixed_p
 
-try:  # LAPACK's selected-eigenvalue symmetric solver (syevx) and Cholesky (potrf / potrs);
-    # numpy has only all eigenvalues and no reusable factorisation
-    from scipy.linalg import eigh as _eigh
-    from scipy.linalg.lapack import dpotrf as _potrf, dpotrs as _potrs  # direct: no wrapper cost
-except ImportError:  # pragma: no cover - scipy optional: numpy's eigh, same eigenvalue
-    _eigh = _potrf = _potrs = None
+# LAPACK's selected-eigenvalue symmetric solver (syevx) and Cholesky (potrf / potrs), called
+# directly (no wrapper cost): numpy has only all eigenvalues and no reusable factorisation
+from scipy.linalg import eigh as _eigh
+from scipy.linalg.lapack import dpotrf as _potrf
+from scipy.linalg.lapack import dpotrs as _potrs
 
 __all__ = [
     "ReferenceParams",
@@ -309,15 +308,12 @@ class ChebyshevGrid:
         and a second Cholesky at rho - 2 r certifies that no eigenvalue lies below, i.e. that rho is
         lambda_0 and not a higher one. Anything failing falls back to :meth:`lowest_eigenvalue`'s
         direct solve. Same value either way to ~1e-13."""
-        if hint is not None and _potrf is not None:
+        if hint is not None:
             out = self._inverse_iteration(q, hint)
             if out is not None:
                 return out
         c = self.stability_matrix(q)
-        if _eigh is not None:
-            v = _eigh(c, subset_by_index=[0, 0], driver="evx", check_finite=False)[1][:, 0]
-        else:
-            v = np.linalg.eigh(c)[1][:, 0]
+        v = _eigh(c, subset_by_index=[0, 0], driver="evx", check_finite=False)[1][:, 0]
         return self._rayleigh(q, v), v
 
     def _inverse_iteration(self, q, hint):
@@ -361,18 +357,12 @@ class ChebyshevGrid:
     def lowest_eigenvalue(self, q: np.ndarray) -> float:
         """Lowest eigenvalue of (4) for the potential q (M+1,) at the nodes (1/L^2).
 
-        The eigenvector comes from LAPACK (selected-eigenvalue syevx, or numpy's full eigh); the
-        eigenvalue is its Rayleigh quotient evaluated as (|B v|^2 - sum q v^2) / |v|^2 with
-        C0 = B^T B: a sum of squares, accurate to ~eps |q|, where the eigensolver's own value
-        is only accurate to ~eps |C0| ~ eps M^4 (4e-7 at M = 400, measured); the quotient's
-        error is quadratic in the eigenvector's."""
-        c = self.stability_matrix(q)
-        if _eigh is not None:
-            v = _eigh(c, subset_by_index=[0, 0], driver="evx", check_finite=False)[1][:, 0]
-        else:
-            v = np.linalg.eigh(c)[1][:, 0]
-        bv = self.B @ v
-        return float((bv @ bv - np.dot(q[1:] * v, v)) / (v @ v))
+        The eigenvector comes from LAPACK (selected-eigenvalue syevx); the eigenvalue is its
+        Rayleigh quotient evaluated as (|B v|^2 - sum q v^2) / |v|^2 with C0 = B^T B: a sum of
+        squares, accurate to ~eps |q|, where the eigensolver's own value is only accurate to
+        ~eps |C0| ~ eps M^4 (4e-7 at M = 400, measured); the quotient's error is quadratic in the
+        eigenvector's."""
+        return self.lowest_eigenpair(q)[0]
 
     def coefficients(self, values: np.ndarray) -> np.ndarray:
         return self.V_inv @ values

@@ -64,6 +64,11 @@ import math
 from typing import Callable, Protocol
 
 import numpy as np
+# LAPACK's factor / solve split (getrf / getrs), which numpy does not expose (only the combined
+# gesv); called directly, because scipy.linalg.lu_factor's wrapper costs ~20 us a call, a tenth of
+# a solve
+from scipy.linalg.lapack import dgetrf as _getrf
+from scipy.linalg.lapack import dgetrs as _getrs
 
 __all__ = [
     "ContinuationProblem",
@@ -89,30 +94,17 @@ class ContinuationProblem(Protocol):
     def jacobian_p(self, u: np.ndarray, p: float) -> np.ndarray: ...
 
 
-try:  # LAPACK's factor / solve split (getrf / getrs): numpy exposes only the combined gesv.
-    # Called directly: scipy.linalg.lu_factor's wrapper costs ~20 us a call, a tenth of a solve.
-    from scipy.linalg.lapack import dgetrf as _getrf, dgetrs as _getrs
-except ImportError:  # pragma: no cover - scipy is optional; same results, one LU per solve
-    _getrf = _getrs = None
-
-
 class _Factor:
-    """An LU factorisation of a square matrix A that can be applied many times (chord Newton).
-    Without scipy it keeps A and solves afresh each time (numpy), which gives the same answers."""
+    """An LU factorisation of a square matrix A that can be applied many times (chord Newton)."""
 
     def __init__(self, A: np.ndarray):
         if not np.all(np.isfinite(A)):
             raise np.linalg.LinAlgError("non-finite matrix")
-        if _getrf is None:
-            self.A = A.copy()
-        else:
-            self.lu, self.piv, info = _getrf(A)
-            if info != 0:  # info > 0: an exactly zero pivot
-                raise np.linalg.LinAlgError("singular matrix")
+        self.lu, self.piv, info = _getrf(A)
+        if info != 0:  # info > 0: an exactly zero pivot
+            raise np.linalg.LinAlgError("singular matrix")
 
     def solve(self, b: np.ndarray) -> np.ndarray:
-        if _getrf is None:
-            return np.linalg.solve(self.A, b)
         x, info = _getrs(self.lu, self.piv, b)
         if info != 0:
             raise np.linalg.LinAlgError("getrs failed")
