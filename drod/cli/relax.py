@@ -62,14 +62,14 @@ MAX_INCREMENTS = 100_000
 
 def run(args) -> int:
     from drod.der import RelaxParams
+    from drod.der import model as dm
+    from drod.quantities import check_alpha, check_n, check_segments
     from drod.ramp import relax_from_rest
     from drod.ramp.engine import DEFAULT_ALPHA_STEP
 
-    from drod.der import model as dm
-
     if not args.allow_coarse:  # a rod too coarse is the more basic refusal: say that first
         try:
-            dm.check_resolution(dm.check_n(args.n), dm.check_segments(args.segments), dm.check_alpha(args.alpha))
+            dm.check_resolution(check_n(args.n), check_segments(args.segments), check_alpha(args.alpha))
         except OverflowError:  # the segments needed overflow a float: no resolution is enough
             raise ValueError(f"--n {args.n:g} with --alpha {args.alpha:g} is beyond any resolution") from None
     step = DEFAULT_ALPHA_STEP if args.alpha_step is None else args.alpha_step

@@ -44,15 +44,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from drod.der import tridiag
+from drod.quantities import check_alpha, check_n, check_segments
 
 __all__ = [
     "RodModel",
     "State",
     "Gravity",
     "GRAVITY",
-    "check_n",
-    "check_segments",
-    "check_alpha",
     "check_resolution",
     "estimated_curvature_error",
     "MAX_TURN_PER_EDGE",
@@ -71,26 +69,6 @@ __all__ = [
     "tangent",
     "energy_from_nodes",
 ]
-
-
-def check_n(n) -> float:
-    if isinstance(n, bool) or not isinstance(n, numbers.Real) or not math.isfinite(float(n)) or float(n) <= 0.0:
-        raise ValueError(f"n (number of windings) must be a finite real > 0, got {n!r}")
-    return float(n)
-
-
-def check_segments(segments) -> int:
-    if isinstance(segments, bool) or not isinstance(segments, numbers.Integral) or int(segments) < 2:
-        raise ValueError(f"segments must be an integer >= 2, got {segments!r}")
-    return int(segments)
-
-
-def check_alpha(alpha) -> float:
-    """alpha >= 0, finite: gravity pulls down (a negative alpha would be a rod pushed upwards, which
-    the reference and the scenarios reject too)."""
-    if isinstance(alpha, bool) or not isinstance(alpha, numbers.Real) or not math.isfinite(float(alpha)) or float(alpha) < 0:
-        raise ValueError(f"alpha must be a finite real number >= 0, got {alpha!r}")
-    return float(alpha)
 
 
 # Resolution limits of the DER (check_resolution). An edge may turn by at most 2 pi / 10 of the rest

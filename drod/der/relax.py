@@ -60,15 +60,13 @@ import numpy as np
 from drod.der import kernels as K
 from drod.der.model import (
     RodModel,
-    check_alpha,
-    check_n,
     check_resolution,
-    check_segments,
     hessian,
     nodes,
     rest_angles,
     shape_observables,
 )
+from drod.quantities import check_alpha, check_n, check_segments
 
 __all__ = ["RelaxParams", "RelaxResult", "RodProblem", "relax", "relax_batch", "METHODS"]
 

@@ -44,6 +44,7 @@ import numpy as np
 
 from drod.der import RelaxParams, RodProblem, relax, relax_batch
 from drod.der import model as dm
+from drod.quantities import check_alpha, check_n, check_segments
 
 __all__ = ["RampParams", "RampState", "Record", "Jump", "RampResult", "RampObserver", "run_ramp", "relax_from_rest",
            "RECORD_KEYS", "DEFAULT_ALPHA_STEP"]
@@ -336,7 +337,7 @@ def run_ramp(
         raise ValueError(f"params must be a RampParams, got {type(params).__name__}")
     relax_params = relax_params if relax_params is not None else RelaxParams()
     if not allow_coarse:
-        dm.check_resolution(dm.check_n(n), dm.check_segments(segments), params.alpha_max)
+        dm.check_resolution(check_n(n), check_segments(segments), params.alpha_max)
     eng = _Engine(n, segments, params, relax_params)
     path = params.path
     t0 = time.perf_counter()
@@ -468,13 +469,13 @@ def relax_from_rest(n, alpha, segments, *, params: RelaxParams | None = None, al
     for ob in observers:
         if not (callable(getattr(ob, "on_equilibrium", None)) and callable(getattr(ob, "on_jump", None))):
             raise ValueError(f"observers must have on_equilibrium and on_jump methods, got {ob!r}")
-    alpha = dm.check_alpha(alpha)
+    alpha = check_alpha(alpha)
     step = DEFAULT_ALPHA_STEP if alpha_step is None else alpha_step
     if isinstance(step, bool) or not isinstance(step, (int, float)) or not (math.isfinite(step) and step > 0):
         raise ValueError(f"alpha_step must be a finite positive number, got {step!r}")
     if alpha == 0.0:
         return relax(n, 0.0, segments, params=params, allow_coarse=allow_coarse)
-    n, segments = dm.check_n(n), dm.check_segments(segments)
+    n, segments = check_n(n), check_segments(segments)
     if not allow_coarse:
         dm.check_resolution(n, segments, alpha)
     t0 = time.perf_counter()

@@ -63,6 +63,7 @@ import numpy as np
 from numpy.polynomial import chebyshev as C
 from threadpoolctl import threadpool_limits
 
+from drod.quantities import check_alpha, check_n
 from drod.reference.continuation import ContinuationParams, continue_branch, newton_fixed_p
 
 # LAPACK's selected-eigenvalue symmetric solver (syevx) and Cholesky (potrf / potrs), called
@@ -108,24 +109,6 @@ def _blas_threads(count):
         return
     with threadpool_limits(limits=count, user_api="blas"):
         yield
-
-
-def _check_n(n) -> float:
-    if isinstance(n, bool) or not isinstance(n, (int, float, np.integer, np.floating)):
-        raise ValueError(f"n (number of windings) must be a real number > 0, got {n!r}")
-    n = float(n)
-    if not (n > 0 and math.isfinite(n)):
-        raise ValueError(f"n (number of windings) must be a finite number > 0, got {n!r}")
-    return n
-
-
-def _check_alpha(alpha, name="alpha", allow_zero=True) -> float:
-    if isinstance(alpha, bool) or not isinstance(alpha, (int, float, np.integer, np.floating)):
-        raise ValueError(f"{name} must be a real number, got {alpha!r}")
-    alpha = float(alpha)
-    if not math.isfinite(alpha) or alpha < 0 or (alpha == 0 and not allow_zero):
-        raise ValueError(f"{name} must be a finite number {'>=' if allow_zero else '>'} 0, got {alpha!r}")
-    return alpha
 
 
 def auto_nodes(n: float, alpha_max: float) -> int:
@@ -640,7 +623,7 @@ class Branch:
         alpha range holds ``alpha``, refined by Newton at fixed alpha from the linear
         interpolation along that piece. A piece whose refinement fails or lands on an unstable
         state (within round-off of a fold) is left out."""
-        alpha = _check_alpha(alpha)
+        alpha = check_alpha(alpha)
         out = []
         for piece in self.stable_pieces:
             if not piece.alpha_min <= alpha <= piece.alpha_max:
@@ -794,8 +777,8 @@ def compute_branch(n, *, alpha_max, params: ReferenceParams | None = None,
     ...). Raises ValueError for bad input, including an (n, alpha_max) whose default resolution
     exceeds :data:`MAX_NODES`.
     """
-    n = _check_n(n)
-    alpha_max = _check_alpha(alpha_max, "alpha_max", allow_zero=False)
+    n = check_n(n)
+    alpha_max = check_alpha(alpha_max, "alpha_max", allow_zero=False)
     prm, grid, scale = _setup(n, alpha_max, params)
     problem = RodBVP(n, grid)
     theta0 = problem.rest_shape()  # analytic, exact at alpha = 0
@@ -822,8 +805,8 @@ def equilibrium(n, alpha, *, params: ReferenceParams | None = None) -> Solution:
     one line) if the continuation or the final Newton refinement does not converge or the
     solution is unresolved. Returns a :class:`Solution`.
     """
-    n = _check_n(n)
-    alpha = _check_alpha(alpha)
+    n = check_n(n)
+    alpha = check_alpha(alpha)
     if alpha == 0.0:
         prm, grid, _ = _setup(n, 1.0, params)
         return Solution(n, 0.0, -2.0 * math.pi * n * grid.s, grid)
@@ -858,8 +841,8 @@ def stable_solutions(n, alpha, *, branch: Branch | None = None,
     compute_branch(n, alpha_max=max(1.25 alpha, default_alpha_max(n))), which lies past the last
     fold, so every piece of the branch that reaches this alpha is included. Pass ``branch`` to
     avoid recomputing it."""
-    n = _check_n(n)
-    alpha = _check_alpha(alpha)
+    n = check_n(n)
+    alpha = check_alpha(alpha)
     if branch is None:
         branch = compute_branch(n, alpha_max=max(1.25 * alpha, default_alpha_max(n), 1.0), params=params)
     elif abs(branch.n - n) > 0:
