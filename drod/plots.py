@@ -69,13 +69,7 @@ def smooth_branch(branch, quantity: str = "clamp_curvature", *, per_segment: int
     g = branch.grid
     # q is linear in theta: clamp curvature = D[0] . theta, tip angle = theta[M]
     w = g.D[0] if quantity == "clamp_curvature" else np.eye(g.m + 1)[-1]
-    fold_after = {f.index: f for f in branch.folds}
-    nodes = []  # (alpha, theta, stable or None at a fold)
-    for k in range(len(branch)):
-        nodes.append((float(branch.alpha[k]), branch.theta_nodes[k], bool(branch.stable[k])))
-        f = fold_after.get(k)
-        if f is not None and k + 1 < len(branch):
-            nodes.append((f.alpha, f.solution.theta_nodes, None))
+    nodes = [(nd.alpha, nd.theta, nd.stable) for nd in branch.nodes()]  # stable None at a fold
     if len(nodes) < 2:
         return [(bool(branch.stable[0]), branch.alpha.copy(), np.asarray(getattr(branch, quantity)))] if len(branch) else []
     U = np.array([np.concatenate((th, [a])) for a, th, _ in nodes])  # (K, M+2): theta nodes, alpha

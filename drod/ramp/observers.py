@@ -571,20 +571,21 @@ def _nice_ticks(lo: float, hi: float, count: int = 5) -> list[float]:
 
 def _stability_runs(branch) -> list[tuple[bool, np.ndarray]]:
     """The branch in (alpha, tip angle) as runs of equal stability, (stable, (K, 2) points), in
-    branch order; each located fold is inserted between its bracketing points and ends one run
-    and starts the next, so the runs meet at the folds."""
-    fold_after = {f.index: f for f in branch.folds}
-    a, t, st = np.asarray(branch.alpha, float), np.asarray(branch.tip_angle, float), np.asarray(branch.stable, bool)
+    branch order, the runs meeting at the folds (drod.reference.Branch.nodes)."""
     runs, cur, cur_st = [], [], None
-    for k in range(a.size):
-        if cur_st is not None and bool(st[k]) != cur_st:
+    for nd in branch.nodes():
+        pt = [nd.alpha, float(nd.theta[-1])]  # theta(1): the last Chebyshev node is s = 1
+        if nd.stable is None:  # a fold ends one run and starts the next
+            cur.append(pt)
+            if len(cur) >= 2:
+                runs.append((cur_st, np.asarray(cur)))
+            cur, cur_st = [pt], None
+            continue
+        if cur_st is not None and nd.stable != cur_st:
             runs.append((cur_st, np.asarray(cur)))
             cur = [cur[-1]]
-        cur_st = bool(st[k])
-        cur.append([a[k], t[k]])
-        f = fold_after.get(k)
-        if f is not None:
-            cur.append([f.alpha, f.tip_angle])
-    if len(cur) >= 2:
+        cur_st = nd.stable
+        cur.append(pt)
+    if len(cur) >= 2 and cur_st is not None:
         runs.append((cur_st, np.asarray(cur)))
     return runs

@@ -8,6 +8,7 @@ continuation from the rest shape, with its folds and linear stability.
 
 from drod.reference.bvp import (
     Branch,
+    BranchNode,
     Fold,
     ReferenceParams,
     RodBVP,
@@ -20,7 +21,7 @@ from drod.reference.bvp import (
     stable_solutions,
 )
 
-__all__ = ["Branch", "Fold", "ReferenceParams", "RodBVP", "Solution", "StablePiece", "auto_nodes",
+__all__ = ["Branch", "BranchNode", "Fold", "ReferenceParams", "RodBVP", "Solution", "StablePiece", "auto_nodes",
            "compute_branch", "default_alpha_max", "equilibrium", "stable_solutions"]
 
 from drod.reference.foldmap import FoldMap, FoldMapParams, compute_fold_map  # noqa: E402

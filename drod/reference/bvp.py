@@ -79,6 +79,7 @@ __all__ = [
     "Solution",
     "Fold",
     "StablePiece",
+    "BranchNode",
     "Branch",
     "compute_branch",
     "default_alpha_max",
@@ -610,6 +611,19 @@ class Branch:
         """The discretised problem this branch solves (same n, same grid)."""
         return RodBVP(self.n, self.grid)
 
+    def nodes(self) -> "list[BranchNode]":
+        """The branch points in branch order with each located fold inserted between the two points
+        that bracket it in arclength (``stable`` None and ``fold`` set at a fold, which joins the
+        runs on either side): the one walk of the branch that pieces, plots and recordings use."""
+        fold_after = {f.index: f for f in self.folds}
+        out = []
+        for k in range(len(self)):
+            out.append(BranchNode(float(self.alpha[k]), self.theta_nodes[k], bool(self.stable[k]), None))
+            f = fold_after.get(k)
+            if f is not None and k + 1 < len(self):
+                out.append(BranchNode(f.alpha, f.solution.theta_nodes, None, f))
+        return out
+
     @cached_property
     def stable_pieces(self) -> "list[StablePiece]":
         """The stable pieces of the branch in branch order: piece 0 is connected to the rest shape,
@@ -684,22 +698,21 @@ class StablePiece:
         return sol
 
 
+@dataclasses.dataclass(frozen=True, eq=False)
+class BranchNode:
+    """A point of :meth:`Branch.nodes`: load ``alpha``, node values ``theta`` (M+1,), ``stable``
+    (None at a fold) and the ``fold`` (None at an ordinary branch point)."""
+
+    alpha: float
+    theta: np.ndarray = dataclasses.field(repr=False)
+    stable: bool | None
+    fold: "Fold | None" = None
+
+
 def _stable_pieces(branch) -> "list[StablePiece]":
-    nodes_a, nodes_u, nodes_st, nodes_fold = [], [], [], []
-    fold_after = {f.index: f for f in branch.folds}
-    for k in range(len(branch)):
-        nodes_a.append(float(branch.alpha[k]))
-        nodes_u.append(branch.theta_nodes[k])
-        nodes_st.append(bool(branch.stable[k]))
-        nodes_fold.append(None)
-        f = fold_after.get(k)
-        if f is not None and k + 1 < len(branch):
-            nodes_a.append(f.alpha)
-            nodes_u.append(f.solution.theta_nodes)
-            nodes_st.append(None)  # the fold joins the pieces on either side
-            nodes_fold.append(f)
     pieces, run, lower = [], [], None
-    for a, u, st, f in zip(nodes_a, nodes_u, nodes_st, nodes_fold):
+    for node in branch.nodes():
+        a, u, st, f = node.alpha, node.theta, node.stable, node.fold
         if f is not None:
             if run:
                 run.append((f.alpha, u))
