@@ -10,7 +10,6 @@ the truth.
 from __future__ import annotations
 
 import json
-import math
 
 import numpy as np
 import pytest

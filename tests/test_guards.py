@@ -1,9 +1,7 @@
 """Guards: failures are caught and reported, never handed back as equilibria."""
 
-import math
 
 import numpy as np
-import pytest
 
 from drod.cli import main
 from drod.ramp import RampParams, expected_jumps, run_ramp

@@ -3,13 +3,13 @@ output, rerun recordings that read back."""
 
 import csv
 import json
-import math
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from drod.cli import main
+from helpers import interrupt_ramps
 from drod.der.model import RodModel, gradient, hessian
 from drod.ramp import RampParams, compare_jumps, run_ramp
 from drod.reference import compute_branch
@@ -223,19 +223,6 @@ def test_rrd_reads_back(full_run):
     assert "/reference/folds" in static and any(p.startswith("/reference/branch") for p in static)
 
 
-class _Interrupt:
-    def __init__(self, after):
-        self.after, self.seen = after, 0
-
-    def on_equilibrium(self, record, state):
-        self.seen += 1
-        if self.seen >= self.after:
-            raise KeyboardInterrupt
-
-    def on_jump(self, jump, state):
-        pass
-
-
 def test_interrupted_run_resumes_to_the_same_result(tmp_path, full_run, monkeypatch):
     import drod.ramp as cmd  # drod ramp looks run_ramp up here at call time
 
@@ -243,13 +230,7 @@ def test_interrupted_run_resumes_to_the_same_result(tmp_path, full_run, monkeypa
     out = tmp_path / "out"
     full_rows = list(csv.DictReader((full_run / "equilibria.csv").open()))
     # interrupt after 2/3 of the equilibria (past the up-jump), through an extra observer
-    stop = _Interrupt(after=2 * len(full_rows) // 3)
-    real = cmd.run_ramp
-
-    def interrupted(*a, observers=(), **k):
-        return real(*a, observers=list(observers) + [stop], **k)
-
-    monkeypatch.setattr(cmd, "run_ramp", interrupted)
+    real, stop = interrupt_ramps(monkeypatch, 2 * len(full_rows) // 3)
     assert main(["ramp", str(scen), "--out", str(out), "--quiet"]) == 130
     kept = list(csv.DictReader((out / "equilibria.csv").open()))
     assert len(kept) == stop.after  # every accepted equilibrium was written

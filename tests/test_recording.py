@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from drod.cli import main
+from helpers import interrupt_ramps
 from drod.ramp.observers import RECORDING_ID_FILE, SnapParams
 
 pytest.importorskip("rerun")
@@ -193,19 +194,6 @@ def test_each_jump_has_its_frames(run):
     assert [("snap1" in texts[0]), ("snap2" in texts[1])] == [True, True]
 
 
-class _Interrupt:
-    def __init__(self, after):
-        self.after, self.seen = after, 0
-
-    def on_equilibrium(self, record, state):
-        self.seen += 1
-        if self.seen >= self.after:
-            raise KeyboardInterrupt
-
-    def on_jump(self, jump, state):
-        pass
-
-
 def _recording_ids(path: Path) -> list[str]:
     return [r.recording_id for r in RrdReader(path).recordings()]
 
@@ -216,9 +204,7 @@ def test_recording_ids_distinct_per_run_shared_by_a_resumed_run(tmp_path, run, m
     scen = _scenario(tmp_path)
     out = tmp_path / "out"
     n_rows = len(list(csv.DictReader((run / "equilibria.csv").open())))
-    stop = _Interrupt(after=2 * n_rows // 3)  # past the up-jump
-    real = cmd.run_ramp
-    monkeypatch.setattr(cmd, "run_ramp", lambda *a, observers=(), **k: real(*a, observers=list(observers) + [stop], **k))
+    real, _ = interrupt_ramps(monkeypatch, 2 * n_rows // 3)  # past the up-jump
     assert main(["ramp", str(scen), "--out", str(out), "--quiet"]) == 130
     monkeypatch.setattr(cmd, "run_ramp", real)
     assert main(["ramp", str(scen), "--out", str(out), "--resume", "--quiet"]) == 0

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import csv
 import json
-import math
 import os
 import subprocess
 import sys
@@ -17,6 +16,7 @@ import numpy as np
 import pytest
 
 from drod.cli import main
+from helpers import interrupt_ramps
 from drod.ramp import RampParams, compare_jumps, expected_jumps, run_ramp
 from drod.ramp.check import (
     predict_jumps,
@@ -169,26 +169,8 @@ def _one_error_line(err: str) -> str:
     return err
 
 
-class _Interrupt:
-    def __init__(self, after):
-        self.after, self.seen = after, 0
-
-    def on_equilibrium(self, record, state):
-        self.seen += 1
-        if self.seen >= self.after:
-            raise KeyboardInterrupt
-
-    def on_jump(self, jump, state):
-        pass
-
-
 def _interrupt_after(monkeypatch, k):
-    import drod.ramp as api
-
-    real = api.run_ramp
-    stop = _Interrupt(after=k)
-    monkeypatch.setattr(api, "run_ramp", lambda *a, observers=(), **kw: real(*a, observers=list(observers) + [stop], **kw))
-    return real
+    return interrupt_ramps(monkeypatch, k)[0]
 
 
 def test_resume_refuses_a_run_made_with_other_numerics(tmp_path, monkeypatch, capsys):

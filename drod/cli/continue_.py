@@ -21,9 +21,10 @@ from __future__ import annotations
 import argparse
 import csv
 import json
-import math
 import sys
 from pathlib import Path
+
+from drod.cli.main import number_arg
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -35,21 +36,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="output directory (default out/continue-n{N})")
 
 
-def _number(text, name: str) -> float:
-    try:
-        v = float(text)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a number, got {text!r}") from None
-    if not math.isfinite(v) or v <= 0:
-        raise ValueError(f"{name} must be a finite number > 0, got {text!r}")
-    return v
-
-
 def run(args) -> int:
     from drod.reference import default_alpha_max
 
-    n = _number(args.n, "--n")
-    alpha_max = default_alpha_max(n) if args.alpha_max is None else _number(args.alpha_max, "--alpha-max")
+    n = number_arg(args.n, "--n")
+    alpha_max = default_alpha_max(n) if args.alpha_max is None else number_arg(args.alpha_max, "--alpha-max")
     out = Path(args.out) if args.out is not None else Path(f"out/continue-n{n:g}")
 
     from drod import plots

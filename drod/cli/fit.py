@@ -19,8 +19,9 @@ from __future__ import annotations
 import argparse
 import csv
 import json
-import math
 from pathlib import Path
+
+from drod.cli.main import number_arg
 
 _PHOTO = (".jpg", ".jpeg", ".png")
 
@@ -40,26 +41,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quiet", action="store_true", help="print only the result line")
 
 
-def _number(text, name: str, *, allow_zero: bool = False) -> float | None:
-    if text is None:
-        return None
-    try:
-        v = float(text)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a number, got {text!r}") from None
-    if not math.isfinite(v) or v < 0 or (v == 0 and not allow_zero):
-        raise ValueError(f"{name} must be a finite number {'>=' if allow_zero else '>'} 0, got {text!r}")
-    return v
-
-
 def run(args) -> int:
-    n = _number(args.n, "--n")
-    mm_per_px = _number(args.mm_per_px, "--mm-per-px")
-    length_mm = _number(args.length_mm, "--length-mm")
-    diameter_mm = _number(args.diameter_mm, "--diameter-mm")
-    density = _number(args.density, "--density")
-    tol_l = _number(args.length_tol_mm, "--length-tol-mm", allow_zero=True)
-    tol_d = _number(args.diameter_tol_mm, "--diameter-tol-mm", allow_zero=True)
+    n = number_arg(args.n, "--n")
+    mm_per_px = number_arg(args.mm_per_px, "--mm-per-px")
+    length_mm = number_arg(args.length_mm, "--length-mm")
+    diameter_mm = number_arg(args.diameter_mm, "--diameter-mm")
+    density = number_arg(args.density, "--density")
+    tol_l = number_arg(args.length_tol_mm, "--length-tol-mm", allow_zero=True)
+    tol_d = number_arg(args.diameter_tol_mm, "--diameter-tol-mm", allow_zero=True)
     src = Path(args.input)
     if not src.is_file():
         raise ValueError(f"no such input file: {src}")

@@ -29,6 +29,8 @@ import shutil
 import time
 from pathlib import Path
 
+from drod.cli.main import number_arg
+
 _CSV_COLUMNS = ("n", "alpha", "kind", "fold_index", "curve", "point", "tip_angle", "clamp_curvature")
 
 
@@ -46,16 +48,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="skip the confirmation of each cusp by compute_branch either side")
     parser.add_argument("--no-figure", action="store_true", help="do not draw foldmap.png")
     parser.add_argument("--quiet", action="store_true", help="no progress lines")
-
-
-def _number(text, name: str) -> float:
-    try:
-        v = float(text)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a number, got {text!r}") from None
-    if not math.isfinite(v) or v <= 0:
-        raise ValueError(f"{name} must be a finite number > 0, got {text!r}")
-    return v
 
 
 def _integer(text, name: str) -> int:
@@ -106,13 +98,13 @@ def write_outputs(fmap, out: Path, *, figure: bool = True, extra: dict | None = 
 def run(args) -> int:
     from drod.reference.foldmap import FoldMapParams, compute_fold_map
 
-    n_min = _number(args.n_min, "--n-min")
-    n_max = _number(args.n_max, "--n-max")
+    n_min = number_arg(args.n_min, "--n-min")
+    n_max = number_arg(args.n_max, "--n-max")
     if not n_min < n_max:
         raise ValueError(f"--n-min must be below --n-max, got {n_min:g} and {n_max:g}")
     workers = min(2, os.cpu_count() or 1) if args.workers is None else _integer(args.workers, "--workers")
     prm = FoldMapParams() if args.seed_spacing is None else FoldMapParams(
-        seed_spacing=_number(args.seed_spacing, "--seed-spacing"))
+        seed_spacing=number_arg(args.seed_spacing, "--seed-spacing"))
     out = Path(args.out) if args.out is not None else Path(f"out/folds-n{n_min:g}-{n_max:g}")
     work = out / "work"
     if work.exists() and not args.resume:

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import math
 import os
 import sys
 
@@ -26,6 +27,20 @@ _COMMANDS = {
     "fit": ("drod.cli.fit", "fit a photographed (or digitised) filament: alpha, its stable state, Young's modulus"),
     "folds": ("drod.cli.folds", "the fold map over the winding number n: folds, cusps, multistable regions"),
 }
+
+
+def number_arg(text, flag: str, *, allow_zero: bool = False) -> float | None:
+    """A command-line number ``text`` for ``flag``: finite and > 0 (>= 0 with ``allow_zero``);
+    None stays None (an option not given). ValueError names the flag (one line, exit 2)."""
+    if text is None:
+        return None
+    try:
+        v = float(text)
+    except (TypeError, ValueError):
+        raise ValueError(f"{flag} must be a number, got {text!r}") from None
+    if not math.isfinite(v) or v < 0 or (v == 0 and not allow_zero):
+        raise ValueError(f"{flag} must be a finite number {'>=' if allow_zero else '>'} 0, got {text!r}")
+    return v
 
 
 class _Parser(argparse.ArgumentParser):

@@ -28,7 +28,6 @@ import sys
 import threading
 import time
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 import warp as wp

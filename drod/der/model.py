@@ -38,7 +38,6 @@ against; the tridiagonal algebra they need is drod/der/tridiag.py. Nothing here 
 from __future__ import annotations
 
 import math
-import numbers
 from dataclasses import dataclass, field
 
 import numpy as np

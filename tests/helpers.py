@@ -1,0 +1,30 @@
+"""Helpers shared by the test modules (imported as ``helpers``: pytest puts tests/ on sys.path)."""
+
+from __future__ import annotations
+
+
+class InterruptAfter:
+    """A ramp observer that raises KeyboardInterrupt at the ``after``-th accepted equilibrium: an
+    interrupted run, as Ctrl-C interrupts it, for the resume tests."""
+
+    def __init__(self, after: int):
+        self.after, self.seen = after, 0
+
+    def on_equilibrium(self, record, state):
+        self.seen += 1
+        if self.seen >= self.after:
+            raise KeyboardInterrupt
+
+    def on_jump(self, jump, state):
+        pass
+
+
+def interrupt_ramps(monkeypatch, after: int):
+    """Make ``drod ramp`` (which looks drod.ramp.run_ramp up at call time) stop at its ``after``-th
+    equilibrium. Returns (the real run_ramp, the observer)."""
+    import drod.ramp as api
+
+    real = api.run_ramp
+    stop = InterruptAfter(after)
+    monkeypatch.setattr(api, "run_ramp", lambda *a, observers=(), **kw: real(*a, observers=list(observers) + [stop], **kw))
+    return real, stop
