@@ -30,11 +30,14 @@ def _fold_tol(n: float, n_segments: int) -> float:
     return n**2 / n_segments**2
 
 
-def _landing_tol(alpha: float, n_segments: int) -> float:
-    """Tolerance on the clamp curvature of a landing state against the reference at the same
-    alpha: 0.1 alpha^1.5 / N^2. The DER's clamp-curvature error is second order with a constant
-    that grows like alpha^1.5 (measured 0.04-0.066 alpha^1.5 for alpha = 50..620, n = 2 and 3)."""
-    return 0.1 * alpha**1.5 / n_segments**2
+def _landing_shape_tol(n: float, n_segments: int) -> float:
+    """Tolerance on the landing state's shape error against the reference state of the same shape
+    (max edge-angle difference, rad): 24 n^2 / N^2. The DER's angle error is C_n h^2 with C_n =
+    20 (n = 2) and 48 (n = 3) (results/failure/README.md, der_error); 24 n^2 leaves a margin of >= 2
+    and is still far below the > 1 rad between coexisting states at the same load, so a landing
+    matched to the wrong state fails (a clamp-curvature tolerance could not tell them apart:
+    states at the same tip height share the clamp curvature)."""
+    return 24.0 * n**2 / n_segments**2
 
 
 def der_fold(n: float, segments: int, phi: np.ndarray, alpha: float) -> tuple[float, np.ndarray]:
@@ -94,9 +97,11 @@ def test_n2_one_jump_each_way_at_the_reference_folds(ramp2, branch2):
     jumps = compare_jumps(ramp2.jumps, branch2.folds, n=2, branch=branch2)
     for j in jumps:
         assert j["relative_error"] < _fold_tol(2, N), j
-        # the landing state is a stable DER equilibrium on the reference's stable branch
+        # the landing state is a stable DER equilibrium: the reference state of its shape, on the
+        # piece an ideal ramp reaches (up: piece 1, reached by one snap; down: back on piece 0)
         assert j["after"]["stable"]
-        assert j["landing_clamp_curvature_error"] < _landing_tol(j["after"]["alpha"], N), j
+        assert j["landing_shape_error"] < _landing_shape_tol(2, N), j
+    assert [j["landing_piece"] for j in jumps] == [1, 0]
 
 
 @pytest.mark.slow
@@ -139,10 +144,13 @@ def test_n3_two_jumps_each_way(n):
     assert res.success, res.message
     assert sum(j.direction == "up" for j in res.jumps) == 2
     assert sum(j.direction == "down" for j in res.jumps) == 2
-    for j in compare_jumps(res.jumps, br.folds, n=n, branch=br):
+    jumps = compare_jumps(res.jumps, br.folds, n=n, branch=br)
+    for j in jumps:
         assert j["relative_error"] < _fold_tol(n, N), j
         assert j["after"]["stable"]
-        assert j["landing_clamp_curvature_error"] < _landing_tol(j["after"]["alpha"], N), j
+        assert j["landing_shape_error"] < _landing_shape_tol(n, N), j
+    # two snaps up (pieces 0 -> 1 -> 2), two down (2 -> 1 -> 0)
+    assert [j["landing_piece"] for j in jumps] == [1, 2, 1, 0]
 
 
 # ---------------------------------------------------------------------------------------------
