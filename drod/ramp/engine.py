@@ -46,8 +46,29 @@ from drod.der import RelaxParams, RodProblem, relax, relax_batch
 from drod.der import model as dm
 from drod.quantities import check_alpha, check_n, check_segments
 
-__all__ = ["RampParams", "RampState", "Record", "Jump", "RampResult", "RampObserver", "run_ramp", "relax_from_rest",
+__all__ = ["check_path", "RampParams", "RampState", "Record", "Jump", "RampResult", "RampObserver", "run_ramp", "relax_from_rest",
            "RECORD_KEYS", "DEFAULT_ALPHA_STEP"]
+
+
+def check_path(path) -> tuple[float, ...]:
+    """A load path: >= 2 finite alpha waypoints >= 0, starting at 0, no piece of zero length.
+    Returns it as floats; ValueError names what is wrong (the one check of a path: scenarios
+    prefix their file and key)."""
+    try:
+        path = tuple(float(a) for a in path)
+    except (TypeError, ValueError):
+        raise ValueError(f"must be a sequence of numbers, got {path!r}") from None
+    if len(path) < 2:
+        raise ValueError(f"needs at least two alpha waypoints, got {list(path)!r}")
+    if not all(math.isfinite(a) for a in path):
+        raise ValueError(f"must hold finite alphas, got {list(path)!r}")
+    if path[0] != 0.0:
+        raise ValueError(f"must start at 0 (the rest shape is the only state known without a ramp), got {path[0]!r}")
+    if any(a < 0 for a in path):
+        raise ValueError(f"holds a negative alpha (gravity cannot pull upwards here): {list(path)!r}")
+    if any(a == b for a, b in zip(path, path[1:])):
+        raise ValueError(f"repeats a waypoint (a piece of zero length): {list(path)!r}")
+    return path
 
 
 @dataclass(frozen=True)
@@ -80,12 +101,10 @@ class RampParams:
     max_relaxations: int = 1_000_000
 
     def __post_init__(self):
-        path = tuple(float(a) for a in self.path)
-        object.__setattr__(self, "path", path)
-        if len(path) < 2 or path[0] != 0.0 or any(a < 0 or not math.isfinite(a) for a in path):
-            raise ValueError(f"load path must start at 0 and hold >= 2 finite alphas >= 0, got {list(path)}")
-        if any(a == b for a, b in zip(path, path[1:])):
-            raise ValueError(f"load path repeats a waypoint: {list(path)}")
+        try:
+            object.__setattr__(self, "path", check_path(self.path))
+        except ValueError as exc:
+            raise ValueError(f"load path {exc}") from None
         for name in ("step", "fold_tol", "continuity_tol", "max_predictor"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not (v > 0 and math.isfinite(v)):

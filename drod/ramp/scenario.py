@@ -50,6 +50,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from drod.ramp.engine import check_path
+
 __all__ = ["Scenario", "RodSpec", "LoadSpec", "RelaxSpec", "DetectSpec", "OutputSpec", "load_scenario", "parse_scenario",
            "implied_equilibria", "MAX_EQUILIBRIA", "MIN_FOLD_TOL", "MAX_SEGMENTS"]
 
@@ -240,16 +242,10 @@ def parse_scenario(data: dict[str, Any], *, source: str = "") -> Scenario:
     load_t = _take(data, "load", "table", src, "", required=True)
     _no_unknown(load_t, {"path", "step", "max_equilibria"}, src, "load")
     path = _take(load_t, "path", "numbers", src, "load", required=True)
-    if len(path) < 2:
-        raise ValueError(f"{_where(src, 'load.path')} needs at least two alpha waypoints, got {list(path)!r}")
-    if path[0] != 0.0:
-        raise ValueError(
-            f"{_where(src, 'load.path')} must start at 0 (the rest shape is the only state known without a ramp), got {path[0]!r}"
-        )
-    if any(a < 0 for a in path):
-        raise ValueError(f"{_where(src, 'load.path')} holds a negative alpha (gravity cannot pull upwards here): {list(path)!r}")
-    if any(a == b for a, b in zip(path, path[1:])):
-        raise ValueError(f"{_where(src, 'load.path')} repeats a waypoint (a piece of zero length): {list(path)!r}")
+    try:
+        path = check_path(path)
+    except ValueError as exc:
+        raise ValueError(f"{_where(src, 'load.path')} {exc}") from None
     step = _take(load_t, "step", "number", src, "load", required=True)
     _positive(step, "load.step", src)
     max_eq = _take(load_t, "max_equilibria", "int", src, "load", default=MAX_EQUILIBRIA)
