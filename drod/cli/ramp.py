@@ -167,7 +167,7 @@ def _run(args, sc, out, run_dir, params, relax_params, use_richardson) -> int:
             "relaxations": totals["relaxations"],
             "iterations": totals["iterations"],
             "rejected_unstable": totals["rejected_unstable"],
-            # relaxations / iterations cover the whole run, or (false) only the part after a resume
+            # of the whole run: a resumed run counts what an uninterrupted one does
         },
         "numerics": {"fold_tol": params.fold_tol, "richardson": use_richardson},
         "reference_check": None if check is None else check.to_dict(),
