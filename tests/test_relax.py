@@ -153,9 +153,9 @@ def test_ramp_past_the_fold_reports_the_snap():
 
 
 def test_ramp_observer_sees_every_increment():
-    # 175 is 5 below the fold: the one-launch samples are not one smooth branch to the continuity
-    # tolerance there (their trapezoid residual is ~0.16/L at K = 16), so the ramp runs, and its
-    # observers see every accepted equilibrium in order
+    # The N = 20 rod's fold lies in (181.2, 181.25) (measured: relax_from_rest snaps at 181.25): at
+    # 181.2 the one-launch path's load step falls below its floor (1e-3 alpha) before the target,
+    # so the ramp runs, and its observers see every accepted equilibrium in order
     class Seen:
         def __init__(self):
             self.alphas, self.jumps = [], []
@@ -167,29 +167,34 @@ def test_ramp_observer_sees_every_increment():
             self.jumps.append(jump)
 
     seen = Seen()
-    r = relax_from_rest(2, 175.0, 20, observers=[seen])
+    r = relax_from_rest(2, 181.2, 20, observers=[seen], allow_coarse=True)
     assert r.converged and "ramp of" in r.message
-    assert seen.alphas[0] == 0.0 and seen.alphas[-1] == 175.0 and seen.jumps == []
+    assert seen.alphas[0] == 0.0 and seen.alphas[-1] == 181.2 and seen.jumps == []
     assert seen.alphas == sorted(seen.alphas) and np.all(np.diff(seen.alphas) <= DEFAULT_ALPHA_STEP + 1e-9)
     assert f"ramp of {len(seen.alphas)} equilibria" in r.message
     with pytest.raises(ValueError, match="observers"):
         relax_from_rest(2, 10.0, 10, observers=[3])
 
 
-def test_one_launch_samples_and_the_ramp_agree():
-    """Far from a fold the samples pass the smooth-branch check (one launch); the ramp through the
-    engine reaches the same equilibrium (both within tol = 1e-10 rad of it)."""
+@pytest.mark.parametrize("method", ["preconditioned", "viscous"])
+def test_one_launch_samples_and_the_ramp_agree(method):
+    """Far from a fold the one-launch path (the followed branch for the tridiagonal methods, the
+    samples for the explicit ones) passes its smooth-branch check; the ramp through the engine
+    reaches the same equilibrium (both within tol = 1e-10 rad of it)."""
     from drod.ramp import RampParams, run_ramp
 
-    fast = relax_from_rest(2, 60.0, 40)
+    fast = relax_from_rest(2, 60.0, 40, params=RelaxParams(method=method))
     assert fast.converged and "one launch" in fast.message
     ramp = run_ramp(2, 40, RampParams(path=(0.0, 60.0), step=5.0))
     assert np.abs(ramp.last_result.phi - fast.phi).max() < 1e-9
 
 
 def test_ramp_step_size_does_not_change_the_equilibrium():
-    fine = relax_from_rest(2, 170.0, 30, alpha_step=5.0)
-    coarse = relax_from_rest(2, 170.0, 30)
+    # viscous: the one-launch samples fail 10 below the fold, so both calls ramp, in steps of 5 and 50
+    p = RelaxParams(method="viscous")
+    fine = relax_from_rest(2, 170.0, 30, alpha_step=5.0, params=p)
+    coarse = relax_from_rest(2, 170.0, 30, params=p)
+    assert "ramp of" in fine.message and "ramp of" in coarse.message
     assert np.abs(fine.phi - coarse.phi).max() < 1e-9  # both within tol = 1e-10 rad of the same state
 
 

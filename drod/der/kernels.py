@@ -40,6 +40,9 @@ __all__ = [
     "RodBatch",
     "RelaxOutput",
     "relax_rods",
+    "FollowSettings",
+    "FollowOutput",
+    "follow_rods",
     "thomas_solve",
     "min_eigenvalue",
     "inertia",
@@ -109,6 +112,26 @@ def load_hessian(j: int, h: f64, alpha: f64, phi_j: f64) -> f64:
 def load_gradient_alpha(j: int, h: f64, phi_j: f64) -> f64:
     """d(load_gradient)/d(alpha): the load direction of the branch tangent."""
     return h * load_weight(j, h) * wp.cos(phi_j)
+
+
+@wp.func
+def load_hessian_alpha(j: int, h: f64, phi_j: f64) -> f64:
+    """d(load_hessian)/d(alpha) = d(load_gradient_alpha)/d(phi_j)."""
+    return -h * load_weight(j, h) * wp.sin(phi_j)
+
+
+@wp.func
+def load_third(j: int, h: f64, alpha: f64, phi_j: f64) -> f64:
+    """d(load_hessian)/d(phi_j): the third derivative of the load energy."""
+    return -alpha * h * load_weight(j, h) * wp.cos(phi_j)
+
+
+@wp.func
+def load_branch_terms(j: int, h: f64, alpha: f64, phi_j: f64) -> wp.vec3d:
+    """(load_gradient_alpha, load_third, load_hessian_alpha) from one sine and one cosine."""
+    hw = h * load_weight(j, h)
+    c = wp.cos(phi_j)
+    return wp.vec3d(hw * c, -alpha * hw * c, -hw * wp.sin(phi_j))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -476,20 +499,16 @@ def relax_kernel(
                out_energy, out_kinetic, out_inertia, out_min_eig, out_tangent)
 
 
-@wp.kernel
-def newton_relax_kernel(
-    offsets: wp.array(dtype=wp.int32), kappa0: wp.array(dtype=f64), alpha: wp.array(dtype=f64),
-    mass: wp.array(dtype=f64), phi: wp.array(dtype=f64), vel: wp.array(dtype=f64), grad: wp.array(dtype=f64),
+@wp.func
+def tri_relax(
+    b: int, phi: wp.array(dtype=f64), vel: wp.array(dtype=f64), grad: wp.array(dtype=f64),
     hd: wp.array(dtype=f64), he: wp.array(dtype=f64), cp: wp.array(dtype=f64), dp: wp.array(dtype=f64),
-    trial: wp.array(dtype=f64),
+    trial: wp.array(dtype=f64), start: int, n_edges: int, k0: f64, a: f64,
     method: int, tol: f64, max_iterations: int, momentum: f64, pivot_floor_rel: f64, max_backtracks: int,
-    max_step: f64, divergence_factor: f64, observe: wp.array(dtype=wp.int32),
-    out_status: wp.array(dtype=wp.int32), out_iterations: wp.array(dtype=wp.int32), out_residual: wp.array(dtype=f64),
-    out_energy: wp.array(dtype=f64), out_kinetic: wp.array(dtype=f64), out_inertia: wp.array(dtype=wp.int32),
-    out_min_eig: wp.array(dtype=f64), out_tangent: wp.array(dtype=f64),
-    out_trace: wp.array(dtype=f64), trace_len: int,
-):
-    """Tridiagonally preconditioned relaxations of one rod per thread (methods 2 and 3).
+    max_step: f64, divergence_factor: f64, out_trace: wp.array(dtype=f64), trace_len: int,
+) -> wp.vec3d:
+    """Tridiagonally preconditioned relaxation of one rod (methods 2 and 3) from phi (velocity vel);
+    returns (status, steps, residual).
 
     preconditioned: heavy-ball pseudo-dynamics in the metric of P = H + E (modified LDL^T, see
         tri_ldl_solve; P is re-factored every step, one Thomas sweep, O(N)):
@@ -506,11 +525,6 @@ def newton_relax_kernel(
     Convergence every step: max(||P^-1 g||_inf, ||momentum v||_inf) < tol (P = H for newton), i.e. the
     next step's size. If trace_len > 0 the energy after step k is written to out_trace[b*trace_len+k].
     """
-    b = wp.tid()
-    start = int(offsets[b])
-    n_edges = int(offsets[b + 1]) - start
-    k0 = kappa0[b]
-    a = alpha[b]
     h = f64(1.0) / f64(n_edges)
     # the lowest eigenvalue of the bending part of H is ~ (pi/2)^2 h: the floor is relative to it
     floor = f64(0.0)
@@ -597,12 +611,247 @@ def newton_relax_kernel(
             out_trace[b * trace_len + it] = e_cur
         it += 1
         rod_gradient(phi, start, n_edges, k0, a, grad)
+    return wp.vec3d(f64(status), f64(it), res)
 
-    out_status[b] = wp.int32(status)
-    out_iterations[b] = wp.int32(it)
-    out_residual[b] = res
+
+@wp.kernel
+def newton_relax_kernel(
+    offsets: wp.array(dtype=wp.int32), kappa0: wp.array(dtype=f64), alpha: wp.array(dtype=f64),
+    mass: wp.array(dtype=f64), phi: wp.array(dtype=f64), vel: wp.array(dtype=f64), grad: wp.array(dtype=f64),
+    hd: wp.array(dtype=f64), he: wp.array(dtype=f64), cp: wp.array(dtype=f64), dp: wp.array(dtype=f64),
+    trial: wp.array(dtype=f64),
+    method: int, tol: f64, max_iterations: int, momentum: f64, pivot_floor_rel: f64, max_backtracks: int,
+    max_step: f64, divergence_factor: f64, observe: wp.array(dtype=wp.int32),
+    out_status: wp.array(dtype=wp.int32), out_iterations: wp.array(dtype=wp.int32), out_residual: wp.array(dtype=f64),
+    out_energy: wp.array(dtype=f64), out_kinetic: wp.array(dtype=f64), out_inertia: wp.array(dtype=wp.int32),
+    out_min_eig: wp.array(dtype=f64), out_tangent: wp.array(dtype=f64),
+    out_trace: wp.array(dtype=f64), trace_len: int,
+):
+    """The tridiagonally preconditioned relaxation (tri_relax) of one rod per thread, then the end
+    state's observables (rod_finish)."""
+    b = wp.tid()
+    start = int(offsets[b])
+    n_edges = int(offsets[b + 1]) - start
+    k0 = kappa0[b]
+    a = alpha[b]
+    r = tri_relax(b, phi, vel, grad, hd, he, cp, dp, trial, start, n_edges, k0, a, method, tol, max_iterations,
+                  momentum, pivot_floor_rel, max_backtracks, max_step, divergence_factor, out_trace, trace_len)
+    out_status[b] = wp.int32(int(r[0]))
+    out_iterations[b] = wp.int32(int(r[1]))
+    out_residual[b] = r[2]
     rod_finish(b, phi, vel, mass, start, n_edges, k0, a, int(observe[b]), hd, he, cp, trial,
                out_energy, out_kinetic, out_inertia, out_min_eig, out_tangent)
+
+
+# ---------------------------------------------------------------------------------------------
+# The branch from the rest shape, followed in one launch
+# ---------------------------------------------------------------------------------------------
+FOLLOW_RUNNING = 0
+FOLLOW_REACHED = 1  # the target load was reached along one smooth stable branch
+FOLLOW_UNDERFLOW = 2  # the load step fell below its floor: a fold (or a hard stretch) ahead
+FOLLOW_BUDGET = 3  # max_steps trial steps used up
+FOLLOW_FAILED = 4  # the start state has a singular or indefinite Hessian
+FOLLOW_NAMES = {FOLLOW_REACHED: "reached", FOLLOW_UNDERFLOW: "step_underflow", FOLLOW_BUDGET: "budget",
+                FOLLOW_FAILED: "failed"}
+
+
+@wp.func
+def rod_branch_derivatives(
+    phi: wp.array(dtype=f64), start: int, n_edges: int, alpha: f64, hessian_ready: int, hd: wp.array(dtype=f64),
+    he: wp.array(dtype=f64), cp: wp.array(dtype=f64), rhs: wp.array(dtype=f64), t1: wp.array(dtype=f64),
+    t2: wp.array(dtype=f64), s3: wp.array(dtype=f64),
+) -> int:
+    """At the equilibrium phi: the branch tangent t1 = dphi/dalpha = -H^-1 dg/dalpha and its
+    derivative t2 = d^2phi/dalpha^2 = -H^-1 (E3 t1^2 + 2 G t1) (E3 = load_third, G =
+    load_hessian_alpha; reference drod.der.model.second_tangent). H is evaluated unless
+    ``hessian_ready`` (hd, he hold H(phi)); s3 is scratch. Returns 1, or 0 if H is not positive
+    definite (t1, t2 then undefined)."""
+    h = f64(1.0) / f64(n_edges)
+    if hessian_ready == 0:
+        rod_hessian(phi, start, n_edges, alpha, hd, he)
+    for j in range(n_edges):
+        terms = load_branch_terms(j, h, alpha, phi[start + j])
+        rhs[start + j] = -terms[0]
+        t2[start + j] = terms[1]  # parked until t1 is known
+        s3[start + j] = terms[2]
+    ok = int(1)
+    if tri_ldl_solve(hd, he, rhs, start, n_edges, LDL_POSITIVE, f64(0.0), cp, t1)[0] < f64(0.0):
+        ok = 0
+    if ok == 1:
+        for j in range(n_edges):
+            i = start + j
+            tj = t1[i]
+            rhs[i] = -(t2[i] * tj * tj + f64(2.0) * s3[i] * tj)
+        if tri_ldl_solve(hd, he, rhs, start, n_edges, LDL_POSITIVE, f64(0.0), cp, t2)[0] < f64(0.0):
+            ok = 0
+    return ok
+
+
+@wp.func
+def curvature_norm(v: wp.array(dtype=f64), start: int, n_edges: int) -> f64:
+    """max over nodes of the discrete curvature of the angle field v (1/L; drod.der.model.curvature)."""
+    inv_h = f64(n_edges)
+    r = f64(2.0) * wp.abs(v[start]) * inv_h
+    for j in range(1, n_edges):
+        r = wp.max(r, wp.abs(v[start + j] - v[start + j - 1]) * inv_h)
+    return r
+
+
+@wp.kernel
+def follow_kernel(
+    offsets: wp.array(dtype=wp.int32), kappa0: wp.array(dtype=f64), alpha: wp.array(dtype=f64),
+    mass: wp.array(dtype=f64), phi: wp.array(dtype=f64), vel: wp.array(dtype=f64), grad: wp.array(dtype=f64),
+    hd: wp.array(dtype=f64), he: wp.array(dtype=f64), cp: wp.array(dtype=f64), dp: wp.array(dtype=f64),
+    trial: wp.array(dtype=f64), acc: wp.array(dtype=f64), t_acc: wp.array(dtype=f64), t2_acc: wp.array(dtype=f64),
+    t_new: wp.array(dtype=f64), t2_new: wp.array(dtype=f64),
+    method: int, tol: f64, max_iterations: int, momentum: f64, pivot_floor_rel: f64, max_backtracks: int,
+    max_step: f64, divergence_factor: f64,
+    continuity_tol: f64, first_step: f64, min_step: f64, max_steps: int, growth: f64, max_newton: int,
+    contraction: f64, observe: wp.array(dtype=wp.int32),
+    out_status: wp.array(dtype=wp.int32), out_iterations: wp.array(dtype=wp.int32), out_residual: wp.array(dtype=f64),
+    out_energy: wp.array(dtype=f64), out_kinetic: wp.array(dtype=f64), out_inertia: wp.array(dtype=wp.int32),
+    out_min_eig: wp.array(dtype=f64), out_tangent: wp.array(dtype=f64), out_trace: wp.array(dtype=f64),
+    out_follow: wp.array(dtype=wp.int32), out_alpha: wp.array(dtype=f64), out_steps: wp.array(dtype=wp.int32),
+    out_rejected: wp.array(dtype=wp.int32), out_newton: wp.array(dtype=wp.int32),
+):
+    """The stable branch from the rest shape (phi holds it: the equilibrium at alpha = 0) followed to
+    the load alpha[b], one rod per thread, then relaxed there by tri_relax (method 2 or 3).
+
+    Each step from the accepted equilibrium (phi_k, alpha_k) to alpha_k + d:
+      predict: phi_k + d t_k + d^2/2 t2_k (t = dphi/dalpha, t2 = d^2phi/dalpha^2, rod_branch_derivatives);
+      correct: Newton, phi <- phi - H^-1 g, every Hessian positive definite (LDL_POSITIVE), each step
+               at most max_step rad and at most ``contraction`` times the one before, at most
+               max_newton steps, until the Newton step, or its a-posteriori estimate r_k^2 / r_{k-1},
+               is below 5e-4 continuity_tol h rad (curvature noise 1e-3 continuity_tol);
+      check:   the corrected trapezoid rule (Euler-Maclaurin) on the derivatives at both ends,
+               phi_{k+1} - phi_k = d/2 (t_k + t_{k+1}) + d^2/12 (t2_k - t2_{k+1}) + O(d^5), must hold
+               to continuity_tol in curvature (1/L; the ramps' continuity measure): both ends lie on
+               one smooth branch. A snap to another branch, a saddle, or a corrector that does not
+               contract rejects the step.
+    The first step is first_step times the branch's load scale at rest, |t| / |t2| in curvature
+    (54 for n = 2, 115 for n = 3, 300 for n = 5), at most the target.
+    Step control: d <- d min(growth, 0.8 (continuity_tol/err)^(1/5)) after an accepted step; a
+    rejected one is retried at d max(1/4, min(1/2, that factor)). Ends FOLLOW_REACHED, or
+    FOLLOW_UNDERFLOW when d < min_step alpha (a fold ahead), or FOLLOW_BUDGET after max_steps trials.
+    Only a reached target is relaxed, from the path's end state to tol (the result's status, steps
+    and residual are then the relaxation's own, ``out_iterations`` counting the path's Newton steps
+    too), and observed (rod_finish).
+    """
+    b = wp.tid()
+    start = int(offsets[b])
+    n_edges = int(offsets[b + 1]) - start
+    k0 = kappa0[b]
+    target = alpha[b]
+    h = f64(1.0) / f64(n_edges)
+    inv_h = f64(n_edges)
+    for j in range(n_edges):
+        acc[start + j] = phi[start + j]
+    fstatus = int(FOLLOW_RUNNING)
+    if rod_branch_derivatives(acc, start, n_edges, f64(0.0), 0, hd, he, cp, dp, t_acc, t2_acc, trial) == 0:
+        fstatus = FOLLOW_FAILED
+    path_tol = wp.max(f64(5e-4) * continuity_tol * h, tol)
+    a_cur = f64(0.0)
+    # the branch's load scale at rest, |t| / |t2| in curvature
+    d_next = first_step * curvature_norm(t_acc, start, n_edges) / wp.max(curvature_norm(t2_acc, start, n_edges), f64(1e-300))
+    steps = int(0)
+    rejected = int(0)
+    newton = int(0)
+    while fstatus == FOLLOW_RUNNING:
+        if steps + rejected >= max_steps:
+            fstatus = FOLLOW_BUDGET
+            break
+        remaining = target - a_cur
+        d = wp.min(d_next, remaining)
+        last = int(0)
+        a_new = a_cur + d
+        if d >= remaining:
+            last = 1
+            a_new = target
+            d = remaining
+        for j in range(n_edges):
+            i = start + j
+            phi[i] = acc[i] + d * t_acc[i] + f64(0.5) * d * d * t2_acc[i]
+        ok = int(0)
+        ready = int(0)
+        prev = f64(wp.inf)
+        k = int(0)
+        while k < max_newton:
+            rod_gradient(phi, start, n_edges, k0, a_new, grad)
+            rod_hessian(phi, start, n_edges, a_new, hd, he)
+            r = tri_ldl_solve(hd, he, grad, start, n_edges, LDL_POSITIVE, f64(0.0), cp, dp)[0]
+            newton += 1
+            if r < f64(0.0):
+                break  # H indefinite or singular: a saddle, or past a fold
+            if r < path_tol:
+                ok = 1
+                ready = 1  # hd, he hold H(phi)
+                break
+            if r > max_step or r > contraction * prev:
+                break  # too far from the branch, or not contracting
+            for j in range(n_edges):
+                phi[start + j] = phi[start + j] - dp[start + j]
+            if k > 0 and r * r < path_tol * prev:
+                ok = 1  # a posteriori: the next Newton step ~ (r / prev) r is below path_tol
+                break
+            prev = r
+            k += 1
+        err = f64(wp.inf)
+        if ok == 1:
+            if rod_branch_derivatives(phi, start, n_edges, a_new, ready, hd, he, cp, dp, t_new, t2_new, trial) == 1:
+                # curvature (1/L) of phi_{k+1} - (phi_k + the corrected trapezoid increment)
+                err = f64(0.0)
+                dev_prev = f64(0.0)
+                for j in range(n_edges):
+                    i = start + j
+                    dev = phi[i] - acc[i] - f64(0.5) * d * (t_acc[i] + t_new[i]) - d * d / f64(12.0) * (t2_acc[i] - t2_new[i])
+                    kap = dev - dev_prev
+                    if j == 0:
+                        kap = f64(2.0) * dev
+                    err = wp.max(err, wp.abs(kap) * inv_h)
+                    dev_prev = dev
+                if not wp.isfinite(err):
+                    err = f64(wp.inf)
+        fac = f64(0.5)
+        if err < f64(wp.inf):
+            fac = f64(0.8) * wp.pow(continuity_tol / wp.max(err, f64(1e-300)), f64(0.2))
+        if err <= continuity_tol:
+            for j in range(n_edges):
+                i = start + j
+                acc[i] = phi[i]
+                t_acc[i] = t_new[i]
+                t2_acc[i] = t2_new[i]
+            a_cur = a_new
+            steps += 1
+            d_next = d * wp.min(growth, fac)
+            if last == 1:
+                fstatus = FOLLOW_REACHED
+        else:
+            rejected += 1
+            d_next = d * wp.max(f64(0.25), wp.min(f64(0.5), fac))
+            if d_next < min_step * target:
+                fstatus = FOLLOW_UNDERFLOW
+    out_follow[b] = wp.int32(fstatus)
+    out_alpha[b] = a_cur
+    out_steps[b] = wp.int32(steps)
+    out_rejected[b] = wp.int32(rejected)
+    out_newton[b] = wp.int32(newton)
+    for j in range(n_edges):
+        i = start + j
+        phi[i] = acc[i]
+        vel[i] = f64(0.0)
+    if fstatus == FOLLOW_REACHED:
+        res = tri_relax(b, phi, vel, grad, hd, he, cp, dp, trial, start, n_edges, k0, target, method, tol,
+                        max_iterations, momentum, pivot_floor_rel, max_backtracks, max_step, divergence_factor,
+                        out_trace, 0)
+        out_status[b] = wp.int32(int(res[0]))
+        out_iterations[b] = wp.int32(int(res[1]) + newton)
+        out_residual[b] = res[2]
+        rod_finish(b, phi, vel, mass, start, n_edges, k0, target, int(observe[b]), hd, he, cp, trial,
+                   out_energy, out_kinetic, out_inertia, out_min_eig, out_tangent)
+    else:
+        out_status[b] = wp.int32(STATUS_RUNNING)
+        out_iterations[b] = wp.int32(newton)
+        out_residual[b] = f64(wp.nan)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -727,9 +976,10 @@ class _Workspace:
     N = 100 before caching). One cache per thread (relax_batch may run chunks concurrently).
     """
 
-    PER_ROD = ("kappa0", "alpha", "dt", "damping", "lam", "res", "e", "ke", "min_eig")
-    PER_ROD_INT = ("status", "iters", "inertia", "observe")
-    PER_EDGE = ("mass", "inv_mass", "phi", "vel", "grad", "hd", "he", "cp", "dp", "trial", "tangent")
+    PER_ROD = ("kappa0", "alpha", "dt", "damping", "lam", "res", "e", "ke", "min_eig", "f_alpha")
+    PER_ROD_INT = ("status", "iters", "inertia", "observe", "f_status", "f_steps", "f_rejected", "f_newton")
+    PER_EDGE = ("mass", "inv_mass", "phi", "vel", "grad", "hd", "he", "cp", "dp", "trial", "tangent",
+                "acc", "t_acc", "t2_acc", "t_new", "t2_new")
 
     def __init__(self, sizes: tuple):
         B = len(sizes)
@@ -739,7 +989,8 @@ class _Workspace:
         z = lambda n, dtype=wp.float64: wp.zeros(n, dtype=dtype, device=DEVICE)  # noqa: E731
         self.offsets = wp.array(offsets, dtype=wp.int32, device=DEVICE)
         self.rod = {k: z(B) for k in self.PER_ROD}
-        self.status, self.iters, self.inertia, self.observe = (z(B, wp.int32) for _ in self.PER_ROD_INT)
+        self.ints = {k: z(B, wp.int32) for k in self.PER_ROD_INT}
+        self.status, self.iters, self.inertia, self.observe = (self.ints[k] for k in self.PER_ROD_INT[:4])
         self.edge = {k: z(int(offsets[-1])) for k in self.PER_EDGE}
         self.trace = z(1)
         # CPU Warp arrays' numpy views alias their memory and never move: take them once
@@ -748,6 +999,7 @@ class _Workspace:
         self.np_rod = {k: a.numpy() for k, a in self.rod.items()}
         self.np_status, self.np_iters, self.np_inertia = self.status.numpy(), self.iters.numpy(), self.inertia.numpy()
         self.np_observe = self.observe.numpy()
+        self.np_ints = {k: a.numpy() for k, a in self.ints.items()}
         self.commands = {}  # recorded launches, keyed by their scalar arguments
 
 
@@ -770,11 +1022,9 @@ def _workspace(sizes: tuple) -> _Workspace:
     return ws
 
 
-def relax_rods(batch: RodBatch, settings: KernelSettings, *, trace_len: int = 0) -> RelaxOutput:
-    """Relax a batch of rods in one launch (one rod per thread); ``trace_len`` = K > 0 (tridiagonal
-    methods only) records the energy after each of the first K steps."""
+def _load_batch(batch: RodBatch) -> "_Workspace":
+    """The workspace of this batch layout with the batch's inputs written in."""
     _init()
-    B = len(batch.sizes)
     ws = _workspace(tuple(int(n) for n in batch.sizes))
     pe, pr = ws.np_edge, ws.np_rod
     pe["phi"][:] = batch.phi0
@@ -785,7 +1035,50 @@ def relax_rods(batch: RodBatch, settings: KernelSettings, *, trace_len: int = 0)
     pr["alpha"][:] = batch.alpha
     pr["min_eig"][:] = math.nan
     ws.np_observe[:] = batch.observe
-    method = METHOD_NAMES[settings.method]
+    return ws
+
+
+def _tridiagonal_scalars(settings: KernelSettings) -> list:
+    """The scalar arguments of tri_relax, in its order (method .. divergence_factor)."""
+    return [METHOD_NAMES[settings.method], float(settings.tol), int(settings.max_iterations),
+            float(settings.momentum), float(settings.pivot_floor), int(settings.max_backtracks),
+            float(settings.newton_max_step), float(settings.divergence_factor)]
+
+
+def _run(ws: "_Workspace", kernel, B: int, inputs: list, outputs: list, *, record: bool = True) -> float:
+    """Launch ``kernel`` over the batch; returns the launch's wall time.
+
+    A recorded launch replays without re-packing ~25 arguments (a third of the Python cost of a
+    warm-started relax at N = 100); the arrays are the workspace's, so only the scalars key it."""
+    key = (kernel.key, B) + tuple(x for x in inputs + outputs if not isinstance(x, wp.array))
+    cmd = ws.commands.get(key) if record else None
+    if cmd is None:
+        cmd = wp.launch(kernel, dim=B, inputs=inputs, outputs=outputs, device=DEVICE, record_cmd=True)
+        if record:
+            ws.commands[key] = cmd
+    t0 = time.perf_counter()
+    cmd.launch()
+    wp.synchronize_device(DEVICE)
+    return time.perf_counter() - t0
+
+
+def _relax_output(ws: "_Workspace", B: int, wall: float, trace_len: int = 0) -> RelaxOutput:
+    pe, pr = ws.np_edge, ws.np_rod
+    return RelaxOutput(
+        status=[STATUS_NAMES.get(int(s), "diverged") for s in ws.np_status],
+        iterations=ws.np_iters.copy(), residual=pr["res"].copy(), energy=pr["e"].copy(),
+        kinetic=pr["ke"].copy(), inertia=ws.np_inertia.copy(), min_eigenvalue=pr["min_eig"].copy(),
+        phi=pe["phi"].copy(), tangent=pe["tangent"].copy(), offsets=ws.offsets_np.copy(),
+        trace=ws.trace.numpy().reshape(B, trace_len).copy() if trace_len else None, wall_s=wall,
+    )
+
+
+def relax_rods(batch: RodBatch, settings: KernelSettings, *, trace_len: int = 0) -> RelaxOutput:
+    """Relax a batch of rods in one launch (one rod per thread); ``trace_len`` = K > 0 (tridiagonal
+    methods only) records the energy after each of the first K steps."""
+    ws = _load_batch(batch)
+    B = len(batch.sizes)
+    pe, pr = ws.np_edge, ws.np_rod
     tridiagonal = settings.method in TRIDIAGONAL_METHODS
     if trace_len:
         ws.trace = wp.full(B * trace_len, math.nan, dtype=wp.float64, device=DEVICE)
@@ -794,9 +1087,7 @@ def relax_rods(batch: RodBatch, settings: KernelSettings, *, trace_len: int = 0)
     if tridiagonal:
         kernel = newton_relax_kernel
         inputs = [ws.offsets, r["kappa0"], r["alpha"], w["mass"], w["phi"], w["vel"], w["grad"], w["hd"], w["he"],
-                  w["cp"], w["dp"], w["trial"], method, float(settings.tol), int(settings.max_iterations),
-                  float(settings.momentum), float(settings.pivot_floor), int(settings.max_backtracks),
-                  float(settings.newton_max_step), float(settings.divergence_factor), ws.observe]
+                  w["cp"], w["dp"], w["trial"]] + _tridiagonal_scalars(settings) + [ws.observe]
         outputs = outputs + [ws.trace, int(trace_len)]
     else:
         kernel = relax_kernel
@@ -805,28 +1096,63 @@ def relax_rods(batch: RodBatch, settings: KernelSettings, *, trace_len: int = 0)
         pr["lam"][:] = batch.lam
         pe["inv_mass"][:] = 1.0 / batch.mass
         inputs = [ws.offsets, r["kappa0"], r["alpha"], r["dt"], r["damping"], r["lam"], w["mass"], w["inv_mass"],
-                  w["phi"], w["vel"], w["grad"], w["hd"], w["he"], w["cp"], w["dp"], method, float(settings.tol),
-                  int(settings.max_iterations), int(settings.check_interval), float(settings.divergence_factor),
-                  ws.observe]
-    # A recorded launch replays without re-packing ~25 arguments (a third of the Python cost of a
-    # warm-started relax at N = 100); the arrays are the workspace's, so only the scalars key it.
-    key = (kernel.key, B) + tuple(x for x in inputs + outputs if not isinstance(x, wp.array))
-    cmd = None if trace_len else ws.commands.get(key)
-    if cmd is None:
-        cmd = wp.launch(kernel, dim=B, inputs=inputs, outputs=outputs, device=DEVICE, record_cmd=True)
-        if not trace_len:
-            ws.commands[key] = cmd
-    t0 = time.perf_counter()
-    cmd.launch()
-    wp.synchronize_device(DEVICE)
-    wall = time.perf_counter() - t0
-    return RelaxOutput(
-        status=[STATUS_NAMES.get(int(s), "diverged") for s in ws.np_status],
-        iterations=ws.np_iters.copy(), residual=pr["res"].copy(), energy=pr["e"].copy(),
-        kinetic=pr["ke"].copy(), inertia=ws.np_inertia.copy(), min_eigenvalue=pr["min_eig"].copy(),
-        phi=pe["phi"].copy(), tangent=pe["tangent"].copy(), offsets=ws.offsets_np.copy(),
-        trace=ws.trace.numpy().reshape(B, trace_len).copy() if trace_len else None, wall_s=wall,
-    )
+                  w["phi"], w["vel"], w["grad"], w["hd"], w["he"], w["cp"], w["dp"], METHOD_NAMES[settings.method],
+                  float(settings.tol), int(settings.max_iterations), int(settings.check_interval),
+                  float(settings.divergence_factor), ws.observe]
+    wall = _run(ws, kernel, B, inputs, outputs, record=not trace_len)
+    return _relax_output(ws, B, wall, trace_len)
+
+
+@dataclass(frozen=True)
+class FollowSettings:
+    """The scalars of follow_kernel's path (validated upstream by drod.der.relax.FollowParams):
+    ``first_step`` is a multiple of the branch's load scale at rest, ``min_step`` a fraction of each
+    rod's target load."""
+
+    continuity_tol: float
+    first_step: float
+    min_step: float
+    max_steps: int
+    growth: float
+    max_newton: int
+    contraction: float
+
+
+@dataclass
+class FollowOutput:
+    """Per-rod results of one follow launch: ``relax`` the relaxation at the target (meaningful where
+    ``follow`` is "reached"); ``follow`` (B,) names (FOLLOW_NAMES); ``alpha_reached`` the last
+    accepted load, ``steps`` / ``rejected`` the accepted and rejected load steps, ``newton`` the
+    Newton steps of the path (each (B,))."""
+
+    relax: RelaxOutput
+    follow: list
+    alpha_reached: np.ndarray
+    steps: np.ndarray
+    rejected: np.ndarray
+    newton: np.ndarray
+
+
+def follow_rods(batch: RodBatch, settings: KernelSettings, follow: FollowSettings) -> FollowOutput:
+    """Follow each rod's branch from the rest shape (``batch.phi0``, an equilibrium at alpha = 0) to
+    its load ``batch.alpha`` and relax it there (tridiagonal methods), one launch (follow_kernel)."""
+    if settings.method not in TRIDIAGONAL_METHODS:
+        raise ValueError(f"follow_rods relaxes with the tridiagonal methods {TRIDIAGONAL_METHODS}, not {settings.method!r}")
+    ws = _load_batch(batch)
+    B = len(batch.sizes)
+    w, r, ints = ws.edge, ws.rod, ws.ints
+    inputs = ([ws.offsets, r["kappa0"], r["alpha"], w["mass"], w["phi"], w["vel"], w["grad"], w["hd"], w["he"],
+               w["cp"], w["dp"], w["trial"], w["acc"], w["t_acc"], w["t2_acc"], w["t_new"], w["t2_new"]]
+              + _tridiagonal_scalars(settings)
+              + [float(follow.continuity_tol), float(follow.first_step), float(follow.min_step), int(follow.max_steps),
+                 float(follow.growth), int(follow.max_newton), float(follow.contraction), ws.observe])
+    outputs = [ws.status, ws.iters, r["res"], r["e"], r["ke"], ws.inertia, r["min_eig"], w["tangent"], ws.trace,
+               ints["f_status"], r["f_alpha"], ints["f_steps"], ints["f_rejected"], ints["f_newton"]]
+    wall = _run(ws, follow_kernel, B, inputs, outputs)
+    ni = ws.np_ints
+    return FollowOutput(relax=_relax_output(ws, B, wall), follow=[FOLLOW_NAMES.get(int(s), "failed") for s in ni["f_status"]],
+                        alpha_reached=ws.np_rod["f_alpha"].copy(), steps=ni["f_steps"].copy(),
+                        rejected=ni["f_rejected"].copy(), newton=ni["f_newton"].copy())
 
 
 # Scratch arrays of the single-system calls, per size and per thread (a ramp calls them ~10^3 times
@@ -941,3 +1267,25 @@ def probe_pointwise(a, b, *, inv_h: float, kappa0: float) -> tuple[np.ndarray, n
     wp.launch(_probe_pointwise_kernel, dim=a.size, inputs=[wp.array(a, dtype=wp.float64, device=DEVICE),
               wp.array(b, dtype=wp.float64, device=DEVICE), float(inv_h), float(kappa0), oc, on], device=DEVICE)
     return oc.numpy(), on.numpy()
+
+
+@wp.kernel
+def _probe_branch_kernel(n_edges: int, alpha: f64, phi: wp.array(dtype=f64), hd: wp.array(dtype=f64),
+                         he: wp.array(dtype=f64), cp: wp.array(dtype=f64), rhs: wp.array(dtype=f64),
+                         t1: wp.array(dtype=f64), t2: wp.array(dtype=f64), s3: wp.array(dtype=f64),
+                         out: wp.array(dtype=wp.int32)):
+    out[0] = wp.int32(rod_branch_derivatives(phi, 0, n_edges, alpha, 0, hd, he, cp, rhs, t1, t2, s3))
+
+
+def probe_branch_derivatives(alpha: float, phi) -> tuple[np.ndarray, np.ndarray] | None:
+    """(dphi/dalpha, d^2phi/dalpha^2) (N,) at ``phi`` through rod_branch_derivatives, or None where
+    the Hessian is not positive definite."""
+    _init()
+    phi = np.ascontiguousarray(phi, dtype=np.float64)
+    N = phi.size
+    z = lambda k: wp.zeros(k, dtype=wp.float64, device=DEVICE)  # noqa: E731
+    hd, he, cp, rhs, t1, t2, s3 = (z(N) for _ in range(7))
+    out = wp.zeros(1, dtype=wp.int32, device=DEVICE)
+    wp.launch(_probe_branch_kernel, dim=1, inputs=[N, float(alpha), wp.array(phi, dtype=wp.float64, device=DEVICE),
+                                                    hd, he, cp, rhs, t1, t2, s3, out], device=DEVICE)
+    return (t1.numpy(), t2.numpy()) if out.numpy()[0] == 1 else None

@@ -48,6 +48,7 @@ from drod.quantities import check_alpha, check_n, check_segments
 __all__ = [
     "RodModel",
     "State",
+    "second_tangent",
     "Gravity",
     "GRAVITY",
     "check_resolution",
@@ -124,6 +125,14 @@ class Gravity:
     def gradient_alpha(self, model: "RodModel", phi: np.ndarray) -> np.ndarray:
         """d(gradient)/d(alpha): the load direction of the branch tangent."""
         return model.h * model.weights * np.cos(phi)
+
+    def hessian_alpha(self, model: "RodModel", phi: np.ndarray) -> np.ndarray:
+        """d(hessian_diag)/d(alpha) = d(gradient_alpha)/d(phi) (diagonal)."""
+        return -model.h * model.weights * np.sin(phi)
+
+    def third_diag(self, model: "RodModel", phi: np.ndarray, alpha: float) -> np.ndarray:
+        """d(hessian_diag)/d(phi): the third derivative of the load energy (diagonal)."""
+        return -alpha * model.h * model.weights * np.cos(phi)
 
     def gershgorin(self, model: "RodModel", alpha: float) -> np.ndarray:
         """phi-independent bound of |hessian_diag|."""
@@ -306,6 +315,24 @@ def tangent(model: RodModel, phi, alpha: float) -> np.ndarray | None:
     phi = _check_phi(model, phi)
     diag, off = hessian(model, phi, alpha)
     return tridiag.thomas_solve(diag, off, -model.load.gradient_alpha(model, phi))
+
+
+def second_tangent(model: RodModel, phi, alpha: float, t=None) -> np.ndarray | None:
+    """(N,) d^2 phi / d alpha^2 along the equilibrium branch at the equilibrium ``phi``.
+
+    Differentiating H dphi/dalpha + dg/dalpha = 0 once more (bending is quadratic, the load linear
+    in alpha): H phi'' = -(E3 t^2 + 2 G t), elementwise diagonals E3 = load.third_diag (the third
+    derivative of the load energy) and G = load.hessian_alpha, with t = dphi/dalpha (computed
+    unless given). None where the Hessian is singular."""
+    phi = _check_phi(model, phi)
+    if t is None:
+        t = tangent(model, phi, alpha)
+        if t is None:
+            return None
+    t = np.asarray(t, dtype=np.float64)
+    diag, off = hessian(model, phi, alpha)
+    rhs = -(model.load.third_diag(model, phi, alpha) * t * t + 2.0 * model.load.hessian_alpha(model, phi) * t)
+    return tridiag.thomas_solve(diag, off, rhs)
 
 
 def _hamiltonian(model: RodModel, phi: np.ndarray, alpha: float, xy: np.ndarray) -> np.ndarray:

@@ -68,12 +68,13 @@ from drod.der.model import (
 )
 from drod.quantities import check_alpha, check_n, check_segments
 
-__all__ = ["RelaxParams", "RelaxResult", "RodProblem", "relax", "relax_batch", "METHODS"]
+__all__ = ["RelaxParams", "RelaxResult", "RodProblem", "relax", "relax_batch", "METHODS", "FollowParams",
+           "FollowResult", "follow_batch"]
 
 # FIRE was tried too and dropped: with dt capped at the stability bound its mixing gives no
 # acceleration here and it needed O(N^2) steps (820k steps at N = 400 versus 7k for "viscous").
 METHODS = tuple(K.METHOD_NAMES)
-_TRIDIAGONAL_METHODS = K.TRIDIAGONAL_METHODS
+_TRIDIAGONAL_METHODS = TRIDIAGONAL_METHODS = K.TRIDIAGONAL_METHODS
 
 # Leapfrog on M^-1 H with spectrum in [-1, 1] (Gershgorin masses) is stable for dt < 2.
 STABILITY_DT = 2.0
@@ -337,6 +338,13 @@ def _relax_chunk(problems: list, params: RelaxParams, trace_len: int) -> list[Re
         phi0=np.concatenate(phi0), mass=np.concatenate(mass),
         observe=np.array([2 if p.eigenvalue else 1 for p in problems], dtype=np.int32))
     out = K.relax_rods(batch, _settings(params), trace_len=trace_len)
+    return _results(problems, models, out, params)
+
+
+def _results(problems: list, models: list, out: K.RelaxOutput, params: RelaxParams) -> list[RelaxResult]:
+    """One RelaxResult per rod of a launch's output."""
+    tridiagonal = params.method in _TRIDIAGONAL_METHODS
+    dt = params.time_step
     results = []
     for b, (p, m) in enumerate(zip(problems, models)):
         sl = slice(out.offsets[b], out.offsets[b + 1])
@@ -377,6 +385,125 @@ def _relax_chunk(problems: list, params: RelaxParams, trace_len: int) -> list[Re
             )
         )
     return results
+
+
+@dataclass(frozen=True)
+class FollowParams:
+    """Numerics of :func:`follow_batch` (validated, immutable).
+
+    continuity_tol: curvature (1/L) to which consecutive equilibria of the path must satisfy the
+        corrected trapezoid rule: the ramps' continuity_tol (drod.ramp.RampParams), ~1/5 of the
+        smallest snap seen on the n = 2 and n = 3 branches.
+    first_step: the first load step, as a multiple of the branch's load scale at the rest shape,
+        |dphi/dalpha| / |d^2phi/dalpha^2| in curvature (54 for n = 2, 115 for n = 3, 300 for n = 5);
+        the step control adapts it from there.
+    min_step: the path gives up (status "step_underflow": a fold ahead) when a step would fall
+        below this fraction of alpha; 1e-3, the bracket width relax_from_rest's ramp localises a
+        snap to (drod.ramp.engine.FROM_REST_FOLD_TOL).
+    max_steps: trial steps (accepted and rejected) before the path gives up ("budget"); n = 2 up
+        to alpha = 180 (0.3 % below its first fold at N = 100) needs ~30.
+    growth: largest factor between consecutive steps.
+    max_newton: Newton steps per load step (a good step needs 2-3).
+    contraction: a Newton step longer than this fraction of the previous one rejects the load
+        step (quadratic convergence from a predictor inside its basin shrinks it by far more).
+    """
+
+    continuity_tol: float = 0.02
+    first_step: float = 0.8
+    min_step: float = 1e-3
+    max_steps: int = 64
+    growth: float = 2.0
+    max_newton: int = 8
+    contraction: float = 0.5
+
+    def __post_init__(self):
+        _positive("continuity_tol", self.continuity_tol)
+        _positive("first_step", self.first_step)
+        for name in ("min_step", "contraction"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, numbers.Real) or not 0.0 < v <= 1.0:
+                raise ValueError(f"{name} must be a real number in (0, 1], got {v!r}")
+        _positive("max_steps", self.max_steps, integer=True)
+        _positive("max_newton", self.max_newton, integer=True)
+        if isinstance(self.growth, bool) or not isinstance(self.growth, numbers.Real) or not 1.0 <= self.growth < math.inf:
+            raise ValueError(f"growth must be a finite real number >= 1, got {self.growth!r}")
+
+
+@dataclass
+class FollowResult:
+    """Outcome of following one rod's branch from the rest shape: ``path`` is "reached" (then
+    ``result`` is the relaxation at the target load), "step_underflow" (the load step fell below
+    its floor: a fold ahead), "budget" or "failed" (``result`` is then None); ``alpha_reached`` the
+    last load accepted on the path, ``steps`` / ``rejected`` its accepted / rejected load steps,
+    ``newton`` its Newton steps."""
+
+    path: str
+    result: RelaxResult | None
+    alpha_reached: float
+    steps: int
+    rejected: int
+    newton: int
+
+
+def follow_batch(problems: Sequence[RodProblem], *, params: RelaxParams | None = None,
+                 follow: FollowParams | None = None) -> list[FollowResult]:
+    """The equilibrium at each problem's alpha on the stable branch connected to the rest shape,
+    followed from alpha = 0 in ONE kernel launch (``drod.der.kernels.follow_kernel``, one rod per
+    thread): predictor phi + d t + d^2/2 t' (branch tangent and its derivative), Newton corrector
+    with a positive definite Hessian at every step, and the corrected trapezoid rule on both ends'
+    derivatives as the continuity check (to ``follow.continuity_tol`` in curvature); the end state
+    is then relaxed at the target by ``params.method`` ("preconditioned" or "newton"), so the
+    result's status and residual mean what a direct relaxation's do. A path that cannot reach its
+    target (a fold ahead, a budget) returns no result: only a ramp can say what happens there.
+    Problems must not carry start angles (the path starts at the rest shape)."""
+    params = RelaxParams() if params is None else params
+    follow = FollowParams() if follow is None else follow
+    if not isinstance(params, RelaxParams) or not isinstance(follow, FollowParams):
+        raise ValueError("params must be a RelaxParams and follow a FollowParams")
+    if params.method not in _TRIDIAGONAL_METHODS:
+        raise ValueError(f"follow_batch relaxes with the methods {list(_TRIDIAGONAL_METHODS)}, not {params.method!r}")
+    problems = list(problems)
+    if not problems:
+        raise ValueError("problems must not be empty")
+    for p in problems:
+        if not isinstance(p, RodProblem):
+            raise ValueError(f"problems must be RodProblem instances, got {type(p).__name__}")
+        if p.phi0 is not None:
+            raise ValueError("follow_batch starts every rod at its rest shape: phi0 must be None")
+    models = [_model(float(p.n), int(p.segments)) for p in problems]
+    alphas = np.array([float(p.alpha) for p in problems])
+    B = len(problems)
+    batch = K.RodBatch(
+        sizes=tuple(m.segments for m in models), kappa0=np.array([m.kappa0 for m in models]), alpha=alphas,
+        dt=np.full(B, math.nan), damping=np.zeros(B), lam=np.ones(B),
+        phi0=np.concatenate([rest_angles(m) for m in models]),
+        mass=np.concatenate([m.gershgorin(float(p.alpha)) for p, m in zip(problems, models)]),
+        observe=np.array([2 if p.eigenvalue else 1 for p in problems], dtype=np.int32))
+    settings = K.FollowSettings(
+        continuity_tol=float(follow.continuity_tol), first_step=float(follow.first_step),
+        min_step=float(follow.min_step), max_steps=int(follow.max_steps), growth=float(follow.growth),
+        max_newton=int(follow.max_newton), contraction=float(follow.contraction))
+    out = K.follow_rods(batch, _settings(params), settings)
+    reached = [b for b in range(B) if out.follow[b] == "reached"]
+    relaxed = dict(zip(reached, _results([problems[b] for b in reached], [models[b] for b in reached],
+                                         _select(out.relax, reached), params)))
+    return [FollowResult(path=out.follow[b], result=relaxed.get(b), alpha_reached=float(out.alpha_reached[b]),
+                         steps=int(out.steps[b]), rejected=int(out.rejected[b]), newton=int(out.newton[b]))
+            for b in range(B)]
+
+
+def _select(out: K.RelaxOutput, rods: list) -> K.RelaxOutput:
+    """The rods ``rods`` of a launch's output, as an output of their own."""
+    if rods == list(range(len(out.status))):
+        return out
+    idx = np.array(rods, dtype=int)
+    edges = np.concatenate([np.arange(out.offsets[b], out.offsets[b + 1]) for b in rods]) if rods else np.zeros(0, int)
+    sizes = np.diff(out.offsets)[idx] if rods else np.zeros(0, int)
+    offsets = np.concatenate(([0], np.cumsum(sizes))).astype(out.offsets.dtype)
+    return K.RelaxOutput(status=[out.status[b] for b in rods], iterations=out.iterations[idx],
+                         residual=out.residual[idx], energy=out.energy[idx], kinetic=out.kinetic[idx],
+                         inertia=out.inertia[idx], min_eigenvalue=out.min_eigenvalue[idx], phi=out.phi[edges],
+                         tangent=out.tangent[edges], offsets=offsets, trace=None, wall_s=out.wall_s)
 
 
 def relax(n, alpha, segments, *, phi0=None, params: RelaxParams | None = None, allow_coarse: bool = False) -> RelaxResult:

@@ -43,6 +43,7 @@ from typing import Protocol, Sequence
 import numpy as np
 
 from drod.der import RelaxParams, RodProblem, relax, relax_batch
+from drod.der.relax import TRIDIAGONAL_METHODS, FollowParams, follow_batch
 from drod.der import model as dm
 from drod.quantities import check_alpha, check_n, check_segments
 
@@ -498,10 +499,22 @@ def relax_from_rest(n, alpha, segments, *, params: RelaxParams | None = None, al
     if not allow_coarse:
         dm.check_resolution(n, segments, alpha)
     t0 = time.perf_counter()
+    spent = 0
+    params = RelaxParams() if params is None else params
+    if params.method in TRIDIAGONAL_METHODS:
+        f = follow_batch([RodProblem(n, alpha, segments, allow_coarse=True)], params=params,
+                         follow=FollowParams(continuity_tol=RampParams.continuity_tol))[0]
+        spent = f.newton
+        if f.result is not None and f.result.converged and f.result.stable:
+            res = replace(f.result, wall_s=time.perf_counter() - t0)
+            res.message = (f"converged: the branch from the rest shape followed to alpha = {alpha:g} in one launch, "
+                           f"{f.steps} load steps checked to be one smooth stable branch ({f.rejected} refined), "
+                           f"{res.iterations} steps in all")
+            return res
+        return _from_rest_ramp(n, alpha, segments, params, step, observers, spent, t0)
     rod = dm.RodModel(n, segments)
     rest = dm.rest_angles(rod)
     t_rest = dm.tangent(rod, rest, 0.0)
-    spent = 0
     for k in FROM_REST_SAMPLES:
         alphas = alpha * np.arange(1, k + 1) / k
         problems = [RodProblem(n, float(a), segments, rest + a * t_rest, True, eigenvalue=(i == k - 1))
@@ -516,6 +529,11 @@ def relax_from_rest(n, alpha, segments, *, params: RelaxParams | None = None, al
             res.message = (f"converged: {k} samples of the branch in (0, {alpha:g}] relaxed in one launch and "
                            f"checked to be one smooth branch, {spent} steps in all")
             return res
+    return _from_rest_ramp(n, alpha, segments, params, step, observers, spent, t0)
+
+
+def _from_rest_ramp(n, alpha, segments, params, step, observers, spent: int, t0: float):
+    """relax_from_rest's ramp on (0, alpha): ``spent`` steps already used, started at ``t0``."""
     ramp = run_ramp(n, segments, RampParams(path=(0.0, alpha), step=float(step), fold_tol=FROM_REST_FOLD_TOL),
                     relax_params=params, allow_coarse=True, observers=observers)
     res = ramp.last_result if ramp.success else ramp.failed_result
