@@ -21,8 +21,6 @@ import statistics
 import time
 from pathlib import Path
 
-import numpy as np
-
 OUT = Path("results/fit")
 
 BASE = dict(n=2.0, alpha=60.0, piece=0, px_per_mm=4.0, noise=0.5, hidden=0.0, photo_noise=4.0)

@@ -102,8 +102,8 @@ def main(argv=None) -> int:
         f"fold curve, every cusp located and confirmed by compute_branch either side), as "
         f"`drod folds --n-min {args.n_min:g} --n-max {args.n_max:g}` computes it.",
         "",
-        f"| n range | workers | runs | median wall time [s] | median CPU time [s] | M | fold curves | points |",
-        f"|---|---|---|---|---|---|---|---|",
+        "| n range | workers | runs | median wall time [s] | median CPU time [s] | M | fold curves | points |",
+        "|---|---|---|---|---|---|---|---|",
         f"| {args.n_min:g} - {args.n_max:g} | {args.workers} | {args.runs} | {statistics.median(walls):.1f} | "
         f"{statistics.median(cpus):.1f} | {fmap.n_nodes} | {len(fmap.curves)} | {result['points']} |",
         "" if not reuse else f"(Timings not measured: the map was read back from the kept work directory {args.store}.)",

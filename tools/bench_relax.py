@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 import warp as wp
 
-from drod.der.model import RodModel, gradient, hessian, rest_angles
+from drod.der.model import RodModel, gradient, hessian
 from drod.der.tridiag import thomas_solve
 from drod.der.relax import METHODS, RelaxParams, RodProblem, relax, relax_batch
 from drod.ramp import relax_from_rest

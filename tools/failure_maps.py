@@ -505,7 +505,6 @@ def sec_slowing(quick):
     # viscous from the fold state needs 1.8e6 steps at delta = 1e-6; 5e6 leaves room, and caps
     # the stalled kinetic runs (see README) at ~10 s each
     max_it = 2_000_000 if quick else 5_000_000
-    prob = DerProblem(n, N)
     # equilibria at alpha_f - delta and alpha_f - 2 delta by Newton from the fold shifted along
     # the branch (phi ~ phi_f -/+ sqrt(delta) v near the fold: start on the stable side, v from the
     # branch points just before the fold)

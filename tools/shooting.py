@@ -22,7 +22,6 @@ from __future__ import annotations
 import dataclasses
 import math
 
-import numpy as np
 from scipy.integrate import solve_ivp
 
 __all__ = ["ShootingParams", "ShootingResult", "shoot", "solve_shooting"]

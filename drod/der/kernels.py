@@ -730,7 +730,7 @@ def follow_kernel(
                contract rejects the step.
     The first step is first_step times the branch's load scale at rest, |t| / |t2| in curvature
     (54 for n = 2, 115 for n = 3, 300 for n = 5), at most the target.
-    Step control: d <- d min(growth, 0.8 (continuity_tol/err)^(1/5)) after an accepted step; a
+    Step control: d <- d min(growth, 0.65 (continuity_tol/err)^(1/5)) after an accepted step; a
     rejected one is retried at d max(1/4, min(1/2, that factor)). Ends FOLLOW_REACHED, or
     FOLLOW_UNDERFLOW when d < min_step alpha (a fold ahead), or FOLLOW_BUDGET after max_steps trials.
     Only a reached target is relaxed, from the path's end state to tol (the result's status, steps
@@ -813,7 +813,7 @@ def follow_kernel(
                     err = f64(wp.inf)
         fac = f64(0.5)
         if err < f64(wp.inf):
-            fac = f64(0.8) * wp.pow(continuity_tol / wp.max(err, f64(1e-300)), f64(0.2))
+            fac = f64(0.65) * wp.pow(continuity_tol / wp.max(err, f64(1e-300)), f64(0.2))
         if err <= continuity_tol:
             for j in range(n_edges):
                 i = start + j

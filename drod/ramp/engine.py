@@ -454,6 +454,12 @@ FROM_REST_FOLD_TOL = 1e-3
 FROM_REST_SAMPLES = (8, 16)
 
 
+# The one-launch path of the tridiagonal methods checks its load steps to the ramps' continuity
+# tolerance, and gives up at the ramp's localisation width FROM_REST_FOLD_TOL (relative).
+FROM_REST_FOLLOW = FollowParams(continuity_tol=RampParams.continuity_tol, min_step=FROM_REST_FOLD_TOL)
+_DEFAULT_RELAX = RelaxParams()
+
+
 def _chain_is_one_branch(rod, phis, tangents, alphas, tol: float) -> bool:
     """True if consecutive equilibria (phi_i, dphi/dalpha_i) at loads alpha_i are consistent with one
     smooth branch: phi_{i+1} - phi_i = (alpha_{i+1} - alpha_i) (t_i + t_{i+1}) / 2 + O(d^3) (the
@@ -473,19 +479,25 @@ def relax_from_rest(n, alpha, segments, *, params: RelaxParams | None = None, al
                     observers: Sequence[RampObserver] = (), allow_coarse: bool = False):
     """The equilibrium at ``alpha`` on the branch connected to the rest shape (alpha = 0).
 
-    First, one launch: K equally spaced loads in (0, alpha] (K from FROM_REST_SAMPLES), each relaxed
-    from the rest shape moved along its tangent; the samples are accepted as the branch when every one is a
+    First, one launch. For the tridiagonal methods ("preconditioned", "newton") the branch is
+    followed from the rest shape to alpha inside the kernel (:func:`drod.der.relax.follow_batch`
+    with :data:`FROM_REST_FOLLOW`: second-order predictor, Newton corrector on positive definite
+    Hessians, and every load step checked by the corrected trapezoid rule on both ends' derivatives
+    to the ramps' continuity_tol in curvature), then relaxed at alpha by the method. For the
+    explicit methods K equally spaced loads in (0, alpha] (K from FROM_REST_SAMPLES) are relaxed
+    from the rest shape moved along its tangent and accepted as the branch when every one is a
     stable equilibrium and consecutive ones are consistent with one smooth branch
-    (:func:`_chain_is_one_branch`, the ramps' continuity test applied to the trapezoid rule on the
-    tangents). Otherwise (a fold nearby, a snap, a sample on another piece) the ramp engine runs on
-    the path (0, alpha) with steps of at most ``alpha_step`` (default :data:`DEFAULT_ALPHA_STEP`).
+    (:func:`_chain_is_one_branch`, the trapezoid rule on the tangents). Otherwise (a fold ahead or
+    near, a snap, a sample on another piece) the ramp engine runs on the path (0, alpha) with steps
+    of at most ``alpha_step`` (default :data:`DEFAULT_ALPHA_STEP`).
 
     Returns the :class:`drod.der.RelaxResult` at ``alpha`` with ``iterations`` and ``wall_s`` summed
-    over all relaxations. If the ramp snapped (alpha lies past a fold of that branch) the result is
-    an equilibrium of *another* branch: its status is then "snapped" (``converged`` False), and the
-    message names the fold's bracket. A failed relaxation returns its result (status "diverged",
-    "max_iterations" or "stalled") with the reason in the message. ``observers`` (the ramps'
-    protocol) see the equilibria and jumps of the ramp, when it runs (not the samples)."""
+    over all relaxations (the followed path's Newton steps included). If the ramp snapped (alpha
+    lies past a fold of that branch) the result is an equilibrium of *another* branch: its status
+    is then "snapped" (``converged`` False), and the message names the fold's bracket. A failed
+    relaxation returns its result (status "diverged", "max_iterations" or "stalled") with the
+    reason in the message. ``observers`` (the ramps' protocol) see the equilibria and jumps of the
+    ramp, when it runs (not the one-launch path)."""
     for ob in observers:
         if not (callable(getattr(ob, "on_equilibrium", None)) and callable(getattr(ob, "on_jump", None))):
             raise ValueError(f"observers must have on_equilibrium and on_jump methods, got {ob!r}")
@@ -500,13 +512,13 @@ def relax_from_rest(n, alpha, segments, *, params: RelaxParams | None = None, al
         dm.check_resolution(n, segments, alpha)
     t0 = time.perf_counter()
     spent = 0
-    params = RelaxParams() if params is None else params
+    params = _DEFAULT_RELAX if params is None else params
     if params.method in TRIDIAGONAL_METHODS:
-        f = follow_batch([RodProblem(n, alpha, segments, allow_coarse=True)], params=params,
-                         follow=FollowParams(continuity_tol=RampParams.continuity_tol))[0]
+        f = follow_batch([RodProblem(n, alpha, segments, allow_coarse=True)], params=params, follow=FROM_REST_FOLLOW)[0]
         spent = f.newton
         if f.result is not None and f.result.converged and f.result.stable:
-            res = replace(f.result, wall_s=time.perf_counter() - t0)
+            res = f.result  # this call's own result: updated in place
+            res.wall_s = time.perf_counter() - t0
             res.message = (f"converged: the branch from the rest shape followed to alpha = {alpha:g} in one launch, "
                            f"{f.steps} load steps checked to be one smooth stable branch ({f.rejected} refined), "
                            f"{res.iterations} steps in all")
