@@ -722,7 +722,7 @@ def follow_kernel(
       correct: Newton, phi <- phi - H^-1 g, every Hessian positive definite (LDL_POSITIVE), each step
                at most max_step rad and at most ``contraction`` times the one before, at most
                max_newton steps, until the Newton step, or its a-posteriori estimate r_k^2 / r_{k-1},
-               is below 5e-4 continuity_tol h rad (curvature noise 1e-3 continuity_tol);
+               is below max(5e-4 continuity_tol h, 1e-12) rad (curvature noise 1e-3 continuity_tol);
       check:   the corrected trapezoid rule (Euler-Maclaurin) on the derivatives at both ends,
                phi_{k+1} - phi_k = d/2 (t_k + t_{k+1}) + d^2/12 (t2_k - t2_{k+1}) + O(d^5), must hold
                to continuity_tol in curvature (1/L; the ramps' continuity measure): both ends lie on
@@ -749,7 +749,9 @@ def follow_kernel(
     fstatus = int(FOLLOW_RUNNING)
     if rod_branch_derivatives(acc, start, n_edges, f64(0.0), 0, hd, he, cp, dp, t_acc, t2_acc, trial) == 0:
         fstatus = FOLLOW_FAILED
-    path_tol = wp.max(f64(5e-4) * continuity_tol * h, tol)
+    # the path's own accuracy, whatever the relaxation's tol: curvature noise 1e-3 continuity_tol, and
+    # at least 1e-12 rad, above the float64 floor of the Newton step (~1e-15 rad at N <= 400)
+    path_tol = wp.max(f64(5e-4) * continuity_tol * h, f64(1e-12))
     a_cur = f64(0.0)
     # the branch's load scale at rest, |t| / |t2| in curvature
     d_next = first_step * curvature_norm(t_acc, start, n_edges) / wp.max(curvature_norm(t2_acc, start, n_edges), f64(1e-300))
