@@ -74,8 +74,8 @@ def test_followed_branch_is_the_ramps_equilibrium(n, alpha, N):
 
 @pytest.mark.parametrize("n, alpha, N", [(2.0, 200.0, 100), (2.0, 181.0, 100), (3.0, 300.0, 100)])
 def test_path_past_the_first_fold_is_not_reached(n, alpha, N):
-    # n = 2's DER fold at N = 100 is 180.70 (test_ramp.py), n = 3's first near 299.3: the path stops
-    # below it and relax_from_rest's ramp reports the snap
+    # the N = 100 ramps jump at 180.559 (n = 2) and 299.455 (n = 3; tools/check_follow.py): the path
+    # stops below the fold and relax_from_rest's ramp reports the snap
     f = follow_batch([RodProblem(n, alpha, N)])[0]
     assert f.path in ("step_underflow", "budget") and f.result is None and f.alpha_reached < alpha
     r = relax_from_rest(n, alpha, N)
