@@ -200,3 +200,30 @@ def test_results_do_not_depend_on_the_number_of_workers():
     for a, b in zip(maps[0].curves, maps[1].curves):
         np.testing.assert_array_equal(a.n, b.n)  # bit-identical: each task is deterministic
         np.testing.assert_array_equal(a.theta, b.theta)
+
+
+def test_tunnelling_monitor_changes_sign_only_at_the_cusps_and_ignores_the_borders(fmap):
+    # FoldSystem.monitor, the engine's guard (G) on fold curves, is the signed cusp residual: along
+    # every traced curve its sign flips exactly between the points on either side of a located cusp
+    # (0 there to round-off, ~1e-14) and nowhere else, and re-bordering at another point of the
+    # curve (new b, c: new signs and scales of v, w) changes it only by round-off
+    system = FoldSystem(fmap.grid, alpha_ref=50.0)
+    flips = cusps = 0
+    for curve in fmap.curves:
+        values = []
+        for k in range(len(curve.n)):
+            u = system.pack(curve.theta[k], curve.alpha[k])
+            system.b = None
+            system.set_borders(u, curve.n[k])
+            values.append(system.monitor(u, curve.n[k]))
+        values = np.array(values)
+        at_cusp = np.asarray(curve.is_cusp, dtype=bool)
+        assert np.all(np.abs(values[at_cusp]) < 1e-8)
+        regular = values[~at_cusp]
+        flips += int(np.sum(np.sign(regular[1:]) != np.sign(regular[:-1])))
+        cusps += int(at_cusp.sum())
+        k = len(curve.n) // 3
+        u = system.pack(curve.theta[k], curve.alpha[k])
+        system.set_borders(system.pack(curve.theta[k + 5], curve.alpha[k + 5]), curve.n[k + 5])
+        assert system.monitor(u, curve.n[k]) == pytest.approx(values[k], rel=1e-9, abs=1e-12)
+    assert cusps == len(fmap.cusps) == 2 and flips == cusps

@@ -42,11 +42,13 @@ Fold order. Along the branch from the rest shape the tip angle theta(1) increase
 (``fold_index`` 0 = the first fold met from the rest shape, always an upper fold); the tests hold
 this against :func:`compute_branch`.
 
-Guards. (5) has no ``monitor``, so the engine's tunnelling guard on the stability eigenvalue is
-not used on fold curves; its angle / distance / Newton guards are, and a cusp passed within one
-step is still seen (the tangent's n-component changes sign). Two cusps within one step (a
-swallowtail) would be missed; none occurs in the maps computed (every cusp is confirmed by
-compute_branch either side, and the fold counts agree with compute_branch in the tests).
+Guards. The engine's angle / distance / Newton guards apply, a cusp passed within one step is seen
+(the tangent's n-component changes sign), and (5) has a ``monitor`` (:meth:`FoldSystem.monitor`,
+the signed cusp residual, zero exactly at cusps) for the engine's tunnelling guard: a step over
+two cusps at once (a swallowtail) sees the monitor keep its sign at both ends but miss its
+extrapolation, and is refused, as a branch step over a fold pair is on the stability eigenvalue.
+Every cusp is also confirmed by compute_branch either side, and the fold counts agree with
+compute_branch in the tests.
 
 Seeds. The curves are started from the folds of :func:`compute_branch` at a few n0 (the integers
 in the window and its ends, ``FoldMapParams.seed_spacing``), each followed in both directions of n
@@ -233,6 +235,19 @@ class FoldSystem:
         th, alpha = self.unpack(u)
         rod = RodBVP(n, self.grid)
         return np.concatenate([rod.jacobian_n(th, alpha), [0.0]])
+
+    def monitor(self, u, n) -> float:
+        """The engine's tunnelling monitor (guard (G) of drod.reference.continuation): the cusp
+        residual of :meth:`curvature_q` signed by w.F_alpha, i.e. q |w.F_alpha| / (|w| |F_tt[v,v]|).
+        It vanishes exactly at cusps (q = 0, the folds of (5) in n), is O(1) at regular folds,
+        and does not depend on the signs or scales of the null vectors v, w (so not on the
+        borders either): a step over two cusps at once would see it keep its sign at both ends
+        while the extrapolation from the last two points does not."""
+        th, alpha = self.unpack(u)
+        rod, v, w, _ = self._solve(u, n)
+        ftt = alpha * self.one_minus_s * self.interior * np.cos(th) * v * v
+        den = float(w @ rod.jacobian_p(th, alpha))
+        return float(w @ ftt) / (np.linalg.norm(w) * np.linalg.norm(ftt)) * math.copysign(1.0, den)
 
     # --- fold properties ---------------------------------------------------------------
     def curvature_q(self, u, n) -> tuple[float, float]:
