@@ -11,7 +11,8 @@ Reference (continuum BVP, Chebyshev collocation + pseudo-arclength continuation)
     compute_branch, equilibrium, stable_solutions, default_alpha_max, ReferenceParams, RodBVP,
     Branch, Fold, Solution, StablePiece
 Discrete elastic rod (edge-angle DER, dynamic relaxation in Warp CPU kernels): drod.der
-    RodModel, relax, relax_batch, relax_from_rest, RelaxParams, RelaxResult, RodProblem
+    RodModel, relax, relax_batch, relax_from_rest, follow_batch, FollowParams, RelaxParams, RelaxResult,
+    RodProblem
 Load ramps: drod.ramp
     run_ramp, RampParams, RampResult, compare_jumps, expected_jumps, richardson,
     load_scenario, Scenario
@@ -38,6 +39,8 @@ _WHERE = {
     "relax": "drod.der",
     "relax_batch": "drod.der",
     "relax_from_rest": "drod.ramp",
+    "follow_batch": "drod.der",
+    "FollowParams": "drod.der",
     "RelaxParams": "drod.der",
     "RelaxResult": "drod.der",
     "RodProblem": "drod.der",

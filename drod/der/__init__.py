@@ -4,10 +4,13 @@ layer and the dynamic relaxations built on it.
     model.py     energy, gradient, Hessian, observables in numpy: the reference
     tridiag.py   Thomas solve, Sturm count, lowest eigenvalue on plain arrays (numpy references)
     kernels.py   every Warp kernel, launch, workspace and status code, behind typed calls
-    relax.py     relaxation methods, parameters and results (imports no warp)
+    relax.py     relaxation methods, parameters and results; follow_batch, the branch from the rest
+                 shape followed in one launch (imports no warp)
 """
 
 from drod.der.model import RodModel, State
-from drod.der.relax import METHODS, RelaxParams, RelaxResult, RodProblem, relax, relax_batch
+from drod.der.relax import (METHODS, FollowParams, FollowResult, RelaxParams, RelaxResult, RodProblem, follow_batch,
+                            relax, relax_batch)
 
-__all__ = ["RodModel", "State", "METHODS", "RelaxParams", "RelaxResult", "RodProblem", "relax", "relax_batch"]
+__all__ = ["RodModel", "State", "METHODS", "RelaxParams", "RelaxResult", "RodProblem", "relax", "relax_batch",
+           "FollowParams", "FollowResult", "follow_batch"]
