@@ -2,8 +2,9 @@
 
 A ramp follows the stable equilibria as alpha is raised and lowered along a path of waypoints,
 detects the jumps at folds, localises them and certifies them. :func:`run_ramp` is the engine;
-:func:`relax_from_rest` is the same engine on the path (0, alpha). The engine knows the DER only
-through :func:`drod.der.relax` (a warm-started relaxation that also returns the end state's branch
+:func:`relax_from_rest` is the same engine on the path (0, alpha) when its one-launch path
+(:func:`drod.der.follow_batch`) cannot reach alpha. The engine knows the DER only through
+:func:`drod.der.relax` (a warm-started relaxation that also returns the end state's branch
 tangent, Hessian inertia and lowest eigenvalue); it writes nothing itself: files, rerun and
 progress bars are observers (:mod:`drod.ramp.output`, :mod:`drod.ramp.observers`).
 
