@@ -743,7 +743,6 @@ def follow_kernel(
     k0 = kappa0[b]
     target = alpha[b]
     h = f64(1.0) / f64(n_edges)
-    inv_h = f64(n_edges)
     for j in range(n_edges):
         acc[start + j] = phi[start + j]
     fstatus = int(FOLLOW_RUNNING)
@@ -801,16 +800,11 @@ def follow_kernel(
         if ok == 1:
             if rod_branch_derivatives(phi, start, n_edges, a_new, ready, hd, he, cp, dp, t_new, t2_new, trial) == 1:
                 # curvature (1/L) of phi_{k+1} - (phi_k + the corrected trapezoid increment)
-                err = f64(0.0)
-                dev_prev = f64(0.0)
                 for j in range(n_edges):
                     i = start + j
-                    dev = phi[i] - acc[i] - f64(0.5) * d * (t_acc[i] + t_new[i]) - d * d / f64(12.0) * (t2_acc[i] - t2_new[i])
-                    kap = dev - dev_prev
-                    if j == 0:
-                        kap = f64(2.0) * dev
-                    err = wp.max(err, wp.abs(kap) * inv_h)
-                    dev_prev = dev
+                    trial[i] = (phi[i] - acc[i] - f64(0.5) * d * (t_acc[i] + t_new[i])
+                                - d * d / f64(12.0) * (t2_acc[i] - t2_new[i]))
+                err = curvature_norm(trial, start, n_edges)
                 if not wp.isfinite(err):
                     err = f64(wp.inf)
         fac = f64(0.5)
