@@ -13,7 +13,10 @@ Each algorithm is written once here and once in numpy (the references the tests 
 against): the tridiagonal LDL^T solve, Sturm count / inertia and bisection for the lowest
 eigenvalue are the ``tri_*`` functions (references: drod/der/tridiag.py); the rod's energy,
 gradient and Hessian are the ``rod_*`` functions (references: drod/der/model.py). The load (gravity)
-enters only through the ``load_*`` functions (reference: drod.der.model.Gravity).
+enters only through the ``load_*`` functions (reference: drod.der.model.Gravity). ``follow_kernel``
+(the branch from the rest shape followed in one launch) is held against the ramp engine
+(tests/test_follow.py, tools/check_follow.py), its branch derivatives against
+drod.der.model.tangent / second_tangent.
 
 Equation numbers refer to the docstring of drod/der/model.py. ``probe_*`` functions at the end
 evaluate single ``@wp.func`` building blocks for the tests.
