@@ -41,8 +41,8 @@ def add_arguments(parser) -> None:
         help="relaxation scheme: preconditioned (default), viscous, kinetic, or newton (may end on an unstable state)",
     )
     parser.add_argument("--tol", type=float, default=None, help="residual tolerance [rad] (default 1e-10)")
-    parser.add_argument("--max-iterations", type=int, default=None, help="cap on pseudo-time steps per ramp increment")
-    parser.add_argument("--alpha-step", type=float, default=None, help="load increment of the ramp from rest (default 50, halved automatically where the branch turns)")
+    parser.add_argument("--max-iterations", type=int, default=None, help="cap on pseudo-time steps per relaxation (the one at alpha, or each increment of the fallback ramp)")
+    parser.add_argument("--alpha-step", type=float, default=None, help="largest load increment of the fallback ramp from rest, run when the branch cannot be followed to alpha in one launch (default 50, halved automatically where the branch turns)")
     parser.add_argument("--allow-coarse", action="store_true",
                         help="relax a rod too coarse for its n or alpha anyway (default: refuse, naming the segments needed)")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of text")

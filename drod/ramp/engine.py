@@ -521,7 +521,8 @@ def relax_from_rest(n, alpha, segments, *, params: RelaxParams | None = None, al
             res = f.result  # this call's own result: updated in place
             res.wall_s = time.perf_counter() - t0
             res.message = (f"converged: the branch from the rest shape followed to alpha = {alpha:g} in one launch, "
-                           f"{f.steps} load steps checked to be one smooth stable branch ({f.rejected} refined), "
+                           f"{f.steps} load step{'' if f.steps == 1 else 's'} checked to be one smooth stable branch "
+                           f"({f.rejected} refined), "
                            f"{res.iterations} steps in all")
             return res
         return _from_rest_ramp(n, alpha, segments, params, step, observers, spent, t0)
