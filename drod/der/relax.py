@@ -74,7 +74,7 @@ __all__ = ["RelaxParams", "RelaxResult", "RodProblem", "relax", "relax_batch", "
 # FIRE was tried too and dropped: with dt capped at the stability bound its mixing gives no
 # acceleration here and it needed O(N^2) steps (820k steps at N = 400 versus 7k for "viscous").
 METHODS = tuple(K.METHOD_NAMES)
-_TRIDIAGONAL_METHODS = TRIDIAGONAL_METHODS = K.TRIDIAGONAL_METHODS
+TRIDIAGONAL_METHODS = K.TRIDIAGONAL_METHODS
 
 # Leapfrog on M^-1 H with spectrum in [-1, 1] (Gershgorin masses) is stable for dt < 2.
 STABILITY_DT = 2.0
@@ -303,8 +303,8 @@ def relax_batch(
         raise ValueError(f"threads must be a positive integer, got {threads!r}")
     if isinstance(energy_trace, bool) or not isinstance(energy_trace, numbers.Integral) or energy_trace < 0:
         raise ValueError(f"energy_trace must be a non-negative integer, got {energy_trace!r}")
-    if energy_trace and params.method not in _TRIDIAGONAL_METHODS:
-        raise ValueError(f"energy_trace is only recorded by methods {list(_TRIDIAGONAL_METHODS)}")
+    if energy_trace and params.method not in TRIDIAGONAL_METHODS:
+        raise ValueError(f"energy_trace is only recorded by methods {list(TRIDIAGONAL_METHODS)}")
     threads = min(int(threads), len(problems))
     if threads == 1:
         return _relax_chunk(problems, params, int(energy_trace))
@@ -323,7 +323,7 @@ def relax_batch(
 
 def _relax_chunk(problems: list, params: RelaxParams, trace_len: int) -> list[RelaxResult]:
     models = [_model(float(p.n), int(p.segments)) for p in problems]
-    tridiagonal = params.method in _TRIDIAGONAL_METHODS
+    tridiagonal = params.method in TRIDIAGONAL_METHODS
     dt = params.time_step
     phi0 = [rest_angles(m) if p.phi0 is None else np.asarray(p.phi0, dtype=np.float64) for p, m in zip(problems, models)]
     mass = [m.gershgorin(p.alpha) for p, m in zip(problems, models)]
@@ -347,7 +347,7 @@ def _relax_chunk(problems: list, params: RelaxParams, trace_len: int) -> list[Re
 
 def _results(problems: list, models: list, out: K.RelaxOutput, params: RelaxParams) -> list[RelaxResult]:
     """One RelaxResult per rod of a launch's output."""
-    tridiagonal = params.method in _TRIDIAGONAL_METHODS
+    tridiagonal = params.method in TRIDIAGONAL_METHODS
     dt = params.time_step
     results = []
     for b, (p, m) in enumerate(zip(problems, models)):
@@ -406,8 +406,8 @@ class FollowParams:
     min_step: the path gives up (status "step_underflow": a fold ahead) when a step would fall
         below this fraction of alpha; 1e-3, the bracket width relax_from_rest's ramp localises a
         snap to (drod.ramp.engine.FROM_REST_FOLD_TOL).
-    max_steps: trial steps (accepted and rejected) before the path gives up ("budget"); n = 2 up
-        to alpha = 180 (0.3 % below its first fold at N = 100) needs ~30.
+    max_steps: trial steps (accepted and rejected) before the path gives up ("budget"); measured:
+        n = 2 at alpha = 180 (0.3 % below the N = 100 fold) 16, n = 12 at alpha = 3000 (N = 240) 25.
     growth: largest factor between consecutive steps.
     max_newton: Newton steps per load step (a good step needs 2-3).
     contraction: a Newton step longer than this fraction of the previous one rejects the load
@@ -477,8 +477,8 @@ def follow_batch(problems: Sequence[RodProblem], *, params: RelaxParams | None =
     follow = _DEFAULT_FOLLOW if follow is None else follow
     if not isinstance(params, RelaxParams) or not isinstance(follow, FollowParams):
         raise ValueError("params must be a RelaxParams and follow a FollowParams")
-    if params.method not in _TRIDIAGONAL_METHODS:
-        raise ValueError(f"follow_batch relaxes with the methods {list(_TRIDIAGONAL_METHODS)}, not {params.method!r}")
+    if params.method not in TRIDIAGONAL_METHODS:
+        raise ValueError(f"follow_batch relaxes with the methods {list(TRIDIAGONAL_METHODS)}, not {params.method!r}")
     problems = list(problems)
     if not problems:
         raise ValueError("problems must not be empty")
