@@ -52,6 +52,33 @@ def test_drod_relax_past_the_fold_exits_1_and_says_snapped(capsys):
     assert '"status": "snapped"' in capsys.readouterr().out
 
 
+def test_a_step_capped_at_the_localisation_width_is_not_halved_forever():
+    # n = 8 at N = 50 (allow_coarse) near alpha = 1525: the predictor cap sets the step to the
+    # localisation width, and |target - alpha| exceeded it by an ulp, so "halve while wider than the
+    # width" never ended (10^6 relaxations, then a TypeError in relax_from_rest). Now the ramp
+    # completes well inside a budget of 5000 (measured: 607 relaxations)
+    res = run_ramp(8, 50, RampParams(path=(0.0, 1709.9888572295733), step=50.0, fold_tol=1e-3, max_relaxations=5000),
+                   allow_coarse=True)
+    assert res.success, res.message
+    assert res.relaxations < 5000
+
+
+def test_relax_from_rest_reports_a_ramp_stopped_by_its_budget(monkeypatch, capsys):
+    # a ramp that stops with no failed relaxation to show (its relaxation budget) gives the last
+    # accepted equilibrium flagged "failed" at its own, lower load - never a traceback, never "converged"
+    real = engine.run_ramp
+
+    def small_budget(n, segments, params, **kw):
+        return real(n, segments, dataclasses.replace(params, max_relaxations=3), **kw)
+
+    monkeypatch.setattr(engine, "run_ramp", small_budget)
+    r = relax_from_rest(2, 200.0, 40)  # past the fold: the one-launch path falls back to the ramp
+    assert r.status == "failed" and not r.converged
+    assert r.alpha < 200.0 and "ramp stopped" in r.message and "max_relaxations" in r.message
+    assert main(["relax", "--n", "2", "--alpha", "200", "--segments", "40"]) == 1
+    assert "NOT AN EQUILIBRIUM (failed)" in capsys.readouterr().out
+
+
 @pytest.mark.parametrize(
     "argv, fragment",
     [

@@ -291,7 +291,10 @@ class _Engine:
         if tan_max * d > self.p.max_predictor:
             d = max(self.p.max_predictor / tan_max, min(loc_width, remaining))
         target = end if d >= remaining else state.alpha + sign * d
-        return target, abs(target - state.alpha), state.phi + (target - state.alpha) * tan
+        # d itself, not |target - alpha|: that can exceed d by an ulp of alpha, and a step capped at
+        # the localisation width must compare equal to it, or the halving below never ends (it
+        # looped 10^6 times at n = 8, N = 50, alpha = 1525.77)
+        return target, (remaining if target == end else d), state.phi + (target - state.alpha) * tan
 
     def classify(self, res, phi_pred: np.ndarray, target: float, state: "RampState") -> tuple[str, float]:
         """("continuation" | "deviates" | "unstable", curvature deviation); raises on a failure."""
@@ -550,6 +553,13 @@ def _from_rest_ramp(n, alpha, segments, params, step, observers, spent: int, t0:
     """relax_from_rest's ramp on (0, alpha): ``spent`` steps already used, started at ``t0``."""
     ramp = run_ramp(n, segments, RampParams(path=(0.0, alpha), step=float(step), fold_tol=FROM_REST_FOLD_TOL),
                     relax_params=params, allow_coarse=True, observers=observers)
+    if not ramp.success and ramp.failed_result is None:
+        # stopped with no failed relaxation to show (the relaxation budget): the last accepted
+        # equilibrium, at a lower load, flagged as not the answer
+        last = ramp.last_result
+        return replace(last, status="failed", converged=False, iterations=ramp.iterations + spent,
+                       wall_s=time.perf_counter() - t0,
+                       message=f"ramp stopped at alpha = {last.alpha:.6g} before {alpha:g}: {ramp.message}")
     res = ramp.last_result if ramp.success else ramp.failed_result
     res = replace(res, iterations=ramp.iterations + spent, wall_s=time.perf_counter() - t0)
     if not ramp.success:
