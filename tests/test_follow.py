@@ -58,10 +58,13 @@ def test_compiled_branch_derivatives_match_the_numpy_reference():
 
 
 @pytest.mark.parametrize("n, alpha, N", [(2.0, 50.0, 100), (2.0, 100.0, 100), (2.0, 170.0, 100),
-                                         (2.0, 100.0, 400), (3.0, 290.0, 100), (7.1, 1000.0, 200)])
+                                         (2.0, 100.0, 400), (3.0, 290.0, 100), (7.1, 1000.0, 200),
+                                         (7.0, 1377.0, 140)])
 def test_followed_branch_is_the_ramps_equilibrium(n, alpha, N):
     # the ramp engine in steps of 10 (its own predictor, continuity test and relaxations) and the
-    # followed branch end on the same equilibrium: both within tol = 1e-10 rad of it
+    # followed branch end on the same equilibrium: both within tol = 1e-10 rad of it. n = 7 passes
+    # the sharp bend near alpha = 1190 just below the birth of a fold pair (n = 7.0225), which
+    # needs load steps below 1e-3 alpha (FollowParams.min_step)
     f = follow_batch([RodProblem(n, alpha, N, allow_coarse=True)])[0]
     assert f.path == "reached" and f.alpha_reached == alpha
     assert f.result.converged and f.result.stable and f.result.alpha == alpha

@@ -153,9 +153,9 @@ def test_ramp_past_the_fold_reports_the_snap():
 
 
 def test_ramp_observer_sees_every_increment():
-    # The N = 20 rod's fold lies in (181.2, 181.25) (measured: relax_from_rest snaps at 181.25): at
-    # 181.2 the one-launch path's load step falls below its floor (1e-3 alpha) before the target,
-    # so the ramp runs, and its observers see every accepted equilibrium in order
+    # viscous at 175, 5 below the fold: the explicit methods' one-launch samples are not one smooth
+    # branch to the continuity tolerance there (their trapezoid residual is ~0.16/L at K = 16), so
+    # the ramp runs, and its observers see every accepted equilibrium in order
     class Seen:
         def __init__(self):
             self.alphas, self.jumps = [], []
@@ -167,9 +167,9 @@ def test_ramp_observer_sees_every_increment():
             self.jumps.append(jump)
 
     seen = Seen()
-    r = relax_from_rest(2, 181.2, 20, observers=[seen], allow_coarse=True)
+    r = relax_from_rest(2, 175.0, 20, observers=[seen], params=RelaxParams(method="viscous"))
     assert r.converged and "ramp of" in r.message
-    assert seen.alphas[0] == 0.0 and seen.alphas[-1] == 181.2 and seen.jumps == []
+    assert seen.alphas[0] == 0.0 and seen.alphas[-1] == 175.0 and seen.jumps == []
     assert seen.alphas == sorted(seen.alphas) and np.all(np.diff(seen.alphas) <= DEFAULT_ALPHA_STEP + 1e-9)
     assert f"ramp of {len(seen.alphas)} equilibria" in r.message
     with pytest.raises(ValueError, match="observers"):

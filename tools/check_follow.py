@@ -26,7 +26,7 @@ from drod.der.relax import follow_batch
 from drod.reference import compute_branch
 from drod.ramp import RampParams, run_ramp
 
-NS = [1.2, 1.48, 2.0, 2.5, 3.0, 3.717, 4.0, 5.0, 6.0, 7.1]
+NS = [1.2, 1.48, 2.0, 2.5, 3.0, 3.717, 4.0, 5.0, 6.0, 6.95, 7.0, 7.1, 8.0]
 
 
 def main(argv=None):

@@ -404,10 +404,13 @@ class FollowParams:
         steps in all (202, 5 rejected load steps) over 13 cases (n = 1.48..7.1 up to 2 % below
         their first folds) of the 9 pairs first_step 0.4..1.2, growth 1.5..3 tried; 0.8 and 2: 287.
     min_step: the path gives up (status "step_underflow": a fold ahead) when a step would fall
-        below this fraction of alpha; 1e-3, the bracket width relax_from_rest's ramp localises a
-        snap to (drod.ramp.engine.FROM_REST_FOLD_TOL).
+        below this fraction of alpha. Just below the birth of a fold pair the branch bends sharply
+        without folding: n = 7 near alpha = 1190 (the pair born at n = 7.0225) needs steps below
+        1e-3 alpha (measured: 1e-3 stops there, 1e-5 passes in 58 trial steps at N = 100).
     max_steps: trial steps (accepted and rejected) before the path gives up ("budget"); measured:
-        n = 2 at alpha = 180 (0.3 % below the N = 100 fold) 16, n = 12 at alpha = 3000 (N = 240) 25.
+        n = 2 at alpha = 180 (0.3 % below the N = 100 fold) 16, n = 12 at alpha = 3000 (N = 240) 25,
+        n = 7 at alpha = 1377 past that bend 58 (N = 100) and 61 (N = 400). Past a fold the path
+        spends at most this many before relax_from_rest's ramp takes over.
     growth: largest factor between consecutive steps.
     max_newton: Newton steps per load step (a good step needs 2-3).
     contraction: a Newton step longer than this fraction of the previous one rejects the load
@@ -416,8 +419,8 @@ class FollowParams:
 
     continuity_tol: float = 0.02
     first_step: float = 0.4
-    min_step: float = 1e-3
-    max_steps: int = 64
+    min_step: float = 1e-5
+    max_steps: int = 128
     growth: float = 1.5
     max_newton: int = 8
     contraction: float = 0.5

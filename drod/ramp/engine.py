@@ -459,8 +459,8 @@ FROM_REST_SAMPLES = (8, 16)
 
 
 # The one-launch path of the tridiagonal methods checks its load steps to the ramps' continuity
-# tolerance, and gives up at the ramp's localisation width FROM_REST_FOLD_TOL (relative).
-FROM_REST_FOLLOW = FollowParams(continuity_tol=RampParams.continuity_tol, min_step=FROM_REST_FOLD_TOL)
+# tolerance.
+FROM_REST_FOLLOW = FollowParams(continuity_tol=RampParams.continuity_tol)
 _DEFAULT_RELAX = RelaxParams()
 
 
