@@ -118,20 +118,9 @@ def load_gradient_alpha(j: int, h: f64, phi_j: f64) -> f64:
 
 
 @wp.func
-def load_hessian_alpha(j: int, h: f64, phi_j: f64) -> f64:
-    """d(load_hessian)/d(alpha) = d(load_gradient_alpha)/d(phi_j)."""
-    return -h * load_weight(j, h) * wp.sin(phi_j)
-
-
-@wp.func
-def load_third(j: int, h: f64, alpha: f64, phi_j: f64) -> f64:
-    """d(load_hessian)/d(phi_j): the third derivative of the load energy."""
-    return -alpha * h * load_weight(j, h) * wp.cos(phi_j)
-
-
-@wp.func
 def load_branch_terms(j: int, h: f64, alpha: f64, phi_j: f64) -> wp.vec3d:
-    """(load_gradient_alpha, load_third, load_hessian_alpha) from one sine and one cosine."""
+    """(load_gradient_alpha, d(load_hessian)/d(phi_j), d(load_hessian)/d(alpha)) from one sine and
+    one cosine: the twins of Gravity.gradient_alpha, third_diag and hessian_alpha."""
     hw = h * load_weight(j, h)
     c = wp.cos(phi_j)
     return wp.vec3d(hw * c, -alpha * hw * c, -hw * wp.sin(phi_j))
@@ -665,8 +654,8 @@ def rod_branch_derivatives(
     t2: wp.array(dtype=f64), s3: wp.array(dtype=f64),
 ) -> int:
     """At the equilibrium phi: the branch tangent t1 = dphi/dalpha = -H^-1 dg/dalpha and its
-    derivative t2 = d^2phi/dalpha^2 = -H^-1 (E3 t1^2 + 2 G t1) (E3 = load_third, G =
-    load_hessian_alpha; reference drod.der.model.second_tangent). H is evaluated unless
+    derivative t2 = d^2phi/dalpha^2 = -H^-1 (E3 t1^2 + 2 G t1) (E3, G the second and third terms of
+    load_branch_terms; reference drod.der.model.second_tangent). H is evaluated unless
     ``hessian_ready`` (hd, he hold H(phi)); s3 is scratch. Returns 1, or 0 if H is not positive
     definite (t1, t2 then undefined)."""
     h = f64(1.0) / f64(n_edges)

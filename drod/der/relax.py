@@ -276,6 +276,17 @@ def _settings(params: "RelaxParams") -> K.KernelSettings:
         max_backtracks=int(params.max_backtracks), newton_max_step=float(params.newton_max_step))
 
 
+def _check_problems(problems) -> list:
+    """``problems`` as a non-empty list of RodProblem (ValueError otherwise)."""
+    problems = list(problems)
+    if not problems:
+        raise ValueError("problems must not be empty")
+    for p in problems:
+        if not isinstance(p, RodProblem):
+            raise ValueError(f"problems must be RodProblem instances, got {type(p).__name__}")
+    return problems
+
+
 def relax_batch(
     problems: Sequence[RodProblem], *, params: RelaxParams | None = None, threads: int = 1, energy_trace: int = 0
 ) -> list[RelaxResult]:
@@ -293,12 +304,7 @@ def relax_batch(
     params = _DEFAULT_PARAMS if params is None else params
     if not isinstance(params, RelaxParams):
         raise ValueError("params must be a RelaxParams")
-    problems = list(problems)
-    if not problems:
-        raise ValueError("problems must not be empty")
-    for p in problems:
-        if not isinstance(p, RodProblem):
-            raise ValueError(f"problems must be RodProblem instances, got {type(p).__name__}")
+    problems = _check_problems(problems)
     if isinstance(threads, bool) or not isinstance(threads, numbers.Integral) or threads < 1:
         raise ValueError(f"threads must be a positive integer, got {threads!r}")
     if isinstance(energy_trace, bool) or not isinstance(energy_trace, numbers.Integral) or energy_trace < 0:
@@ -482,14 +488,9 @@ def follow_batch(problems: Sequence[RodProblem], *, params: RelaxParams | None =
         raise ValueError("params must be a RelaxParams and follow a FollowParams")
     if params.method not in TRIDIAGONAL_METHODS:
         raise ValueError(f"follow_batch relaxes with the methods {list(TRIDIAGONAL_METHODS)}, not {params.method!r}")
-    problems = list(problems)
-    if not problems:
-        raise ValueError("problems must not be empty")
-    for p in problems:
-        if not isinstance(p, RodProblem):
-            raise ValueError(f"problems must be RodProblem instances, got {type(p).__name__}")
-        if p.phi0 is not None:
-            raise ValueError("follow_batch starts every rod at its rest shape: phi0 must be None")
+    problems = _check_problems(problems)
+    if any(p.phi0 is not None for p in problems):
+        raise ValueError("follow_batch starts every rod at its rest shape: phi0 must be None")
     models = [_model(float(p.n), int(p.segments)) for p in problems]
     alphas = np.array([float(p.alpha) for p in problems])
     B = len(problems)
