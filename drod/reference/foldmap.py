@@ -243,11 +243,8 @@ class FoldSystem:
         and does not depend on the signs or scales of the null vectors v, w (so not on the
         borders either): a step over two cusps at once would see it keep its sign at both ends
         while the extrapolation from the last two points does not."""
-        th, alpha = self.unpack(u)
-        rod, v, w, _ = self._solve(u, n)
-        ftt = alpha * self.one_minus_s * self.interior * np.cos(th) * v * v
-        den = float(w @ rod.jacobian_p(th, alpha))
-        return float(w @ ftt) / (np.linalg.norm(w) * np.linalg.norm(ftt)) * math.copysign(1.0, den)
+        q, rel = self.curvature_q(u, n)
+        return math.copysign(abs(rel), q)  # = rel sign(w.F_alpha), as q = w.F_tt[v,v] / w.F_alpha
 
     # --- fold properties ---------------------------------------------------------------
     def curvature_q(self, u, n) -> tuple[float, float]:
