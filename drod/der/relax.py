@@ -196,7 +196,9 @@ class RodProblem:
 
 @dataclass
 class RelaxResult:
-    """Outcome of one relaxation. Only ``status == "converged"`` is an equilibrium.
+    """Outcome of one relaxation. Only ``status == "converged"`` (``success``) is an equilibrium;
+    ``status`` is one of drod.status.RELAX ("converged", "max_iterations", "diverged", "stalled"),
+    ``message`` says it in one sentence; ``converged`` is ``success`` (the older name).
 
     phi (N,) [rad], nodes (N+1, 2) [L]; observables (see drod.model.observables) are NaN when
     diverged. ``wall_s`` is the wall time of the kernel launch that relaxed this rod (shared by a
@@ -234,6 +236,10 @@ class RelaxResult:
     morse_index: int = -1
     min_eigenvalue: float = float("nan")
     tangent: np.ndarray | None = field(default=None, repr=False)
+
+    @property
+    def success(self) -> bool:
+        return self.status == "converged"
 
     def as_dict(self) -> dict:
         """JSON-ready scalars (no arrays)."""
@@ -457,11 +463,12 @@ _DEFAULT_FOLLOW = FollowParams()
 
 @dataclass
 class FollowResult:
-    """Outcome of following one rod's branch from the rest shape: ``path`` is "reached" (then
-    ``result`` is the relaxation at the target load), "step_underflow" (the load step fell below
-    its floor: a fold ahead), "budget" or "failed" (``result`` is then None); ``alpha_reached`` the
-    last load accepted on the path, ``steps`` / ``rejected`` its accepted / rejected load steps,
-    ``newton`` its Newton steps."""
+    """Outcome of following one rod's branch from the rest shape: ``status`` (drod.status.FOLLOW;
+    ``path`` is its older name) is "reached" (then ``result`` is the relaxation at the target load),
+    "step_underflow" (the load step fell below its floor: a fold ahead), "budget" or "failed"
+    (``result`` is then None); ``success`` = reached; ``alpha_reached`` the last load accepted on the
+    path, ``steps`` / ``rejected`` its accepted / rejected load steps, ``newton`` its Newton steps;
+    ``message`` one sentence."""
 
     path: str
     result: RelaxResult | None
@@ -469,6 +476,15 @@ class FollowResult:
     steps: int
     rejected: int
     newton: int
+    message: str = ""
+
+    @property
+    def status(self) -> str:
+        return self.path
+
+    @property
+    def success(self) -> bool:
+        return self.path == "reached"
 
 
 def follow_batch(problems: Sequence[RodProblem], *, params: RelaxParams | None = None,
@@ -505,8 +521,19 @@ def follow_batch(problems: Sequence[RodProblem], *, params: RelaxParams | None =
     relaxed = dict(zip(reached, _results([problems[b] for b in reached], [models[b] for b in reached],
                                          _select(out.relax, reached), params)))
     return [FollowResult(path=out.follow[b], result=relaxed.get(b), alpha_reached=float(out.alpha_reached[b]),
-                         steps=int(out.steps[b]), rejected=int(out.rejected[b]), newton=int(out.newton[b]))
+                         steps=int(out.steps[b]), rejected=int(out.rejected[b]), newton=int(out.newton[b]),
+                         message=_follow_message(out.follow[b], float(out.alpha_reached[b]), float(alphas[b]),
+                                                 int(out.steps[b]), int(out.rejected[b])))
             for b in range(B)]
+
+
+_FOLLOW_WHY = {"reached": "reached the target", "step_underflow": "the load step fell below its floor (a fold ahead)",
+               "budget": "the trial steps ran out", "failed": "the start state's Hessian is not positive definite"}
+
+
+def _follow_message(status: str, reached: float, target: float, steps: int, rejected: int) -> str:
+    return (f"{status}: {_FOLLOW_WHY[status]}; alpha = {reached:.6g} of {target:.6g} after {steps} load steps "
+            f"({rejected} rejected)")
 
 
 def _select(out: K.RelaxOutput, rods: list) -> K.RelaxOutput:

@@ -43,8 +43,7 @@ from typing import Protocol, Sequence
 
 import numpy as np
 
-from drod.der import RelaxParams, RodProblem, relax, relax_batch
-from drod.der.relax import TRIDIAGONAL_METHODS, FollowParams, follow_batch
+from drod.der import FromRestResult, RelaxParams, relax, relax_on_rest_branch
 from drod.der import model as dm
 from drod.quantities import check_alpha, check_n, check_segments
 
@@ -396,7 +395,15 @@ def run_ramp(
     else:
         state = replace(resume, phi=np.array(resume.phi), jumps=list(resume.jumps))
         if state.tangent is None:
-            state.tangent = dm.tangent(eng.rod, state.phi, state.alpha)
+            # the kernel's tangent at the checkpointed equilibrium, as the uninterrupted ramp had it:
+            # relaxing a converged state returns it unmoved (0 steps) with rod_finish's tangent of the
+            # same phi, so the resumed predictor is bit-identical (the numpy twin, drod.der.model.tangent,
+            # agrees only to rounding). Not counted: the uninterrupted ramp ran no such relaxation.
+            back = relax(eng.n, state.alpha, eng.segments, phi0=state.phi, params=relax_params, allow_coarse=True)
+            if back.converged and np.array_equal(back.phi, state.phi):
+                state.tangent = back.tangent
+            else:
+                state.tangent = dm.tangent(eng.rod, state.phi, state.alpha)
 
     try:
         while state.leg < len(path) - 1:
@@ -450,58 +457,32 @@ DEFAULT_ALPHA_STEP = 50.0
 # relax_from_rest only needs to know that a snap happened, not where to 1e-6: 1e-3 relative keeps the
 # bisection short (~10 halvings) while the bracket still names the fold to three digits.
 FROM_REST_FOLD_TOL = 1e-3
-# Sample counts of the one-launch path (see relax_from_rest), tried in turn: the trapezoid residual
-# of consecutive samples of a smooth branch falls like (alpha/K)^3 (measured for n = 2, N = 100: max
-# 0.022, 0.0029, 0.00036 in curvature for K = 8, 16, 32 at alpha = 100; 0.67, 0.16, 0.035 at 175, by
-# the fold), so K = 16 passes the ramps' continuity_tol 0.02 where the branch is smooth, and a second
-# try is all it costs before the ramp takes over.
-FROM_REST_SAMPLES = (8, 16)
-
-
-# The one-launch path of the tridiagonal methods checks its load steps to the ramps' continuity
-# tolerance.
-FROM_REST_FOLLOW = FollowParams(continuity_tol=RampParams.continuity_tol)
-_DEFAULT_RELAX = RelaxParams()
-
-
-def _chain_is_one_branch(rod, phis, tangents, alphas, tol: float) -> bool:
-    """True if consecutive equilibria (phi_i, dphi/dalpha_i) at loads alpha_i are consistent with one
-    smooth branch: phi_{i+1} - phi_i = (alpha_{i+1} - alpha_i) (t_i + t_{i+1}) / 2 + O(d^3) (the
-    trapezoid rule on the tangent) within ``tol`` in curvature (1/L), as the ramps' continuity test.
-    A snap between two samples, or a sample on another piece, breaks it."""
-    for i in range(len(alphas) - 1):
-        if not (np.all(np.isfinite(tangents[i])) and np.all(np.isfinite(tangents[i + 1]))):
-            return False
-        d = alphas[i + 1] - alphas[i]
-        pred = phis[i] + 0.5 * d * (tangents[i] + tangents[i + 1])
-        if np.max(np.abs(dm.curvature(rod, phis[i + 1]) - dm.curvature(rod, pred))) > tol:
-            return False
-    return True
+# relax_from_rest's one-launch half, its result type and its continuity test live with the
+# single-equilibrium API in drod.der (drod/der/from_rest.py); the ramp below is the other half.
 
 
 def relax_from_rest(n, alpha, segments, *, params: RelaxParams | None = None, alpha_step=None,
-                    observers: Sequence[RampObserver] = (), allow_coarse: bool = False):
+                    observers: Sequence[RampObserver] = (), allow_coarse: bool = False) -> FromRestResult:
     """The equilibrium at ``alpha`` on the branch connected to the rest shape (alpha = 0).
 
-    First, one launch. For the tridiagonal methods ("preconditioned", "newton") the branch is
-    followed from the rest shape to alpha inside the kernel (:func:`drod.der.relax.follow_batch`
-    with :data:`FROM_REST_FOLLOW`: second-order predictor, Newton corrector on positive definite
-    Hessians, and every load step checked by the corrected trapezoid rule on both ends' derivatives
-    to the ramps' continuity_tol in curvature), then relaxed at alpha by the method. For the
-    explicit methods K equally spaced loads in (0, alpha] (K from FROM_REST_SAMPLES) are relaxed
-    from the rest shape moved along its tangent and accepted as the branch when every one is a
-    stable equilibrium and consecutive ones are consistent with one smooth branch
-    (:func:`_chain_is_one_branch`, the trapezoid rule on the tangents). Otherwise (a fold ahead or
-    near, a snap, a sample on another piece) the ramp engine runs on the path (0, alpha) with steps
-    of at most ``alpha_step`` (default :data:`DEFAULT_ALPHA_STEP`).
+    First, one launch (:func:`drod.der.relax_on_rest_branch`): for the tridiagonal methods
+    ("preconditioned", "newton") the branch followed from the rest shape to alpha inside the kernel,
+    every load step checked by the corrected trapezoid rule to the ramps' continuity_tol in
+    curvature, then relaxed at alpha by the method; for the explicit methods K samples of (0, alpha]
+    relaxed in one launch and checked to be one smooth stable branch
+    (:func:`drod.der.one_smooth_branch`). Otherwise (a fold ahead or near, a snap, a sample on
+    another piece) the ramp engine runs on the path (0, alpha) with steps of at most
+    ``alpha_step`` (default :data:`DEFAULT_ALPHA_STEP`).
 
-    Returns the :class:`drod.der.RelaxResult` at ``alpha`` with ``iterations`` and ``wall_s`` summed
-    over all relaxations (the followed path's Newton steps included). If the ramp snapped (alpha
-    lies past a fold of that branch) the result is an equilibrium of *another* branch: its status
-    is then "snapped" (``converged`` False), and the message names the fold's bracket. A failed
-    relaxation returns its result (status "diverged", "max_iterations" or "stalled") with the
-    reason in the message. ``observers`` (the ramps' protocol) see the equilibria and jumps of the
-    ramp, when it runs (not the one-launch path)."""
+    Returns a :class:`drod.der.FromRestResult` (statuses drod.status.FROM_REST) wrapping the
+    :class:`drod.der.RelaxResult` it ends on, with ``iterations`` and ``wall_s`` summed over all
+    relaxations (the followed path's Newton steps included). "converged" (``success``) is the
+    answer. If the ramp snapped (alpha lies past a fold of that branch) the state is an
+    equilibrium of *another* branch: status "snapped", the message naming the fold's bracket. A
+    ramp that stopped before alpha gives "failed" when its last state is a converged one (at a
+    lower load, or an unstable state: never the answer), else the failed relaxation's own status
+    ("diverged", "max_iterations", "stalled"), the reason in the message. ``observers`` (the ramps'
+    protocol) see the equilibria and jumps of the ramp, when it runs (not the one-launch path)."""
     for ob in observers:
         if not (callable(getattr(ob, "on_equilibrium", None)) and callable(getattr(ob, "on_jump", None))):
             raise ValueError(f"observers must have on_equilibrium and on_jump methods, got {ob!r}")
@@ -509,70 +490,46 @@ def relax_from_rest(n, alpha, segments, *, params: RelaxParams | None = None, al
     step = DEFAULT_ALPHA_STEP if alpha_step is None else alpha_step
     if isinstance(step, bool) or not isinstance(step, (int, float)) or not (math.isfinite(step) and step > 0):
         raise ValueError(f"alpha_step must be a finite positive number, got {step!r}")
-    if alpha == 0.0:
-        return relax(n, 0.0, segments, params=params, allow_coarse=allow_coarse)
-    n, segments = check_n(n), check_segments(segments)
-    if not allow_coarse:
-        dm.check_resolution(n, segments, alpha)
     t0 = time.perf_counter()
-    spent = 0
-    params = _DEFAULT_RELAX if params is None else params
-    if params.method in TRIDIAGONAL_METHODS:
-        f = follow_batch([RodProblem(n, alpha, segments, allow_coarse=True)], params=params, follow=FROM_REST_FOLLOW)[0]
-        spent = f.newton
-        if f.result is not None and f.result.converged and f.result.stable:
-            res = f.result  # this call's own result: updated in place
-            res.wall_s = time.perf_counter() - t0
-            res.message = (f"converged: the branch from the rest shape followed to alpha = {alpha:g} in one launch, "
-                           f"{f.steps} load step{'' if f.steps == 1 else 's'} checked to be one smooth stable branch "
-                           f"({f.rejected} refined), "
-                           f"{res.iterations} steps in all")
-            return res
-        return _from_rest_ramp(n, alpha, segments, params, step, observers, spent, t0)
-    rod = dm.RodModel(n, segments)
-    rest = dm.rest_angles(rod)
-    t_rest = dm.tangent(rod, rest, 0.0)
-    for k in FROM_REST_SAMPLES:
-        alphas = alpha * np.arange(1, k + 1) / k
-        problems = [RodProblem(n, float(a), segments, rest + a * t_rest, True, eigenvalue=(i == k - 1))
-                    for i, a in enumerate(alphas)]
-        samples = relax_batch(problems, params=params)
-        spent += sum(r.iterations for r in samples)
-        if not all(r.converged and r.stable for r in samples):
-            break  # a snap, a saddle or a failure: only the ramp can tell which
-        if _chain_is_one_branch(rod, [rest] + [r.phi for r in samples], [t_rest] + [r.tangent for r in samples],
-                                [0.0] + list(alphas), RampParams.continuity_tol):
-            res = replace(samples[-1], iterations=spent, wall_s=time.perf_counter() - t0)
-            res.message = (f"converged: {k} samples of the branch in (0, {alpha:g}] relaxed in one launch and "
-                           f"checked to be one smooth branch, {spent} steps in all")
-            return res
-    return _from_rest_ramp(n, alpha, segments, params, step, observers, spent, t0)
+    first = relax_on_rest_branch(n, alpha, segments, params=params, allow_coarse=allow_coarse)
+    if first.status != "not_reached":
+        return first
+    return _from_rest_ramp(check_n(n), alpha, check_segments(segments), params if params is not None else RelaxParams(),
+                           step, observers, first.iterations, t0)
 
 
-def _from_rest_ramp(n, alpha, segments, params, step, observers, spent: int, t0: float):
-    """relax_from_rest's ramp on (0, alpha): ``spent`` steps already used, started at ``t0``."""
+def _from_rest_ramp(n, alpha, segments, params, step, observers, spent: int, t0: float) -> FromRestResult:
+    """relax_from_rest's ramp on (0, alpha): ``spent`` steps already used, started at ``t0``. The
+    ramp's relaxations are wrapped, never edited."""
     ramp = run_ramp(n, segments, RampParams(path=(0.0, alpha), step=float(step), fold_tol=FROM_REST_FOLD_TOL),
                     relax_params=params, allow_coarse=True, observers=observers)
-    if not ramp.success and ramp.failed_result is None:
+    iterations = ramp.iterations + spent
+    if ramp.success:
+        res = ramp.last_result
+        if ramp.jumps:
+            j = ramp.jumps[0]
+            status = "snapped"
+            msg = (f"SNAPPED: no equilibrium on the rest-shape branch at alpha = {alpha:g}; it snapped at a fold "
+                   f"in [{j.bracket[0]:.6g}, {j.bracket[1]:.6g}] ({len(ramp.jumps)} snap(s)), and this is an "
+                   f"equilibrium of another branch; ramp of {len(ramp.records)} equilibria, "
+                   f"{ramp.relaxations} relaxations, {ramp.iterations} steps")
+        else:
+            status = "converged"
+            msg = (f"converged: ramp of {len(ramp.records)} equilibria ({ramp.relaxations} relaxations), "
+                   f"{ramp.iterations} steps in all")
+        return FromRestResult(status, msg, res, iterations, time.perf_counter() - t0)
+    res = ramp.failed_result
+    if res is None:
         # stopped with no failed relaxation to show (the relaxation budget): the last accepted
         # equilibrium, at a lower load, flagged as not the answer
-        last = ramp.last_result
-        return replace(last, status="failed", converged=False, iterations=ramp.iterations + spent,
-                       wall_s=time.perf_counter() - t0,
-                       message=f"ramp stopped at alpha = {last.alpha:.6g} before {alpha:g}: {ramp.message}")
-    res = ramp.last_result if ramp.success else ramp.failed_result
-    res = replace(res, iterations=ramp.iterations + spent, wall_s=time.perf_counter() - t0)
-    if not ramp.success:
-        res.message += f" (ramp stopped: {ramp.message})"
-        return res
-    if ramp.jumps:
-        j = ramp.jumps[0]
-        res.status, res.converged = "snapped", False
-        res.message = (f"SNAPPED: no equilibrium on the rest-shape branch at alpha = {alpha:g}; it snapped at a fold "
-                       f"in [{j.bracket[0]:.6g}, {j.bracket[1]:.6g}] ({len(ramp.jumps)} snap(s)), and this is an "
-                       f"equilibrium of another branch; ramp of {len(ramp.records)} equilibria, "
-                       f"{ramp.relaxations} relaxations, {ramp.iterations} steps")
-    else:
-        res.message = (f"converged: ramp of {len(ramp.records)} equilibria ({ramp.relaxations} relaxations), "
-                       f"{ramp.iterations} steps in all")
-    return res
+        res = ramp.last_result
+        return FromRestResult("failed", f"ramp stopped at alpha = {res.alpha:.6g} before {alpha:g}: {ramp.message}",
+                              res, iterations, time.perf_counter() - t0)
+    if res.converged:
+        # a relaxation that converged and still ended the ramp (an unstable state refused at the
+        # localisation width): an equilibrium, but a saddle and at an intermediate load - not the answer
+        return FromRestResult("failed", f"{res.message} at alpha = {res.alpha:.6g}, not the equilibrium asked for at "
+                              f"alpha = {alpha:g} (ramp stopped: {ramp.message})", res, iterations,
+                              time.perf_counter() - t0)
+    return FromRestResult(res.status, f"{res.message} (ramp stopped: {ramp.message})", res, iterations,
+                          time.perf_counter() - t0)
