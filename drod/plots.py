@@ -69,7 +69,8 @@ def smooth_branch(branch, quantity: str = "clamp_curvature", *, per_segment: int
     g = branch.grid
     # q is linear in theta: clamp curvature = D[0] . theta, tip angle = theta[M]
     w = g.D[0] if quantity == "clamp_curvature" else np.eye(g.m + 1)[-1]
-    nodes = [(nd.alpha, nd.theta, nd.stable) for nd in branch.nodes()]  # stable None at a fold
+    branch_nodes = branch.nodes()
+    nodes = [(nd.alpha, nd.theta, nd.stable) for nd in branch_nodes]  # stable None at a fold
     if len(nodes) < 2:
         return [(bool(branch.stable[0]), branch.alpha.copy(), np.asarray(getattr(branch, quantity)))] if len(branch) else []
     U = np.array([np.concatenate((th, [a])) for a, th, _ in nodes])  # (K, M+2): theta nodes, alpha
@@ -81,10 +82,13 @@ def smooth_branch(branch, quantity: str = "clamp_curvature", *, per_segment: int
     with threadpool_limits(limits=1, user_api="blas"):
         for i, (a, th, _) in enumerate(nodes):
             sec = U[min(i + 1, len(U) - 1)] - U[max(i - 1, 0)]
-            # the tangent solves [dF/dtheta, dF/dalpha] t = 0, normalised by sec . t = 1: the
-            # bordered matrix is regular on the branch, folds included (pseudo-arclength's own)
-            A = np.vstack([np.column_stack([prob.jacobian(th, a), prob.jacobian_p(th, a)]), sec])
-            t = np.linalg.solve(A, rhs)
+            t = branch_nodes[i].tangent  # the continuation's own, stored on the branch
+            if t is None:
+                # the tangent solves [dF/dtheta, dF/dalpha] t = 0, normalised by sec . t = 1: the
+                # bordered matrix is regular on the branch, folds included (pseudo-arclength's own)
+                A = np.vstack([np.column_stack([prob.jacobian(th, a), prob.jacobian_p(th, a)]), sec])
+                t = np.linalg.solve(A, rhs)
+            t = t if sec @ t > 0 else -t  # oriented along the branch
             T[i] = t / np.linalg.norm(t)
     tau = np.linspace(0.0, 1.0, per_segment + 1)[:-1]
     h00, h10, h01, h11 = 2 * tau**3 - 3 * tau**2 + 1, tau**3 - 2 * tau**2 + tau, -2 * tau**3 + 3 * tau**2, tau**3 - tau**2

@@ -74,7 +74,11 @@ def check_status(layer: str, status: str) -> str:
     return status
 
 
-class NumericalFailure(RuntimeError):
+class NumericalFailure(RuntimeError, ValueError):
     """A solver could not produce the answer asked for (a continuation or Newton refinement that did
-    not converge, an unresolved solution): not bad input. The command line reports it as one line
-    ``drod: ...`` and exit 1 (bad input, ``ValueError``, is exit 2)."""
+    not converge, an unresolved solution): not bad input. The command line catches it before
+    ``ValueError`` and reports it as one line ``drod: ...`` and exit 1 (bad input is exit 2).
+
+    It also derives from ValueError only so that code written against the earlier contract
+    (``equilibrium`` raised ValueError for these, tests/test_reference.py holds that) keeps
+    working; classify with ``except NumericalFailure`` first."""

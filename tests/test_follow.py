@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from drod.der import RelaxParams, RodProblem, relax
-from drod.der import kernels as K
+import kernel_probes as K
 from drod.der import model as dm
 from drod.der.relax import FollowParams, follow_batch
 from drod.ramp import RampParams, relax_from_rest, run_ramp

@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from drod.der import kernels as K
+import kernel_probes as K
 from drod.der.model import (
     RodModel,
     energy,

@@ -42,3 +42,79 @@ def test_a_resumed_ramp_predicts_with_the_kernels_tangent():
     assert res.success and res.state.tangent is not None
     again = run_ramp(5, 150, params, resume=dataclasses.replace(res.state, tangent=None))
     assert np.array_equal(again.state.tangent, res.state.tangent)
+
+
+def test_numerical_failures_are_not_bad_input(monkeypatch, capsys):
+    # issue 19.6: equilibrium() raised a plain ValueError when its continuation failed, so the CLI
+    # called a solver failure "bad input" (exit 2). Before: `NumericalFailure` did not exist
+    # (ImportError); a failure inside a command gave `drod: error: ...`, exit 2.
+    import pytest
+
+    from drod.reference import ReferenceParams, equilibrium
+    from drod.status import NumericalFailure
+    import drod.cli.continue_ as cont
+
+    with pytest.raises(NumericalFailure, match="max_steps"):
+        equilibrium(2, 100.0, params=ReferenceParams(max_steps=2))
+
+    def fails(args):
+        equilibrium(2, 100.0, params=ReferenceParams(max_steps=2))
+
+    monkeypatch.setattr(cont, "run", fails)
+    assert main(["continue", "--n", "2"]) == 1
+    err = capsys.readouterr().err
+    assert err.startswith("drod: reference continuation") and err.count("\n") == 1
+
+
+def test_an_unknown_kernel_status_code_is_reported_not_called_diverged():
+    # issue 19.6: codes outside STATUS_NAMES were mapped silently to "diverged".
+    # Before: the host layer had no check (a 7 came out as "diverged").
+    import pytest
+
+    from drod.der import launch
+
+    assert launch.status_name(launch.STATUS_NAMES, 1, "relaxation") == "converged"
+    with pytest.raises(RuntimeError, match="status code 7"):
+        launch.status_name(launch.STATUS_NAMES, 7, "relaxation")
+
+
+def test_warps_native_stderr_filter_drops_only_the_cuda_line(capfd):
+    # issue 19.6: the kernel layer pointed fd 2 at /dev/null during wp.init(): anything else written
+    # to stderr meanwhile (another thread, a real error) was lost. Before: "keep me" was swallowed
+    # (the old _init had no filter, only the /dev/null redirect).
+    import os
+
+    from drod.der import launch
+
+    def noisy():
+        os.write(2, b"keep me\n")
+        os.write(2, b"Warp CUDA warning: Could not find or load the NVIDIA CUDA driver. GPU execution will not be available.\n")
+        os.write(2, b"and me\n")
+        return 42
+
+    assert launch.filter_native_stderr(noisy) == 42
+    err = capfd.readouterr().err
+    assert err == "keep me\nand me\n"
+
+
+def test_a_singular_inner_solve_never_escapes_the_continuation():
+    # issue 19.6: a LinAlgError raised by the problem (the fold system's bordered solve) escaped
+    # continue_branch / newton_fixed_p, which promise never to raise on a numerical failure.
+    # Before: `continue_branch` raised numpy.linalg.LinAlgError.
+    from drod.reference.continuation import ContinuationParams, continue_branch, newton_fixed_p
+
+    class Breaks:  # u = p, whose inner solve turns singular for p > 0.5
+        def residual(self, u, p):
+            if p > 0.5:
+                raise np.linalg.LinAlgError("singular matrix")
+            return u - p
+
+        def jacobian(self, u, p):
+            return np.eye(u.size)
+
+        def jacobian_p(self, u, p):
+            return -np.ones(u.size)
+
+    res = continue_branch(Breaks(), np.zeros(3), 0.0, params=ContinuationParams(ds=0.1, ds_max=0.2, p_max=2.0))
+    assert not res.success and res.status == "step_too_small" and 0.4 < res.points[-1].p <= 0.5
+    assert newton_fixed_p(Breaks(), np.zeros(3), 0.7) is None

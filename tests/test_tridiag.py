@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from drod.der import kernels as K
+from drod.der import launch as K
 from drod.der import tridiag as T
 
 EPS = np.finfo(float).eps

@@ -4,7 +4,8 @@ Each subcommand lives in its own ``drod/cli/<command>.py`` module exposing ``add
 ``run(args) -> int``; they are imported lazily so that ``drod --help`` stays fast.
 
 Bad input (a ``ValueError`` raised anywhere while validating arguments or scenarios) is reported as
-one line ``drod: error: ...`` with exit status 2, never as a traceback; so is a file-system error
+one line ``drod: error: ...`` with exit status 2, never as a traceback; a solver that could not
+produce its answer (``drod.status.NumericalFailure``) as one line ``drod: ...`` with exit status 1; so is a file-system error
 (``OSError``: a full disk, a vanished directory) with exit status 1. Output into a closed pipe
 (``drod relax ... | head -3``) ends the command quietly with status 141 (128 + SIGPIPE), as Unix
 tools do. Any other exception is a bug: one line ``drod: internal error: ...`` and exit status 70
@@ -18,6 +19,8 @@ import importlib
 import math
 import os
 import sys
+
+from drod.status import NumericalFailure
 
 # subcommand name -> (module, one-line help)
 _COMMANDS = {
@@ -84,6 +87,9 @@ def main(argv: list[str] | None = None) -> int:
     except BrokenPipeError:
         _silence_stdout()
         return 141
+    except NumericalFailure as exc:  # a solver failure, not bad input (it is also a ValueError: first)
+        print(f"drod: {exc}", file=sys.stderr)
+        return 1
     except ValueError as exc:
         print(f"drod: error: {exc}", file=sys.stderr)
         return 2

@@ -3,7 +3,8 @@ layer and the dynamic relaxations built on it.
 
     model.py     energy, gradient, Hessian, observables in numpy: the reference
     tridiag.py   Thomas solve, Sturm count, lowest eigenvalue on plain arrays (numpy references)
-    kernels.py   every Warp kernel, launch, workspace and status code, behind typed calls
+    kernels.py   every Warp function and kernel, and the method / status codes they branch on
+    launch.py    the host side: Warp's initialisation, workspaces, recorded launches, the typed calls
     relax.py     relaxation methods, parameters and results; follow_batch, the branch from the rest
                  shape followed in one launch (imports no warp)
     from_rest.py the equilibrium on the branch from the rest shape in one launch (relax_from_rest's

@@ -42,7 +42,8 @@ step, O(N), inside the same one-rod-per-thread kernel):
 Every result also carries, computed in the kernel at the end state, the Hessian's inertia (its
 ``stable`` flag: every LDL^T pivot > 0, drod's one definition), the lowest eigenvalue of H/h and
 the branch tangent dphi/dalpha that a ramp's predictor needs. This module never imports Warp: the
-kernel layer (drod/der/kernels.py) owns every launch, workspace and status code.
+kernel layer owns every launch, workspace and status code (drod/der/kernels.py the kernels,
+drod/der/launch.py the host side).
 """
 
 from __future__ import annotations
@@ -57,7 +58,7 @@ from typing import Sequence
 
 import numpy as np
 
-from drod.der import kernels as K
+from drod.der import launch as K
 from drod.der.model import (
     RodModel,
     check_resolution,

@@ -64,6 +64,7 @@ from numpy.polynomial import chebyshev as C
 from threadpoolctl import threadpool_limits
 
 from drod.quantities import check_alpha, check_n
+from drod.status import NumericalFailure
 from drod.reference.continuation import ContinuationParams, continue_branch, newton_fixed_p
 
 # LAPACK's selected-eigenvalue symmetric solver (syevx) and Cholesky (potrf / potrs), called
@@ -534,7 +535,8 @@ class Fold:
     """A fold of the branch: ``kind`` "upper" (alpha local max along the branch: an up-ramp jumps
     here) or "lower" (local min); ``bracket`` = (lo, hi), an alpha interval that contains the
     fold (see drod.reference.continuation.FoldPoint.bracket; width ~1e-10 relative when
-    located); ``neighbours`` = (alpha at branch point ``index``, alpha at ``index + 1``), the
+    ``located``; when not, the secant locator failed and ``alpha`` is only known to lie in the
+    bracket: consumers do not use it as exact); ``neighbours`` = (alpha at branch point ``index``, alpha at ``index + 1``), the
     accepted points on either side along the branch: the fold lies between them in arclength, so
     its alpha is >= both (upper) or <= both (lower)."""
 
@@ -544,6 +546,8 @@ class Fold:
     index: int
     located: bool = True
     neighbours: tuple[float, float] = (math.nan, math.nan)
+    # the continuation's unit tangent (dtheta (M+1,), dalpha) at the fold, in its weighted arclength
+    tangent: np.ndarray | None = dataclasses.field(default=None, repr=False)
 
     @property
     def alpha(self) -> float:
@@ -593,11 +597,15 @@ class Branch:
     n_rejected: int
     theta_nodes: np.ndarray = dataclasses.field(repr=False)  # (K, M+1)
     grid: ChebyshevGrid = dataclasses.field(repr=False)
+    # the continuation's unit tangents (dtheta (M+1,), dalpha) at the points, (K, M+2), in its
+    # weighted arclength (drod.reference.continuation, inner product (W)); None if not known
+    tangent: np.ndarray | None = dataclasses.field(default=None, repr=False)
 
     @property
     def success(self) -> bool:
         """True for status "left_domain" / "max_folds"; "unresolved" (Chebyshev tail above
-        ReferenceParams.max_tail), "step_too_small", "max_steps", "start_failed" are failures."""
+        ReferenceParams.max_tail), "unlocated_fold" (a fold only bracketed), "step_too_small",
+        "max_steps", "start_failed" are failures (drod.status.BRANCH)."""
         return self.status in ("left_domain", "max_folds")
 
     def __len__(self) -> int:
@@ -617,11 +625,13 @@ class Branch:
         runs on either side): the one walk of the branch that pieces, plots and recordings use."""
         fold_after = {f.index: f for f in self.folds}
         out = []
+        tan = self.tangent
         for k in range(len(self)):
-            out.append(BranchNode(float(self.alpha[k]), self.theta_nodes[k], bool(self.stable[k]), None))
+            out.append(BranchNode(float(self.alpha[k]), self.theta_nodes[k], bool(self.stable[k]), None,
+                                  None if tan is None else tan[k]))
             f = fold_after.get(k)
             if f is not None and k + 1 < len(self):
-                out.append(BranchNode(f.alpha, f.solution.theta_nodes, None, f))
+                out.append(BranchNode(f.alpha, f.solution.theta_nodes, None, f, f.tangent))
         return out
 
     @cached_property
@@ -701,12 +711,14 @@ class StablePiece:
 @dataclasses.dataclass(frozen=True, eq=False)
 class BranchNode:
     """A point of :meth:`Branch.nodes`: load ``alpha``, node values ``theta`` (M+1,), ``stable``
-    (None at a fold) and the ``fold`` (None at an ordinary branch point)."""
+    (None at a fold), the ``fold`` (None at an ordinary branch point) and the branch's stored unit
+    tangent there (M+2,) (dtheta, dalpha) (None if the branch has none)."""
 
     alpha: float
     theta: np.ndarray = dataclasses.field(repr=False)
     stable: bool | None
     fold: "Fold | None" = None
+    tangent: np.ndarray | None = dataclasses.field(default=None, repr=False)
 
 
 def _stable_pieces(branch) -> "list[StablePiece]":
@@ -744,7 +756,7 @@ def _make_branch(n, alpha_max, grid, res, max_tail) -> Branch:
     sols = [Solution(n, pt.p, pt.u, grid, pt.monitor) for pt in res.points]
     arr = lambda name: np.array([getattr(s, name) for s in sols], dtype=float)  # noqa: E731
     folds = [Fold(Solution(n, f.point.p, f.point.u, grid, f.point.monitor), f.kind, f.bracket, f.index,
-                  f.located, f.neighbours) for f in res.folds]
+                  f.located, f.neighbours, np.append(f.point.t_u, f.point.t_p)) for f in res.folds]
     lam = arr("min_eigenvalue")
     theta = np.array([s.theta_nodes for s in sols]) if sols else np.zeros((0, grid.m + 1))
     tail = arr("chebyshev_tail")
@@ -755,13 +767,19 @@ def _make_branch(n, alpha_max, grid, res, max_tail) -> Branch:
         message = (f"unresolved: Chebyshev tail {tail[k]:.1e} > max_tail = {max_tail:g} at alpha = "
                    f"{res.points[k].p:.6g} with M = {grid.m} intervals (n_nodes too small for this "
                    f"n / alpha_max); {res.message}")
+    elif res.success and not all(f.located for f in folds):
+        bad = [f for f in folds if not f.located]
+        status = "unlocated_fold"
+        message = (f"unlocated_fold: {len(bad)} fold(s) only bracketed, not located (the first near alpha = "
+                   f"{bad[0].alpha:.6g} in [{bad[0].bracket[0]:.6g}, {bad[0].bracket[1]:.6g}]); {res.message}")
     return Branch(n=n, alpha_max=alpha_max, n_nodes=grid.m, alpha=arr("alpha"),
                   clamp_curvature=arr("clamp_curvature"), tip_angle=arr("tip_angle"),
                   tip_x=arr("tip_x"), tip_y=arr("tip_y"), energy=arr("energy"),
                   min_eigenvalue=lam, stable=lam > 0, hamiltonian_spread=arr("hamiltonian_spread"),
                   chebyshev_tail=tail,
                   folds=folds, status=status, message=message, n_rejected=res.n_rejected,
-                  theta_nodes=theta, grid=grid)
+                  theta_nodes=theta, grid=grid,
+                  tangent=np.array([np.append(pt.t_u, pt.t_p) for pt in res.points]) if sols else None)
 
 
 def _setup(n, alpha_max, params):
@@ -814,8 +832,9 @@ def equilibrium(n, alpha, *, params: ReferenceParams | None = None) -> Solution:
     """The equilibrium at load ``alpha`` on the stable piece connected to the rest shape.
 
     Continues from alpha = 0; raises ValueError if ``alpha`` lies beyond the first (upper) fold,
-    naming that fold's alpha, and ValueError (never RuntimeError: the CLI reports ValueError as
-    one line) if the continuation or the final Newton refinement does not converge or the
+    naming that fold's alpha (no such equilibrium: an impossible request), and
+    :class:`drod.status.NumericalFailure` (a solver failure, not bad input: the CLI reports it as one
+    line, exit 1) if the continuation or the final Newton refinement does not converge or the
     solution is unresolved. Returns a :class:`Solution`.
     """
     n = check_n(n)
@@ -834,7 +853,7 @@ def equilibrium(n, alpha, *, params: ReferenceParams | None = None) -> Solution:
         raise ValueError(f"alpha = {alpha:g} lies beyond the first upper fold of n = {n:g} at "
                          f"alpha = {f.alpha:.10g}: no equilibrium connected to the rest shape")
     if branch.status != "left_domain":
-        raise ValueError(f"reference continuation to alpha = {alpha:g} failed for n = {n:g} "
+        raise NumericalFailure(f"reference continuation to alpha = {alpha:g} failed for n = {n:g} "
                          f"({branch.status}): {branch.message}")
     a = branch.alpha
     k = int(np.searchsorted(a, alpha))  # a increasing before the first fold; a[k-1] < alpha <= a[k]
@@ -843,7 +862,7 @@ def equilibrium(n, alpha, *, params: ReferenceParams | None = None) -> Solution:
     guess = (1 - lam) * branch.theta_nodes[k - 1] + lam * branch.theta_nodes[k]
     sol = _refine(branch, guess, alpha)
     if sol is None:
-        raise ValueError(f"reference Newton refinement at alpha = {alpha:g} did not converge for n = {n:g}")
+        raise NumericalFailure(f"reference Newton refinement at alpha = {alpha:g} did not converge for n = {n:g}")
     return sol
 
 

@@ -270,6 +270,10 @@ class FoldPoint:
 
 @dataclasses.dataclass(frozen=True)
 class ContinuationResult:
+    """The branch: accepted ``points`` in order, located ``folds``; ``status`` one of
+    drod.status.CONTINUATION ("left_domain" and "max_folds" are a ``success``), ``message`` one
+    sentence; ``n_rejected`` the rejected steps."""
+
     points: list[ContinuationPoint]
     folds: list[FoldPoint]
     status: str  # "left_domain" | "max_steps" | "max_folds" | "step_too_small" | "start_failed"
@@ -287,6 +291,38 @@ class ContinuationResult:
     @property
     def u(self) -> np.ndarray:
         return np.array([pt.u for pt in self.points])
+
+
+class _Guarded:
+    """The problem as the engine sees it: an evaluation that raises numpy's LinAlgError (a singular
+    inner solve, e.g. the fold system's bordered matrix) returns NaNs instead, which every caller
+    treats as a failed Newton step / undefined monitor (a rejected step, or start_failed), so the
+    engine keeps its promise never to raise on a numerical failure."""
+
+    def __init__(self, problem):
+        self.problem = problem
+        mon = getattr(problem, "monitor", None)
+        if callable(mon):
+            self.monitor = lambda u, p: self._call(mon, math.nan, u, p)
+        fl = getattr(problem, "residual_floor", None)
+        if callable(fl):
+            self.residual_floor = lambda u, p: self._call(fl, 0.0, u, p)
+
+    @staticmethod
+    def _call(fn, bad, u, p):
+        try:
+            return fn(u, p)
+        except np.linalg.LinAlgError:
+            return bad
+
+    def residual(self, u, p):
+        return self._call(self.problem.residual, np.full(np.size(u), math.nan), u, p)
+
+    def jacobian(self, u, p):
+        return self._call(self.problem.jacobian, np.full((np.size(u), np.size(u)), math.nan), u, p)
+
+    def jacobian_p(self, u, p):
+        return self._call(self.problem.jacobian_p, np.full(np.size(u), math.nan), u, p)
 
 
 class _Engine:
@@ -539,6 +575,7 @@ def continue_branch(problem: ContinuationProblem, u0: np.ndarray, p0: float, *,
     ``monitor(u, p)``, the monitor guard (G) of the module docstring is applied.
     """
     prm = params if params is not None else ContinuationParams()
+    problem = _Guarded(problem)
     eng = _Engine(problem, prm)
     notify = observer if observer is not None else (lambda event, info: None)
     u0 = np.asarray(u0, dtype=float)
@@ -559,6 +596,8 @@ def continue_branch(problem: ContinuationProblem, u0: np.ndarray, p0: float, *,
         return ContinuationResult([], [], "start_failed", "singular bordered system at the start", 0)
     t = direction * t if t[-1] > 0 else -direction * t
     mon = eng.monitor_at(z)
+    if mon is not None and not math.isfinite(mon):
+        return ContinuationResult([], [], "start_failed", "the problem's monitor is undefined at the start", 0)
     points = [ContinuationPoint(z[:-1].copy(), float(z[-1]), t[:-1].copy(), float(t[-1]), mon)]
     mon_prev, ds_prev = None, None  # monitor at the point before z, and the step that led to z
     if mon is not None:
@@ -669,7 +708,9 @@ def newton_fixed_p(problem: ContinuationProblem, u0: np.ndarray, p: float, *, to
     (max-norm of the update below ``tol * max(1, max|u|)``; with quadratic convergence the
     remaining error is then ~tol**2, the default 1e-9 leaving round-off only; an update that no
     longer halves after one below ``stall_tol`` is the round-off floor and is accepted only if
-    the residual max-norm has fallen to ``stall_residual`` times its value at u0)."""
+    the residual max-norm has fallen to ``stall_residual`` times its value at u0). A problem
+    evaluation raising LinAlgError counts as not converged (None), as in :func:`continue_branch`."""
+    problem = problem if isinstance(problem, _Guarded) else _Guarded(problem)  # never raises LinAlgError
     u = np.asarray(u0, dtype=float).copy()
     prev = math.inf
     res0 = None

@@ -264,8 +264,10 @@ class FoldSystem:
 class Cusp:
     """A cusp of a fold curve: (n, alpha), ``kind`` "birth" (a pair exists for n > n_cusp) or
     "death"; ``q_relative``: the cosine w.F_tt[v,v] / (|w| |F_tt[v,v]|) at the cusp (0 at an
-    exact cusp, (7)); ``confirmed`` and the fold counts near alpha found by compute_branch at
-    n -/+ dn (``folds_below`` / ``folds_above``), None until confirmed."""
+    exact cusp, (7)); ``located``: the engine's secant locator converged (else n is only
+    bracketed); ``confirmed`` and the fold counts near alpha found by compute_branch at
+    n -/+ dn (``folds_below`` / ``folds_above``), None until confirmed. ``status`` / ``success`` /
+    ``message`` (drod.status.CUSP) say both flags in the result vocabulary."""
 
     n: float
     alpha: float
@@ -278,6 +280,27 @@ class Cusp:
     folds_below: list | None = None  # fold alphas within the window at n - dn
     folds_above: list | None = None  # ... at n + dn
     confirmed: bool | None = None
+
+    @property
+    def status(self) -> str:
+        """drod.status.CUSP: "unlocated" (the locator's own flag), else "confirmed" / "refuted" /
+        "unconfirmed" from ``confirmed`` (True / False / None)."""
+        if not self.located:
+            return "unlocated"
+        return {True: "confirmed", False: "refuted"}.get(self.confirmed, "unconfirmed")
+
+    @property
+    def success(self) -> bool:
+        return self.status == "confirmed"
+
+    @property
+    def message(self) -> str:
+        where = f"cusp ({self.kind}) at n = {self.n:.9g}, alpha = {self.alpha:.6g}"
+        return {"unlocated": f"{where}: only bracketed (the secant locator did not converge)",
+                "confirmed": f"{where}: confirmed by compute_branch at n -/+ {self.confirm_dn}",
+                "refuted": (f"{where}: NOT confirmed by compute_branch at n -/+ {self.confirm_dn} (folds "
+                            f"{self.folds_below} below, {self.folds_above} above)"),
+                "unconfirmed": f"{where}: not confirmed (no check run, or a check branch failed)"}[self.status]
 
     def to_json(self) -> dict:
         return {"n": self.n, "alpha": self.alpha, "kind": self.kind, "curve": self.curve,
@@ -305,8 +328,19 @@ class FoldCurve:
     is_cusp: np.ndarray
     theta: np.ndarray = dataclasses.field(repr=False)
     closed: bool = False
-    status: str = "ok"
+    status: str = "ok"  # drod.status.FOLD_CURVE: "ok", "seed_failed", "failed"
     seed: tuple[float, float] = (math.nan, math.nan)  # (n0, alpha0) of the seed fold
+    message: str = ""
+    # per point (K,): False where a cusp's locator did not converge (None: every point located)
+    located: np.ndarray | None = dataclasses.field(default=None, repr=False)
+
+    @property
+    def success(self) -> bool:
+        return self.status == "ok"
+
+    def cusp_located(self, k: int) -> bool:
+        """Whether the cusp at curve point ``k`` was located (not only bracketed)."""
+        return True if self.located is None else bool(self.located[k])
 
     def pieces(self) -> list[tuple[int, int]]:
         """Index ranges [i, j] (inclusive) on which n is monotonic: split at cusps (and, for a
@@ -344,7 +378,9 @@ class FoldCurve:
     def to_npz(self, path) -> None:
         np.savez(path, index=self.index, n=self.n, alpha=self.alpha, kind=self.kind.astype("U5"),
                  tip_angle=self.tip_angle, clamp_curvature=self.clamp_curvature, is_cusp=self.is_cusp,
-                 theta=self.theta, closed=self.closed, status=self.status, seed=np.array(self.seed))
+                 theta=self.theta, closed=self.closed, status=self.status, seed=np.array(self.seed),
+                 message=self.message,
+                 located=np.ones(len(self.n), bool) if self.located is None else self.located)
 
     @classmethod
     def from_npz(cls, path) -> "FoldCurve":
@@ -352,7 +388,9 @@ class FoldCurve:
         return cls(index=int(z["index"]), n=z["n"], alpha=z["alpha"], kind=z["kind"].astype(str),
                    tip_angle=z["tip_angle"], clamp_curvature=z["clamp_curvature"], is_cusp=z["is_cusp"],
                    theta=z["theta"], closed=bool(z["closed"]), status=str(z["status"]),
-                   seed=tuple(float(x) for x in z["seed"]))
+                   seed=tuple(float(x) for x in z["seed"]),
+                   message=str(z["message"]) if "message" in z else "",
+                   located=z["located"] if "located" in z else None)
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -371,7 +409,8 @@ class MapFold:
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class FoldMap:
-    """The fold map over [n_min, n_max]: fold curves, cusps, and the grid they live on."""
+    """The fold map over [n_min, n_max]: fold curves, cusps, and the grid they live on; ``status`` /
+    ``success`` / ``message`` (drod.status.FOLD_MAP) from its cusps' flags."""
 
     n_min: float
     n_max: float
@@ -384,6 +423,27 @@ class FoldMap:
     @property
     def grid(self) -> ChebyshevGrid:
         return ChebyshevGrid.get(self.n_nodes)
+
+    @property
+    def status(self) -> str:
+        """drod.status.FOLD_MAP: "unlocated" if a cusp was only bracketed, else "refuted" if a
+        confirmation failed, "unconfirmed" if a cusp was not confirmed (confirm=False, or its
+        check branch failed), else "complete"."""
+        st = {c.status for c in self.cusps}
+        for bad in ("unlocated", "refuted", "unconfirmed"):
+            if bad in st:
+                return bad
+        return "complete"
+
+    @property
+    def success(self) -> bool:
+        return self.status == "complete"
+
+    @property
+    def message(self) -> str:
+        bad = [c for c in self.cusps if not c.success]
+        head = (f"{len(self.curves)} fold curves, {len(self.cusps)} cusps over n in [{self.n_min:g}, {self.n_max:g}]")
+        return head if not bad else f"{head}; {len(bad)} cusp(s) not confirmed, first: {bad[0].message}"
 
     def fold_count(self, n: float) -> int:
         """Number of folds of the branch from the rest shape at windings ``n`` (not at a cusp)."""
@@ -548,6 +608,11 @@ def _trace_direction(system: FoldSystem, u0, n0, sign, prm, n_lo, n_hi, alpha_ca
 
 
 def _make_curve(index, system: FoldSystem, pts, closed, status, seed) -> FoldCurve:
+    """The curve of traced points [(u, n, is_cusp, located)]; ``status`` "ok" or a reason (then the
+    curve's status is "failed", or "seed_failed", and the reason its message)."""
+    message = "" if status == "ok" else status
+    if status not in ("ok", "seed_failed"):
+        status = "failed"
     K = len(pts)
     m1 = system.grid.m + 1
     theta = np.empty((K, m1))
@@ -558,6 +623,7 @@ def _make_curve(index, system: FoldSystem, pts, closed, status, seed) -> FoldCur
     cc = np.empty(K)
     D0 = system.grid.D[0]
     system.b = None  # first point: null vectors by SVD
+    located = np.array([bool(p[3]) for p in pts], bool)
     for k, (u, nk, cusp, _) in enumerate(pts):
         th, a = system.unpack(u)
         theta[k], n[k], alpha[k] = th, nk, a
@@ -572,7 +638,8 @@ def _make_curve(index, system: FoldSystem, pts, closed, status, seed) -> FoldCur
             kind[k] = "upper" if q > 0 else "lower"
     return FoldCurve(index=index, n=n, alpha=alpha, kind=kind, tip_angle=theta[:, -1].copy(),
                      clamp_curvature=cc, is_cusp=is_cusp, theta=theta, closed=closed, status=status,
-                     seed=seed)
+                     seed=seed, message=message or ("seed Newton on (5) failed" if status == "seed_failed" else ""),
+                     located=located)
 
 
 def trace_fold_curve(grid: ChebyshevGrid, theta0, alpha0, n0, *, index=0, alpha_ref, n_lo, n_hi,
@@ -582,6 +649,18 @@ def trace_fold_curve(grid: ChebyshevGrid, theta0, alpha0, n0, *, index=0, alpha_
     prm = params if params is not None else FoldMapParams()
     system = FoldSystem(grid, alpha_ref=alpha_ref)
     u0 = system.pack(np.asarray(theta0, float), float(alpha0))
+    try:
+        return _trace_fold_curve(system, u0, alpha0, n0, index, n_lo, n_hi, alpha_cap, prm)
+    except np.linalg.LinAlgError as exc:  # a singular bordered system (6) outside the engine
+        th, a = system.unpack(u0)
+        one = lambda v: np.array([v], float)  # noqa: E731
+        return FoldCurve(index=index, n=one(n0), alpha=one(a), kind=np.array([""], dtype="U5"),
+                         tip_angle=one(th[-1]), clamp_curvature=one(grid.D[0] @ th), is_cusp=np.zeros(1, bool),
+                         theta=th[None, :].copy(), closed=False, status="failed", seed=(float(n0), float(alpha0)),
+                         message=f"the bordered fold system (6) is singular: {exc}", located=np.ones(1, bool))
+
+
+def _trace_fold_curve(system, u0, alpha0, n0, index, n_lo, n_hi, alpha_cap, prm) -> FoldCurve:
     with threadpool_limits(limits=prm.blas_threads, user_api="blas"):
         system.b = None
         system.set_borders(u0, n0)
@@ -770,9 +849,9 @@ def compute_fold_map(n_min: float, n_max: float, *, params: FoldMapParams | None
                         curve = FoldCurve.from_npz(cf)
                     else:
                         curve = jobs[k].result()
-                        if curve.status != "ok":
+                        if not curve.success:
                             raise RuntimeError(f"fold curve from n = {n0:g}, alpha = {z['alpha'][k]:.8g} "
-                                               f"failed: {curve.status}")
+                                               f"failed: {curve.message or curve.status}")
                         if cf is not None:
                             curve.to_npz(cf)
                     if any(_on_curve(c, n0, z["alpha"][k], z["tip"][k]) for c in curves):
@@ -797,7 +876,8 @@ def compute_fold_map(n_min: float, n_max: float, *, params: FoldMapParams | None
                 # n minimum of the curve (neighbours at larger n): the pair exists for n > n_cusp
                 kind = "birth" if c.n[k - 1] > c.n[k] else "death"
                 cusps.append(Cusp(n=float(c.n[k]), alpha=float(c.alpha[k]), kind=kind, curve=c.index,
-                                  tip_angle=float(c.tip_angle[k]), q_relative=float(rel), located=True))
+                                  tip_angle=float(c.tip_angle[k]), q_relative=float(rel),
+                                  located=c.cusp_located(k)))
         cusps.sort(key=lambda c: c.n)
         if confirm:
             done = {}
