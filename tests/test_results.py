@@ -118,3 +118,77 @@ def test_a_singular_inner_solve_never_escapes_the_continuation():
     res = continue_branch(Breaks(), np.zeros(3), 0.0, params=ContinuationParams(ds=0.1, ds_max=0.2, p_max=2.0))
     assert not res.success and res.status == "step_too_small" and 0.4 < res.points[-1].p <= 0.5
     assert newton_fixed_p(Breaks(), np.zeros(3), 0.7) is None
+
+
+def _n2_branch_and_ramp():
+    from drod.ramp import reference_branch_for
+
+    path = (0.0, 200.0)
+    ramp = run_ramp(2, 40, RampParams(path=path, step=5.0))
+    return path, reference_branch_for(path, 2), ramp
+
+
+def test_unlocated_folds_are_not_used_as_exact():
+    # issue 19.3: Fold.located was ignored by compare_jumps, predict_jumps, stable_pieces and
+    # Branch.success. Before: compare_jumps paired the jump with the unlocated fold
+    # (reference_matched True) and branch.success stayed True.
+    from drod.ramp import compare_jumps, reference_check
+
+    path, branch, ramp = _n2_branch_and_ramp()
+    assert ramp.success and [j.direction for j in ramp.jumps] == ["up"]
+    assert reference_check(path, branch, compare_jumps(ramp.jumps, branch.folds, n=2, branch=branch)).consistent
+    folds = [dataclasses.replace(f, located=False) if f.kind == "upper" else f for f in branch.folds]
+    blind = dataclasses.replace(branch, folds=folds, status="left_domain")
+    j = compare_jumps(ramp.jumps, blind.folds, n=2, branch=blind)[0]
+    assert j["reference_matched"] is False and j["relative_error"] is None
+    check = reference_check(path, blind, ramp.jumps)
+    assert not check.consistent and check.unlocated == [0] and "only bracketed" in check.message()
+    assert not blind.stable_pieces[0].located and branch.stable_pieces[0].located
+
+
+def _unlocating(real):
+    """continue_branch, with every fold it reports marked unlocated (as if its secant locator failed)."""
+    def run(*args, **kw):
+        res = real(*args, **kw)
+        return dataclasses.replace(res, folds=[dataclasses.replace(f, located=False) for f in res.folds])
+    return run
+
+
+def test_a_branch_with_an_unlocated_fold_is_not_a_success(monkeypatch):
+    # issue 19.3: Branch.success ignored Fold.located. Before: status "left_domain", success True.
+    from drod.reference import bvp, compute_branch
+
+    monkeypatch.setattr(bvp, "continue_branch", _unlocating(bvp.continue_branch))
+    br = compute_branch(2, alpha_max=200.0)
+    assert br.folds and not br.folds[0].located
+    assert br.status == "unlocated_fold" and not br.success and "only bracketed" in br.message
+
+
+def test_reference_check_of_raw_jumps_compares_their_landing_states():
+    # issue 19.7: given raw Jump objects reference_check compared only their directions, and
+    # landing_shape_error was never held to a threshold. Before: both checks below were consistent.
+    from drod.der import model as dm
+    from drod.ramp import compare_jumps, reference_check
+    from drod.reference import STATE_MATCH_TOL
+
+    path, branch, ramp = _n2_branch_and_ramp()
+    assert reference_check(path, branch, ramp.jumps).consistent  # the real jump passes
+    jump = ramp.jumps[0]
+    rest = dm.rest_angles(dm.RodModel(2, 40))  # a "landing" state on no reference state at that load
+    fake = dataclasses.replace(jump, after=dataclasses.replace(jump.after, phi=rest))
+    d = compare_jumps([fake], branch.folds, n=2, branch=branch)[0]
+    assert d["landing_shape_error"] > STATE_MATCH_TOL and d["landing_piece"] is None
+    for jumps in ([fake], [d]):
+        check = reference_check(path, branch, jumps)
+        assert not check.consistent and check.landing_mismatch == [0]
+
+
+def test_a_cusp_keeps_its_locators_flag(monkeypatch):
+    # issue 19.3: every cusp was stored with located=True, the locator's own flag thrown away.
+    # Before: `cusp.located` was True although the locator reported False.
+    from drod.reference import compute_fold_map, foldmap
+
+    monkeypatch.setattr(foldmap, "continue_branch", _unlocating(foldmap.continue_branch))
+    fmap = compute_fold_map(1.4, 1.6, confirm=False)
+    assert fmap.cusps and all(not c.located and c.status == "unlocated" and not c.success for c in fmap.cusps)
+    assert fmap.status == "unlocated" and not fmap.success

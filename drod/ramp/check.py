@@ -73,27 +73,15 @@ def _landing_phi(jump) -> np.ndarray | None:
     return None if phi is None else np.asarray(phi, dtype=float)
 
 
-def landing_match(branch, alpha: float, *, phi: np.ndarray | None = None, tip_angle: float | None = None):
-    """The reference state a DER state at load ``alpha`` sits on: among the stable reference
-    solutions at ``alpha`` (one per stable piece, ``branch.solutions_at``), the one closest in
-    shape. With the DER's edge angles ``phi`` (N,) (at the edge midpoints s = (j + 1/2)/N), the
-    distance is max_j |phi_j - theta(s_j)| (rad); without them, |tip angle difference| (rad).
-
-    Not the clamp curvature: states at the same tip height share it (first integral
-    kappa0^2 = 4 pi^2 n^2 - 2 alpha y_tip), so it cannot tell the branch a rod landed on from the
-    one it left. Returns (piece, solution, distance) or None if no stable state exists at alpha."""
+def landing_match(branch, alpha: float, *, phi: np.ndarray | None = None, tip_angle: float | None = None,
+                  tol: float | None = None):
+    """The reference state a DER state at load ``alpha`` sits on (:meth:`drod.reference.Branch.match_state`,
+    the one matching rule: max-norm of the edge angles ``phi`` (N,) against theta at the edge
+    midpoints, or the tip angle without them). Returns (piece, solution, distance) or None if no
+    stable state exists at alpha or, with ``tol`` (rad), none lies within it."""
     if phi is None and tip_angle is None:
         raise ValueError("landing_match needs the edge angles phi or the tip angle")
-    best = None
-    for piece, sol in branch.solutions_at(alpha):
-        if phi is not None:
-            s = (np.arange(phi.size) + 0.5) / phi.size
-            dist = float(np.max(np.abs(phi - sol.theta(s))))
-        else:
-            dist = abs(float(tip_angle) - sol.tip_angle)
-        if best is None or dist < best[2]:
-            best = (piece, sol, dist)
-    return best
+    return branch.match_state(alpha, edge_angles=phi, tip_angle=tip_angle, tol=tol)
 
 
 def _pair_folds(dirs_alphas: list[tuple[str, float]], folds, match_tol: float) -> list[Any]:
@@ -102,6 +90,8 @@ def _pair_folds(dirs_alphas: list[tuple[str, float]], folds, match_tol: float) -
     can return to k's upper fold only after a down-jump) and the loads are monotone (up-jumps
     rise, down-jumps fall); so the folds of a run are distinct and taken in order along it: each
     jump gets the nearest unused fold beyond the previous one's, within ``match_tol`` (relative).
+    A fold whose locator failed (``located`` False: its alpha is only bracketed) is never paired:
+    a jump near it is reported unmatched, not measured against an inexact load.
     Returns the fold (or None: unmatched) for each jump."""
     out: list[Any] = []
     used: set[int] = set()
@@ -113,7 +103,7 @@ def _pair_folds(dirs_alphas: list[tuple[str, float]], folds, match_tol: float) -
         sign = 1.0 if direction == "up" else -1.0
         cands = [
             (i, f) for i, f in enumerate(folds)
-            if f.kind == kind and i not in used
+            if f.kind == kind and i not in used and getattr(f, "located", True)
             and abs(alpha - f.alpha) <= match_tol * abs(f.alpha)
             and (prev_alpha is None or sign * (f.alpha - prev_alpha) > 0)
         ]
@@ -139,12 +129,15 @@ def compare_jumps(jumps: Sequence[Any], folds: Sequence[Any], *, n: float, branc
       kind within ``match_tol``; the reference keys are then None);
     - the landing state against the reference state of the same shape at the landing alpha
       (:func:`landing_match`; needs ``branch``, else computed for the landing alpha):
-      ``landing_piece`` (index of the stable piece it landed on), ``landing_shape_error`` (the
+      ``landing_piece`` (index of the stable piece it landed on; None when even the nearest stable
+      reference state is farther than drod.reference.STATE_MATCH_TOL), ``landing_shape_error`` (the
       shape distance, rad), ``landing_clamp_curvature_error`` (1/L), ``landing_tip_error`` (L),
       ``landing_reference``.
 
     ``jumps`` are :class:`drod.ramp.engine.Jump` (their landing shape ``after.phi`` is used when
     present) or their dict form (then the tip angle is)."""
+    from drod.reference import STATE_MATCH_TOL
+
     if not (match_tol > 0 and math.isfinite(match_tol)):
         raise ValueError(f"match_tol must be a finite number > 0, got {match_tol!r}")
     dicts = [_as_dict(j) for j in jumps]
@@ -169,7 +162,9 @@ def compare_jumps(jumps: Sequence[Any], folds: Sequence[Any], *, n: float, branc
         m = landing_match(br, float(land["alpha"]), phi=_landing_phi(jump), tip_angle=float(land["tip_angle"]))
         if m is not None:
             piece, s, dist = m
-            j["landing_piece"] = int(piece.index)
+            # held to the matching threshold: a landing state farther than STATE_MATCH_TOL from every
+            # stable reference state landed on none of them (landing_piece None; the error is kept)
+            j["landing_piece"] = int(piece.index) if dist <= STATE_MATCH_TOL else None
             j["landing_shape_error"] = float(dist)
             j["landing_reference"] = {
                 "alpha": float(land["alpha"]),
@@ -202,6 +197,7 @@ class ExpectedJump:
     alpha: float
     from_piece: int
     to_piece: int | None
+    located: bool = True  # the fold it is predicted at was located (else its alpha is only bracketed)
 
     def to_dict(self) -> dict:
         return {"direction": self.direction, "reference_alpha": self.alpha,
@@ -215,6 +211,12 @@ class _Piece:  # the part of a StablePiece expected_jumps needs (also built from
     alpha_max: float
     lower: float | None  # lower fold alpha (None: the piece starts at the rest shape / no fold)
     upper: float | None  # upper fold alpha (None: the piece runs to the end of the branch)
+    lower_located: bool = True  # the bounding folds' locator flags
+    upper_located: bool = True
+
+
+def _located(fold) -> bool:
+    return fold is None or bool(getattr(fold, "located", True))
 
 
 def _pieces(branch_or_folds) -> list[_Piece]:
@@ -222,21 +224,19 @@ def _pieces(branch_or_folds) -> list[_Piece]:
         return [
             _Piece(p.index, p.alpha_min, p.alpha_max,
                    None if p.lower_fold is None else float(p.lower_fold.alpha),
-                   None if p.upper_fold is None else float(p.upper_fold.alpha))
+                   None if p.upper_fold is None else float(p.upper_fold.alpha),
+                   _located(p.lower_fold), _located(p.upper_fold))
             for p in branch_or_folds.stable_pieces
         ]
-    # Bare folds (no stability along the branch): assume what a branch from the rest shape does
-    # when every piece between its folds is stable - folds alternate upper, lower, upper, ... and
-    # piece k runs from the k-th lower fold to the k-th upper fold.
-    uppers = [float(f.alpha) for f in branch_or_folds if f.kind == "upper"]
-    lowers = [float(f.alpha) for f in branch_or_folds if f.kind == "lower"]
+    # Bare folds (no stability along the branch): drod.reference.fold_pieces' rule
+    from drod.reference import fold_pieces
+
     out = []
-    for k in range(len(uppers) + 1):
-        lo = lowers[k - 1] if 0 < k <= len(lowers) else None
-        if k > 0 and lo is None:
-            break
-        up = uppers[k] if k < len(uppers) else None
-        out.append(_Piece(k, 0.0 if lo is None else lo, math.inf if up is None else up, lo, up))
+    for k, lo, up in fold_pieces(list(branch_or_folds)):
+        a_lo = None if lo is None else float(lo.alpha)
+        a_up = None if up is None else float(up.alpha)
+        out.append(_Piece(k, 0.0 if a_lo is None else a_lo, math.inf if a_up is None else a_up, a_lo, a_up,
+                          _located(lo), _located(up)))
     return out
 
 
@@ -277,14 +277,14 @@ def predict_jumps(path: Sequence[float], branch_or_folds, *, landing_pieces: Seq
         a, b = float(a), float(b)
         while cur is not None:
             if b > a and cur.upper is not None and a <= cur.upper < b:
-                direction, at = "up", cur.upper
+                direction, at, located = "up", cur.upper, cur.upper_located
             elif b < a and cur.lower is not None and b < cur.lower <= a:
-                direction, at = "down", cur.lower
+                direction, at, located = "down", cur.lower, cur.lower_located
             else:
                 break
             hint = hints[len(out)] if len(out) < len(hints) else None
             to = _landing(pieces, cur.index, at, direction, hint)
-            out.append(ExpectedJump(direction, at, cur.index, to))
+            out.append(ExpectedJump(direction, at, cur.index, to, located))
             cur = by_index.get(to) if to is not None else None
             a = at
     return out
@@ -302,19 +302,35 @@ class ReferenceCheck:
     ``expected``: the predicted jumps (landings guided by the observed landing pieces, see
     :func:`predict_jumps`); ``found``: the ramp's jump directions in order; ``consistent``: same
     count, directions and order, every jump paired with a distinct fold and no predicted jump
-    missed; ``unmatched``: indices of jumps with no reference fold of their kind nearby;
-    ``landing_mismatch``: indices of jumps whose landing piece differs from the predicted one."""
+    missed, every predicted one at a located fold; ``unmatched``: indices of jumps with no
+    (located) reference fold of their kind nearby; ``landing_mismatch``: indices of jumps whose
+    landing piece differs from the predicted one, or whose landing state lies farther than
+    drod.reference.STATE_MATCH_TOL from every stable reference state; ``unlocated``: indices of
+    predicted jumps at folds the reference could only bracket (in to_dict only when there are any).
+    ``success`` / ``status`` (drod.status.REFERENCE_CHECK) say ``consistent``."""
 
     expected: list[ExpectedJump]
     found: list[str]
     consistent: bool
     unmatched: list[int] = field(default_factory=list)
     landing_mismatch: list[int] = field(default_factory=list)
+    unlocated: list[int] = field(default_factory=list)
+
+    @property
+    def success(self) -> bool:
+        return self.consistent
+
+    @property
+    def status(self) -> str:
+        return "consistent" if self.consistent else "inconsistent"
 
     def to_dict(self) -> dict:
-        return {"expected": [e.to_dict() for e in self.expected], "found": list(self.found),
-                "consistent": self.consistent, "unmatched": list(self.unmatched),
-                "landing_mismatch": list(self.landing_mismatch)}
+        d = {"expected": [e.to_dict() for e in self.expected], "found": list(self.found),
+             "consistent": self.consistent, "unmatched": list(self.unmatched),
+             "landing_mismatch": list(self.landing_mismatch)}
+        if self.unlocated:
+            d["unlocated"] = list(self.unlocated)
+        return d
 
     def message(self) -> str:
         """One line saying what is wrong ('' when consistent)."""
@@ -330,22 +346,29 @@ class ReferenceCheck:
         if self.unmatched:
             parts.append(f"jumps {self.unmatched} match no reference fold of their kind")
         if self.landing_mismatch:
-            parts.append(f"jumps {self.landing_mismatch} landed on another stable piece than predicted")
+            parts.append(f"jumps {self.landing_mismatch} landed on another stable piece than predicted, or on none")
+        if self.unlocated:
+            parts.append(f"predicted jumps {self.unlocated} lie at folds the reference only bracketed (not located)")
         return ("; ".join(parts) + "; reduce [load] step or [detect] continuity_tol, or raise [rod] segments")
 
 
 def reference_check(path: Sequence[float], branch, jumps: Sequence[Any]) -> ReferenceCheck:
-    """Hold a ramp's ``jumps`` (compared ones, from :func:`compare_jumps`, or Jump objects) against
-    the jumps the reference ``branch`` predicts for ``path``."""
+    """Hold a ramp's ``jumps`` (compared ones, from :func:`compare_jumps`, or Jump objects, which are
+    compared here first: folds and landing states, not only directions) against the jumps the
+    reference ``branch`` predicts for ``path``."""
     dicts = [_as_dict(j) for j in jumps]
+    if hasattr(branch, "folds") and any("reference_matched" not in d for d in dicts):
+        dicts = compare_jumps(jumps, branch.folds, n=branch.n, branch=branch)
     hints = [d.get("landing_piece") for d in dicts]
     exp = predict_jumps(path, branch, landing_pieces=hints)
     found = [d["direction"] for d in dicts]
     unmatched = [i for i, d in enumerate(dicts) if d.get("reference_matched") is False]
     mismatch = [i for i, (d, e) in enumerate(zip(dicts, exp))
-                if d.get("landing_piece") is not None and e.to_piece is not None and d["landing_piece"] != e.to_piece]
-    consistent = [e.direction for e in exp] == found and not unmatched and not mismatch
-    return ReferenceCheck(exp, found, consistent, unmatched, mismatch)
+                if (d.get("landing_piece") is not None and e.to_piece is not None and d["landing_piece"] != e.to_piece)
+                or (d.get("landing_piece") is None and d.get("landing_shape_error") is not None)]
+    unlocated = [i for i, e in enumerate(exp) if not e.located]
+    consistent = [e.direction for e in exp] == found and not unmatched and not mismatch and not unlocated
+    return ReferenceCheck(exp, found, consistent, unmatched, mismatch, unlocated)
 
 
 # ---------------------------------------------------------------------------------------------

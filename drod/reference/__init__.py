@@ -14,15 +14,19 @@ from drod.reference.bvp import (
     RodBVP,
     Solution,
     StablePiece,
+    STATE_MATCH_TOL,
     auto_nodes,
     compute_branch,
     default_alpha_max,
     equilibrium,
+    fold_pieces,
     stable_solutions,
 )
+from drod.status import NumericalFailure
 
 __all__ = ["Branch", "BranchNode", "Fold", "ReferenceParams", "RodBVP", "Solution", "StablePiece", "auto_nodes",
-           "compute_branch", "default_alpha_max", "equilibrium", "stable_solutions"]
+           "compute_branch", "default_alpha_max", "equilibrium", "stable_solutions", "STATE_MATCH_TOL",
+           "fold_pieces", "NumericalFailure"]
 
 from drod.reference.foldmap import FoldMap, FoldMapParams, compute_fold_map  # noqa: E402
 

@@ -88,7 +88,17 @@ __all__ = [
     "stable_solutions",
     "auto_nodes",
     "MAX_NODES",
+    "STATE_MATCH_TOL",
+    "fold_pieces",
 ]
+
+# Largest max-norm distance (rad) between a discrete rod's edge angles and a reference solution's
+# theta at the edge midpoints for the two to be the same equilibrium (Branch.match_state). The value
+# the rerun recorder used (drod/ramp/observers.py): coexisting stable states differ by a coil's
+# worth (~3 rad at the tip), while the DER's own error is ~0.7 n^2 h^2 rad (< 0.01 at the
+# resolution rule N >= 10 n) and the landing states of the committed scenarios lie within 0.052 rad
+# of their reference states (measured: their jumps.json, landing_shape_error).
+STATE_MATCH_TOL = 0.5
 
 # Largest default number of Chebyshev intervals: dense solves are O(M^3) per step (M = 400 is
 # ~10 ms on this machine), and round-off of the spectral D2 (entries ~M^4) reaches ~1e-9 there.
@@ -657,6 +667,43 @@ class Branch:
                 out.append((piece, sol))
         return out
 
+    def match_state(self, alpha: float, *, edge_angles: np.ndarray | None = None, tip_angle: float | None = None,
+                    tol: float | None = STATE_MATCH_TOL, refine: bool = True):
+        """The stable reference state a discrete state at load ``alpha`` sits on: among the stable
+        pieces holding ``alpha``, the one closest in shape. With the discrete rod's edge angles
+        ``edge_angles`` (N,) (at the edge midpoints s = (j + 1/2)/N) the distance is
+        max_j |phi_j - theta(s_j)| (rad); without them, |tip angle difference| (rad). ``refine``:
+        each piece's state by Newton at fixed alpha (:meth:`solutions_at`); False: the piece's
+        linear interpolation (:meth:`StablePiece.guess`, microseconds, ~1e-3 rad off). Returns
+        (piece, Solution, distance) or None when no stable state exists at alpha or the nearest is
+        farther than ``tol`` (default :data:`STATE_MATCH_TOL`; None: no threshold).
+
+        Not the clamp curvature: states at the same tip height share it (first integral
+        kappa0^2 = 4 pi^2 n^2 - 2 alpha y_tip), so it cannot tell the branch a rod landed on from
+        the one it left. The one answer to "which reference state is this DER state?" (the ramp
+        check, the recorder and the plots)."""
+        if edge_angles is None and tip_angle is None:
+            raise ValueError("match_state needs the edge angles or the tip angle")
+        alpha = check_alpha(alpha)
+        if refine:
+            cands = self.solutions_at(alpha)
+        else:
+            cands = [(p, Solution(self.n, alpha, p.guess(alpha), self.grid)) for p in self.stable_pieces
+                     if p.alpha_min <= alpha <= p.alpha_max and p.alphas.size >= 2]
+        best = None
+        for piece, sol in cands:
+            if edge_angles is not None:
+                phi = np.asarray(edge_angles, dtype=float)
+                s = (np.arange(phi.size) + 0.5) / phi.size
+                dist = float(np.max(np.abs(phi - sol.theta(s))))
+            else:
+                dist = abs(float(tip_angle) - sol.tip_angle)
+            if best is None or dist < best[2]:
+                best = (piece, sol, dist)
+        if best is not None and tol is not None and best[2] > tol:
+            return None
+        return best
+
     def to_rows(self) -> list[dict]:
         rows = []
         for k in range(len(self)):
@@ -678,6 +725,12 @@ class StablePiece:
     thetas: np.ndarray = dataclasses.field(repr=False)
     lower_fold: "Fold | None" = None
     upper_fold: "Fold | None" = None
+
+    @property
+    def located(self) -> bool:
+        """Both bounding folds located (an unlocated one's alpha is only bracketed: the piece's
+        ends are then not exact)."""
+        return all(f is None or f.located for f in (self.lower_fold, self.upper_fold))
 
     @property
     def alpha_min(self) -> float:
@@ -719,6 +772,24 @@ class BranchNode:
     stable: bool | None
     fold: "Fold | None" = None
     tangent: np.ndarray | None = dataclasses.field(default=None, repr=False)
+
+
+def fold_pieces(folds) -> "list[tuple[int, Fold | None, Fold | None]]":
+    """The stable pieces that bare folds (``kind``, ``alpha``, in branch order) imply, for a branch
+    from the rest shape whose every piece between its folds is stable: folds alternate upper,
+    lower, upper, ..., and piece k runs from the k-th lower fold to the k-th upper fold (piece 0
+    from the rest shape, the last to infinity). Returns (index, lower fold or None, upper fold or
+    None) per piece: the one rule of drod.ramp.check's predictions from folds and
+    drod.reference.FoldMap.stable_count (a fold's ``located`` flag travels with it)."""
+    uppers = [f for f in folds if f.kind == "upper"]
+    lowers = [f for f in folds if f.kind == "lower"]
+    out = []
+    for k in range(len(uppers) + 1):
+        lo = lowers[k - 1] if 0 < k <= len(lowers) else None
+        if k > 0 and lo is None:
+            break
+        out.append((k, lo, uppers[k] if k < len(uppers) else None))
+    return out
 
 
 def _stable_pieces(branch) -> "list[StablePiece]":

@@ -66,7 +66,8 @@ from typing import Callable
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from drod.reference.bvp import ChebyshevGrid, ReferenceParams, RodBVP, auto_nodes, compute_branch, default_alpha_max
+from drod.reference.bvp import (ChebyshevGrid, ReferenceParams, RodBVP, auto_nodes, compute_branch, default_alpha_max,
+                                fold_pieces)
 from drod.reference.continuation import ContinuationParams, continue_branch, newton_fixed_p
 
 __all__ = ["FoldMapParams", "FoldSystem", "FoldCurve", "Cusp", "FoldMap", "MapFold", "compute_fold_map", "trace_fold_curve",
@@ -475,13 +476,9 @@ class FoldMap:
         the last [L_last, inf) (folds interpolated along the curves)."""
         folds = self.folds_at(n, refine=False)
         alpha = np.asarray(alpha, float)
-        ups = [f.alpha for f in folds if f.kind == "upper"]
-        lows = [f.alpha for f in folds if f.kind == "lower"]
-        lo_edges = [0.0] + lows
-        hi_edges = ups + [math.inf]
         count = np.zeros(alpha.shape, int)
-        for lo, hi in zip(lo_edges, hi_edges):
-            count += (alpha >= lo) & (alpha <= hi)
+        for _, lo, hi in fold_pieces(folds):
+            count += (alpha >= (0.0 if lo is None else lo.alpha)) & (alpha <= (math.inf if hi is None else hi.alpha))
         return count
 
     def rows(self) -> list[dict]:
