@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import warp as wp
 
-__all__ = ["METHOD_NAMES", "TRIDIAGONAL_METHODS", "STATUS_NAMES", "FOLLOW_NAMES", "DEVICE",
+__all__ = ["METHOD_NAMES", "TRIDIAGONAL_METHODS", "STATUS_NAMES", "FOLLOW_NAMES", "DEVICE", "RelaxSettings", "PathSettings",
            "relax_kernel", "newton_relax_kernel", "follow_kernel", "tri_solve_kernel", "tri_eig_kernel"]
 
 DEVICE = "cpu"
@@ -65,6 +65,41 @@ LDL_MODIFIED = 2  # pivots below the floor are raised to max(|pivot|, floor): P 
 # the zero-pivot replacement of drod.der.tridiag (LAPACK dstebz)
 TINY = 1e-300
 EPS = 2.220446049250313e-16
+
+
+# ---------------------------------------------------------------------------------------------
+# Kernel settings: the scalars of a launch travel as structs (filled by drod.der.launch from
+# drod.der.relax.RelaxParams / FollowParams, which validate and document them)
+# ---------------------------------------------------------------------------------------------
+@wp.struct
+class RelaxSettings:
+    """The relaxation's scalars: method code (METHOD_NAMES), tol [rad], max_iterations,
+    check_interval (explicit methods), divergence_factor, and for the tridiagonal methods momentum,
+    pivot_floor_rel, max_backtracks, max_step [rad] (RelaxParams.newton_max_step)."""
+
+    method: int
+    tol: f64
+    max_iterations: int
+    check_interval: int
+    divergence_factor: f64
+    momentum: f64
+    pivot_floor_rel: f64
+    max_backtracks: int
+    max_step: f64
+
+
+@wp.struct
+class PathSettings:
+    """follow_kernel's path: continuity_tol [1/L], first_step (x the load scale at rest), min_step
+    (x the target load), max_steps, growth, max_newton, contraction (FollowParams)."""
+
+    continuity_tol: f64
+    first_step: f64
+    min_step: f64
+    max_steps: int
+    growth: f64
+    max_newton: int
+    contraction: f64
 
 
 # ---------------------------------------------------------------------------------------------
@@ -376,8 +411,7 @@ def relax_kernel(
     mass: wp.array(dtype=f64), inv_mass: wp.array(dtype=f64), phi: wp.array(dtype=f64),
     vel: wp.array(dtype=f64), grad: wp.array(dtype=f64), hd: wp.array(dtype=f64), he: wp.array(dtype=f64),
     cp: wp.array(dtype=f64), dp: wp.array(dtype=f64),
-    method: int, tol: f64, max_iterations: int, check_interval: int, divergence_factor: f64,
-    observe: wp.array(dtype=wp.int32),
+    settings: RelaxSettings, observe: wp.array(dtype=wp.int32),
     out_status: wp.array(dtype=wp.int32), out_iterations: wp.array(dtype=wp.int32), out_residual: wp.array(dtype=f64),
     out_energy: wp.array(dtype=f64), out_kinetic: wp.array(dtype=f64), out_inertia: wp.array(dtype=wp.int32),
     out_min_eig: wp.array(dtype=f64), out_tangent: wp.array(dtype=f64),
@@ -392,6 +426,11 @@ def relax_kernel(
     Every check_interval steps: energy divergence test and the residual (see rod_residual).
     """
     b = wp.tid()
+    method = settings.method
+    tol = settings.tol
+    max_iterations = settings.max_iterations
+    check_interval = settings.check_interval
+    divergence_factor = settings.divergence_factor
     start = int(offsets[b])
     n_edges = int(offsets[b + 1]) - start
     k0 = kappa0[b]
@@ -476,8 +515,7 @@ def tri_relax(
     b: int, phi: wp.array(dtype=f64), vel: wp.array(dtype=f64), grad: wp.array(dtype=f64),
     hd: wp.array(dtype=f64), he: wp.array(dtype=f64), cp: wp.array(dtype=f64), dp: wp.array(dtype=f64),
     trial: wp.array(dtype=f64), start: int, n_edges: int, k0: f64, a: f64,
-    method: int, tol: f64, max_iterations: int, momentum: f64, pivot_floor_rel: f64, max_backtracks: int,
-    max_step: f64, divergence_factor: f64, out_trace: wp.array(dtype=f64), trace_len: int,
+    settings: RelaxSettings, out_trace: wp.array(dtype=f64), trace_len: int,
 ) -> wp.vec3d:
     """Tridiagonally preconditioned relaxation of one rod (methods 2 and 3) from phi (velocity vel);
     returns (status, steps, residual).
@@ -497,6 +535,14 @@ def tri_relax(
     Convergence every step: max(||P^-1 g||_inf, ||momentum v||_inf) < tol (P = H for newton), i.e. the
     next step's size. If trace_len > 0 the energy after step k is written to out_trace[b*trace_len+k].
     """
+    method = settings.method
+    tol = settings.tol
+    max_iterations = settings.max_iterations
+    momentum = settings.momentum
+    pivot_floor_rel = settings.pivot_floor_rel
+    max_backtracks = settings.max_backtracks
+    max_step = settings.max_step
+    divergence_factor = settings.divergence_factor
     h = f64(1.0) / f64(n_edges)
     # the lowest eigenvalue of the bending part of H is ~ (pi/2)^2 h: the floor is relative to it
     floor = f64(0.0)
@@ -591,9 +637,7 @@ def newton_relax_kernel(
     offsets: wp.array(dtype=wp.int32), kappa0: wp.array(dtype=f64), alpha: wp.array(dtype=f64),
     mass: wp.array(dtype=f64), phi: wp.array(dtype=f64), vel: wp.array(dtype=f64), grad: wp.array(dtype=f64),
     hd: wp.array(dtype=f64), he: wp.array(dtype=f64), cp: wp.array(dtype=f64), dp: wp.array(dtype=f64),
-    trial: wp.array(dtype=f64),
-    method: int, tol: f64, max_iterations: int, momentum: f64, pivot_floor_rel: f64, max_backtracks: int,
-    max_step: f64, divergence_factor: f64, observe: wp.array(dtype=wp.int32),
+    trial: wp.array(dtype=f64), settings: RelaxSettings, observe: wp.array(dtype=wp.int32),
     out_status: wp.array(dtype=wp.int32), out_iterations: wp.array(dtype=wp.int32), out_residual: wp.array(dtype=f64),
     out_energy: wp.array(dtype=f64), out_kinetic: wp.array(dtype=f64), out_inertia: wp.array(dtype=wp.int32),
     out_min_eig: wp.array(dtype=f64), out_tangent: wp.array(dtype=f64),
@@ -606,8 +650,7 @@ def newton_relax_kernel(
     n_edges = int(offsets[b + 1]) - start
     k0 = kappa0[b]
     a = alpha[b]
-    r = tri_relax(b, phi, vel, grad, hd, he, cp, dp, trial, start, n_edges, k0, a, method, tol, max_iterations,
-                  momentum, pivot_floor_rel, max_backtracks, max_step, divergence_factor, out_trace, trace_len)
+    r = tri_relax(b, phi, vel, grad, hd, he, cp, dp, trial, start, n_edges, k0, a, settings, out_trace, trace_len)
     out_status[b] = wp.int32(int(r[0]))
     out_iterations[b] = wp.int32(int(r[1]))
     out_residual[b] = r[2]
@@ -676,10 +719,7 @@ def follow_kernel(
     hd: wp.array(dtype=f64), he: wp.array(dtype=f64), cp: wp.array(dtype=f64), dp: wp.array(dtype=f64),
     trial: wp.array(dtype=f64), acc: wp.array(dtype=f64), t_acc: wp.array(dtype=f64), t2_acc: wp.array(dtype=f64),
     t_new: wp.array(dtype=f64), t2_new: wp.array(dtype=f64),
-    method: int, tol: f64, max_iterations: int, momentum: f64, pivot_floor_rel: f64, max_backtracks: int,
-    max_step: f64, divergence_factor: f64,
-    continuity_tol: f64, first_step: f64, min_step: f64, max_steps: int, growth: f64, max_newton: int,
-    contraction: f64, observe: wp.array(dtype=wp.int32),
+    settings: RelaxSettings, path: PathSettings, observe: wp.array(dtype=wp.int32),
     out_status: wp.array(dtype=wp.int32), out_iterations: wp.array(dtype=wp.int32), out_residual: wp.array(dtype=f64),
     out_energy: wp.array(dtype=f64), out_kinetic: wp.array(dtype=f64), out_inertia: wp.array(dtype=wp.int32),
     out_min_eig: wp.array(dtype=f64), out_tangent: wp.array(dtype=f64), out_trace: wp.array(dtype=f64),
@@ -710,6 +750,14 @@ def follow_kernel(
     too), and observed (rod_finish).
     """
     b = wp.tid()
+    max_step = settings.max_step
+    continuity_tol = path.continuity_tol
+    first_step = path.first_step
+    min_step = path.min_step
+    max_steps = path.max_steps
+    growth = path.growth
+    max_newton = path.max_newton
+    contraction = path.contraction
     start = int(offsets[b])
     n_edges = int(offsets[b + 1]) - start
     k0 = kappa0[b]
@@ -808,9 +856,7 @@ def follow_kernel(
         phi[i] = acc[i]
         vel[i] = f64(0.0)
     if fstatus == FOLLOW_REACHED:
-        res = tri_relax(b, phi, vel, grad, hd, he, cp, dp, trial, start, n_edges, k0, target, method, tol,
-                        max_iterations, momentum, pivot_floor_rel, max_backtracks, max_step, divergence_factor,
-                        out_trace, 0)
+        res = tri_relax(b, phi, vel, grad, hd, he, cp, dp, trial, start, n_edges, k0, target, settings, out_trace, 0)
         out_status[b] = wp.int32(int(res[0]))
         out_iterations[b] = wp.int32(int(res[1]) + newton)
         out_residual[b] = res[2]

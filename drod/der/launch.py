@@ -227,19 +227,51 @@ def _load_batch(batch: RodBatch) -> "_Workspace":
     return ws
 
 
-def _tridiagonal_scalars(settings: KernelSettings) -> list:
-    """The scalar arguments of tri_relax, in its order (method .. divergence_factor)."""
-    return [METHOD_NAMES[settings.method], float(settings.tol), int(settings.max_iterations),
-            float(settings.momentum), float(settings.pivot_floor), int(settings.max_backtracks),
-            float(settings.newton_max_step), float(settings.divergence_factor)]
+_structs: dict = {}
 
 
-def _run(ws: "_Workspace", kernel, B: int, inputs: list, outputs: list, *, record: bool = True) -> float:
+def _relax_settings(settings: "KernelSettings") -> "K.RelaxSettings":
+    """The launch's RelaxSettings struct for ``settings`` (one per distinct settings: a recorded
+    launch holds the struct it was recorded with)."""
+    st = _structs.get(settings)
+    if st is None:
+        st = K.RelaxSettings()
+        st.method = METHOD_NAMES[settings.method]
+        st.tol = float(settings.tol)
+        st.max_iterations = int(settings.max_iterations)
+        st.check_interval = int(settings.check_interval)
+        st.divergence_factor = float(settings.divergence_factor)
+        st.momentum = float(settings.momentum)
+        st.pivot_floor_rel = float(settings.pivot_floor)
+        st.max_backtracks = int(settings.max_backtracks)
+        st.max_step = float(settings.newton_max_step)
+        _structs[settings] = st
+    return st
+
+
+def _path_settings(follow: "FollowSettings") -> "K.PathSettings":
+    st = _structs.get(follow)
+    if st is None:
+        st = K.PathSettings()
+        st.continuity_tol = float(follow.continuity_tol)
+        st.first_step = float(follow.first_step)
+        st.min_step = float(follow.min_step)
+        st.max_steps = int(follow.max_steps)
+        st.growth = float(follow.growth)
+        st.max_newton = int(follow.max_newton)
+        st.contraction = float(follow.contraction)
+        _structs[follow] = st
+    return st
+
+
+def _run(ws: "_Workspace", kernel, B: int, inputs: list, outputs: list, *, settings: tuple,
+         record: bool = True) -> float:
     """Launch ``kernel`` over the batch; returns the launch's wall time.
 
     A recorded launch replays without re-packing ~25 arguments (a third of the Python cost of a
-    warm-started relax at N = 100); the arrays are the workspace's, so only the scalars key it."""
-    key = (kernel.key, B) + tuple(x for x in inputs + outputs if not isinstance(x, wp.array))
+    warm-started relax at N = 100); the arrays are the workspace's, so only the settings (the host
+    dataclasses behind the structs) and the remaining scalars key it."""
+    key = (kernel.key, B) + settings + tuple(x for x in inputs + outputs if isinstance(x, (int, float)))
     cmd = ws.commands.get(key) if record else None
     if cmd is None:
         cmd = wp.launch(kernel, dim=B, inputs=inputs, outputs=outputs, device=DEVICE, record_cmd=True)
@@ -276,7 +308,7 @@ def relax_rods(batch: RodBatch, settings: KernelSettings, *, trace_len: int = 0)
     if tridiagonal:
         kernel = K.newton_relax_kernel
         inputs = [ws.offsets, r["kappa0"], r["alpha"], w["mass"], w["phi"], w["vel"], w["grad"], w["hd"], w["he"],
-                  w["cp"], w["dp"], w["trial"]] + _tridiagonal_scalars(settings) + [ws.observe]
+                  w["cp"], w["dp"], w["trial"], _relax_settings(settings), ws.observe]
         outputs = outputs + [ws.trace, int(trace_len)]
     else:
         kernel = K.relax_kernel
@@ -285,10 +317,9 @@ def relax_rods(batch: RodBatch, settings: KernelSettings, *, trace_len: int = 0)
         pr["lam"][:] = batch.lam
         pe["inv_mass"][:] = 1.0 / batch.mass
         inputs = [ws.offsets, r["kappa0"], r["alpha"], r["dt"], r["damping"], r["lam"], w["mass"], w["inv_mass"],
-                  w["phi"], w["vel"], w["grad"], w["hd"], w["he"], w["cp"], w["dp"], METHOD_NAMES[settings.method],
-                  float(settings.tol), int(settings.max_iterations), int(settings.check_interval),
-                  float(settings.divergence_factor), ws.observe]
-    wall = _run(ws, kernel, B, inputs, outputs, record=not trace_len)
+                  w["phi"], w["vel"], w["grad"], w["hd"], w["he"], w["cp"], w["dp"], _relax_settings(settings),
+                  ws.observe]
+    wall = _run(ws, kernel, B, inputs, outputs, settings=(settings,), record=not trace_len)
     return _relax_output(ws, B, wall, trace_len)
 
 
@@ -332,12 +363,10 @@ def follow_rods(batch: RodBatch, settings: KernelSettings, follow: FollowSetting
     w, r, ints = ws.edge, ws.rod, ws.ints
     inputs = ([ws.offsets, r["kappa0"], r["alpha"], w["mass"], w["phi"], w["vel"], w["grad"], w["hd"], w["he"],
                w["cp"], w["dp"], w["trial"], w["acc"], w["t_acc"], w["t2_acc"], w["t_new"], w["t2_new"]]
-              + _tridiagonal_scalars(settings)
-              + [float(follow.continuity_tol), float(follow.first_step), float(follow.min_step), int(follow.max_steps),
-                 float(follow.growth), int(follow.max_newton), float(follow.contraction), ws.observe])
+              + [_relax_settings(settings), _path_settings(follow), ws.observe])
     outputs = [ws.status, ws.iters, r["res"], r["e"], r["ke"], ws.inertia, r["min_eig"], w["tangent"], ws.trace,
                ints["f_status"], r["f_alpha"], ints["f_steps"], ints["f_rejected"], ints["f_newton"]]
-    wall = _run(ws, K.follow_kernel, B, inputs, outputs)
+    wall = _run(ws, K.follow_kernel, B, inputs, outputs, settings=(settings, follow))
     ni = ws.np_ints
     # a rod whose path did not reach its target is not relaxed there: its status stays "running"
     relaxed = {**STATUS_NAMES, K.STATUS_RUNNING: "not_relaxed"}
