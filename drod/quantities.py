@@ -1,4 +1,6 @@
-"""Validation of the physical quantities both solvers take: one validator per quantity.
+"""Validation of the physical quantities both solvers take: one validator per quantity, and the one
+pattern every parameter object (RelaxParams, FollowParams, RampParams, ContinuationParams,
+ReferenceParams, FoldMapParams) validates its fields with (:func:`check_real`, :func:`check_int`).
 
 The DER (drod.der), the reference (drod.reference), the ramps and the commands all check the
 winding number n, the load alpha and the DER's edge count through these, so they accept and
@@ -10,7 +12,7 @@ from __future__ import annotations
 import math
 import numbers
 
-__all__ = ["check_n", "check_alpha", "check_segments"]
+__all__ = ["check_n", "check_alpha", "check_segments", "check_real", "check_int"]
 
 
 def check_n(n) -> float:
@@ -37,3 +39,42 @@ def check_segments(segments) -> int:
     if isinstance(segments, bool) or not isinstance(segments, numbers.Integral) or int(segments) < 2:
         raise ValueError(f"segments must be an integer >= 2, got {segments!r}")
     return int(segments)
+
+
+def check_real(name: str, value, *, low: float | None = None, high: float | None = None, low_open: bool = True,
+               high_open: bool = True, finite: bool = True, allow_none: bool = False, prefix: str = ""):
+    """``value`` if it is a real number (not a bool) within the bounds: > ``low`` (>= with
+    ``low_open`` False), < ``high`` (<= with ``high_open`` False), finite unless ``finite`` is
+    False (then only NaN is refused); None passes with ``allow_none``. Otherwise ValueError
+    "<prefix><name> must be a ... number ..., got <value>": the one message of every parameter
+    object."""
+    if value is None and allow_none:
+        return value
+    ok = (not isinstance(value, bool) and isinstance(value, numbers.Real) and not math.isnan(float(value))
+          and (math.isfinite(float(value)) or not finite)
+          and (low is None or (float(value) > low if low_open else float(value) >= low))
+          and (high is None or (float(value) < high if high_open else float(value) <= high)))
+    if not ok:
+        if low is not None and high is not None:
+            rng = f" in {'(' if low_open else '['}{low:g}, {high:g}{')' if high_open else ']'}"
+        elif low is not None:
+            rng = f" {'>' if low_open else '>='} {low:g}"
+        elif high is not None:
+            rng = f" {'<' if high_open else '<='} {high:g}"
+        else:
+            rng = ""
+        what = "a finite real number" if finite else "a real number"
+        raise ValueError(f"{prefix}{name} must be {what}{rng}{' or None' if allow_none else ''}, got {value!r}")
+    return value
+
+
+def check_int(name: str, value, *, low: int = 1, high: int | None = None, allow_none: bool = False, prefix: str = ""):
+    """``value`` if it is an integer (not a bool) in [low, high]; None passes with ``allow_none``;
+    ValueError otherwise (the message as :func:`check_real`'s)."""
+    if value is None and allow_none:
+        return value
+    if (isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < low
+            or (high is not None and value > high)):
+        rng = f" in [{low}, {high}]" if high is not None else f" >= {low}"
+        raise ValueError(f"{prefix}{name} must be an integer{rng}{' or None' if allow_none else ''}, got {value!r}")
+    return value

@@ -51,7 +51,6 @@ from __future__ import annotations
 import concurrent.futures
 import functools
 import math
-import numbers
 import time
 from dataclasses import dataclass, field
 from typing import Sequence
@@ -67,7 +66,7 @@ from drod.der.model import (
     rest_angles,
     shape_observables,
 )
-from drod.quantities import check_alpha, check_n, check_segments
+from drod.quantities import check_alpha, check_int, check_n, check_real, check_segments
 
 __all__ = ["RelaxParams", "RelaxResult", "RodProblem", "relax", "relax_batch", "METHODS", "FollowParams",
            "FollowResult", "follow_batch"]
@@ -82,15 +81,11 @@ STABILITY_DT = 2.0
 
 
 def _positive(name, value, *, integer=False, allow_none=False):
-    if value is None and allow_none:
-        return
-    if isinstance(value, bool):
-        raise ValueError(f"{name} must be a positive number, got {value!r}")
+    """A positive real (or integer >= 1): drod.quantities' one validation pattern."""
     if integer:
-        if not isinstance(value, numbers.Integral) or value < 1:
-            raise ValueError(f"{name} must be a positive integer, got {value!r}")
-    elif not isinstance(value, numbers.Real) or not math.isfinite(value) or value <= 0:
-        raise ValueError(f"{name} must be a finite positive number, got {value!r}")
+        check_int(name, value, low=1, allow_none=allow_none)
+    else:
+        check_real(name, value, low=0.0, allow_none=allow_none)
 
 
 @dataclass(frozen=True)
@@ -154,13 +149,11 @@ class RelaxParams:
         _positive("max_iterations", self.max_iterations, integer=True)
         _positive("check_interval", self.check_interval, integer=True)
         _positive("divergence_factor", self.divergence_factor)
-        if isinstance(self.momentum, bool) or not isinstance(self.momentum, numbers.Real) or not 0.0 <= self.momentum < 1.0:
-            raise ValueError(f"momentum must be a real number in [0, 1), got {self.momentum!r}")
+        check_real("momentum", self.momentum, low=0.0, low_open=False, high=1.0)
         _positive("pivot_floor", self.pivot_floor)
         _positive("max_backtracks", self.max_backtracks, integer=True)
         _positive("newton_max_step", self.newton_max_step)
-        if self.max_iterations > 2**31 - 1:
-            raise ValueError("max_iterations must fit in a 32-bit integer")
+        check_int("max_iterations", self.max_iterations, high=2**31 - 1)  # a 32-bit integer in the kernel
 
     @property
     def time_step(self) -> float:
@@ -312,10 +305,8 @@ def relax_batch(
     if not isinstance(params, RelaxParams):
         raise ValueError("params must be a RelaxParams")
     problems = _check_problems(problems)
-    if isinstance(threads, bool) or not isinstance(threads, numbers.Integral) or threads < 1:
-        raise ValueError(f"threads must be a positive integer, got {threads!r}")
-    if isinstance(energy_trace, bool) or not isinstance(energy_trace, numbers.Integral) or energy_trace < 0:
-        raise ValueError(f"energy_trace must be a non-negative integer, got {energy_trace!r}")
+    check_int("threads", threads)
+    check_int("energy_trace", energy_trace, low=0)
     if energy_trace and params.method not in TRIDIAGONAL_METHODS:
         raise ValueError(f"energy_trace is only recorded by methods {list(TRIDIAGONAL_METHODS)}")
     threads = min(int(threads), len(problems))
@@ -442,13 +433,10 @@ class FollowParams:
         _positive("continuity_tol", self.continuity_tol)
         _positive("first_step", self.first_step)
         for name in ("min_step", "contraction"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, numbers.Real) or not 0.0 < v <= 1.0:
-                raise ValueError(f"{name} must be a real number in (0, 1], got {v!r}")
+            check_real(name, getattr(self, name), low=0.0, high=1.0, high_open=False)
         _positive("max_steps", self.max_steps, integer=True)
         _positive("max_newton", self.max_newton, integer=True)
-        if isinstance(self.growth, bool) or not isinstance(self.growth, numbers.Real) or not 1.0 <= self.growth < math.inf:
-            raise ValueError(f"growth must be a finite real number >= 1, got {self.growth!r}")
+        check_real("growth", self.growth, low=1.0, low_open=False)
 
 
 @functools.lru_cache(maxsize=64)

@@ -45,7 +45,7 @@ import numpy as np
 
 from drod.der import FromRestResult, RelaxParams, relax, relax_on_rest_branch
 from drod.der import model as dm
-from drod.quantities import check_alpha, check_n, check_segments
+from drod.quantities import check_alpha, check_int, check_n, check_real, check_segments
 
 __all__ = ["check_path", "RampParams", "RampState", "Record", "Jump", "RampResult", "RampObserver", "run_ramp", "relax_from_rest",
            "RECORD_KEYS", "DEFAULT_ALPHA_STEP"]
@@ -107,13 +107,9 @@ class RampParams:
         except ValueError as exc:
             raise ValueError(f"load path {exc}") from None
         for name in ("step", "fold_tol", "continuity_tol", "max_predictor"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (v > 0 and math.isfinite(v)):
-                raise ValueError(f"ramp {name} must be a finite number > 0, got {v!r}")
-        if not self.growth >= 1 or not math.isfinite(self.growth):
-            raise ValueError(f"ramp growth must be a finite number >= 1, got {self.growth!r}")
-        if isinstance(self.max_relaxations, bool) or not isinstance(self.max_relaxations, int) or self.max_relaxations < 1:
-            raise ValueError(f"ramp max_relaxations must be a positive integer, got {self.max_relaxations!r}")
+            check_real(name, getattr(self, name), low=0.0, prefix="ramp ")
+        check_real("growth", self.growth, low=1.0, low_open=False, prefix="ramp ")
+        check_int("max_relaxations", self.max_relaxations, prefix="ramp ")
 
     @property
     def alpha_max(self) -> float:
@@ -487,9 +483,7 @@ def relax_from_rest(n, alpha, segments, *, params: RelaxParams | None = None, al
         if not (callable(getattr(ob, "on_equilibrium", None)) and callable(getattr(ob, "on_jump", None))):
             raise ValueError(f"observers must have on_equilibrium and on_jump methods, got {ob!r}")
     alpha = check_alpha(alpha)
-    step = DEFAULT_ALPHA_STEP if alpha_step is None else alpha_step
-    if isinstance(step, bool) or not isinstance(step, (int, float)) or not (math.isfinite(step) and step > 0):
-        raise ValueError(f"alpha_step must be a finite positive number, got {step!r}")
+    step = check_real("alpha_step", DEFAULT_ALPHA_STEP if alpha_step is None else alpha_step, low=0.0)
     t0 = time.perf_counter()
     first = relax_on_rest_branch(n, alpha, segments, params=params, allow_coarse=allow_coarse)
     if first.status != "not_reached":

@@ -63,7 +63,7 @@ import numpy as np
 from numpy.polynomial import chebyshev as C
 from threadpoolctl import threadpool_limits
 
-from drod.quantities import check_alpha, check_n
+from drod.quantities import check_alpha, check_int, check_n, check_real
 from drod.status import NumericalFailure
 from drod.reference.continuation import ContinuationParams, continue_branch, newton_fixed_p
 
@@ -198,17 +198,11 @@ class ReferenceParams:
     max_tail: float = 1e-8
 
     def __post_init__(self):
-        if self.n_nodes is not None and (not isinstance(self.n_nodes, int) or isinstance(self.n_nodes, bool)
-                                         or not 8 <= self.n_nodes <= 2000):
-            raise ValueError(f"n_nodes must be None or an integer in [8, 2000], got {self.n_nodes!r}")
-        if self.alpha_scale is not None and not (isinstance(self.alpha_scale, (int, float))
-                                                 and 0 < self.alpha_scale < math.inf):
-            raise ValueError(f"alpha_scale must be None or a positive number, got {self.alpha_scale!r}")
-        if not (isinstance(self.max_tail, (int, float)) and 0 < self.max_tail < 1):
-            raise ValueError(f"max_tail must be a number in (0, 1), got {self.max_tail!r}")
-        if self.blas_threads is not None and (not isinstance(self.blas_threads, int)
-                                              or isinstance(self.blas_threads, bool) or self.blas_threads < 1):
-            raise ValueError(f"blas_threads must be None or a positive integer, got {self.blas_threads!r}")
+        check_int("n_nodes", self.n_nodes, low=8, high=2000, allow_none=True)
+        check_real("alpha_scale", self.alpha_scale, low=0.0, allow_none=True)
+        check_real("max_tail", self.max_tail, low=0.0, high=1.0)
+        check_int("blas_threads", self.blas_threads, allow_none=True)
+        check_real("equilibrium_ds_max", self.equilibrium_ds_max, low=0.0)
         # remaining fields are validated by ContinuationParams (same names and rules)
         self.continuation(p_scale=1.0, p_max=1.0)
 

@@ -70,6 +70,8 @@ import numpy as np
 from scipy.linalg.lapack import dgetrf as _getrf
 from scipy.linalg.lapack import dgetrs as _getrs
 
+from drod.quantities import check_int, check_real
+
 __all__ = [
     "ContinuationProblem",
     "ContinuationParams",
@@ -201,41 +203,28 @@ class ContinuationParams:
     quadratic_predictor: bool = True
 
     def __post_init__(self):
-        def fail(msg):
-            raise ValueError(msg)
-
-        for name in ("ds", "ds_min", "ds_max", "ds_grow", "u_weight", "p_scale", "newton_tol",
-                     "newton_stall_tol", "newton_stall_residual", "monitor_rtol", "monitor_floor",
-                     "chord_contraction", "chord_error", "tangent_tol",
-                     "max_angle", "max_distance_ratio", "fold_tol", "p_min", "p_max"):
-            v = getattr(self, name)
-            if not isinstance(v, (int, float)) or isinstance(v, bool) or math.isnan(v):
-                fail(f"{name} must be a real number, got {v!r}")
+        # drod.quantities' one validation pattern (the generic engine imports nothing else of drod)
+        check_real("ds", self.ds)
         if self.ds == 0:
-            fail("ds must be nonzero (its sign sets the direction)")
-        if not (0 < self.ds_min <= abs(self.ds) <= self.ds_max < math.inf):
-            fail(f"need 0 < ds_min <= |ds| <= ds_max < inf, got ds_min={self.ds_min}, "
-                 f"ds={self.ds}, ds_max={self.ds_max}")
-        if self.ds_grow < 1:
-            fail(f"ds_grow must be >= 1, got {self.ds_grow}")
+            raise ValueError("ds must be nonzero (its sign sets the direction)")
+        for name in ("p_min", "p_max"):
+            check_real(name, getattr(self, name), finite=False)
+        for name in ("ds_min", "ds_max", "u_weight", "p_scale", "newton_tol", "newton_stall_tol", "max_angle",
+                     "max_distance_ratio", "fold_tol", "newton_stall_residual", "monitor_floor", "chord_error",
+                     "tangent_tol"):
+            check_real(name, getattr(self, name), low=0.0)
+        if not (self.ds_min <= abs(self.ds) <= self.ds_max):
+            raise ValueError(f"need 0 < ds_min <= |ds| <= ds_max < inf, got ds_min={self.ds_min}, "
+                             f"ds={self.ds}, ds_max={self.ds_max}")
+        check_real("ds_grow", self.ds_grow, low=1.0, low_open=False)
         if not self.p_min < self.p_max:
-            fail(f"need p_min < p_max, got [{self.p_min}, {self.p_max}]")
-        for name in ("u_weight", "p_scale", "newton_tol", "newton_stall_tol", "max_angle",
-                     "max_distance_ratio", "fold_tol", "newton_stall_residual", "monitor_rtol",
-                     "monitor_floor", "chord_contraction", "chord_error", "tangent_tol"):
-            if not (0 < getattr(self, name) < math.inf):
-                fail(f"{name} must be positive and finite, got {getattr(self, name)}")
-        if not self.monitor_rtol < 1:
-            fail(f"monitor_rtol must be < 1 (the tunnelling proof needs it), got {self.monitor_rtol}")
-        if not self.chord_contraction < 1:
-            fail(f"chord_contraction must be < 1, got {self.chord_contraction}")
+            raise ValueError(f"need p_min < p_max, got [{self.p_min}, {self.p_max}]")
+        check_real("monitor_rtol", self.monitor_rtol, low=0.0, high=1.0)  # < 1: the tunnelling proof needs it
+        check_real("chord_contraction", self.chord_contraction, low=0.0, high=1.0)
         for name in ("max_steps", "newton_max_iter", "newton_easy_iter", "fold_max_iter",
                      "chord_iter_factor", "tangent_max_refine", "fold_max_expand"):
-            v = getattr(self, name)
-            if not isinstance(v, int) or isinstance(v, bool) or v < 1:
-                fail(f"{name} must be a positive integer, got {v!r}")
-        if self.max_folds is not None and (not isinstance(self.max_folds, int) or self.max_folds < 1):
-            fail(f"max_folds must be None or a positive integer, got {self.max_folds!r}")
+            check_int(name, getattr(self, name))
+        check_int("max_folds", self.max_folds, allow_none=True)
 
 
 @dataclasses.dataclass(frozen=True)

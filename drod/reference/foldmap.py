@@ -69,6 +69,7 @@ from threadpoolctl import threadpool_limits
 from drod.reference.bvp import (ChebyshevGrid, ReferenceParams, RodBVP, auto_nodes, compute_branch, default_alpha_max,
                                 fold_pieces)
 from drod.reference.continuation import ContinuationParams, continue_branch, newton_fixed_p
+from drod.quantities import check_int, check_real
 
 __all__ = ["FoldMapParams", "FoldSystem", "FoldCurve", "Cusp", "FoldMap", "MapFold", "compute_fold_map", "trace_fold_curve",
            "seed_rule"]
@@ -129,22 +130,15 @@ class FoldMapParams:
     blas_threads: int = 1
 
     def __post_init__(self):
-        if self.n_nodes is not None and (not isinstance(self.n_nodes, int) or isinstance(self.n_nodes, bool)
-                                         or not 8 <= self.n_nodes <= 2000):
-            raise ValueError(f"n_nodes must be None or an integer in [8, 2000], got {self.n_nodes!r}")
+        check_int("n_nodes", self.n_nodes, low=8, high=2000, allow_none=True)
         for name in ("seed_spacing", "ds", "ds_max", "ds_min", "n_scale", "newton_tol", "fold_tol",
                      "confirm_dn", "confirm_window"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (0 < v < math.inf):
-                raise ValueError(f"{name} must be a positive finite number, got {v!r}")
-        if not isinstance(self.margin, (int, float)) or not 0 <= self.margin < math.inf:
-            raise ValueError(f"margin must be a finite number >= 0, got {self.margin!r}")
+            check_real(name, getattr(self, name), low=0.0)
+        check_real("margin", self.margin, low=0.0, low_open=False)
         if not self.ds_min <= self.ds <= self.ds_max:
             raise ValueError(f"need ds_min <= ds <= ds_max, got {self.ds_min}, {self.ds}, {self.ds_max}")
         for name in ("chunk_steps", "max_steps", "blas_threads", "newton_max_iter", "newton_easy_iter"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-                raise ValueError(f"{name} must be a positive integer, got {v!r}")
+            check_int(name, getattr(self, name))
 
 
 class FoldSystem:
