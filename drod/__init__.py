@@ -11,10 +11,11 @@ Reference (continuum BVP, Chebyshev collocation + pseudo-arclength continuation)
     compute_branch, equilibrium, stable_solutions, default_alpha_max, ReferenceParams, RodBVP,
     Branch, Fold, Solution, StablePiece
 Discrete elastic rod (edge-angle DER, dynamic relaxation in Warp CPU kernels): drod.der
-    RodModel, relax, relax_batch, relax_from_rest, follow_batch, FollowParams, RelaxParams, RelaxResult,
-    RodProblem
+    RodModel, relax, relax_batch, follow_batch, FollowParams, RelaxParams, RelaxResult, RodProblem,
+    FromRestResult (relax_from_rest's result; relax_from_rest itself is drod.ramp's: its fallback is a ramp)
+Result vocabulary: drod.status (every result's status set, in one place), NumericalFailure
 Load ramps: drod.ramp
-    run_ramp, RampParams, RampResult, compare_jumps, expected_jumps, richardson,
+    run_ramp, relax_from_rest, RampParams, RampResult, compare_jumps, expected_jumps, richardson,
     load_scenario, Scenario
 """
 
@@ -39,6 +40,8 @@ _WHERE = {
     "relax": "drod.der",
     "relax_batch": "drod.der",
     "relax_from_rest": "drod.ramp",
+    "FromRestResult": "drod.der",
+    "NumericalFailure": "drod.status",
     "follow_batch": "drod.der",
     "FollowParams": "drod.der",
     "RelaxParams": "drod.der",

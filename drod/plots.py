@@ -292,11 +292,18 @@ def _snap_shapes(jumps, snaps, branch):
             sides = []
             for side in ("before", "after"):
                 row = j[side]
+                # the reference state of the same shape (Branch.match_state, the one matching rule);
                 # the DER's fold is O(h^2) past the reference's: its last state before a jump may
-                # have no reference counterpart at its alpha; the reference fold stands in for it
-                cands = [sol for _, sol in branch.solutions_at(float(row["alpha"]))] + [f.solution for f in branch.folds]
-                sol = min(cands, key=lambda sol: abs(sol.tip_angle - float(row["tip_angle"]))
-                          + abs(sol.alpha - float(row["alpha"])) / max(float(row["alpha"]), 1.0))
+                # have no reference counterpart at its alpha; the nearest reference fold stands in
+                m = branch.match_state(float(row["alpha"]), tip_angle=float(row["tip_angle"]))
+                if m is not None:
+                    sol = m[1]
+                elif branch.folds:
+                    sol = min((f.solution for f in branch.folds),
+                              key=lambda sol: abs(sol.tip_angle - float(row["tip_angle"]))
+                              + abs(sol.alpha - float(row["alpha"])) / max(float(row["alpha"]), 1.0))
+                else:
+                    break
                 s = np.linspace(0.0, 1.0, 400)
                 sides.append(np.column_stack([sol.x(s), sol.y(s)]))
             if len(sides) == 2:

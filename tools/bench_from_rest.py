@@ -16,6 +16,7 @@ Usage: python tools/bench_from_rest.py [--repeats 5] [--calls 40] [--out results
 from __future__ import annotations
 
 import argparse
+from importlib.metadata import version  # Warp's version: only drod's kernel modules import warp
 import contextlib
 import io
 import json
@@ -27,7 +28,6 @@ from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
-import warp as wp
 
 from drod.cli import relax as cli_relax
 from drod.der import RodProblem, relax
@@ -97,7 +97,7 @@ def main(argv=None):
     rows = [bench_case(n, a, N, args.repeats, args.calls) for n, a, N in CASES]
     machine = {
         "platform": platform.platform(), "processor": platform.processor() or platform.machine(),
-        "python": platform.python_version(), "cpu_count": os.cpu_count(), "warp": wp.__version__,
+        "python": platform.python_version(), "cpu_count": os.cpu_count(), "warp": version("warp-lang"),
         "numpy": np.__version__, "load_average_at_end": os.getloadavg(),
     }
     data = {"repeats": args.repeats, "calls": args.calls, "machine": machine, "cases": rows,

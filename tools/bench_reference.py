@@ -239,7 +239,7 @@ def peers_markdown(autos, bvp, machine):
     if bvp is not None:
         e = bvp["equilibrium"]
         lines += ["", f"Single equilibrium, n = {bvp['n']}, alpha = {bvp['alpha']:g} (below the first fold): "
-                  f"error = max |theta - theta_ref| on 201 points, theta_ref = equilibrium at 2M (its own "
+                  "error = max |theta - theta_ref| on 201 points, theta_ref = equilibrium at 2M (its own "
                   f"uncertainty {bvp['reference_uncertainty']:.1e}).", "",
                   "| solver | setting | error | CPU [ms] | wall [ms] |", "|---|---|---|---|---|",
                   f"| drod `equilibrium()` | M = {e['n_nodes']} | {e['error']:.1e} | {1e3 * e['cpu_s_median']:.1f} | "
@@ -251,7 +251,7 @@ def peers_markdown(autos, bvp, machine):
                   f"{bvp['ratio_cpu']:.2f} CPU, {bvp['ratio_wall']:.2f} wall."]
     lines += ["", f"Machine: {machine['platform']}, {machine['cpu_count']} CPUs, load average at start/end "
               f"{machine['loadavg_at_start'][0]:.1f}/{machine.get('loadavg_at_end', [math.nan])[0]:.1f} (shared: "
-              f"compare the ratios, measured in one run)."]
+              "compare the ratios, measured in one run)."]
     return "\n".join(lines) + "\n"
 
 
@@ -355,9 +355,9 @@ def main(argv=None) -> int:
     lines += ["", "Peers (AUTO, scipy's solve_bvp), in the same run: peers.md."]
     lines += ["", f"Machine: {machine['platform']}, {machine['cpu_count']} CPUs, Python {machine['python']}, "
               f"numpy {machine['numpy']}, OPENBLAS_NUM_THREADS={machine['OPENBLAS_NUM_THREADS']} "
-              f"(the solver itself uses 1 BLAS thread), load average at start/end "
+              "(the solver itself uses 1 BLAS thread), load average at start/end "
               f"{machine['loadavg_at_start'][0]:.1f}/{machine['loadavg_at_end'][0]:.1f} "
-              f"(shared machine: times are upper bounds)."]
+              "(shared machine: times are upper bounds)."]
     md = "\n".join(lines) + "\n"
     (out / "folds.md").write_text(md)
     print(md)

@@ -15,6 +15,7 @@ Usage: python tools/bench_relax.py [--repeats 5] [--out results/relax]
 from __future__ import annotations
 
 import argparse
+from importlib.metadata import version  # Warp's version: only drod's kernel modules import warp
 import json
 import os
 import platform
@@ -23,7 +24,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-import warp as wp
 
 from drod.der.model import RodModel, gradient, hessian
 from drod.der.tridiag import thomas_solve
@@ -125,7 +125,7 @@ def main(argv=None):
         "processor": platform.processor() or platform.machine(),
         "python": platform.python_version(),
         "cpu_count": os.cpu_count(),
-        "warp": wp.__version__,
+        "warp": version("warp-lang"),
         "numpy": np.__version__,
         "load_average_at_end": os.getloadavg(),
         "note": "Warp CPU kernels run one rod per thread; a CPU launch executes the threads serially",

@@ -27,12 +27,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _versions() -> dict:
+    from importlib.metadata import version as _dist_version
+
     import numpy
-    import warp
 
     import drod
 
-    v = {"drod": drod.__version__, "python": platform.python_version(), "numpy": numpy.__version__, "warp": warp.__version__}
+    # Warp's version from its distribution metadata: only the kernel and launch modules import warp
+    v = {"drod": drod.__version__, "python": platform.python_version(), "numpy": numpy.__version__,
+         "warp": _dist_version("warp-lang")}
     try:
         from importlib.metadata import version
 

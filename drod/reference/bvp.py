@@ -855,7 +855,7 @@ def _setup(n, alpha_max, params):
         raise ValueError(
             f"n = {n:g} up to alpha_max = {alpha_max:g} needs ~{_nodes_needed(n, alpha_max)} Chebyshev "
             f"intervals, above the cap {MAX_NODES} (the resolution grows like alpha_max^(1/3) + 2 n): "
-            f"lower n or alpha_max, or set ReferenceParams(n_nodes=...) explicitly")
+            "lower n or alpha_max, or set ReferenceParams(n_nodes=...) explicitly")
     m = prm.n_nodes if prm.n_nodes is not None else auto_nodes(n, alpha_max)
     grid = ChebyshevGrid.get(m)
     scale = prm.alpha_scale if prm.alpha_scale is not None else max(alpha_max, 1.0) / (2 * math.pi * n)
