@@ -192,3 +192,22 @@ def test_a_cusp_keeps_its_locators_flag(monkeypatch):
     fmap = compute_fold_map(1.4, 1.6, confirm=False)
     assert fmap.cusps and all(not c.located and c.status == "unlocated" and not c.success for c in fmap.cusps)
     assert fmap.status == "unlocated" and not fmap.success
+
+
+def test_every_status_set_is_in_one_place_and_in_the_architecture_doc():
+    from pathlib import Path
+
+    from drod import status
+
+    doc = (Path(__file__).resolve().parent.parent / "docs" / "architecture.md").read_text()
+    for name, statuses in status.SETS.items():
+        assert set(status.SUCCESS[name]) <= set(statuses)
+        assert name.upper() in doc and all(s in doc for s in statuses), name
+    import pytest
+
+    with pytest.raises(RuntimeError, match="not one of the relax statuses"):
+        status.check_status("relax", "snapped")  # relax_from_rest's word, not a relaxation's
+    r = relax(2, 100.0, 20)
+    assert (r.success, r.status) == (True, "converged") and r.message
+    f = relax_from_rest(2, 220.0, 30)
+    assert (f.success, f.status, f.relaxation.status) == (False, "snapped", "converged")

@@ -19,6 +19,7 @@ from drod.der import model as dm
 from drod.der.relax import (TRIDIAGONAL_METHODS, FollowParams, RelaxParams, RelaxResult, RodProblem, follow_batch,
                              relax, relax_batch)
 from drod.quantities import check_alpha, check_n, check_segments
+from drod.status import check_status
 
 __all__ = ["FromRestResult", "relax_on_rest_branch", "one_smooth_branch", "CONTINUITY_TOL", "FROM_REST_SAMPLES",
            "FROM_REST_FOLLOW"]
@@ -57,6 +58,9 @@ class FromRestResult:
     relaxation: RelaxResult | None = field(repr=False)
     iterations: int
     wall_s: float
+
+    def __post_init__(self):
+        check_status("from_rest", self.status)
 
     @property
     def success(self) -> bool:

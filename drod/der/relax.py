@@ -67,6 +67,7 @@ from drod.der.model import (
     shape_observables,
 )
 from drod.quantities import check_alpha, check_int, check_n, check_real, check_segments
+from drod.status import check_status
 
 __all__ = ["RelaxParams", "RelaxResult", "RodProblem", "relax", "relax_batch", "METHODS", "FollowParams",
            "FollowResult", "follow_batch"]
@@ -382,7 +383,7 @@ def _results(problems: list, models: list, out: K.RelaxOutput, params: RelaxPara
                 msg = f"not converged after {int(out.iterations[b])} steps (residual {float(out.residual[b]):.3g} rad)"
         results.append(
             RelaxResult(
-                status=st, converged=st == "converged", iterations=int(out.iterations[b]),
+                status=check_status("relax", st), converged=st == "converged", iterations=int(out.iterations[b]),
                 residual=float(out.residual[b]), energy=float(out.energy[b]), kinetic_energy=float(out.kinetic[b]),
                 wall_s=out.wall_s, phi=ph, nodes=xy, clamp_curvature=obs["clamp_curvature"], tip_x=obs["tip_x"],
                 tip_y=obs["tip_y"], tip_angle=obs["tip_angle"], hamiltonian_spread=obs["hamiltonian_spread"],
@@ -509,7 +510,7 @@ def follow_batch(problems: Sequence[RodProblem], *, params: RelaxParams | None =
     reached = [b for b in range(B) if out.follow[b] == "reached"]
     relaxed = dict(zip(reached, _results([problems[b] for b in reached], [models[b] for b in reached],
                                          _select(out.relax, reached), params)))
-    return [FollowResult(path=out.follow[b], result=relaxed.get(b), alpha_reached=float(out.alpha_reached[b]),
+    return [FollowResult(path=check_status("follow", out.follow[b]), result=relaxed.get(b), alpha_reached=float(out.alpha_reached[b]),
                          steps=int(out.steps[b]), rejected=int(out.rejected[b]), newton=int(out.newton[b]),
                          message=_follow_message(out.follow[b], float(out.alpha_reached[b]), float(alphas[b]),
                                                  int(out.steps[b]), int(out.rejected[b])))

@@ -46,6 +46,7 @@ import numpy as np
 from drod.der import FromRestResult, RelaxParams, relax, relax_on_rest_branch
 from drod.der import model as dm
 from drod.quantities import check_alpha, check_int, check_n, check_real, check_segments
+from drod.status import check_status
 
 __all__ = ["check_path", "RampParams", "RampState", "Record", "Jump", "RampResult", "RampObserver", "run_ramp", "relax_from_rest",
            "RECORD_KEYS", "DEFAULT_ALPHA_STEP"]
@@ -214,6 +215,9 @@ class RampState:
 
 @dataclass
 class RampResult:
+    """A ramp's outcome: ``status`` (drod.status.RAMP) "completed" (``success``) or "failed",
+    ``message`` one sentence saying where and why."""
+
     status: str  # "completed" | "failed"
     message: str
     records: list[Record]
@@ -225,6 +229,9 @@ class RampResult:
     rejected_unstable: int = 0  # converged relaxations refused because they were unstable
     last_result: object = field(default=None, repr=False)  # RelaxResult of the last accepted equilibrium
     failed_result: object = field(default=None, repr=False)  # RelaxResult of the relaxation that failed
+
+    def __post_init__(self):
+        check_status("ramp", self.status)
 
     @property
     def success(self) -> bool:

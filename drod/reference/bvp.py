@@ -64,7 +64,7 @@ from numpy.polynomial import chebyshev as C
 from threadpoolctl import threadpool_limits
 
 from drod.quantities import check_alpha, check_int, check_n, check_real
-from drod.status import NumericalFailure
+from drod.status import NumericalFailure, check_status
 from drod.reference.continuation import ContinuationParams, continue_branch, newton_fixed_p
 
 # LAPACK's selected-eigenvalue symmetric solver (syevx) and Cholesky (potrf / potrs), called
@@ -837,6 +837,7 @@ def _make_branch(n, alpha_max, grid, res, max_tail) -> Branch:
         status = "unlocated_fold"
         message = (f"unlocated_fold: {len(bad)} fold(s) only bracketed, not located (the first near alpha = "
                    f"{bad[0].alpha:.6g} in [{bad[0].bracket[0]:.6g}, {bad[0].bracket[1]:.6g}]); {res.message}")
+    check_status("branch", status)
     return Branch(n=n, alpha_max=alpha_max, n_nodes=grid.m, alpha=arr("alpha"),
                   clamp_curvature=arr("clamp_curvature"), tip_angle=arr("tip_angle"),
                   tip_x=arr("tip_x"), tip_y=arr("tip_y"), energy=arr("energy"),

@@ -71,6 +71,7 @@ from scipy.linalg.lapack import dgetrf as _getrf
 from scipy.linalg.lapack import dgetrs as _getrs
 
 from drod.quantities import check_int, check_real
+from drod.status import check_status
 
 __all__ = [
     "ContinuationProblem",
@@ -268,6 +269,9 @@ class ContinuationResult:
     status: str  # "left_domain" | "max_steps" | "max_folds" | "step_too_small" | "start_failed"
     message: str
     n_rejected: int
+
+    def __post_init__(self):
+        check_status("continuation", self.status)
 
     @property
     def success(self) -> bool:

@@ -70,6 +70,7 @@ from drod.reference.bvp import (ChebyshevGrid, ReferenceParams, RodBVP, auto_nod
                                 fold_pieces)
 from drod.reference.continuation import ContinuationParams, continue_branch, newton_fixed_p
 from drod.quantities import check_int, check_real
+from drod.status import check_status
 
 __all__ = ["FoldMapParams", "FoldSystem", "FoldCurve", "Cusp", "FoldMap", "MapFold", "compute_fold_map", "trace_fold_curve",
            "seed_rule"]
@@ -627,6 +628,7 @@ def _make_curve(index, system: FoldSystem, pts, closed, status, seed) -> FoldCur
         else:
             q, _ = system.curvature_q(u, nk)
             kind[k] = "upper" if q > 0 else "lower"
+    check_status("fold_curve", status)
     return FoldCurve(index=index, n=n, alpha=alpha, kind=kind, tip_angle=theta[:, -1].copy(),
                      clamp_curvature=cc, is_cusp=is_cusp, theta=theta, closed=closed, status=status,
                      seed=seed, message=message or ("seed Newton on (5) failed" if status == "seed_failed" else ""),
