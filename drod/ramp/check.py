@@ -75,13 +75,15 @@ def _landing_phi(jump) -> np.ndarray | None:
 
 def landing_match(branch, alpha: float, *, phi: np.ndarray | None = None, tip_angle: float | None = None,
                   tol: float | None = None):
-    """The reference state a DER state at load ``alpha`` sits on (:meth:`drod.reference.Branch.match_state`,
+    """The reference state a DER state at load ``alpha`` sits on (:func:`drod.reference.match_state`,
     the one matching rule: max-norm of the edge angles ``phi`` (N,) against theta at the edge
     midpoints, or the tip angle without them). Returns (piece, solution, distance) or None if no
     stable state exists at alpha or, with ``tol`` (rad), none lies within it."""
+    from drod.reference import match_state
+
     if phi is None and tip_angle is None:
         raise ValueError("landing_match needs the edge angles phi or the tip angle")
-    return branch.match_state(alpha, edge_angles=phi, tip_angle=tip_angle, tol=tol)
+    return match_state(branch, alpha, edge_angles=phi, tip_angle=tip_angle, tol=tol)
 
 
 def _pair_folds(dirs_alphas: list[tuple[str, float]], folds, match_tol: float) -> list[Any]:

@@ -20,13 +20,14 @@ from drod.reference.bvp import (
     default_alpha_max,
     equilibrium,
     fold_pieces,
+    match_state,
     stable_solutions,
 )
 from drod.status import NumericalFailure
 
 __all__ = ["Branch", "BranchNode", "Fold", "ReferenceParams", "RodBVP", "Solution", "StablePiece", "auto_nodes",
            "compute_branch", "default_alpha_max", "equilibrium", "stable_solutions", "STATE_MATCH_TOL",
-           "fold_pieces", "NumericalFailure"]
+           "fold_pieces", "match_state", "NumericalFailure"]
 
 from drod.reference.foldmap import FoldMap, FoldMapParams, compute_fold_map  # noqa: E402
 

@@ -90,6 +90,7 @@ __all__ = [
     "MAX_NODES",
     "STATE_MATCH_TOL",
     "fold_pieces",
+    "match_state",
 ]
 
 # Largest max-norm distance (rad) between a discrete rod's edge angles and a reference solution's
@@ -663,40 +664,8 @@ class Branch:
 
     def match_state(self, alpha: float, *, edge_angles: np.ndarray | None = None, tip_angle: float | None = None,
                     tol: float | None = STATE_MATCH_TOL, refine: bool = True):
-        """The stable reference state a discrete state at load ``alpha`` sits on: among the stable
-        pieces holding ``alpha``, the one closest in shape. With the discrete rod's edge angles
-        ``edge_angles`` (N,) (at the edge midpoints s = (j + 1/2)/N) the distance is
-        max_j |phi_j - theta(s_j)| (rad); without them, |tip angle difference| (rad). ``refine``:
-        each piece's state by Newton at fixed alpha (:meth:`solutions_at`); False: the piece's
-        linear interpolation (:meth:`StablePiece.guess`, microseconds, ~1e-3 rad off). Returns
-        (piece, Solution, distance) or None when no stable state exists at alpha or the nearest is
-        farther than ``tol`` (default :data:`STATE_MATCH_TOL`; None: no threshold).
-
-        Not the clamp curvature: states at the same tip height share it (first integral
-        kappa0^2 = 4 pi^2 n^2 - 2 alpha y_tip), so it cannot tell the branch a rod landed on from
-        the one it left. The one answer to "which reference state is this DER state?" (the ramp
-        check, the recorder and the plots)."""
-        if edge_angles is None and tip_angle is None:
-            raise ValueError("match_state needs the edge angles or the tip angle")
-        alpha = check_alpha(alpha)
-        if refine:
-            cands = self.solutions_at(alpha)
-        else:
-            cands = [(p, Solution(self.n, alpha, p.guess(alpha), self.grid)) for p in self.stable_pieces
-                     if p.alpha_min <= alpha <= p.alpha_max and p.alphas.size >= 2]
-        best = None
-        for piece, sol in cands:
-            if edge_angles is not None:
-                phi = np.asarray(edge_angles, dtype=float)
-                s = (np.arange(phi.size) + 0.5) / phi.size
-                dist = float(np.max(np.abs(phi - sol.theta(s))))
-            else:
-                dist = abs(float(tip_angle) - sol.tip_angle)
-            if best is None or dist < best[2]:
-                best = (piece, sol, dist)
-        if best is not None and tol is not None and best[2] > tol:
-            return None
-        return best
+        """:func:`match_state` on this branch."""
+        return match_state(self, alpha, edge_angles=edge_angles, tip_angle=tip_angle, tol=tol, refine=refine)
 
     def to_rows(self) -> list[dict]:
         rows = []
@@ -705,6 +674,45 @@ class Branch:
             row["stable"] = "true" if self.stable[k] else "false"
             rows.append(row)
         return rows
+
+
+def match_state(branch, alpha: float, *, edge_angles: np.ndarray | None = None, tip_angle: float | None = None,
+                tol: float | None = STATE_MATCH_TOL, refine: bool = True):
+    """The stable reference state a discrete state at load ``alpha`` sits on (``branch``: a
+    :class:`Branch`, or anything with its ``solutions_at`` / ``stable_pieces``): among the stable
+    pieces holding ``alpha``, the one closest in shape. With the discrete rod's edge angles
+    ``edge_angles`` (N,) (at the edge midpoints s = (j + 1/2)/N) the distance is
+    max_j |phi_j - theta(s_j)| (rad); without them, |tip angle difference| (rad). ``refine``:
+    each piece's state by Newton at fixed alpha (:meth:`solutions_at`); False: the piece's
+    linear interpolation (:meth:`StablePiece.guess`, microseconds, ~1e-3 rad off). Returns
+    (piece, Solution, distance) or None when no stable state exists at alpha or the nearest is
+    farther than ``tol`` (default :data:`STATE_MATCH_TOL`; None: no threshold).
+
+    Not the clamp curvature: states at the same tip height share it (first integral
+    kappa0^2 = 4 pi^2 n^2 - 2 alpha y_tip), so it cannot tell the branch a rod landed on from
+    the one it left. The one answer to "which reference state is this DER state?" (the ramp
+    check, the recorder and the plots)."""
+    if edge_angles is None and tip_angle is None:
+        raise ValueError("match_state needs the edge angles or the tip angle")
+    alpha = check_alpha(alpha)
+    if refine:
+        cands = branch.solutions_at(alpha)
+    else:
+        cands = [(p, Solution(branch.n, alpha, p.guess(alpha), branch.grid)) for p in branch.stable_pieces
+                 if p.alpha_min <= alpha <= p.alpha_max and p.alphas.size >= 2]
+    best = None
+    for piece, sol in cands:
+        if edge_angles is not None:
+            phi = np.asarray(edge_angles, dtype=float)
+            s = (np.arange(phi.size) + 0.5) / phi.size
+            dist = float(np.max(np.abs(phi - sol.theta(s))))
+        else:
+            dist = abs(float(tip_angle) - sol.tip_angle)
+        if best is None or dist < best[2]:
+            best = (piece, sol, dist)
+    if best is not None and tol is not None and best[2] > tol:
+        return None
+    return best
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
