@@ -52,21 +52,75 @@ def test_expected_jumps_of_an_ideal_ramp():
     assert expected_jumps([0, 400, 290, 0], folds) == [("up", 299.3), ("down", 282.8)]
 
 
-def test_ramp_with_a_coarse_continuity_tolerance_is_caught(tmp_path, capsys):
-    """A continuity tolerance far above the size of the snaps steps over the folds unnoticed; the
-    reference check must say so (the n = 2 snaps change the curvature by ~10/L, tools/failure_maps.py)."""
-    p = tmp_path / "s.toml"
-    p.write_text(
-        "name = 'coarse'\n[rod]\nn = 2\nsegments = 30\n[load]\npath = [0.0, 250.0, 0.0]\nstep = 25.0\n"
-        "[detect]\ncontinuity_tol = 1000.0\n[output]\nrerun = false\nfigures = false\n"
-    )
-    assert main(["ramp", str(p), "--out", str(tmp_path / "o"), "--quiet"]) == 0
-    err = capsys.readouterr().err
-    assert "warning" in err and "fold was skipped" in err
+def _coarse_ramp(tmp_path, capsys, *, n, segments, path, step, continuity_tol):
     import json
 
-    summary = json.loads((tmp_path / "o" / "summary.json").read_text())
+    p = tmp_path / "s.toml"
+    p.write_text(
+        f"name = 'coarse'\n[rod]\nn = {n}\nsegments = {segments}\n[load]\npath = {path}\nstep = {step}\n"
+        f"[detect]\ncontinuity_tol = {continuity_tol}\n[output]\nrerun = false\nfigures = false\n"
+    )
+    rc = main(["ramp", str(p), "--out", str(tmp_path / "o"), "--quiet"])
+    err = capsys.readouterr().err.strip()
+    return rc, err, json.loads((tmp_path / "o" / "summary.json").read_text())
+
+
+def test_ramp_with_a_coarse_continuity_tolerance_is_caught(tmp_path, capsys):
+    """A continuity tolerance far above the size of the snaps steps over the folds unnoticed; the
+    reference check must say so (the n = 2 snaps change the curvature by ~10/L, tools/failure_maps.py).
+    Issue 19 changed this test: the run exited 0 with a warning; a result that disagrees with the
+    reference is not an answer, so it now exits 1, and summary.json says why."""
+    rc, err, summary = _coarse_ramp(tmp_path, capsys, n=2, segments=30, path="[0.0, 250.0, 0.0]", step=25.0,
+                                    continuity_tol=1000.0)
+    assert rc == 1
+    assert err.startswith("drod: ramp failed:") and "fold was skipped" in err and "\n" not in err
     assert summary["reference_check"]["consistent"] is False
+    assert summary["success"] is False and "fold was skipped" in summary["failure"]
+    assert summary["status"] == "completed"  # the existing keys keep their meaning: the ramp itself ran
+
+
+def test_ramp_stepping_over_the_n148_fold_pair_exits_non_zero(tmp_path, capsys):
+    """Issue 19's case: n = 1.48 (a narrow fold pair near alpha ~ 35), N = 60, path [0, 70, 0],
+    step 20, continuity_tol 100: the ramp steps over the pair. Before: exit 0 and a warning."""
+    rc, err, summary = _coarse_ramp(tmp_path, capsys, n=1.48, segments=60, path="[0.0, 70.0, 0.0]", step=20.0,
+                                    continuity_tol=100.0)
+    assert rc == 1, err
+    assert summary["success"] is False and summary["failure"].startswith("the jumps disagree with the reference")
+    assert summary["totals"]["jumps"] == 0 and summary["reference_check"]["consistent"] is False
+
+
+def test_ramp_that_agrees_with_the_reference_succeeds(tmp_path, capsys):
+    rc, err, summary = _coarse_ramp(tmp_path, capsys, n=2, segments=30, path="[0.0, 250.0, 0.0]", step=25.0,
+                                    continuity_tol=0.02)
+    assert rc == 0, err
+    assert summary["success"] is True and summary["failure"] is None
+
+
+def test_a_failed_reference_branch_is_reported_not_used(tmp_path, capsys, monkeypatch):
+    """A reference branch that failed (branch.success false) was never looked at by drod ramp: its
+    folds were compared and plotted as if right. Now: one line naming its status, exit 1, and the
+    ramp is not run against it."""
+    import dataclasses
+
+    import drod.ramp as api
+    import drod.ramp.check as check
+
+    real = check.reference_branch_for
+
+    def failed(path, n, **kw):
+        return dataclasses.replace(real(path, n, **kw), status="unresolved", message="unresolved: test")
+
+    ran = []
+    monkeypatch.setattr(check, "reference_branch_for", failed)
+    monkeypatch.setattr(api, "run_ramp", lambda *a, **k: ran.append(1))
+    p = tmp_path / "s.toml"
+    p.write_text("name = 'ref'\n[rod]\nn = 2\nsegments = 30\n[load]\npath = [0.0, 250.0, 0.0]\nstep = 25.0\n"
+                 "[output]\nrerun = false\nfigures = false\n")
+    assert main(["ramp", str(p), "--out", str(tmp_path / "o"), "--quiet"]) == 1
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("drod: the reference branch") and "unresolved" in err and "\n" not in err
+    assert "compare = false" in err and ran == []
+    assert not (tmp_path / "o" / "summary.json").exists()
 
 
 def test_newton_landing_on_a_saddle_is_refused():

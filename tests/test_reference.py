@@ -375,7 +375,9 @@ def test_cli_writes_files(tmp_path, capsys):
     assert {"alpha", "clamp_curvature", "tip_angle", "tip_x", "tip_y", "energy", "stable",
             "hamiltonian_spread", "min_eigenvalue"} <= set(rows[0])
     assert {r["stable"] for r in rows} == {"true", "false"}
-    assert float(rows[0]["alpha"]) == 0.0 and float(rows[-1]["alpha"]) > 200.0
+    # issue 19: only points inside [0, alpha_max] are written (the continuation's last step, past
+    # alpha_max, used to be the last row)
+    assert float(rows[0]["alpha"]) == 0.0 and all(0.0 <= float(r["alpha"]) <= 200.0 for r in rows)
     folds = json.loads((out / "folds.json").read_text())
     assert [f["kind"] for f in folds] == ["upper", "lower"]
     for f in folds:

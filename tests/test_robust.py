@@ -375,19 +375,23 @@ def test_closed_pipe_exits_quietly():
 # shared and stale output
 
 def test_second_run_into_a_held_directory_refuses(tmp_path, capsys):
-    from drod.ramp.output import RunDirectory
+    from drod.cli.outdir import claim
 
     scen = _scen(tmp_path, compare=False)
     out = tmp_path / "o"
-    holder = RunDirectory(out, fingerprint="x")  # another run holding the directory
+    # another run holding the directory (issue 19: the one guard of every command, drod.cli.outdir,
+    # holds the lock now, not RunDirectory)
+    holder = claim(out, command="ramp", arguments={})
     try:
         assert main(["ramp", str(scen), "--out", str(out), "--quiet"]) == 2
         err = _one_error_line(capsys.readouterr().err)
         assert "in use by another drod run" in err and f"pid {os.getpid()}" in err
         assert main(["ramp", str(scen), "--out", str(out), "--quiet", "--resume"]) == 2
     finally:
-        holder.close()
-    # released: the next run goes ahead; so does one after a stale lock file from a dead process
+        holder.release()
+    # released (and the directory it made, empty, removed): the next run goes ahead; so does one
+    # after a stale lock file from a dead process
+    out.mkdir(exist_ok=True)
     (out / ".drod.lock").write_text("999999999\n")
     assert main(["ramp", str(scen), "--out", str(out), "--quiet"]) == 0
 
@@ -415,7 +419,9 @@ def test_fresh_run_clears_drods_stale_files_only(tmp_path):
         (out / stale).write_text("stale")
     (out / "notes.txt").write_text("mine")
     (out / "ramp-notes.rrd.bak").write_text("mine too")
-    assert main(["ramp", str(scen), "--out", str(out), "--quiet"]) == 0
+    # drod's files with no run manifest: an earlier run's results, replaced only when asked (issue 19)
+    assert main(["ramp", str(scen), "--out", str(out), "--quiet"]) == 2
+    assert main(["ramp", str(scen), "--out", str(out), "--quiet", "--force"]) == 0
     for stale in ("ramp.png", "ramp.rrd", "ramp-resumed-7.rrd"):
         assert not (out / stale).exists(), stale  # figures and recordings are off in this scenario
     assert json.loads((out / "summary.json").read_text())["status"] == "completed"

@@ -11,9 +11,20 @@ is refused before any work (ValueError: ``drod: error: ...``, exit 2).
 folds.json: ``bracket`` is an alpha interval that contains the fold; ``neighbours`` are the alphas
 of the accepted branch points on either side of it.
 
-Default --alpha-max: 25 n^3. The last (highest) upper fold of n = 2..7 sits at 22.8 n^3 to within
-0.5 % (results/reference/folds.md), and the branch must pass it before it can leave [0, alpha_max],
-so 25 n^3 goes just past the last fold with a ~10 % margin.
+Default --alpha-max: 25 max(n, 1)^3. The last (highest) upper fold of n = 2..7 sits at 22.8 n^3
+to within 0.5 % (results/reference/folds.md), and the branch must pass it before it can leave
+[0, alpha_max], so 25 n^3 goes just past the last fold with a ~10 % margin. Below n = 1 there is no
+fold (the seed's rule 2(n - 1), results/foldmap) and 25 n^3 vanishes (2.5e-5 at n = 0.01: two
+points), so the range is that of n = 1, alpha up to 25, by which the load has turned the tip of a
+nearly straight rod (n = 0.01) to ~80 degrees below the horizontal.
+
+Only the branch points inside [0, alpha_max] are written and drawn: the continuation's last step
+lands outside the range (that is how it knows it left), and that point is not an answer to the
+question asked.
+
+Before any work: the resolution the branch needs is checked (drod.cli.limits.check_reference)
+and DIR claimed (drod.cli.outdir: a file, read-only, busy or holding another run's results is
+refused; --force replaces another run's results).
 """
 
 from __future__ import annotations
@@ -34,14 +45,51 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="stop when alpha leaves [0, A] (default 25 n^3: just past the last fold)")
     parser.add_argument("--out", default=None, metavar="DIR",
                         help="output directory (default out/continue-n{N})")
+    from drod.cli.outdir import add_force_flag
+
+    add_force_flag(parser)
+
+
+# The default range below n = 1 (see the module docstring): that of n = 1.
+SMALL_N_ALPHA_MAX = 25.0
+
+
+def cli_alpha_max(n: float) -> float:
+    """The default --alpha-max: default_alpha_max(n) = 25 n^3, and 25 for n < 1."""
+    from drod.reference import default_alpha_max
+
+    return max(default_alpha_max(n), SMALL_N_ALPHA_MAX)
+
+
+def within_range(branch):
+    """``branch`` cut to its leading points with 0 <= alpha <= alpha_max (a Branch of the same
+    type, with the folds inside that range)."""
+    import dataclasses
+
+    import numpy as np
+
+    a = np.asarray(branch.alpha)
+    inside = (a >= 0.0) & (a <= branch.alpha_max)
+    k = len(a) if inside.all() else int(np.argmin(inside))
+    if k == len(a):
+        return branch
+    cut = {f.name: getattr(branch, f.name)[:k] for f in dataclasses.fields(branch)
+           if isinstance(getattr(branch, f.name), np.ndarray)}
+    return dataclasses.replace(branch, folds=[f for f in branch.folds if 0.0 <= f.alpha <= branch.alpha_max], **cut)
 
 
 def run(args) -> int:
-    from drod.reference import default_alpha_max
+    from drod.cli.limits import check_reference, largest_n
+    from drod.cli.outdir import claim
 
     n = number_arg(args.n, "--n")
-    alpha_max = default_alpha_max(n) if args.alpha_max is None else number_arg(args.alpha_max, "--alpha-max")
+    alpha_max = cli_alpha_max(n) if args.alpha_max is None else number_arg(args.alpha_max, "--alpha-max")
+    fix = (f"lower --n (at most {largest_n(cli_alpha_max):g} with the default --alpha-max)" if args.alpha_max is None
+           else "lower --alpha-max or --n")
+    check_reference(n, alpha_max, what="the branch", fix=fix)
     out = Path(args.out) if args.out is not None else Path(f"out/continue-n{n:g}")
+    claim(out, command="continue", arguments={"n": n, "alpha_max": alpha_max},
+          owned=("branch.csv", "folds.json", "bifurcation.png", "shapes.png", "hamiltonian.png"), force=args.force)
 
     from drod import plots
     from drod.reference import compute_branch
@@ -51,7 +99,8 @@ def run(args) -> int:
         print(f"drod: reference continuation for n = {n:g}, alpha_max = {alpha_max:g} failed "
               f"({branch.status}): {branch.message}; nothing written", file=sys.stderr)
         return 1
-    out.mkdir(parents=True, exist_ok=True)
+    n_all = len(branch)
+    branch = within_range(branch)
 
     rows = branch.to_rows()
     with open(out / "branch.csv", "w", newline="") as fh:
@@ -73,7 +122,8 @@ def run(args) -> int:
         plots.hamiltonian_figure(sols, out / "hamiltonian.png")
 
     print(f"n = {n:g}, alpha in [0, {alpha_max:g}], M = {branch.n_nodes} Chebyshev intervals: "
-          f"{len(branch)} points, {len(branch.folds)} folds ({branch.status}: {branch.message})")
+          f"{len(branch)} points in the range ({n_all - len(branch)} past it not written), {len(branch.folds)} "
+          f"folds ({branch.status}: {branch.message})")
     print(f"{'#':>3} {'index':>6} {'kind':>6} {'alpha':>18} {'clamp_curvature':>18}  bracket")
     for i, f in enumerate(branch.folds):
         print(f"{i:>3} {f.index:>6} {f.kind:>6} {f.alpha:>18.10f} {f.clamp_curvature:>18.10f}  "

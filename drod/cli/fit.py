@@ -39,6 +39,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="95 %% uncertainty of d (default 0.02 mm: a 1.75 mm filament's usual tolerance)")
     parser.add_argument("--out", default=None, metavar="DIR", help="output directory (default out/fit-<stem>)")
     parser.add_argument("--quiet", action="store_true", help="print only the result line")
+    from drod.cli.outdir import add_force_flag  # --force: replace another run's results in --out
+
+    add_force_flag(parser)
 
 
 def run(args) -> int:
@@ -56,6 +59,10 @@ def run(args) -> int:
     if suffix not in _PHOTO + (".csv",):
         raise ValueError(f"INPUT must be a photo ({', '.join(_PHOTO)}) or a .csv centreline, got {src.name!r}")
     out = Path(args.out) if args.out is not None else Path("out") / f"fit-{src.stem}"
+    from drod.cli.outdir import claim, run_arguments  # the output directory, before any work (issue 19)
+
+    claim(out, command="fit", arguments={**run_arguments(args), "input": str(src.resolve())}, force=args.force,
+          owned=("fit.json", "centreline.csv", "fit.png", "curvature.png", "profile.png"))
     say = (lambda msg: None) if args.quiet else (lambda msg: print(msg, flush=True))
 
     from drod.fit import fit_centreline, read_centreline_csv, young_modulus

@@ -15,7 +15,15 @@ Writes into DIR (default ``out/folds-n{A}-{B}``):
   beside the seed's rule 2(n - 1);
 * ``foldmap.png``: the figure (see :func:`drod.plots.foldmap_figure`);
 * ``work/``: each seed branch's folds and each fold curve, written as soon as it is computed;
-  ``--resume`` reads them back instead of recomputing (same numbers as an uninterrupted run).
+  ``--resume`` reads them back instead of recomputing (same numbers as an uninterrupted run);
+  ``work/meta.json`` records the settings and the drod and Warp versions: a store of other
+  settings or other code is refused (one line), never resumed.
+
+Before any work: DIR is claimed (drod.cli.outdir: a file, read-only, busy or holding another
+run's results is refused; --force replaces another run's results) and the map's cost is checked
+(drod.cli.limits.check_fold_map: at most MAX_SEEDS seeds, a window whose top the reference can
+resolve). Ctrl-C ends the run with one line and exit status 130, keeping what work/ holds for
+--resume; the worker processes ignore SIGINT and die with the main process (even kill -9).
 """
 
 from __future__ import annotations
@@ -48,6 +56,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="skip the confirmation of each cusp by compute_branch either side")
     parser.add_argument("--no-figure", action="store_true", help="do not draw foldmap.png")
     parser.add_argument("--quiet", action="store_true", help="no progress lines")
+    from drod.cli.outdir import add_force_flag
+
+    add_force_flag(parser)
 
 
 def _integer(text, name: str) -> int:
@@ -96,6 +107,8 @@ def write_outputs(fmap, out: Path, *, figure: bool = True, extra: dict | None = 
 
 
 def run(args) -> int:
+    from drod.cli.limits import check_fold_map
+    from drod.cli.outdir import claim, run_arguments
     from drod.reference.foldmap import FoldMapParams, compute_fold_map
 
     n_min = number_arg(args.n_min, "--n-min")
@@ -105,7 +118,12 @@ def run(args) -> int:
     workers = min(2, os.cpu_count() or 1) if args.workers is None else _integer(args.workers, "--workers")
     prm = FoldMapParams() if args.seed_spacing is None else FoldMapParams(
         seed_spacing=number_arg(args.seed_spacing, "--seed-spacing"))
+    check_fold_map(n_min, n_max, seed_spacing=prm.seed_spacing)  # what cannot finish: refused now
     out = Path(args.out) if args.out is not None else Path(f"out/folds-n{n_min:g}-{n_max:g}")
+    claim(out, command="folds", arguments={"n_min": n_min, "n_max": n_max, "seed_spacing": prm.seed_spacing,
+                                           "confirm": not args.no_confirm},
+          owned=("folds_vs_n.csv*", "cusps.json", "fold_counts.json", "foldmap.png", "work"),
+          force=args.force, resume=args.resume)
     work = out / "work"
     if work.exists() and not args.resume:
         shutil.rmtree(work)
@@ -132,6 +150,13 @@ def run(args) -> int:
     except RuntimeError as exc:
         print(f"drod: fold map failed: {exc}", flush=True)
         return 1
+    except KeyboardInterrupt:  # the workers are gone (the pool terminates them); work/ is kept
+        import sys
+
+        kept = sum(1 for p in work.glob("*.npz")) if work.is_dir() else 0
+        print(f"drod: interrupted; {kept} seeds and curves kept in {work}/: the same command with --resume "
+              "continues from them", file=sys.stderr, flush=True)
+        return 130
     wall = time.perf_counter() - t0
     write_outputs(fmap, out, figure=not args.no_figure,
                   extra={"wall_s": wall, "cpu_s_main_process": time.process_time() - c0, "workers": workers})

@@ -77,8 +77,11 @@ def main(argv: list[str] | None = None) -> int:
     if getattr(args, "_missing", None):
         print(f"drod: error: '{args._missing}' is not available in this build", file=sys.stderr)
         return 2
+    from drod.cli import outdir
+
     try:
-        rc = int(args._run(args) or 0)
+        with outdir.command_scope():  # the output directory's lock (drod.cli.outdir), however it ends
+            rc = int(args._run(args) or 0)
         sys.stdout.flush()  # a closed pipe shows here, not at interpreter exit
         return rc
     except BrokenPipeError:

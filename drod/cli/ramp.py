@@ -1,9 +1,17 @@
 """``drod ramp SCENARIO [--out DIR] [--resume]``: run a load-ramp scenario.
 
 Writes equilibria.csv (as it goes), jumps.json, summary.json, ramp.png and ramp.rrd into DIR
-(default ``out/<scenario name>``); prints the jumps next to the reference folds. DIR is locked for
-the duration of the run (a second run into it refuses); a fresh run first removes every file drod
-wrote there before (drod.ramp.output.OWNED_FILES), and nothing else.
+(default ``out/<scenario name>``); prints the jumps next to the reference folds. DIR is claimed
+before any work (drod.cli.outdir: locked for the duration of the run, a second run into it refuses;
+a DIR holding another run's results, e.g. of another scenario with the same ``name``, is refused
+unless --force); a fresh run then removes every file drod wrote there before
+(drod.ramp.output.OWNED_FILES), and nothing else.
+
+Exit status 0 only when the ramp completed and, with ``[reference] compare``, its jumps are the
+ones the reference branch predicts (drod.ramp.check.reference_check). Jumps that disagree (a fold
+stepped over, a spurious jump) exit 1 with the results written and summary.json saying why
+(``success`` false, ``failure``); so does a reference branch that failed (``branch.success``
+false: it is reported, and the ramp is not run against it).
 """
 
 from __future__ import annotations
@@ -24,15 +32,30 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--richardson", action="store_true",
                    help="also ramp at twice the segments and extrapolate each fold to N -> infinity (overrides [detect] richardson)")
     p.add_argument("--quiet", action="store_true", help="no progress bar and no table")
+    from drod.cli.outdir import add_force_flag
+
+    add_force_flag(p)
+
+
+def code_versions() -> dict:
+    """The versions of the code that computes the numbers: drod's and Warp's (from the installed
+    package's metadata, without importing warp). A checkpoint records them; --resume refuses one
+    of other code."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    import drod
+
+    try:
+        warp = version("warp-lang")
+    except PackageNotFoundError:  # an unusual install: say so rather than guess
+        warp = "unknown"
+    return {"drod": drod.__version__, "warp": warp}
 
 
 def _versions() -> dict:
     import numpy
-    import warp
 
-    import drod
-
-    v = {"drod": drod.__version__, "python": platform.python_version(), "numpy": numpy.__version__, "warp": warp.__version__}
+    v = {**code_versions(), "python": platform.python_version(), "numpy": numpy.__version__}
     try:
         from importlib.metadata import version
 
@@ -61,16 +84,29 @@ def _numerics(sc, use_richardson: bool):
 def run(args) -> int:
     import dataclasses
 
-    from drod.ramp.output import RunDirectory, safe_out_dir, scenario_fingerprint
+    from drod.cli.outdir import claim
+    from drod.ramp.output import OWNED_FILES, OWNED_PATTERNS, RunDirectory, safe_out_dir, scenario_fingerprint
     from drod.ramp.scenario import load_scenario
 
     sc = load_scenario(args.scenario)
     out = Path(args.out) if args.out else safe_out_dir("out", sc.name)
+    if sc.reference.compare:  # the reference branch it is held against must be computable
+        from drod.cli.limits import check_reference
+        from drod.ramp.check import REFERENCE_MARGIN
+
+        top = REFERENCE_MARGIN * max(sc.load.path)
+        check_reference(sc.rod.n, top, what=f"{args.scenario}: the reference branch",
+                        fix=f"lower rod.n or the path's largest alpha, or set [reference] compare = false")
     use_richardson = sc.detect.richardson or args.richardson
     params, relax_params = _numerics(sc, use_richardson)
     # every option that changes the numbers is part of the fingerprint: --resume never mixes them
     options = {"richardson": use_richardson, "ramp": dataclasses.asdict(params), "relax": dataclasses.asdict(relax_params)}
-    run_dir = RunDirectory(out, fingerprint=scenario_fingerprint(sc.to_dict(), options=options), resume=args.resume)
+    fingerprint = scenario_fingerprint(sc.to_dict(), options=options)
+    # before any work: a file, read-only, busy, or another run's results (e.g. of another scenario
+    # with the same name) is refused here, in one line
+    claim(out, command="ramp", arguments={"scenario": sc.name, "fingerprint": fingerprint},
+          owned=OWNED_FILES + OWNED_PATTERNS, force=args.force, resume=args.resume)
+    run_dir = RunDirectory(out, fingerprint=fingerprint, resume=args.resume, versions=code_versions())
     try:
         return _run(args, sc, out, run_dir, params, relax_params, use_richardson)
     finally:
@@ -101,6 +137,13 @@ def _run(args, sc, out, run_dir, params, relax_params, use_richardson) -> int:
         t = time.perf_counter()
         branch = reference_branch_for(sc.load.path, sc.rod.n)
         ref_wall = time.perf_counter() - t
+        if not branch.success:  # never compare against (or plot) a branch that failed
+            if progress is not None:
+                progress.close()
+            print(f"drod: the reference branch for n = {sc.rod.n:g} failed ({branch.status}: {branch.message}); "
+                  f"the ramp was not run: set [reference] compare = false in {args.scenario} to ramp without it",
+                  file=sys.stderr)
+            return 1
 
     recorder = None
     if sc.output.rerun and not args.no_rerun:
@@ -144,10 +187,11 @@ def _run(args, sc, out, run_dir, params, relax_params, use_richardson) -> int:
     # count, direction and order, each at a distinct fold); otherwise a fold was stepped over or a
     # spurious one found.
     check = None
+    failure = None
     if branch is not None:
         check = reference_check(sc.load.path, branch, jumps)
-        if not check.consistent:
-            print(f"drod: warning: {check.message()}", file=sys.stderr)
+        if not check.consistent:  # not an answer: the results stay for diagnosis, the exit says so
+            failure = f"the jumps disagree with the reference: {check.message()}"
     records = run_dir.read_records()
     totals = run_dir.run_totals(result)
     summary = {
@@ -155,6 +199,9 @@ def _run(args, sc, out, run_dir, params, relax_params, use_richardson) -> int:
         "versions": _versions(),
         "status": result.status,
         "message": result.message,
+        # the run's verdict: false when the jumps disagree with the reference (failure says how)
+        "success": failure is None,
+        "failure": failure,
         "wall_s": result.wall_s,
         "reference_wall_s": ref_wall,
         "richardson_wall_s": 0.0 if rich is None else rich.wall_s,
@@ -184,6 +231,9 @@ def _run(args, sc, out, run_dir, params, relax_params, use_richardson) -> int:
     run_dir.write_summary(summary)
     if not args.quiet:
         _print_table(sc, out, jumps, summary)
+    if failure is not None:
+        print(f"drod: ramp failed: {failure} (results in {out}/, summary.json says so)", file=sys.stderr)
+        return 1
     return 0
 
 

@@ -4,6 +4,12 @@ Exit status 0 for a converged equilibrium on that branch; 1 when the relaxation 
 or diverged (the printed state is then NOT an equilibrium) or when the ramp from the rest shape
 snapped (status "snapped": alpha lies past a fold of that branch, and the printed state is an
 equilibrium of another branch); bad arguments raise ValueError (exit 2 via drod.cli).
+
+Up front (before any work): more than drod.ramp.scenario.MAX_SEGMENTS edges, or more than
+MAX_INCREMENTS load increments of the ramp from rest, are refused (drod.cli.limits). With
+``--out DIR`` the result is also written to DIR/relax.json (the ``--json`` object, status
+included) and, for an equilibrium only, its edge angles to DIR/phi.csv; DIR is claimed first
+(drod.cli.outdir).
 """
 
 from __future__ import annotations
@@ -46,6 +52,11 @@ def add_arguments(parser) -> None:
     parser.add_argument("--allow-coarse", action="store_true",
                         help="relax a rod too coarse for its n or alpha anyway (default: refuse, naming the segments needed)")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of text")
+    parser.add_argument("--out", default=None, metavar="DIR",
+                        help="also write relax.json (the --json object) and phi.csv (edge angles) into DIR")
+    from drod.cli.outdir import add_force_flag
+
+    add_force_flag(parser)
 
 
 def _json_value(v):
@@ -61,12 +72,16 @@ MAX_INCREMENTS = 100_000
 
 
 def run(args) -> int:
+    from drod.cli import limits
     from drod.der import RelaxParams
     from drod.der import model as dm
     from drod.quantities import check_alpha, check_n, check_segments
     from drod.ramp import relax_from_rest
     from drod.ramp.engine import DEFAULT_ALPHA_STEP
 
+    # the scenario's cap holds here too (a --segments of 1e7 took 17.7 s and 2.5 GB): first, since
+    # check_resolution accepts any N large enough
+    limits.check_segments(check_segments(args.segments))
     if not args.allow_coarse:  # a rod too coarse is the more basic refusal: say that first
         try:
             dm.check_resolution(check_n(args.n), check_segments(args.segments), check_alpha(args.alpha))
@@ -87,8 +102,27 @@ def run(args) -> int:
     if args.max_iterations is not None:
         kw["max_iterations"] = args.max_iterations
     params = RelaxParams(**kw)
+    if args.out is not None:
+        from pathlib import Path
+
+        from drod.cli.outdir import claim, run_arguments
+
+        claim(Path(args.out), command="relax", arguments=run_arguments(args, exclude=("json",)),
+              owned=("relax.json", "phi.csv"), force=args.force)
     result = relax_from_rest(args.n, args.alpha, args.segments, params=params, alpha_step=args.alpha_step,
                              allow_coarse=args.allow_coarse)
+    if args.out is not None:
+        import csv
+        from pathlib import Path
+
+        out = Path(args.out)
+        (out / "relax.json").write_text(json.dumps({k: _json_value(getattr(result, k)) for k in _SCALARS}, indent=2) + "\n")
+        if result.converged:  # the shape of a state that is not an equilibrium is not written out
+            with open(out / "phi.csv", "w", newline="") as fh:
+                w = csv.writer(fh)
+                w.writerow(["edge", "phi"])
+                for i, v in enumerate(result.phi):
+                    w.writerow([i, repr(float(v))])
     if args.json:
         print(json.dumps({k: _json_value(getattr(result, k)) for k in _SCALARS}))
     else:

@@ -9,9 +9,12 @@ Files (all in DIR):
   - ``jumps.json``: the jumps found so far, rewritten at each jump and, at the end, with the
     reference comparison;
   - ``summary.json``: written at the end;
-  - ``.drod.lock``: held (``fcntl.flock``, the holder's pid inside) while a run writes DIR, so that
-    a second run into the same DIR refuses instead of corrupting it. The kernel releases a flock
-    when its process dies, so a lock left by a killed run never blocks.
+The directory itself (a file, read-only, in use by another run, holding another run's results) is
+the caller's to guard before any work: ``drod ramp`` claims it with :func:`drod.cli.outdir.claim`
+(``.drod.lock``, ``.drod-run.json``) before it constructs the RunDirectory.
+The checkpoint also records the drod and Warp versions that wrote it (``versions``): a checkpoint
+of other code is refused (one line), never resumed: its numbers need not be the ones this code
+would compute, and a run restarted afresh always is.
 Order of writes per equilibrium: the CSV row, then the checkpoint. A run interrupted between the
 two leaves one row more than the checkpoint counts; resuming truncates the CSV to the checkpoint
 and recomputes that row (the ramp is deterministic, so it is the same row).
@@ -25,8 +28,6 @@ from __future__ import annotations
 
 import csv
 import dataclasses
-import errno
-import fcntl
 import fnmatch
 import hashlib
 import json
@@ -44,7 +45,7 @@ __all__ = ["RunDirectory", "scenario_fingerprint", "OWNED_FILES", "OWNED_PATTERN
 OWNED_FILES = ("equilibria.csv", "checkpoint.npz", "checkpoint.tmp.npz", "jumps.json", "jumps.json.tmp",
                "summary.json", "summary.json.tmp", "ramp.png", "ramp.rrd", "recording_id.txt")
 OWNED_PATTERNS = ("ramp-resumed-*.rrd", "*.rrd.optimized")
-LOCK_NAME = ".drod.lock"
+LOCK_NAME = ".drod.lock"  # the lock file drod.cli.outdir holds in a claimed directory
 
 # totals a run carries through its checkpoint: the engine's RampState counters, cumulative from the
 # start of the ramp and resumed from the checkpoint, so a resumed run counts what an uninterrupted
@@ -94,20 +95,20 @@ def _os_reason(exc: OSError) -> str:
 class RunDirectory:
     """Observer that writes a ramp's results into ``root`` (see the module docstring).
 
-    Holds the directory's lock from construction until :meth:`close` (ValueError if another live
-    run holds it). With ``resume``, nothing is created or removed before the checkpoint has been
-    read and matched; ValueError (one line) if it is missing, corrupt or of another run.
-    ``totals``: the counts of the run up to the last checkpoint, carried across resumes."""
+    With ``resume``, nothing is created or removed before the checkpoint has been read and
+    matched; ValueError (one line) if it is missing, corrupt, of another run, or written by other
+    code (``versions``, e.g. ``{"drod": "0.1.0", "warp": "1.20.1"}``, differ from the
+    checkpoint's). ``totals``: the counts of the run up to the last checkpoint, carried across
+    resumes. The caller guards the directory (locks it) before: see the module docstring."""
 
-    def __init__(self, root, *, fingerprint: str, resume: bool = False):
+    def __init__(self, root, *, fingerprint: str, resume: bool = False, versions: dict | None = None):
         self.root = Path(root)
         self.fingerprint = fingerprint
+        self.versions = dict(versions or {})
         self.csv_path = self.root / "equilibria.csv"
         self.ckpt_path = self.root / "checkpoint.npz"
         self.jumps_path = self.root / "jumps.json"
-        self.lock_path = self.root / LOCK_NAME
         self._csv = None
-        self._lock_fd: int | None = None
         self.resumed_state: RampState | None = None
         self.totals = {k: 0 for k in _TOTALS}  # counts up to the last checkpoint
         if resume:
@@ -117,7 +118,6 @@ class RunDirectory:
                 raise ValueError(f"cannot resume: no checkpoint in {self.root} (run without --resume first)")
         else:
             self._make_root()
-        self._lock()
         try:
             if resume:
                 self.resumed_state = self._load_checkpoint()
@@ -132,7 +132,7 @@ class RunDirectory:
             self.close()
             raise
 
-    # -- directory, lock -----------------------------------------------------------------------
+    # -- directory ---------------------------------------------------------------------------
     def _make_root(self) -> None:
         for parent in [self.root, *self.root.parents]:
             if parent.exists() and not parent.is_dir():
@@ -141,45 +141,6 @@ class RunDirectory:
             self.root.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
             raise ValueError(f"cannot create output directory {self.root}: {_os_reason(exc)}") from None
-
-    def _lock(self) -> None:
-        try:
-            fd = os.open(self.lock_path, os.O_RDWR | os.O_CREAT, 0o644)
-        except OSError as exc:
-            raise ValueError(f"cannot write to output directory {self.root}: {_os_reason(exc)}") from None
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError as exc:
-            holder = ""
-            try:
-                holder = os.pread(fd, 64, 0).decode(errors="replace").strip()
-            except OSError:
-                pass
-            os.close(fd)
-            if exc.errno in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
-                who = f" (pid {holder})" if holder else ""
-                raise ValueError(
-                    f"{self.root} is in use by another drod run{who}; wait for it to finish or choose another --out"
-                ) from None
-            raise ValueError(f"cannot lock output directory {self.root}: {_os_reason(exc)}") from None
-        try:
-            os.ftruncate(fd, 0)
-            os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
-        except OSError as exc:
-            os.close(fd)
-            raise ValueError(f"cannot write to output directory {self.root}: {_os_reason(exc)}") from None
-        self._lock_fd = fd
-
-    def _unlock(self) -> None:
-        if self._lock_fd is None:
-            return
-        try:
-            os.ftruncate(self._lock_fd, 0)  # no pid: nobody holds it
-        except OSError:
-            pass
-        fcntl.flock(self._lock_fd, fcntl.LOCK_UN)
-        os.close(self._lock_fd)
-        self._lock_fd = None
 
     def _clear(self) -> None:
         for p in self.root.iterdir():
@@ -214,6 +175,14 @@ class RunDirectory:
             raise self._corrupt("its metadata is not JSON") from None
         if not isinstance(meta, dict):
             raise self._corrupt("its metadata is not a table")
+        theirs = meta.get("versions")
+        if theirs != self.versions:
+            said = ", ".join(f"{k} {v}" for k, v in sorted(theirs.items())) if isinstance(theirs, dict) else \
+                "a drod that recorded no versions"
+            raise ValueError(
+                f"cannot resume: {self.ckpt_path} was written by {said}, this is "
+                f"{', '.join(f'{k} {v}' for k, v in sorted(self.versions.items()))}; its numbers may differ "
+                "from this code's: run without --resume to start afresh")
         if meta.get("fingerprint") != self.fingerprint:
             raise ValueError(f"cannot resume: {self.root} holds a run of a different scenario (or different settings)")
         try:
@@ -272,7 +241,7 @@ class RunDirectory:
     def _checkpoint(self, state: RampState) -> None:
         self.totals = {k: int(getattr(state, k)) for k in _TOTALS}
         meta = {
-            "fingerprint": self.fingerprint, "leg": state.leg, "alpha": state.alpha, "step": state.step,
+            "fingerprint": self.fingerprint, "versions": self.versions, "leg": state.leg, "alpha": state.alpha, "step": state.step,
             "n_records": state.n_records,
             "last_record": None if state.last_record is None else state.last_record.row(),
             "jumps": [j.to_dict() for j in state.jumps],
@@ -308,15 +277,14 @@ class RunDirectory:
             return list(csv.DictReader(f))
 
     def close_records(self) -> None:
-        """Close equilibria.csv (the lock stays held until :meth:`close`)."""
+        """Close equilibria.csv."""
         if self._csv is not None:
             self._csv.close()
             self._csv = None
 
     def close(self) -> None:
-        """Close equilibria.csv and release the directory's lock (idempotent)."""
+        """Close equilibria.csv (idempotent)."""
         self.close_records()
-        self._unlock()
 
     def __enter__(self):
         return self

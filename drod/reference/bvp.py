@@ -129,6 +129,13 @@ def _nodes_needed(n: float, alpha_max: float) -> int:
     return 8 * math.ceil(m / 8)
 
 
+def nodes_needed(n: float, alpha_max: float) -> int:
+    """The Chebyshev intervals the rule of :func:`auto_nodes` asks for, before the cap
+    :data:`MAX_NODES`: compute_branch refuses an (n, alpha_max) above the cap unless n_nodes is
+    given (the command line checks this up front, with its own advice)."""
+    return _nodes_needed(n, alpha_max)
+
+
 @dataclasses.dataclass(frozen=True)
 class ReferenceParams:
     """Discretisation and continuation controls of the reference solver."""

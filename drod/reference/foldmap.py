@@ -66,7 +66,8 @@ from typing import Callable
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from drod.reference.bvp import ChebyshevGrid, ReferenceParams, RodBVP, auto_nodes, compute_branch, default_alpha_max
+from drod.reference.bvp import (MAX_NODES, ChebyshevGrid, ReferenceParams, RodBVP, auto_nodes, compute_branch,
+                                default_alpha_max, nodes_needed)
 from drod.reference.continuation import ContinuationParams, continue_branch, newton_fixed_p
 
 __all__ = ["FoldMapParams", "FoldSystem", "FoldCurve", "Cusp", "FoldMap", "MapFold", "compute_fold_map", "trace_fold_curve",
@@ -680,6 +681,87 @@ class _Inline:
         return False
 
 
+def _code_versions() -> dict:
+    """drod's and Warp's versions (package metadata; warp is not imported): recorded in a store's
+    meta.json, so that a store written by other code is refused instead of resumed."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    import drod
+
+    try:
+        warp = version("warp-lang")
+    except PackageNotFoundError:
+        warp = "unknown"
+    return {"drod": drod.__version__, "warp": warp}
+
+
+def _worker_init(parent_pid: int) -> None:
+    """Start of each worker process: Ctrl-C is the main process's to handle (the terminal sends
+    SIGINT to the whole process group; a worker would print its own traceback), and a worker
+    must not outlive its parent (kill -9 of the main process): on Linux the kernel sends it
+    SIGKILL when the parent dies (prctl PR_SET_PDEATHSIG), elsewhere a thread polls the parent."""
+    import os
+    import signal
+    import sys
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        PR_SET_PDEATHSIG = 1  # linux/prctl.h
+        try:
+            ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)
+        except (OSError, AttributeError):  # no prctl in this libc: fall back to polling below
+            pass
+        else:
+            if os.getppid() != parent_pid:  # the parent died before prctl took effect
+                os._exit(1)
+            return
+    import threading
+    import time
+
+    def watch():
+        while os.getppid() == parent_pid:
+            time.sleep(1.0)
+        os._exit(1)
+
+    threading.Thread(target=watch, daemon=True).start()
+
+
+class _Pool:
+    """``workers`` processes (multiprocessing.Pool) behind the two calls the map makes, ``submit``
+    and ``result``. Leaving the block by an exception (a failed task, Ctrl-C) terminates the
+    workers at once instead of waiting for every pending task (a failed seed at n = 1000 used to
+    wait for all the others: 46 s)."""
+
+    class _Future:
+        def __init__(self, res):
+            self._res = res
+
+        def result(self):
+            return self._res.get()
+
+    def __init__(self, workers: int):
+        import multiprocessing
+        import os
+
+        self._pool = multiprocessing.Pool(workers, initializer=_worker_init, initargs=(os.getpid(),))
+
+    def submit(self, fn, *args):
+        return self._Future(self._pool.apply_async(fn, args))
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, exc_type, *exc):
+        if exc_type is None:
+            self._pool.close()
+        else:
+            self._pool.terminate()
+        self._pool.join()
+        return False
+
+
 def compute_fold_map(n_min: float, n_max: float, *, params: FoldMapParams | None = None,
                      store: str | Path | None = None, confirm: bool = True, workers: int = 1,
                      observer: Callable[[str, dict], None] | None = None) -> FoldMap:
@@ -706,14 +788,33 @@ def compute_fold_map(n_min: float, n_max: float, *, params: FoldMapParams | None
         raise ValueError(f"params must be a FoldMapParams, got {type(prm).__name__}")
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise ValueError(f"workers must be a positive integer, got {workers!r}")
+    # every seed branch uses compute_branch's default resolution: the one at n_max is refused
+    # there, so refuse the map before any work instead of after the seeds below it
+    if nodes_needed(n_max, default_alpha_max(n_max)) > MAX_NODES:
+        raise ValueError(f"n_max = {n_max:g} needs ~{nodes_needed(n_max, default_alpha_max(n_max))} Chebyshev "
+                         f"intervals for its seed branch (up to 25 n^3), above the cap {MAX_NODES}: lower n_max")
     notify = observer if observer is not None else (lambda e, i: None)
     store = Path(store) if store is not None else None
     if store is not None:
         store.mkdir(parents=True, exist_ok=True)
-        meta = {"n_min": n_min, "n_max": n_max, "params": dataclasses.asdict(prm)}
+        versions = _code_versions()
+        meta = {"n_min": n_min, "n_max": n_max, "params": dataclasses.asdict(prm), "versions": versions}
         mf = store / "meta.json"
-        if mf.exists() and json.loads(mf.read_text()) != json.loads(json.dumps(meta)):
-            raise ValueError(f"{store} holds a map with other settings ({mf}); use another directory")
+        if mf.exists():
+            try:
+                theirs = json.loads(mf.read_text())
+            except (UnicodeDecodeError, ValueError):
+                raise ValueError(f"{mf} is not a fold-map store's meta.json; use another directory") from None
+            if not isinstance(theirs, dict):
+                raise ValueError(f"{mf} is not a fold-map store's meta.json; use another directory")
+            if theirs.get("versions") != versions:
+                said = ", ".join(f"{k} {v}" for k, v in sorted(theirs["versions"].items())) \
+                    if isinstance(theirs.get("versions"), dict) else "a drod that recorded no versions"
+                raise ValueError(
+                    f"{store} was written by {said}, this is {', '.join(f'{k} {v}' for k, v in sorted(versions.items()))}: "
+                    "its seeds and curves need not be this code's; remove it (drod folds: run without --resume)")
+            if theirs != json.loads(json.dumps(meta)):
+                raise ValueError(f"{store} holds a map with other settings ({mf}); use another directory")
         mf.write_text(json.dumps(meta, indent=1) + "\n")
     n_lo, n_hi = max(n_min - prm.margin, 1e-3), n_max + prm.margin
     m = prm.n_nodes if prm.n_nodes is not None else auto_nodes(n_hi, default_alpha_max(n_hi))
@@ -722,8 +823,7 @@ def compute_fold_map(n_min: float, n_max: float, *, params: FoldMapParams | None
     alpha_cap = 2.0 * default_alpha_max(n_hi)  # every fold of the window lies below 25 n^3
 
     if workers > 1:
-        from concurrent.futures import ProcessPoolExecutor
-        pool_cm = ProcessPoolExecutor(max_workers=workers)
+        pool_cm = _Pool(workers)
     else:
         pool_cm = _Inline()
 
