@@ -22,9 +22,9 @@ Only the branch points inside [0, alpha_max] are written and drawn: the continua
 lands outside the range (that is how it knows it left), and that point is not an answer to the
 question asked.
 
-Before any work: the resolution the branch needs is checked (drod.cli.limits.check_reference)
-and DIR claimed (drod.cli.outdir: a file, read-only, busy or holding another run's results is
-refused; --force replaces another run's results).
+Before any work: DIR is claimed (drod.cli.outdir: a file, read-only, busy or holding another
+run's results is refused; --force replaces another run's results) and the resolution the branch
+needs is checked (drod.cli.limits.check_reference).
 """
 
 from __future__ import annotations
@@ -83,13 +83,15 @@ def run(args) -> int:
     from drod.cli.outdir import claim
 
     n = number_arg(args.n, "--n")
-    alpha_max = cli_alpha_max(n) if args.alpha_max is None else number_arg(args.alpha_max, "--alpha-max")
-    fix = (f"lower --n (at most {largest_n(cli_alpha_max):g} with the default --alpha-max)" if args.alpha_max is None
+    alpha_given = number_arg(args.alpha_max, "--alpha-max")
+    out = Path(args.out) if args.out is not None else Path(f"out/continue-n{n:g}")
+    # the directory first: its refusals need no numerical import (None: the default range)
+    claim(out, command="continue", arguments={"n": n, "alpha_max": alpha_given},
+          owned=("branch.csv", "folds.json", "bifurcation.png", "shapes.png", "hamiltonian.png"), force=args.force)
+    alpha_max = cli_alpha_max(n) if alpha_given is None else alpha_given
+    fix = (f"lower --n (at most {largest_n(cli_alpha_max):g} with the default --alpha-max)" if alpha_given is None
            else "lower --alpha-max or --n")
     check_reference(n, alpha_max, what="the branch", fix=fix)
-    out = Path(args.out) if args.out is not None else Path(f"out/continue-n{n:g}")
-    claim(out, command="continue", arguments={"n": n, "alpha_max": alpha_max},
-          owned=("branch.csv", "folds.json", "bifurcation.png", "shapes.png", "hamiltonian.png"), force=args.force)
 
     from drod import plots
     from drod.reference import compute_branch

@@ -107,23 +107,26 @@ def write_outputs(fmap, out: Path, *, figure: bool = True, extra: dict | None = 
 
 
 def run(args) -> int:
-    from drod.cli.limits import check_fold_map
-    from drod.cli.outdir import claim, run_arguments
-    from drod.reference.foldmap import FoldMapParams, compute_fold_map
+    from drod.cli.outdir import claim
 
     n_min = number_arg(args.n_min, "--n-min")
     n_max = number_arg(args.n_max, "--n-max")
     if not n_min < n_max:
         raise ValueError(f"--n-min must be below --n-max, got {n_min:g} and {n_max:g}")
     workers = min(2, os.cpu_count() or 1) if args.workers is None else _integer(args.workers, "--workers")
-    prm = FoldMapParams() if args.seed_spacing is None else FoldMapParams(
-        seed_spacing=number_arg(args.seed_spacing, "--seed-spacing"))
-    check_fold_map(n_min, n_max, seed_spacing=prm.seed_spacing)  # what cannot finish: refused now
+    spacing = number_arg(args.seed_spacing, "--seed-spacing")
     out = Path(args.out) if args.out is not None else Path(f"out/folds-n{n_min:g}-{n_max:g}")
-    claim(out, command="folds", arguments={"n_min": n_min, "n_max": n_max, "seed_spacing": prm.seed_spacing,
+    # the directory first: its refusals need no numerical import (seed_spacing None: the default)
+    claim(out, command="folds", arguments={"n_min": n_min, "n_max": n_max, "seed_spacing": spacing,
                                            "confirm": not args.no_confirm},
           owned=("folds_vs_n.csv*", "cusps.json", "fold_counts.json", "foldmap.png", "work"),
           force=args.force, resume=args.resume)
+
+    from drod.cli.limits import check_fold_map
+    from drod.reference.foldmap import FoldMapParams, compute_fold_map
+
+    prm = FoldMapParams() if spacing is None else FoldMapParams(seed_spacing=spacing)
+    check_fold_map(n_min, n_max, seed_spacing=prm.seed_spacing)  # what cannot finish: refused now
     work = out / "work"
     if work.exists() and not args.resume:
         shutil.rmtree(work)

@@ -96,7 +96,7 @@ def run(args) -> int:
 
         top = REFERENCE_MARGIN * max(sc.load.path)
         check_reference(sc.rod.n, top, what=f"{args.scenario}: the reference branch",
-                        fix=f"lower rod.n or the path's largest alpha, or set [reference] compare = false")
+                        fix="lower rod.n or the path's largest alpha, or set [reference] compare = false")
     use_richardson = sc.detect.richardson or args.richardson
     params, relax_params = _numerics(sc, use_richardson)
     # every option that changes the numbers is part of the fingerprint: --resume never mixes them

@@ -72,6 +72,15 @@ MAX_INCREMENTS = 100_000
 
 
 def run(args) -> int:
+    # the directory first: its refusals need no numerical import
+    if args.out is not None:
+        from pathlib import Path
+
+        from drod.cli.outdir import claim, run_arguments
+
+        claim(Path(args.out), command="relax", arguments=run_arguments(args, exclude=("json",)),
+              owned=("relax.json", "phi.csv"), force=args.force)
+
     from drod.cli import limits
     from drod.der import RelaxParams
     from drod.der import model as dm
@@ -102,13 +111,6 @@ def run(args) -> int:
     if args.max_iterations is not None:
         kw["max_iterations"] = args.max_iterations
     params = RelaxParams(**kw)
-    if args.out is not None:
-        from pathlib import Path
-
-        from drod.cli.outdir import claim, run_arguments
-
-        claim(Path(args.out), command="relax", arguments=run_arguments(args, exclude=("json",)),
-              owned=("relax.json", "phi.csv"), force=args.force)
     result = relax_from_rest(args.n, args.alpha, args.segments, params=params, alpha_step=args.alpha_step,
                              allow_coarse=args.allow_coarse)
     if args.out is not None:
