@@ -80,7 +80,7 @@ def test_ramp_with_a_coarse_continuity_tolerance_is_caught(tmp_path, capsys):
 
 
 def test_ramp_stepping_over_the_n148_fold_pair_exits_non_zero(tmp_path, capsys):
-    """Issue 19's case: n = 1.48 (a narrow fold pair near alpha ~ 35), N = 60, path [0, 70, 0],
+    """Issue 19's case: n = 1.48 (a narrow fold pair at alpha = 57.38-57.40), N = 60, path [0, 70, 0],
     step 20, continuity_tol 100: the ramp steps over the pair. Before: exit 0 and a warning."""
     rc, err, summary = _coarse_ramp(tmp_path, capsys, n=1.48, segments=60, path="[0.0, 70.0, 0.0]", step=20.0,
                                     continuity_tol=100.0)

@@ -315,7 +315,9 @@ def _start_folds(out: Path) -> subprocess.Popen:
     t = time.monotonic()
     while len(_children(p.pid)) < 2 and p.poll() is None and time.monotonic() - t < 60:
         time.sleep(0.1)
-    assert len(_children(p.pid)) >= 2, "the fold map's workers never started"
+    if len(_children(p.pid)) < 2:
+        _kill_all(p, _children(p.pid))
+        raise AssertionError("the fold map's workers never started")
     return p
 
 
@@ -328,9 +330,28 @@ def _wait_gone(pids, timeout=10.0) -> list[int]:
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc for the worker processes")
 def test_folds_ctrl_c_is_one_line_and_exit_130(tmp_path):
-    """Before: a 22-line worker traceback (the terminal's SIGINT reaches every worker)."""
+    """Before: a 23-line traceback of the idle worker (measured: SIGINT 0.5 s after the last seed
+    of --n-min 1.4 --n-max 1.6), since the terminal's SIGINT reaches every worker."""
     p = _start_folds(tmp_path / "o")
     workers = _children(p.pid)
+    try:
+        _interrupt_and_check(p, workers, tmp_path)
+    finally:  # whatever the outcome, nothing is left running
+        _kill_all(p, workers)
+
+
+def _kill_all(p, workers) -> None:
+    for q in [p.pid, *workers]:
+        if _alive(q):
+            os.kill(q, signal.SIGKILL)
+    p.wait()
+
+
+def _interrupt_and_check(p, workers, tmp_path) -> None:
+    for q in workers:  # the mechanism: a worker ignores SIGINT (an idle one printed its traceback)
+        ign = int(next(x for x in Path(f"/proc/{q}/status").read_text().splitlines()
+                       if x.startswith("SigIgn:")).split()[1], 16)
+        assert ign & (1 << (signal.SIGINT - 1)), f"worker {q} does not ignore SIGINT"
     time.sleep(1.0)  # into the seeds' work
     os.killpg(p.pid, signal.SIGINT)  # what Ctrl-C does: SIGINT to the whole foreground group
     _, err = p.communicate(timeout=60)
@@ -347,10 +368,9 @@ def test_folds_workers_die_with_a_killed_main_process(tmp_path):
     p = _start_folds(tmp_path / "o")
     workers = _children(p.pid)
     os.kill(p.pid, signal.SIGKILL)
-    p.communicate(timeout=60)
+    p.wait()
     left = _wait_gone(workers)
-    for q in left:  # do not leave them behind whatever the outcome
-        os.kill(q, signal.SIGKILL)
+    _kill_all(p, workers)  # do not leave them behind whatever the outcome
     assert left == []
 
 

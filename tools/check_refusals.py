@@ -4,14 +4,16 @@ the commands (issue 19: each refused in under 2 s, before any work, with exit 2 
     python tools/check_refusals.py [--tree PATH] [--timeout S] [--repeats K]
 
 ``--tree``: the drod source tree to run (default: this one), e.g. an older checkout, to compare.
-Prints one line per case: median wall of K runs (a fresh interpreter each: imports included),
-exit status, and the first stderr line. Times depend on the machine's load: note ``uptime``.
+Prints one line per case: median wall and CPU time of K runs (a fresh interpreter each: imports
+included), exit status, and the first stderr line. Times depend on the machine's load: note ``uptime``.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import resource
+import signal
 import statistics
 import subprocess
 import sys
@@ -77,23 +79,31 @@ def main() -> int:
                     holder = None
                     print(f"{label:34s} (no drod.cli.outdir in this tree: no holder)")
                     continue
-            walls, rc, line = [], None, ""
+            walls, cpus, rc, line = [], [], None, ""
             for _ in range(a.repeats):
+                r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
                 t0 = time.perf_counter()
+                # cwd: not this tree's drod via sys.path[0]; own session: a timeout ends its workers too
+                p = subprocess.Popen([sys.executable, "-c", "import sys; from drod.cli.main import main; "
+                                      "sys.exit(main())", *argv], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                     text=True, env=env, cwd=tmp, start_new_session=True)
                 try:
-                    p = subprocess.run([sys.executable, "-c", "import sys; from drod.cli.main import main; "
-                                        "sys.exit(main())", *argv], capture_output=True, text=True, env=env,
-                                       timeout=a.timeout, cwd=tmp)  # cwd: not this tree's drod via sys.path[0]
-                    rc, line = p.returncode, (p.stderr.strip().splitlines() or [""])[0]
+                    _, err = p.communicate(timeout=a.timeout)
+                    rc, line = p.returncode, (err.strip().splitlines() or [""])[0]
                 except subprocess.TimeoutExpired:
+                    os.killpg(p.pid, signal.SIGKILL)
+                    p.communicate()
                     rc, line = "timeout", f"still running after {a.timeout:g} s (not refused)"
                 walls.append(time.perf_counter() - t0)
+                r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+                cpus.append(r1.ru_utime + r1.ru_stime - r0.ru_utime - r0.ru_stime)
                 if rc == "timeout":
                     break
             if holder is not None:
                 holder.kill()
                 holder.wait()
-            print(f"{label:34s} {statistics.median(walls):6.2f} s  exit {rc}  {line[:150]}")
+            print(f"{label:34s} {statistics.median(walls):6.2f} s wall {statistics.median(cpus):5.2f} s CPU  exit {rc}  "
+                  f"{line[:150]}")
     return 0
 
 
