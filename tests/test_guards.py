@@ -77,6 +77,9 @@ def test_ramp_with_a_coarse_continuity_tolerance_is_caught(tmp_path, capsys):
     assert summary["reference_check"]["consistent"] is False
     assert summary["success"] is False and "fold was skipped" in summary["failure"]
     assert summary["status"] == "completed"  # the existing keys keep their meaning: the ramp itself ran
+    # resuming the complete run says so again (it said "already complete", exit 0)
+    assert main(["ramp", str(tmp_path / "s.toml"), "--out", str(tmp_path / "o"), "--quiet", "--resume"]) == 1
+    assert "complete and failed" in capsys.readouterr().err
 
 
 def test_ramp_stepping_over_the_n148_fold_pair_exits_non_zero(tmp_path, capsys):

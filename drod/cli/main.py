@@ -3,6 +3,11 @@
 Each subcommand lives in its own ``drod/cli/<command>.py`` module exposing ``add_arguments(parser)`` and
 ``run(args) -> int``; they are imported lazily so that ``drod --help`` stays fast.
 
+Each command that writes claims its output directory before any work (drod.cli.outdir: refused
+when it is a file, read-only, in use by another drod, or holds another run's results without
+--force); the claim is released when the command ends (:func:`drod.cli.outdir.command_scope`).
+What cannot finish is refused up front (drod.cli.limits).
+
 Bad input (a ``ValueError`` raised anywhere while validating arguments or scenarios) is reported as
 one line ``drod: error: ...`` with exit status 2, never as a traceback; so is a file-system error
 (``OSError``: a full disk, a vanished directory) with exit status 1. Output into a closed pipe

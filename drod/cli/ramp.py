@@ -120,6 +120,12 @@ def _run(args, sc, out, run_dir, params, relax_params, use_richardson) -> int:
     from drod.ramp.check import compare_jumps, reference_branch_for, reference_check, richardson_ramp
 
     if args.resume and run_dir.finished:
+        import json
+
+        done = json.loads((out / "summary.json").read_text())
+        if done.get("success") is False:  # complete, but not an answer: the exit says so again
+            print(f"drod: {out}: this run is complete and failed: {done.get('failure')}", file=sys.stderr)
+            return 1
         print(f"{out}: this run is already complete (summary.json exists); nothing to resume")
         return 0
 
