@@ -435,3 +435,14 @@ def test_fold_map_store_of_other_code_is_refused(tmp_path, versions):
     with pytest.raises(ValueError, match="was written by"):
         compute_fold_map(1.4, 1.6, store=store)
     assert sorted(p.name for p in store.iterdir()) == ["meta.json"]
+
+
+def test_relax_out_writes_the_result(tmp_path, capsys):
+    """drod relax --out (new: the hostile --out cases above apply to it as to every command)."""
+    out = tmp_path / "r"
+    assert main(["relax", "--n", "2", "--alpha", "10", "--segments", "20", "--out", str(out)]) == 0
+    res = json.loads((out / "relax.json").read_text())
+    assert res["status"] == "converged" and res["segments"] == 20
+    rows = list(csv.DictReader((out / "phi.csv").open()))
+    assert len(rows) == 20 and all(np.isfinite(float(r["phi"])) for r in rows)
+    assert json.loads((out / MANIFEST_NAME).read_text())["command"] == "relax"

@@ -72,14 +72,16 @@ MAX_INCREMENTS = 100_000
 
 
 def run(args) -> int:
-    # the directory first: its refusals need no numerical import
-    if args.out is not None:
+    # the directory first: its refusals need no numerical import (getattr: tools/bench_from_rest.py
+    # calls run() with a namespace of the older flags)
+    out_dir = getattr(args, "out", None)
+    if out_dir is not None:
         from pathlib import Path
 
         from drod.cli.outdir import claim, run_arguments
 
-        claim(Path(args.out), command="relax", arguments=run_arguments(args, exclude=("json",)),
-              owned=("relax.json", "phi.csv"), force=args.force)
+        claim(Path(out_dir), command="relax", arguments=run_arguments(args, exclude=("json",)),
+              owned=("relax.json", "phi.csv"), force=getattr(args, "force", False))
 
     from drod.cli import limits
     from drod.der import RelaxParams
@@ -113,11 +115,11 @@ def run(args) -> int:
     params = RelaxParams(**kw)
     result = relax_from_rest(args.n, args.alpha, args.segments, params=params, alpha_step=args.alpha_step,
                              allow_coarse=args.allow_coarse)
-    if args.out is not None:
+    if out_dir is not None:
         import csv
         from pathlib import Path
 
-        out = Path(args.out)
+        out = Path(out_dir)
         (out / "relax.json").write_text(json.dumps({k: _json_value(getattr(result, k)) for k in _SCALARS}, indent=2) + "\n")
         if result.converged:  # the shape of a state that is not an equilibrium is not written out
             with open(out / "phi.csv", "w", newline="") as fh:
