@@ -94,6 +94,14 @@ class Claim:
         if self in _held:
             _held.remove(self)
 
+    def record(self, *, command: str, arguments: dict, owned=(), force: bool = False, resume: bool = False,
+               describe: str | None = None) -> None:
+        """Check the directory's run manifest against ``arguments`` and write ours (see
+        :func:`claim`); ValueError (one line) if it holds another run's results. The claim stays
+        held either way (released when the command ends)."""
+        _record(self, command=command, arguments=arguments, owned=owned, force=force, resume=resume,
+                describe=describe)
+
     def __enter__(self):
         return self
 
@@ -175,7 +183,7 @@ def _holds_results(out: Path, owned) -> list[str]:
     return sorted(names)
 
 
-def claim(out, *, command: str, arguments: dict, owned=(), force: bool = False, resume: bool = False,
+def claim(out, *, command: str, arguments: dict | None, owned=(), force: bool = False, resume: bool = False,
           describe: str | None = None) -> Claim:
     """Claim ``out`` for ``drod <command>`` with ``arguments`` (JSON-able: what changes the
     results) before any work; ValueError (one line) if it cannot be used, see the module docstring.
@@ -183,7 +191,9 @@ def claim(out, *, command: str, arguments: dict, owned=(), force: bool = False, 
     ``owned``: glob patterns of the files the command writes into ``out`` (a directory holding
     some of them but no manifest holds an earlier run's results). ``resume``: the command
     continues a run in ``out``, which must then exist and hold a manifest with these arguments.
-    ``describe``: how the refusal names this run's arguments (default: the command)."""
+    ``describe``: how the refusal names this run's arguments (default: the command).
+    ``arguments`` None: only the directory itself is checked and locked, the manifest is left to
+    :meth:`Claim.record` once the arguments are known (drod ramp: after reading its scenario)."""
     out = Path(out)
     _check_not_a_file(out)
     if resume and not out.is_dir():
@@ -204,6 +214,18 @@ def claim(out, *, command: str, arguments: dict, owned=(), force: bool = False, 
         raise
     c = Claim(out, fd, created=created)
     _held.append(c)
+    if arguments is not None:
+        try:
+            c.record(command=command, arguments=arguments, owned=owned, force=force, resume=resume, describe=describe)
+        except BaseException:
+            c.release()
+            raise
+    return c
+
+
+def _record(c: Claim, *, command, arguments, owned, force, resume, describe) -> None:
+    """The manifest check and write of :func:`claim` (ValueError if another run's results are there)."""
+    out = c.path
     try:
         mine = {"command": command, "arguments": json.loads(json.dumps(arguments, default=repr))}
         theirs = _read_manifest(out)
@@ -235,9 +257,4 @@ def claim(out, *, command: str, arguments: dict, owned=(), force: bool = False, 
                                    "what": what}, indent=1, sort_keys=True) + "\n")
         os.replace(tmp, out / MANIFEST_NAME)
     except OSError as exc:
-        c.release()
         raise ValueError(f"cannot write to output directory {out}: {_reason(exc)}") from None
-    except BaseException:
-        c.release()
-        raise
-    return c

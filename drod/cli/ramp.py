@@ -85,6 +85,11 @@ def run(args) -> int:
     import dataclasses
 
     from drod.cli.outdir import claim
+
+    # a given --out first: its refusals (a file, read-only, busy) need no numerical import; which
+    # run's results it may hold is known only from the scenario (recorded below)
+    held = claim(Path(args.out), command="ramp", arguments=None, resume=args.resume) if args.out else None
+
     from drod.ramp.output import OWNED_FILES, OWNED_PATTERNS, RunDirectory, safe_out_dir, scenario_fingerprint
     from drod.ramp.scenario import load_scenario
 
@@ -104,8 +109,12 @@ def run(args) -> int:
     fingerprint = scenario_fingerprint(sc.to_dict(), options=options)
     # before any work: a file, read-only, busy, or another run's results (e.g. of another scenario
     # with the same name) is refused here, in one line
-    claim(out, command="ramp", arguments={"scenario": sc.name, "fingerprint": fingerprint},
-          owned=OWNED_FILES + OWNED_PATTERNS, force=args.force, resume=args.resume)
+    record = dict(command="ramp", arguments={"scenario": sc.name, "fingerprint": fingerprint},
+                  owned=OWNED_FILES + OWNED_PATTERNS, force=args.force, resume=args.resume)
+    if held is not None:
+        held.record(**record)
+    else:
+        claim(out, **record)
     run_dir = RunDirectory(out, fingerprint=fingerprint, resume=args.resume, versions=code_versions())
     try:
         return _run(args, sc, out, run_dir, params, relax_params, use_richardson)
