@@ -123,6 +123,10 @@ def run(args) -> int:
           force=args.force, resume=args.resume)
 
     from drod.cli.limits import check_fold_map
+
+    if spacing is not None:  # the seeds' count first: that refusal needs no numerical import
+        check_fold_map(n_min, n_max, seed_spacing=spacing)
+
     from drod.reference.foldmap import FoldMapParams, compute_fold_map
 
     prm = FoldMapParams() if spacing is None else FoldMapParams(seed_spacing=spacing)

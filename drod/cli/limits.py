@@ -58,14 +58,14 @@ def check_reference(n: float, alpha_max: float, *, what: str, fix: str) -> None:
 def check_fold_map(n_min: float, n_max: float, *, seed_spacing: float) -> int:
     """Refuse a fold map that cannot finish: more than :data:`MAX_SEEDS` seeds, or a seed branch
     at n_max (up to 25 n^3) beyond the reference's resolution cap. Returns the number of seeds."""
-    from drod.reference import default_alpha_max
-
     # the seeds of drod.reference.foldmap: both ends and every multiple of the spacing inside
     seeds = 2 + max(0, math.ceil(n_max / seed_spacing) - math.floor(n_min / seed_spacing) - 1)
     if seeds > MAX_SEEDS:
         raise ValueError(f"--seed-spacing {seed_spacing:g} over [{n_min:g}, {n_max:g}] is {seeds} compute_branch "
                          f"seeds, more than {MAX_SEEDS} (each a branch kept in memory, 0.1-2 s); raise "
                          f"--seed-spacing to at least {(n_max - n_min) / (MAX_SEEDS - 2):.3g}")
+    from drod.reference import default_alpha_max  # after the count: that refusal needs no import
+
     check_reference(n_max, default_alpha_max(n_max), what=f"the seed branch at --n-max {n_max:g}",
                     fix=f"lower --n-max to at most {largest_n(default_alpha_max):g}")
     return seeds
