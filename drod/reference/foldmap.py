@@ -729,36 +729,35 @@ def _worker_init(parent_pid: int) -> None:
 
 
 class _Pool:
-    """``workers`` processes (multiprocessing.Pool) behind the two calls the map makes, ``submit``
-    and ``result``. Leaving the block by an exception (a failed task, Ctrl-C) terminates the
-    workers at once instead of waiting for every pending task (a failed seed at n = 1000 used to
-    wait for all the others: 46 s)."""
-
-    class _Future:
-        def __init__(self, res):
-            self._res = res
-
-        def result(self):
-            return self._res.get()
+    """A process pool of ``workers`` (concurrent.futures, whose futures raise BrokenProcessPool if
+    a worker dies, e.g. of the OOM killer) started with :func:`_worker_init`. Leaving the block by
+    an exception (a failed task, Ctrl-C) cancels the pending tasks and kills the running ones at
+    once, instead of waiting for every task submitted (a failed seed at n = 1000 used to wait
+    for all the others: 46 s)."""
 
     def __init__(self, workers: int):
-        import multiprocessing
         import os
+        from concurrent.futures import ProcessPoolExecutor
 
-        self._pool = multiprocessing.Pool(workers, initializer=_worker_init, initargs=(os.getpid(),))
+        self._ex = ProcessPoolExecutor(max_workers=workers, initializer=_worker_init, initargs=(os.getpid(),))
 
     def submit(self, fn, *args):
-        return self._Future(self._pool.apply_async(fn, args))
+        return self._ex.submit(fn, *args)
 
     def __enter__(self):
         return self
 
     def __exit__(self, exc_type, *exc):
         if exc_type is None:
-            self._pool.close()
-        else:
-            self._pool.terminate()
-        self._pool.join()
+            self._ex.shutdown(wait=True)
+            return False
+        # the executor's own table of its processes: it has no public way to stop running tasks
+        procs = list((getattr(self._ex, "_processes", None) or {}).values())
+        self._ex.shutdown(wait=False, cancel_futures=True)
+        for p in procs:
+            p.kill()
+        for p in procs:
+            p.join()
         return False
 
 
