@@ -348,10 +348,16 @@ def _kill_all(p, workers) -> None:
 
 
 def _interrupt_and_check(p, workers, tmp_path) -> None:
-    for q in workers:  # the mechanism: a worker ignores SIGINT (an idle one printed its traceback)
+    def ignores_sigint(q):
         ign = int(next(x for x in Path(f"/proc/{q}/status").read_text().splitlines()
                        if x.startswith("SigIgn:")).split()[1], 16)
-        assert ign & (1 << (signal.SIGINT - 1)), f"worker {q} does not ignore SIGINT"
+        return bool(ign & (1 << (signal.SIGINT - 1)))
+
+    for q in workers:  # the mechanism: a worker ignores SIGINT (an idle one printed its traceback)
+        t = time.monotonic()  # its initializer runs just after the fork: give it time on a loaded machine
+        while not ignores_sigint(q) and time.monotonic() - t < 10.0:
+            time.sleep(0.05)
+        assert ignores_sigint(q), f"worker {q} does not ignore SIGINT"
     time.sleep(1.0)  # into the seeds' work
     os.killpg(p.pid, signal.SIGINT)  # what Ctrl-C does: SIGINT to the whole foreground group
     _, err = p.communicate(timeout=60)
