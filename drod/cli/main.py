@@ -3,6 +3,11 @@
 Each subcommand lives in its own ``drod/cli/<command>.py`` module exposing ``add_arguments(parser)`` and
 ``run(args) -> int``; they are imported lazily so that ``drod --help`` stays fast.
 
+Each command that writes claims its output directory before any work (drod.cli.outdir: refused
+when it is a file, read-only, in use by another drod, or holds another run's results without
+--force); the claim is released when the command ends (:func:`drod.cli.outdir.command_scope`).
+What cannot finish is refused up front (drod.cli.limits).
+
 Bad input (a ``ValueError`` raised anywhere while validating arguments or scenarios) is reported as
 one line ``drod: error: ...`` with exit status 2, never as a traceback; a solver that could not
 produce its answer (``drod.status.NumericalFailure``) as one line ``drod: ...`` with exit status 1; so is a file-system error
@@ -80,8 +85,11 @@ def main(argv: list[str] | None = None) -> int:
     if getattr(args, "_missing", None):
         print(f"drod: error: '{args._missing}' is not available in this build", file=sys.stderr)
         return 2
+    from drod.cli import outdir
+
     try:
-        rc = int(args._run(args) or 0)
+        with outdir.command_scope():  # the output directory's lock (drod.cli.outdir), however it ends
+            rc = int(args._run(args) or 0)
         sys.stdout.flush()  # a closed pipe shows here, not at interpreter exit
         return rc
     except BrokenPipeError:

@@ -1,9 +1,17 @@
 """``drod ramp SCENARIO [--out DIR] [--resume]``: run a load-ramp scenario.
 
 Writes equilibria.csv (as it goes), jumps.json, summary.json, ramp.png and ramp.rrd into DIR
-(default ``out/<scenario name>``); prints the jumps next to the reference folds. DIR is locked for
-the duration of the run (a second run into it refuses); a fresh run first removes every file drod
-wrote there before (drod.ramp.output.OWNED_FILES), and nothing else.
+(default ``out/<scenario name>``); prints the jumps next to the reference folds. DIR is claimed
+before any work (drod.cli.outdir: locked for the duration of the run, a second run into it refuses;
+a DIR holding another run's results, e.g. of another scenario with the same ``name``, is refused
+unless --force); a fresh run then removes every file drod wrote there before
+(drod.ramp.output.OWNED_FILES), and nothing else.
+
+Exit status 0 only when the ramp completed and, with ``[reference] compare``, its jumps are the
+ones the reference branch predicts (drod.ramp.check.reference_check). Jumps that disagree (a fold
+stepped over, a spurious jump) exit 1 with the results written and summary.json saying why
+(``success`` false, ``failure``); so does a reference branch that failed (``branch.success``
+false: it is reported, and the ramp is not run against it).
 """
 
 from __future__ import annotations
@@ -24,18 +32,32 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--richardson", action="store_true",
                    help="also ramp at twice the segments and extrapolate each fold to N -> infinity (overrides [detect] richardson)")
     p.add_argument("--quiet", action="store_true", help="no progress bar and no table")
+    from drod.cli.outdir import add_force_flag
+
+    add_force_flag(p)
 
 
-def _versions() -> dict:
-    from importlib.metadata import version as _dist_version
-
-    import numpy
+def code_versions() -> dict:
+    """The versions of the code that computes the numbers: drod's and Warp's (from the installed
+    package's metadata, without importing warp). A checkpoint records them; --resume refuses one
+    of other code."""
+    from importlib.metadata import PackageNotFoundError, version
 
     import drod
 
-    # Warp's version from its distribution metadata: only the kernel and launch modules import warp
-    v = {"drod": drod.__version__, "python": platform.python_version(), "numpy": numpy.__version__,
-         "warp": _dist_version("warp-lang")}
+    try:
+        warp = version("warp-lang")
+    except PackageNotFoundError:  # an unusual install: say so rather than guess
+        warp = "unknown"
+    return {"drod": drod.__version__, "warp": warp}
+
+
+def _versions() -> dict:
+    import numpy
+
+    # Warp's version from its distribution metadata (code_versions): only the kernel and launch
+    # modules import warp
+    v = {**code_versions(), "python": platform.python_version(), "numpy": numpy.__version__}
     try:
         from importlib.metadata import version
 
@@ -64,16 +86,38 @@ def _numerics(sc, use_richardson: bool):
 def run(args) -> int:
     import dataclasses
 
-    from drod.ramp.output import RunDirectory, safe_out_dir, scenario_fingerprint
+    from drod.cli.outdir import claim
+
+    # a given --out first: its refusals (a file, read-only, busy) need no numerical import; which
+    # run's results it may hold is known only from the scenario (recorded below)
+    held = claim(Path(args.out), command="ramp", arguments=None, resume=args.resume) if args.out else None
+
+    from drod.ramp.output import OWNED_FILES, OWNED_PATTERNS, RunDirectory, safe_out_dir, scenario_fingerprint
     from drod.ramp.scenario import load_scenario
 
     sc = load_scenario(args.scenario)
     out = Path(args.out) if args.out else safe_out_dir("out", sc.name)
+    if sc.reference.compare:  # the reference branch it is held against must be computable
+        from drod.cli.limits import check_reference
+        from drod.ramp.check import REFERENCE_MARGIN
+
+        top = REFERENCE_MARGIN * max(sc.load.path)
+        check_reference(sc.rod.n, top, what=f"{args.scenario}: the reference branch",
+                        fix="lower rod.n or the path's largest alpha, or set [reference] compare = false")
     use_richardson = sc.detect.richardson or args.richardson
     params, relax_params = _numerics(sc, use_richardson)
     # every option that changes the numbers is part of the fingerprint: --resume never mixes them
     options = {"richardson": use_richardson, "ramp": dataclasses.asdict(params), "relax": dataclasses.asdict(relax_params)}
-    run_dir = RunDirectory(out, fingerprint=scenario_fingerprint(sc.to_dict(), options=options), resume=args.resume)
+    fingerprint = scenario_fingerprint(sc.to_dict(), options=options)
+    # before any work: a file, read-only, busy, or another run's results (e.g. of another scenario
+    # with the same name) is refused here, in one line
+    record = dict(command="ramp", arguments={"scenario": sc.name, "fingerprint": fingerprint},
+                  owned=OWNED_FILES + OWNED_PATTERNS, force=args.force, resume=args.resume)
+    if held is not None:
+        held.record(**record)
+    else:
+        claim(out, **record)
+    run_dir = RunDirectory(out, fingerprint=fingerprint, resume=args.resume, versions=code_versions())
     try:
         return _run(args, sc, out, run_dir, params, relax_params, use_richardson)
     finally:
@@ -87,6 +131,12 @@ def _run(args, sc, out, run_dir, params, relax_params, use_richardson) -> int:
     from drod.ramp.check import compare_jumps, reference_branch_for, reference_check, richardson_ramp
 
     if args.resume and run_dir.finished:
+        import json
+
+        done = json.loads((out / "summary.json").read_text())
+        if done.get("success") is False:  # complete, but not an answer: the exit says so again
+            print(f"drod: {out}: this run is complete and failed: {done.get('failure')}", file=sys.stderr)
+            return 1
         print(f"{out}: this run is already complete (summary.json exists); nothing to resume")
         return 0
 
@@ -104,6 +154,13 @@ def _run(args, sc, out, run_dir, params, relax_params, use_richardson) -> int:
         t = time.perf_counter()
         branch = reference_branch_for(sc.load.path, sc.rod.n)
         ref_wall = time.perf_counter() - t
+        if not branch.success:  # never compare against (or plot) a branch that failed
+            if progress is not None:
+                progress.close()
+            print(f"drod: the reference branch for n = {sc.rod.n:g} failed ({branch.status}: {branch.message}); "
+                  f"the ramp was not run: set [reference] compare = false in {args.scenario} to ramp without it",
+                  file=sys.stderr)
+            return 1
 
     recorder = None
     if sc.output.rerun and not args.no_rerun:
@@ -147,10 +204,11 @@ def _run(args, sc, out, run_dir, params, relax_params, use_richardson) -> int:
     # count, direction and order, each at a distinct fold); otherwise a fold was stepped over or a
     # spurious one found.
     check = None
+    failure = None
     if branch is not None:
         check = reference_check(sc.load.path, branch, jumps)
-        if not check.consistent:
-            print(f"drod: warning: {check.message()}", file=sys.stderr)
+        if not check.consistent:  # not an answer: the results stay for diagnosis, the exit says so
+            failure = f"the jumps disagree with the reference: {check.message()}"
     records = run_dir.read_records()
     totals = run_dir.run_totals(result)
     summary = {
@@ -158,6 +216,9 @@ def _run(args, sc, out, run_dir, params, relax_params, use_richardson) -> int:
         "versions": _versions(),
         "status": result.status,
         "message": result.message,
+        # the run's verdict: false when the jumps disagree with the reference (failure says how)
+        "success": failure is None,
+        "failure": failure,
         "wall_s": result.wall_s,
         "reference_wall_s": ref_wall,
         "richardson_wall_s": 0.0 if rich is None else rich.wall_s,
@@ -187,6 +248,9 @@ def _run(args, sc, out, run_dir, params, relax_params, use_richardson) -> int:
     run_dir.write_summary(summary)
     if not args.quiet:
         _print_table(sc, out, jumps, summary)
+    if failure is not None:
+        print(f"drod: ramp failed: {failure} (results in {out}/, summary.json says so)", file=sys.stderr)
+        return 1
     return 0
 
 
