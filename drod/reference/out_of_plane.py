@@ -1,0 +1,436 @@
+"""Out-of-plane (bend-twist) stability of the planar equilibria: the second variation of the 3D
+Kirchhoff rod restricted to perturbations out of the plane (docs/out-of-plane.md has the derivation).
+
+The rod of :mod:`drod.reference.bvp`, now allowed to leave its plane: isotropic section (bending
+stiffness K about both principal axes, K = 1 in these units), torsional stiffness C = c K with
+c = 1 / (1 + nu), inextensible and unshearable, rest curvature -2 pi n about the plane's normal e_z,
+clamped at s = 0 (position and frame), free at s = 1, weight alpha per unit length along -y. About
+a planar state theta(s) the frame is perturbed by the small rotation psi = p1 d1 + p2 d2 + p3 d3
+(d3 the tangent, d1 = (-sin theta, cos theta, 0) the in-plane normal, d2 = e_z). By the symmetry
+z -> -z the second variation splits into the in-plane part (p2: operator (4) of bvp.py) and the
+out-of-plane part in (p1, p3): p1 tilts the tangent out of the plane (dz/ds = -p1), p3 twists the
+section. With kappa = theta', mu = theta' + 2 pi n (the bending moment / K), q = alpha (1 - s):
+
+    Q[p] = int_0^1 [ (p1' + kappa p3)^2 + c (p3' - kappa p1)^2                        (OP1)
+                     - mu (p3 p1' - p1 p3' + kappa (p1^2 + p3^2))
+                     + q (cos theta p1 p3 - sin theta p1^2) ] ds,
+    p1(0) = p3(0) = 0 (clamp); natural conditions at s = 1 (free end).
+
+Q is the second derivative d^2 E / d eps^2 of the energy along the perturbation (no factor 1/2),
+like the in-plane (4). Stability is measured by the lowest eigenvalue of the pencil
+
+    Q[p] = lambda int_0^1 (p1^2 + p3^2) ds                                              (OP2)
+
+i.e. the metric is the L2 norm of the rotation field psi (both components alike, unit density),
+the same as the in-plane operator's int v^2 ds; lambda is in units of K / L^2 per unit of that
+metric (the in-plane min_eigenvalue's units). lambda > 0: the planar state is a strict local
+minimum against every out-of-plane perturbation.
+
+Discretisation: the weak (Rayleigh-Ritz) form of (OP1)-(OP2) on the branch's own Chebyshev grid
+(unknowns p1, p3 at nodes 1..M, p(0) = 0 imposed, the natural conditions left to the weak form),
+derivatives by the Chebyshev D and integrals by the Clenshaw-Curtis weights, exactly as the
+in-plane (4) in bvp.py: a symmetric pencil A x = lambda W x, spectrally accurate. The two squares
+of (OP1) are kept as factors (A = Ba^T Ba + c Bb^T Bb + Z) so the eigenvalue is evaluated as a
+Rayleigh quotient with sums of squares (accuracy ~eps |Z|, not eps M^4).
+
+Nothing here imports the DER or Warp: tests/rod3d_reference.py (an independent 3D discrete
+elastic rod) and the closed form of the unloaded arc (Castigliano) are held against it in
+tests/test_out_of_plane.py.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+from scipy.linalg import eigh as _eigh
+from scipy.linalg.lapack import dpotrf as _potrf
+from scipy.linalg.lapack import dpotrs as _potrs
+from threadpoolctl import threadpool_limits
+
+__all__ = ["DEFAULT_POISSON", "check_poisson", "OutOfPlaneOperator", "OutOfPlaneMode", "out_of_plane_operator",
+           "out_of_plane_eigenvalue", "out_of_plane_mode", "Onset", "OnsetParams", "OutOfPlaneOnsets",
+           "out_of_plane_onsets"]
+
+# PLA's Poisson ratio (the seed's filament); every function takes it as a keyword.
+DEFAULT_POISSON = 0.35
+
+
+def check_poisson(poisson) -> float:
+    """nu in [0, 0.5]: an isotropic elastic solid with positive shear and bulk moduli and no
+    auxetic behaviour (the issue's range; C = K / (1 + nu) for a circular section)."""
+    ok = (not isinstance(poisson, bool) and isinstance(poisson, (int, float, np.floating))
+          and math.isfinite(float(poisson)) and 0.0 <= float(poisson) <= 0.5)
+    if not ok:
+        raise ValueError(f"poisson (Poisson's ratio) must be a number in [0, 0.5], got {poisson!r}")
+    return float(poisson)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class OutOfPlaneOperator:
+    """The discretised (OP1)-(OP2) of one planar state.
+
+    Unknowns x = (p1[1..M], p3[1..M]) (2M,) at the Chebyshev nodes 1..M (p(0) = 0). ``stiffness``
+    (2M, 2M) symmetric: x^T A x = Q[p]; ``mass`` (2M,): the diagonal of W (Clenshaw-Curtis weights
+    twice), x^T W x = int p1^2 + p3^2 ds. ``ba`` (M+1, 2M), ``bb`` (M+1, 2M), ``z`` (2M, 2M): the
+    factors A = ba^T ba + c bb^T bb + z (c = 1 / (1 + poisson)). ``load_p1`` (2M,): the
+    quadrature row of int_0^1 p1 ds (minus the tip's out-of-plane displacement: z(1) = -int p1)."""
+
+    s: np.ndarray
+    poisson: float
+    stiffness: np.ndarray = dataclasses.field(repr=False)
+    mass: np.ndarray = dataclasses.field(repr=False)
+    ba: np.ndarray = dataclasses.field(repr=False)
+    bb: np.ndarray = dataclasses.field(repr=False)
+    z: np.ndarray = dataclasses.field(repr=False)
+    load_p1: np.ndarray = dataclasses.field(repr=False)
+
+    @property
+    def twist_ratio(self) -> float:
+        """c = C / K = 1 / (1 + nu)."""
+        return 1.0 / (1.0 + self.poisson)
+
+    def rayleigh(self, x: np.ndarray) -> float:
+        """Q[x] / int |psi|^2 with the squares summed as squares (see the module docstring)."""
+        a, b = self.ba @ x, self.bb @ x
+        return float((a @ a + self.twist_ratio * (b @ b) + x @ (self.z @ x)) / (x @ (self.mass * x)))
+
+    def tip_response(self, force: float = 1.0) -> np.ndarray:
+        """The linear response x (2M,) to a tip force ``force`` (units K / L^2) along +e_z: the
+        minimiser of Q[x] / 2 - force * z(1) with z(1) = -int p1 ds, i.e. A x = -force load_p1."""
+        return np.linalg.solve(self.stiffness, -force * self.load_p1)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class OutOfPlaneMode:
+    """The lowest out-of-plane eigenpair of a planar state. ``eigenvalue`` (K / L^2, metric (OP2));
+    on the Chebyshev nodes ``s`` (M+1,): ``tilt`` p1 (rad: the tangent leaves the plane by -p1
+    along e_z), ``twist`` p3 (rad: rotation of the section about the tangent), ``displacement`` z(s)
+    = -int_0^s p1 (units L, along e_z). Normalised to int (p1^2 + p3^2) ds = 1, sign chosen so
+    that the largest |z| is positive."""
+
+    eigenvalue: float
+    s: np.ndarray = dataclasses.field(repr=False)
+    tilt: np.ndarray = dataclasses.field(repr=False)
+    twist: np.ndarray = dataclasses.field(repr=False)
+    displacement: np.ndarray = dataclasses.field(repr=False)
+
+    @property
+    def stable(self) -> bool:
+        return self.eigenvalue > 0.0
+
+
+def out_of_plane_operator(solution, *, poisson: float = DEFAULT_POISSON) -> OutOfPlaneOperator:
+    """Assemble the discretised (OP1)-(OP2) of ``solution`` (a :class:`drod.reference.Solution`,
+    any state of a branch) on its own Chebyshev grid."""
+    nu = check_poisson(poisson)
+    g = solution.grid
+    th = np.asarray(solution.theta_nodes, dtype=float)
+    m = g.m
+    kappa = g.D @ th  # theta'
+    mu = kappa + 2.0 * math.pi * float(solution.n)  # moment / K, zero at the free end
+    q = float(solution.alpha) * (1.0 - g.s)  # weight hanging below s
+    w = g.w
+    sw = np.sqrt(w)
+    d1 = g.D[:, 1:]  # (M+1, M): derivative of a field vanishing at node 0
+    sel = np.zeros((m + 1, m))
+    sel[1:, :] = np.eye(m)  # (M+1, M): node values of that field
+    c = 1.0 / (1.0 + nu)
+    # (p1' + kappa p3) and (p3' - kappa p1) at the nodes, weighted by sqrt(w)
+    ba = sw[:, None] * np.hstack([d1, kappa[:, None] * sel])
+    bb = sw[:, None] * np.hstack([-kappa[:, None] * sel, d1])
+    # lower-order part Z: -mu (p3 p1' - p1 p3') is x1^T (T - T^T) x3 with T = S^T W mu D1;
+    # -mu kappa (p1^2 + p3^2) and -q sin(theta) p1^2 diagonal; q cos(theta) p1 p3 a diagonal coupling
+    t = sel.T @ ((w * mu)[:, None] * d1)
+    x13 = (t - t.T) + np.diag((w * q * np.cos(th))[1:])
+    z = np.zeros((2 * m, 2 * m))
+    z[:m, m:] = 0.5 * x13
+    z[m:, :m] = 0.5 * x13.T
+    dmk = -(w * mu * kappa)[1:]
+    z[np.arange(m), np.arange(m)] += dmk - (w * q * np.sin(th))[1:]
+    z[np.arange(m, 2 * m), np.arange(m, 2 * m)] += dmk
+    a = ba.T @ ba + c * (bb.T @ bb) + z
+    a = 0.5 * (a + a.T)
+    mass = np.concatenate([w[1:], w[1:]])
+    load = np.concatenate([w[1:], np.zeros(m)])
+    return OutOfPlaneOperator(s=g.s, poisson=nu, stiffness=a, mass=mass, ba=ba, bb=bb, z=z, load_p1=load)
+
+
+def _lowest(op: OutOfPlaneOperator, hint=None) -> tuple[float, np.ndarray]:
+    """(lambda_0, x) of the pencil, x W-normalised. With ``hint`` = (lambda, y) of a nearby state
+    of the same grid: shifted inverse iteration certified by Cholesky (as ChebyshevGrid's
+    lowest_eigenpair: a shift below the spectrum, then a second factorisation at rho - 2 r that
+    proves nothing lies below); otherwise (or if that fails) LAPACK's selected-eigenvalue solver."""
+    r = 1.0 / np.sqrt(op.mass)
+    cmat = r[:, None] * op.stiffness * r[None, :]  # W^-1/2 A W^-1/2
+    n2 = cmat.shape[0]
+    idx = np.diag_indices(n2)
+    if hint is not None:
+        out = _inverse_iteration(op, cmat, r, idx, hint)
+        if out is not None:
+            return out
+    y = _eigh(cmat, subset_by_index=[0, 0], driver="evx", check_finite=False)[1][:, 0]
+    x = r * y
+    return op.rayleigh(x), x / math.sqrt(x @ (op.mass * x))
+
+
+def _inverse_iteration(op, cmat, r, idx, hint):
+    lam_h, xh = hint
+    if xh.shape[0] != cmat.shape[0]:
+        return None
+    delta = 0.05 * abs(lam_h) + 0.5  # margin below the previous eigenvalue, K / L^2
+    cf = None
+    for _ in range(4):
+        cs = cmat.copy()
+        cs[idx] -= lam_h - delta
+        u, info = _potrf(cs, lower=0, clean=0, overwrite_a=1)
+        if info == 0:
+            cf = u
+            break
+        delta *= 4.0
+    if cf is None:
+        return None
+    y = xh / r  # W^1/2 x
+    y /= np.linalg.norm(y)
+    for _ in range(16):
+        y, info = _potrs(cf, y, lower=0)
+        if info != 0:
+            return None
+        ny = np.linalg.norm(y)
+        if not (ny > 0 and math.isfinite(ny)):
+            return None
+        y /= ny
+        x = r * y
+        rho = op.rayleigh(x)
+        res = float(np.linalg.norm(cmat @ y - rho * y))
+        # residual test as ChebyshevGrid._inverse_iteration: rho then exact to ~res^2 / gap
+        if res <= 1e-8 * (1.0 + abs(rho)):
+            cs = cmat.copy()
+            cs[idx] -= rho - 2.0 * res - 1e-12 * (1.0 + abs(rho))
+            if _potrf(cs, lower=0, clean=0, overwrite_a=1)[1] != 0:
+                return None  # something lies below rho: not the lowest
+            return rho, x / math.sqrt(x @ (op.mass * x))
+    return None
+
+
+def _eigenpair(solution, poisson, hint=None):
+    op = out_of_plane_operator(solution, poisson=poisson)
+    with threadpool_limits(limits=1, user_api="blas"):  # 1 thread: fastest at these sizes (bvp.py)
+        lam, x = _lowest(op, hint)
+    return op, lam, x
+
+
+def out_of_plane_eigenvalue(solution, *, poisson: float = DEFAULT_POISSON) -> float:
+    """Lowest eigenvalue of the out-of-plane operator (OP1)-(OP2) of the planar state
+    ``solution`` (a :class:`drod.reference.Solution`), in units of K / L^2 with the metric
+    int_0^1 (p1^2 + p3^2) ds (p1 the out-of-plane rotation of the tangent, p3 the twist, both in
+    rad). Negative: the planar state is unstable out of its plane."""
+    return _eigenpair(solution, poisson)[1]
+
+
+def out_of_plane_mode(solution, *, poisson: float = DEFAULT_POISSON) -> OutOfPlaneMode:
+    """The lowest out-of-plane eigenpair of ``solution`` with its mode shape (see OutOfPlaneMode)."""
+    op, lam, x = _eigenpair(solution, poisson)
+    return _mode(solution, lam, x)
+
+
+def _mode(solution, lam, x) -> OutOfPlaneMode:
+    g = solution.grid
+    m = g.m
+    p1 = np.concatenate([[0.0], x[:m]])
+    p3 = np.concatenate([[0.0], x[m:]])
+    zs = -(g.Q @ p1)
+    k = int(np.argmax(np.abs(zs)))
+    if zs[k] < 0:
+        p1, p3, zs = -p1, -p3, -zs
+    return OutOfPlaneMode(eigenvalue=float(lam), s=g.s.copy(), tilt=p1, twist=p3, displacement=zs)
+
+
+# ---------------------------------------------------------------------------------------------
+# onsets along a branch
+
+
+@dataclasses.dataclass(frozen=True)
+class OnsetParams:
+    """Location of the out-of-plane onsets along a branch."""
+
+    # Bracket in alpha at which the root search stops: |bracket| <= alpha_tol * max(1, alpha).
+    # The issue asks 1e-8 in alpha like a fold; 1e-10 relative leaves two orders of margin while
+    # the eigenvalue's own round-off (~1e-10 K/L^2, the Rayleigh quotient's sum of squares) over
+    # its slope (>~1e-2 per unit alpha, measured) stays below it.
+    alpha_tol: float = 1e-10
+    max_iter: int = 200
+
+    def __post_init__(self):
+        if isinstance(self.alpha_tol, bool) or not isinstance(self.alpha_tol, (int, float)) or not 0 < self.alpha_tol < 1:
+            raise ValueError(f"alpha_tol must be a number in (0, 1), got {self.alpha_tol!r}")
+        if isinstance(self.max_iter, bool) or not isinstance(self.max_iter, int) or self.max_iter < 1:
+            raise ValueError(f"max_iter must be a positive integer, got {self.max_iter!r}")
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Onset:
+    """A load along a stable piece of the branch where the out-of-plane eigenvalue changes sign.
+    ``kind`` "loss" (stable -> unstable out of plane as the load grows along the piece) or "regain";
+    ``alpha`` the located load, ``bracket`` (lo, hi) an alpha interval holding the sign change
+    (width <= OnsetParams.alpha_tol * max(1, alpha) when ``located``); ``piece`` the stable piece's
+    index; ``solution`` the planar state at ``alpha`` (None if not located); ``mode`` its lowest
+    out-of-plane eigenpair (eigenvalue ~0)."""
+
+    alpha: float
+    kind: str
+    bracket: tuple[float, float]
+    piece: int
+    located: bool
+    solution: object = dataclasses.field(default=None, repr=False)
+    mode: OutOfPlaneMode | None = dataclasses.field(default=None, repr=False)
+
+    def to_json(self) -> dict:
+        return {"alpha": self.alpha, "kind": self.kind, "bracket": [self.bracket[0], self.bracket[1]],
+                "piece": self.piece, "located": self.located,
+                "tip_angle": None if self.solution is None else self.solution.tip_angle,
+                "clamp_curvature": None if self.solution is None else self.solution.clamp_curvature}
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class OutOfPlaneOnsets:
+    """The out-of-plane stability of a branch: ``eigenvalue`` (K,) the lowest out-of-plane
+    eigenvalue at every branch point (branch order, NaN where it could not be computed),
+    ``onsets`` along its stable pieces in branch order, and per stable piece whether it starts
+    and ends out-of-plane stable.
+
+    ``status``: "located" (every sign change located; also when there are none), "not_located"
+    (a sign change bracketed but the planar refinement inside the bracket failed: the bracket is
+    still reported) or "branch_failed" (the branch itself is not a success: nothing computed)."""
+
+    poisson: float
+    eigenvalue: np.ndarray = dataclasses.field(repr=False)
+    onsets: list
+    status: str
+    message: str
+
+    @property
+    def success(self) -> bool:
+        return self.status == "located"
+
+    def to_json(self) -> dict:
+        return {"poisson": self.poisson, "status": self.status, "message": self.message,
+                "onsets": [o.to_json() for o in self.onsets]}
+
+
+def _bisect(piece, branch, a_lo, f_lo, a_hi, f_hi, poisson, prm):
+    """Illinois (regula falsi) on lambda_oop(alpha) along ``piece`` in [a_lo, a_hi], f = lambda
+    at the ends with opposite signs. Returns (alpha, bracket, solution, mode) or None."""
+    lo, hi, flo, fhi = a_lo, a_hi, f_lo, f_hi
+    side = 0
+    best = None
+    hint = None
+    for _ in range(prm.max_iter):
+        if abs(hi - lo) <= prm.alpha_tol * max(1.0, abs(lo)):
+            break
+        a = (lo * fhi - hi * flo) / (fhi - flo)
+        if not (min(lo, hi) < a < max(lo, hi)):
+            a = 0.5 * (lo + hi)
+        sol = piece.solution_at(branch, a)
+        if sol is None:
+            return None
+        op = out_of_plane_operator(sol, poisson=poisson)
+        with threadpool_limits(limits=1, user_api="blas"):
+            lam, x = _lowest(op, hint)
+        hint = (lam, x)
+        best = (a, sol, lam, x)
+        if lam == 0.0:
+            lo = hi = a
+            break
+        if (lam > 0) == (flo > 0):
+            lo, flo = a, lam
+            if side == -1:
+                fhi *= 0.5
+            side = -1
+        else:
+            hi, fhi = a, lam
+            if side == 1:
+                flo *= 0.5
+            side = 1
+    if best is None:
+        a = 0.5 * (lo + hi)
+        sol = piece.solution_at(branch, a)
+        if sol is None:
+            return None
+        op, lam, x = _eigenpair(sol, poisson)
+        best = (a, sol, lam, x)
+    a, sol, lam, x = best
+    return a, (min(lo, hi), max(lo, hi)), sol, _mode(sol, lam, x)
+
+
+def out_of_plane_onsets(branch, *, poisson: float = DEFAULT_POISSON,
+                        params: OnsetParams | None = None) -> OutOfPlaneOnsets:
+    """Where along ``branch`` (a :class:`drod.reference.Branch`) a state that is stable in the
+    plane loses (or regains) stability out of the plane.
+
+    The lowest out-of-plane eigenvalue is computed at every branch point (``eigenvalue``); along
+    each stable piece (Branch.stable_pieces: its branch points plus its bounding folds) a sign
+    change between consecutive nodes is located by a bracketed Illinois iteration in alpha, each
+    trial state the piece's planar equilibrium at that alpha (StablePiece.solution_at, Newton at
+    fixed alpha). Sign changes are seen at the branch's sampling (ds_max of ReferenceParams: >= ~20
+    points per fold loop); an unstable excursion narrower than two consecutive points would be
+    missed (reported nowhere), as a fold pair would be without the branch's guard (G)."""
+    nu = check_poisson(poisson)
+    prm = params if params is not None else OnsetParams()
+    if not isinstance(prm, OnsetParams):
+        raise ValueError(f"params must be an OnsetParams, got {type(prm).__name__}")
+    if not branch.success:
+        return OutOfPlaneOnsets(nu, np.full(len(branch), np.nan), [], "branch_failed",
+                                f"branch not a success ({branch.status}): out-of-plane stability not computed")
+    lam = np.full(len(branch), np.nan)
+    hint = None
+    for k in range(len(branch)):
+        sol = branch.solution(k)
+        op = out_of_plane_operator(sol, poisson=nu)
+        with threadpool_limits(limits=1, user_api="blas"):
+            lam[k], x = _lowest(op, hint)
+        hint = (lam[k], x)
+    onsets, failed = [], 0
+    for piece in branch.stable_pieces:
+        vals = _piece_values(branch, piece, nu)
+        a = piece.alphas
+        for j in range(a.size - 1):
+            f0, f1 = vals[j], vals[j + 1]
+            if not (np.isfinite(f0) and np.isfinite(f1)) or (f0 > 0) == (f1 > 0):
+                continue
+            kind = "loss" if ((f0 > 0) == (a[j + 1] > a[j])) else "regain"
+            lo, hi = sorted((float(a[j]), float(a[j + 1])))
+            found = _bisect(piece, branch, float(a[j]), f0, float(a[j + 1]), f1, nu, prm)
+            if found is None:
+                failed += 1
+                onsets.append(Onset(alpha=0.5 * (lo + hi), kind=kind, bracket=(lo, hi), piece=piece.index,
+                                    located=False))
+                continue
+            alpha, br, sol, mode = found
+            onsets.append(Onset(alpha=alpha, kind=kind, bracket=br, piece=piece.index, located=True,
+                                solution=sol, mode=mode))
+    if failed:
+        status, message = "not_located", (f"{failed} of {len(onsets)} out-of-plane sign changes bracketed but "
+                                          f"not located (planar refinement failed inside the bracket)")
+    else:
+        status = "located"
+        message = (f"{len(onsets)} out-of-plane onsets on {len(branch.stable_pieces)} stable pieces "
+                   f"(nu = {nu:g})" if onsets else
+                   f"every stable planar state sampled is stable out of plane (nu = {nu:g})")
+    return OutOfPlaneOnsets(nu, lam, onsets, status, message)
+
+
+def _piece_values(branch, piece, nu) -> np.ndarray:
+    """Out-of-plane eigenvalue at each node of a stable piece (branch points and bounding folds)."""
+    from drod.reference.bvp import Solution
+
+    out = np.empty(piece.alphas.size)
+    hint = None
+    for j, (a, th) in enumerate(zip(piece.alphas, piece.thetas)):
+        sol = Solution(branch.n, float(a), th, branch.grid)
+        op = out_of_plane_operator(sol, poisson=nu)
+        with threadpool_limits(limits=1, user_api="blas"):
+            out[j], x = _lowest(op, hint)
+        hint = (out[j], x)
+    return out

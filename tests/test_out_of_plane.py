@@ -1,0 +1,191 @@
+"""The out-of-plane stability operator (drod.reference.out_of_plane) against a closed form and an
+independent 3D discrete elastic rod (tests/rod3d_reference.py).
+
+1. alpha = 0, tip force normal to the plane: the clamped circular arc of radius R = 1 / (2 pi n) and
+   angle Phi = 2 pi n, by Castigliano (docs/out-of-plane.md, (OP7)).
+2. The 3D DER's Hessian at drod.der's planar equilibrium, restricted to (beta, tau), in the metric
+   sum h (beta^2 + tau^2): its lowest eigenvalue converges at order 2 in 1/N to the reference's.
+3. Damped (overdamped, gradient-flow) dynamics of the nonlinear 3D rod from the planar state plus a
+   small out-of-plane perturbation grows where the reference eigenvalue is negative and decays
+   where it is positive, at the rate the eigenvalue gives.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.linalg import lu_factor, lu_solve
+
+from drod.reference import compute_branch, equilibrium
+from drod.reference.out_of_plane import (OnsetParams, out_of_plane_eigenvalue, out_of_plane_mode,
+                                         out_of_plane_onsets, out_of_plane_operator)
+from rod3d_reference import Rod3D
+
+
+def arc_tip_compliance(n: float, nu: float) -> float:
+    """delta / P of the clamped arc (K = 1, C = 1 / (1 + nu), L = 1): (OP7) of docs/out-of-plane.md,
+    delta = P R^3 [ (Phi/2 - sin 2Phi / 4) / K + (3 Phi / 2 - 2 sin Phi + sin 2Phi / 4) / C ]."""
+    R, P = 1.0 / (2.0 * math.pi * n), 2.0 * math.pi * n
+    return R**3 * ((P / 2 - math.sin(2 * P) / 4) + (1.0 + nu) * (1.5 * P - 2 * math.sin(P) + math.sin(2 * P) / 4))
+
+
+@pytest.mark.parametrize("n", [0.5, 1.0, 2.0, 3.7])
+@pytest.mark.parametrize("nu", [0.0, 0.35, 0.5])
+def test_tip_force_matches_castigliano_at_rest(n, nu):
+    sol = equilibrium(n, 0.0)
+    op = out_of_plane_operator(sol, poisson=nu)
+    x = op.tip_response(1.0)
+    tip = -float(op.load_p1 @ x)  # z(1) = -int p1 ds
+    # 1e-8: the issue's bar; measured 2e-11..2e-10 (round-off of the spectral D on M = 64..104)
+    assert tip == pytest.approx(arc_tip_compliance(n, nu), rel=1e-8)
+
+
+def test_rest_arc_is_out_of_plane_stable_and_nu0_matches_in_plane():
+    # At alpha = 0 with C = K (nu = 0) the bend-twist operator of the ring has the in-plane
+    # operator's lowest eigenvalue pi^2 / 4 (the clamped-free -d^2/ds^2): the rotation field
+    # psi of the unloaded rod sees only |psi'|^2 when K = C (bending and twist strain are psi' in
+    # the material frame; the eigenvalue is double, psi = f(s) e for any fixed in-plane e).
+    # 1e-8: measured 3e-10 and 5e-10 (n = 1, 2.5), the round-off of the W^-1/2-scaled pencil (its
+    # entries reach ~M^6 at the end nodes) on a double eigenvalue.
+    for n in (1.0, 2.5):
+        sol = equilibrium(n, 0.0)
+        assert out_of_plane_eigenvalue(sol, poisson=0.0) == pytest.approx(math.pi**2 / 4, abs=1e-8)
+        assert 0 < out_of_plane_eigenvalue(sol, poisson=0.5) < math.pi**2 / 4  # softer twist, lower
+
+
+def test_bad_poisson_is_refused():
+    sol = equilibrium(2.0, 0.0)
+    for bad in (-0.1, 0.6, float("nan"), "0.3", True):
+        with pytest.raises(ValueError, match="poisson"):
+            out_of_plane_eigenvalue(sol, poisson=bad)
+
+
+def test_mode_is_normalised_and_an_eigenvector():
+    sol = equilibrium(2.0, 100.0)
+    mode = out_of_plane_mode(sol, poisson=0.35)
+    w = sol.grid.w
+    # normalisation int (p1^2 + p3^2) = 1 by the grid's own quadrature (round-off)
+    assert float(w @ (mode.tilt**2 + mode.twist**2)) == pytest.approx(1.0, rel=1e-12)
+    assert mode.eigenvalue == pytest.approx(out_of_plane_eigenvalue(sol, poisson=0.35), rel=1e-10)
+    op = out_of_plane_operator(sol, poisson=0.35)
+    m = sol.grid.m
+    x = np.concatenate([mode.tilt[1:], mode.twist[1:]])
+    r = op.stiffness @ x - mode.eigenvalue * op.mass * x
+    # residual relative to |A| |x|: 1e-8, the inverse iteration's stopping test (ChebyshevGrid's)
+    assert np.linalg.norm(r) / (np.linalg.norm(op.stiffness, 2) * np.linalg.norm(x)) < 1e-8
+    assert mode.displacement[0] == 0.0 and np.max(mode.displacement) > 0
+    assert m + 1 == mode.s.size
+
+
+# --- the 3D DER -----------------------------------------------------------------------------------
+
+def planar_der_phi(n, alpha, N, sol):
+    """drod.der's planar equilibrium on the reference's piece: relaxed from the reference state at
+    the edge midpoints (so that near a fold the DER lands on the same piece)."""
+    from drod.der import relax
+
+    s = (np.arange(N) + 0.5) / N
+    res = relax(n, alpha, N, phi0=sol.theta(s))
+    assert res.converged and res.stable, res.message
+    return res.phi
+
+
+# n, alpha: a load where the planar state is stable out of plane, one past the onset, one near the
+# first fold (n = 2: fold at 180.53, in-plane eigenvalue 0.44 at 179; n = 3: fold 299.33)
+CASES = [(2.0, 30.0), (2.0, 100.0), (2.0, 179.0), (3.0, 40.0), (3.0, 150.0), (3.0, 297.0)]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("n,alpha", CASES)
+def test_der3d_eigenvalue_converges_at_order_2(n, alpha):
+    nu = 0.35
+    sol = equilibrium(n, alpha)
+    ref = out_of_plane_eigenvalue(sol, poisson=nu)
+    Ns = np.array([40, 80, 160])
+    errs, lams = [], []
+    for N in Ns:
+        phi = planar_der_phi(n, alpha, N, sol)
+        rod = Rod3D(n, phi, poisson=nu, alpha=alpha)
+        q = rod.base()
+        H = rod.hessian(q)
+        # the planar DER state is an equilibrium of the 3D rod (it reduces to the planar DER in the
+        # plane): gradient at the relaxation's tolerance (1e-10 rad x Hessian scale 1/h)
+        assert np.max(np.abs(rod.gradient(q))) < 1e-7
+        # in-plane and out-of-plane decouple (z -> -z symmetry): the cross block vanishes
+        assert np.max(np.abs(H[:N, N:])) < 1e-9 * np.max(np.abs(H))
+        lam = np.linalg.eigvalsh(rod.out_of_plane_block(H) / rod.h)[0]
+        lams.append(lam)
+        errs.append(abs(lam - ref))
+    order = -np.polyfit(np.log(Ns), np.log(errs), 1)[0]
+    # the issue's window for a second-order discretisation (measured 1.94-1.99 over CASES)
+    assert 1.8 <= order <= 2.2, (errs, order)
+    # and it converges to the reference, not near it: the Richardson extrapolation of N = 80, 160
+    # removes the h^2 term, leaving O(h^3) or smaller; measured <= 0.02 of the N = 160 error
+    richardson = (4.0 * lams[-1] - lams[-2]) / 3.0
+    assert abs(richardson - ref) < 0.1 * errs[-1], (richardson, ref, errs)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("alpha,expect", [(30.0, "decay"), (100.0, "grow")])
+def test_der3d_perturbed_relaxation_follows_the_sign(alpha, expect):
+    """Gradient flow dq/dt = -grad E / h (overdamped dynamics in the metric of (OP2)) of the
+    nonlinear 3D rod, linearly implicit with the Hessian at the planar state frozen (step factor
+    1 / (1 + dt lambda) per mode), from the planar DER state plus 1e-6 rad out of plane."""
+    n, nu, N = 2.0, 0.35, 40
+    sol = equilibrium(n, alpha)
+    ref = out_of_plane_eigenvalue(sol, poisson=nu)
+    assert (ref < 0) == (expect == "grow")
+    phi = planar_der_phi(n, alpha, N, sol)
+    rod = Rod3D(n, phi, poisson=nu, alpha=alpha)
+    q0 = rod.base()
+    H0 = rod.hessian(q0)
+    dt = 0.02  # 1 + dt lambda > 0 for every mode (lambda > -50 measured for n = 2)
+    lu = lu_factor(rod.h * np.eye(3 * N) + dt * H0)
+    rng = np.random.default_rng(7)  # deterministic perturbation
+    q = q0.copy()
+    q[N:] += 1e-6 * rng.standard_normal(2 * N)
+    amp0 = np.linalg.norm(q[N:])
+    amps = []
+    # at most 200 steps; a growing mode is stopped at 1e4 x its start (amplitude 1e-2 rad: still
+    # the linear regime, where the rate is the eigenvalue's)
+    for _ in range(200):
+        q = q - dt * lu_solve(lu, rod.gradient(q))
+        amps.append(np.linalg.norm(q[N:]))
+        if amps[-1] > 1e4 * amp0:
+            break
+    amps = np.array(amps)
+    # the out-of-plane amplitude's late growth factor per step is 1 / (1 + dt lambda) of the
+    # slowest-decaying / fastest-growing mode: its lambda from the last 20 steps
+    rate = (amps[-1] / amps[-21]) ** (1.0 / 20)
+    lam = (1.0 / rate - 1.0) / dt
+    if expect == "grow":
+        assert amps[-1] > 1e4 * amp0
+    else:
+        assert amps[-1] < 0.5 * amp0
+    # the rate gives the lowest eigenvalue of the discrete rod: at N = 40 that is the reference's
+    # to its O(h^2) error, measured 0.14 (alpha = 30) and 1.02 (alpha = 100); 1.5 bounds both
+    assert abs(lam - ref) < 1.5, (lam, ref)
+    # and the in-plane part stays at its equilibrium to second order in the perturbation
+    assert np.max(np.abs(q[:N] - q0[:N])) < 1e-6 * max(1.0, (amps[-1] / 1e-6) ** 2)
+
+
+def test_onsets_along_the_n2_branch():
+    """One loss on piece 0 of n = 2 (nu = 0.35), located to the asked 1e-8 in alpha, inside its
+    bracket, with eigenvalue ~0 there and of opposite signs either side."""
+    branch = compute_branch(2.0, alpha_max=200.0)
+    res = out_of_plane_onsets(branch, poisson=0.35)
+    assert res.success, res.message
+    first = res.onsets[0]
+    assert first.kind == "loss" and first.piece == 0 and first.located
+    lo, hi = first.bracket
+    assert lo <= first.alpha <= hi and hi - lo <= 1e-8
+    assert abs(first.mode.eigenvalue) < 1e-6  # at the located root (eigenvalue slope ~0.1 per unit alpha)
+    piece = branch.stable_pieces[0]
+    below = out_of_plane_eigenvalue(piece.solution_at(branch, lo - 1e-3), poisson=0.35)
+    above = out_of_plane_eigenvalue(piece.solution_at(branch, hi + 1e-3), poisson=0.35)
+    assert below > 0 > above
+    assert res.eigenvalue.shape == (len(branch),)
+    with pytest.raises(ValueError, match="alpha_tol"):
+        OnsetParams(alpha_tol=0)
