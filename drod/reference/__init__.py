@@ -4,6 +4,7 @@ continuation from the rest shape, with its folds and linear stability.
     continuation.py  the generic engine (knows no rods)
     bvp.py           the rod problem: residual, Jacobian, dF/dalpha, dF/dn; Branch, Solution
     foldmap.py       the folds followed over the winding number n (two-parameter continuation), cusps
+    out_of_plane.py  the bend-twist (out-of-plane) stability of a planar state and its onsets on a branch
 """
 
 from drod.reference.bvp import (
@@ -27,3 +28,16 @@ __all__ = ["Branch", "BranchNode", "Fold", "ReferenceParams", "RodBVP", "Solutio
 from drod.reference.foldmap import FoldMap, FoldMapParams, compute_fold_map  # noqa: E402
 
 __all__ += ["FoldMap", "FoldMapParams", "compute_fold_map"]
+
+from drod.reference.out_of_plane import (  # noqa: E402
+    OnsetParams,
+    Onset,
+    OutOfPlaneMode,
+    OutOfPlaneOnsets,
+    out_of_plane_eigenvalue,
+    out_of_plane_mode,
+    out_of_plane_onsets,
+)
+
+__all__ += ["OnsetParams", "Onset", "OutOfPlaneMode", "OutOfPlaneOnsets", "out_of_plane_eigenvalue",
+            "out_of_plane_mode", "out_of_plane_onsets"]

@@ -123,8 +123,32 @@ class OutOfPlaneMode:
 
 def out_of_plane_operator(solution, *, poisson: float = DEFAULT_POISSON) -> OutOfPlaneOperator:
     """Assemble the discretised (OP1)-(OP2) of ``solution`` (a :class:`drod.reference.Solution`,
-    any state of a branch) on its own Chebyshev grid."""
+    any state of a branch) on its own Chebyshev grid. Runs with one BLAS thread (bvp.py: the
+    fastest for these sizes; multithreaded OpenBLAS on a loaded machine was 10x slower here)."""
     nu = check_poisson(poisson)
+    with _one_blas_thread():
+        return _assemble(solution, nu)
+
+
+_BLAS_DEPTH = [0]
+
+
+class _one_blas_thread:
+    """threadpool_limits(1) around the outermost call only (entering it costs ~5 ms)."""
+
+    def __enter__(self):
+        self._ctx = threadpool_limits(limits=1, user_api="blas") if _BLAS_DEPTH[0] == 0 else None
+        _BLAS_DEPTH[0] += 1
+        return self
+
+    def __exit__(self, *exc):
+        _BLAS_DEPTH[0] -= 1
+        if self._ctx is not None:
+            self._ctx.__exit__(*exc)  # restores the previous limits
+        return False
+
+
+def _assemble(solution, nu) -> OutOfPlaneOperator:
     g = solution.grid
     th = np.asarray(solution.theta_nodes, dtype=float)
     m = g.m
@@ -142,7 +166,7 @@ def out_of_plane_operator(solution, *, poisson: float = DEFAULT_POISSON) -> OutO
     bb = sw[:, None] * np.hstack([-kappa[:, None] * sel, d1])
     # lower-order part Z: -mu (p3 p1' - p1 p3') is x1^T (T - T^T) x3 with T = S^T W mu D1;
     # -mu kappa (p1^2 + p3^2) and -q sin(theta) p1^2 diagonal; q cos(theta) p1 p3 a diagonal coupling
-    t = sel.T @ ((w * mu)[:, None] * d1)
+    t = ((w * mu)[:, None] * d1)[1:]  # S^T (W mu D1): rows 1..M
     x13 = (t - t.T) + np.diag((w * q * np.cos(th))[1:])
     z = np.zeros((2 * m, 2 * m))
     z[:m, m:] = 0.5 * x13
@@ -216,7 +240,7 @@ def _inverse_iteration(op, cmat, r, idx, hint):
 
 def _eigenpair(solution, poisson, hint=None):
     op = out_of_plane_operator(solution, poisson=poisson)
-    with threadpool_limits(limits=1, user_api="blas"):  # 1 thread: fastest at these sizes (bvp.py)
+    with _one_blas_thread():  # 1 thread: fastest at these sizes (bvp.py)
         lam, x = _lowest(op, hint)
     return op, lam, x
 
@@ -336,7 +360,7 @@ def _bisect(piece, branch, a_lo, f_lo, a_hi, f_hi, poisson, prm):
         if sol is None:
             return None
         op = out_of_plane_operator(sol, poisson=poisson)
-        with threadpool_limits(limits=1, user_api="blas"):
+        with _one_blas_thread():
             lam, x = _lowest(op, hint)
         hint = (lam, x)
         best = (a, sol, lam, x)
@@ -383,17 +407,23 @@ def out_of_plane_onsets(branch, *, poisson: float = DEFAULT_POISSON,
     if not branch.success:
         return OutOfPlaneOnsets(nu, np.full(len(branch), np.nan), [], "branch_failed",
                                 f"branch not a success ({branch.status}): out-of-plane stability not computed")
+    with _one_blas_thread():
+        return _onsets(branch, nu, prm)
+
+
+def _onsets(branch, nu, prm) -> OutOfPlaneOnsets:
     lam = np.full(len(branch), np.nan)
     hint = None
     for k in range(len(branch)):
         sol = branch.solution(k)
         op = out_of_plane_operator(sol, poisson=nu)
-        with threadpool_limits(limits=1, user_api="blas"):
+        with _one_blas_thread():
             lam[k], x = _lowest(op, hint)
         hint = (lam[k], x)
+    known = {(float(branch.alpha[k]), float(branch.theta_nodes[k][-1])): lam[k] for k in range(len(branch))}
     onsets, failed = [], 0
     for piece in branch.stable_pieces:
-        vals = _piece_values(branch, piece, nu)
+        vals = _piece_values(branch, piece, nu, known)
         a = piece.alphas
         for j in range(a.size - 1):
             f0, f1 = vals[j], vals[j + 1]
@@ -421,16 +451,21 @@ def out_of_plane_onsets(branch, *, poisson: float = DEFAULT_POISSON,
     return OutOfPlaneOnsets(nu, lam, onsets, status, message)
 
 
-def _piece_values(branch, piece, nu) -> np.ndarray:
-    """Out-of-plane eigenvalue at each node of a stable piece (branch points and bounding folds)."""
+def _piece_values(branch, piece, nu, known) -> np.ndarray:
+    """Out-of-plane eigenvalue at each node of a stable piece (branch points, whose values are in
+    ``known`` by (alpha, tip angle), and bounding folds, computed here)."""
     from drod.reference.bvp import Solution
 
     out = np.empty(piece.alphas.size)
     hint = None
     for j, (a, th) in enumerate(zip(piece.alphas, piece.thetas)):
+        v = known.get((float(a), float(th[-1])))
+        if v is not None:
+            out[j] = v
+            continue
         sol = Solution(branch.n, float(a), th, branch.grid)
         op = out_of_plane_operator(sol, poisson=nu)
-        with threadpool_limits(limits=1, user_api="blas"):
+        with _one_blas_thread():
             out[j], x = _lowest(op, hint)
         hint = (out[j], x)
     return out
