@@ -20,7 +20,8 @@ from matplotlib.ticker import MaxNLocator
 from threadpoolctl import threadpool_limits
 
 __all__ = ["bifurcation_figure", "shapes_figure", "hamiltonian_figure", "pick_solutions", "pick_shapes",
-           "smooth_branch", "plot_ramp", "foldmap_figure", "fit_figure", "curvature_figure", "profile_figure"]
+           "smooth_branch", "plot_ramp", "foldmap_figure", "fit_figure", "curvature_figure", "profile_figure",
+           "out_of_plane_map_figure", "out_of_plane_branch_figure"]
 
 # ---------------------------------------------------------------------------------------------
 # shared helpers
@@ -32,6 +33,7 @@ _ALPHA_LABEL = r"load $\alpha = \rho g L^3 / K$"
 _TIP_LABEL = r"tip angle $\theta(1)$ (rad)"
 _CLAMP_LABEL = r"clamp curvature $\theta'(0)$ ($1/L$)"
 _STABLE, _UNSTABLE = "C0", "C3"
+_OOP_STABLE, _OOP_UNSTABLE = "tab:green", "tab:red"  # out-of-plane stability (issue 22)
 _UP, _DOWN, _JUMP = "tab:blue", "tab:orange", "tab:purple"
 
 
@@ -134,15 +136,31 @@ def _draw_folds(ax, branch, quantity: str, *, annotate: bool, labels: bool = Fal
                         fontsize=8)
 
 
-def bifurcation_figure(branch, path=None) -> Figure:
+def bifurcation_figure(branch, path=None, *, onsets=None) -> Figure:
     """Tip angle theta(1) vs alpha (top: the coexisting states stand apart, each snap changes it
     by ~3 rad) and clamp curvature theta'(0) vs alpha (bottom, with an inset on the first fold
     pair, whose loop is thin at full scale): stable solid, unstable dashed, folds marked and their
-    alpha written. Curves are the branch's smooth interpolant (:func:`smooth_branch`)."""
+    alpha written. Curves are the branch's smooth interpolant (:func:`smooth_branch`).
+    ``onsets``: drod.reference Onset objects (out-of-plane stability lost / regained on a stable
+    piece), marked as diamonds with their alpha."""
     fig = Figure(figsize=(8.0, 8.4))
     ax_tip, ax_k = fig.add_subplot(2, 1, 1), fig.add_subplot(2, 1, 2)
     _draw_branch(ax_tip, smooth_branch(branch, "tip_angle"))
     _draw_folds(ax_tip, branch, "tip_angle", annotate=True, labels=True)
+    for ax, quantity in ((ax_tip, "tip_angle"), (ax_k, "clamp_curvature")):
+        drawn = set()
+        for o in (onsets or []):
+            if o.solution is None:
+                continue
+            lab = None
+            if quantity == "tip_angle" and o.kind not in drawn:
+                lab = "out of plane: stability " + ("lost" if o.kind == "loss" else "regained")
+                drawn.add(o.kind)
+            ax.plot([o.alpha], [getattr(o.solution, quantity)], "D", ms=6, ls="none", zorder=5,
+                    mfc=_OOP_UNSTABLE if o.kind == "loss" else _OOP_STABLE, mec="k", label=lab)
+            if quantity == "tip_angle":
+                ax.annotate(f"{o.alpha:.2f}", (o.alpha, o.solution.tip_angle), textcoords="offset points",
+                            xytext=(5, 5), fontsize=8, color=_OOP_UNSTABLE if o.kind == "loss" else _OOP_STABLE)
     ax_tip.set_ylabel(r"tip angle $\theta(1)$ (rad, unwrapped)")
     ax_tip.set_title(rf"(a) $n = {branch.n:g}$: branch from the rest shape, {len(branch.folds)} folds", loc="left")
     ax_tip.legend(fontsize=8, loc="lower right")
@@ -539,4 +557,92 @@ def profile_figure(result, path=None) -> Figure:
     az.set_title(f"fitted piece {result.piece}: alpha = {result.alpha:.5g} [{lo:.5g}, {hi:.5g}]", fontsize=9)
     ax.legend(fontsize=7)
     az.legend(fontsize=7)
+    return _finish(fig, path)
+
+
+# --------------------------------------------------------------------------------------------
+# out-of-plane stability (issue 22): the map of planar-stable states unstable out of plane, and
+# the eigenvalues along one branch. Inputs: rows of tools/out_of_plane_map.py's map.json, and
+# drod.reference.OutOfPlaneOnsets results.
+# --------------------------------------------------------------------------------------------
+
+
+def out_of_plane_map_figure(rows: Sequence[dict], path=None) -> Figure:
+    """One panel per Poisson ratio: for every n sampled, each stable piece of the planar branch as a
+    vertical bar over its alpha range (log alpha), green where it is also stable out of plane, red
+    where it is unstable out of plane; the first loss of piece 0 joined across n."""
+    nus = sorted({r["poisson"] for r in rows})
+    fig = Figure(figsize=(4.0 * max(len(nus), 1), 6.0))
+    for i, nu in enumerate(nus):
+        ax = fig.add_subplot(1, len(nus), i + 1)
+        sel = sorted((r for r in rows if r["poisson"] == nu), key=lambda r: r["n"])
+        first = []
+        for r in sel:
+            n = r["n"]
+            for idx, lo, hi in r["pieces"]:
+                dx = 0.06 * (idx - 1)
+                ax.plot([n + dx, n + dx], [max(lo, 1.0), hi], color=_OOP_STABLE, lw=3, solid_capstyle="butt")
+            for idx, lo, hi in r["unstable_intervals"]:
+                dx = 0.06 * (idx - 1)
+                ax.plot([n + dx, n + dx], [max(lo, 1.0), hi], color=_OOP_UNSTABLE, lw=3, solid_capstyle="butt")
+            f = [o["alpha"] for o in r["onsets"] if o["piece"] == 0 and o["kind"] == "loss"]
+            if f:
+                first.append((n, f[0]))
+        if first:
+            ax.plot(*np.array(first).T, "k.-", lw=1, ms=4, label="first loss of out-of-plane stability")
+        ax.axhline(15.3, color="0.3", ls=":", lw=1)
+        ax.text(ax.get_xlim()[0] if False else (sel[0]["n"] if sel else 1), 16.5, r"seed's $\alpha = 15.3$",
+                fontsize=7, color="0.3")
+        ax.set_yscale("log")
+        ax.set_xlabel(r"winding number $n$")
+        if i == 0:
+            ax.set_ylabel(r"load $\alpha = \rho g L^3 / K$ of the planar-stable states")
+        ax.set_title(rf"$\nu = {nu:g}$", loc="left")
+        ax.grid(alpha=0.3)
+        ax.plot([], [], color=_OOP_STABLE, lw=3, label="stable in 3D")
+        ax.plot([], [], color=_OOP_UNSTABLE, lw=3, label="stable in plane, unstable out of plane")
+        if i == 0:
+            ax.legend(fontsize=7, loc="lower right", framealpha=0.95)
+    fig.suptitle("Stable planar states: stable in 3D (green) or not (red); bars = stable pieces", fontsize=10)
+    return _finish(fig, path)
+
+
+def out_of_plane_branch_figure(branch, results: dict, path=None) -> Figure:
+    """Top: along ``branch``, the in-plane lowest eigenvalue and the out-of-plane one for each
+    Poisson ratio in ``results`` ({nu: OutOfPlaneOnsets}) against alpha, branch order; onsets
+    marked. Bottom: the mode shape (tilt p1, twist p3, displacement z) at the first onset of the
+    middle nu."""
+    fig = Figure(figsize=(8.0, 7.5))
+    ax = fig.add_subplot(2, 1, 1)
+    ax.plot(branch.alpha, branch.min_eigenvalue, color="k", lw=1.4, label="in plane (bvp.py (4))")
+    for nu, res in sorted(results.items()):
+        line, = ax.plot(branch.alpha, res.eigenvalue, lw=1.2, label=rf"out of plane, $\nu = {nu:g}$")
+        for o in res.onsets:
+            ax.plot([o.alpha], [0.0], "o", color=line.get_color(), ms=5)
+            ax.annotate(f"{o.alpha:.2f}", (o.alpha, 0.0), xytext=(3, 6), textcoords="offset points", fontsize=7,
+                        color=line.get_color())
+    for f in branch.folds:
+        ax.axvline(f.alpha, color="0.5", ls="--", lw=0.8)
+    ax.axhline(0.0, color="0.3", lw=0.8)
+    ax.axvline(15.3, color="0.3", ls=":", lw=1)
+    ax.set_xlabel(_ALPHA_LABEL)
+    ax.set_ylabel(r"lowest eigenvalue ($K/L^2$)")
+    ax.set_title(rf"(a) $n = {branch.n:g}$: stability in and out of the plane along the branch (folds dashed)",
+                 loc="left", fontsize=9)
+    ax.legend(fontsize=7)
+    ax.grid(alpha=0.3)
+    ax2 = fig.add_subplot(2, 1, 2)
+    nus = sorted(results)
+    res = results[nus[len(nus) // 2]] if nus else None
+    onset = next((o for o in res.onsets if o.mode is not None), None) if res is not None else None
+    if onset is not None:
+        m = onset.mode
+        ax2.plot(m.s, m.tilt, label=r"tilt $p_1$ (rad)")
+        ax2.plot(m.s, m.twist, label=r"twist $p_3$ (rad)")
+        ax2.plot(m.s, m.displacement, label=r"out-of-plane displacement $z$ ($L$)")
+        ax2.set_title(rf"(b) the mode at the onset $\alpha = {onset.alpha:.4f}$ ($\nu = {res.poisson:g}$)",
+                      loc="left", fontsize=9)
+    ax2.set_xlabel(r"arclength $s$ (from the clamp)")
+    ax2.legend(fontsize=7)
+    ax2.grid(alpha=0.3)
     return _finish(fig, path)

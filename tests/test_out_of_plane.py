@@ -189,3 +189,34 @@ def test_onsets_along_the_n2_branch():
     assert res.eigenvalue.shape == (len(branch),)
     with pytest.raises(ValueError, match="alpha_tol"):
         OnsetParams(alpha_tol=0)
+
+
+def test_continue_out_of_plane_writes_column_and_onsets(tmp_path):
+    import csv
+    import json
+
+    from drod.cli.main import main
+
+    out = tmp_path / "c"
+    rc = main(["continue", "--n", "2", "--alpha-max", "60", "--out-of-plane", "--poisson", "0.35", "--out", str(out)])
+    assert rc == 0
+    rows = list(csv.DictReader(open(out / "branch.csv")))
+    lam = np.array([float(r["out_of_plane_eigenvalue"]) for r in rows])
+    assert lam[0] > 0 > lam[-1]  # n = 2 loses out-of-plane stability at alpha = 44.31 (nu = 0.35)
+    entries = json.loads((out / "folds.json").read_text())
+    onsets = [e for e in entries if e["kind"].startswith("out_of_plane")]
+    assert len(onsets) == 1 and onsets[0]["kind"] == "out_of_plane_loss" and onsets[0]["poisson"] == 0.35
+    lo, hi = onsets[0]["bracket"]
+    assert lo <= onsets[0]["alpha"] <= hi and hi - lo <= 1e-8
+    k = onsets[0]["index"]
+    assert lam[k] > 0 > lam[k + 1]
+    assert (out / "bifurcation.png").stat().st_size > 0
+
+
+def test_continue_poisson_flags_are_checked(tmp_path, capsys):
+    from drod.cli.main import main
+
+    assert main(["continue", "--n", "2", "--poisson", "0.3", "--out", str(tmp_path / "a")]) == 2
+    assert main(["continue", "--n", "2", "--out-of-plane", "--poisson", "0.7", "--out", str(tmp_path / "b")]) == 2
+    err = capsys.readouterr().err
+    assert "drod: error: --poisson is only used with --out-of-plane" in err and "[0, 0.5]" in err
