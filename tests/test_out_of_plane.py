@@ -220,3 +220,29 @@ def test_continue_poisson_flags_are_checked(tmp_path, capsys):
     assert main(["continue", "--n", "2", "--out-of-plane", "--poisson", "0.7", "--out", str(tmp_path / "b")]) == 2
     err = capsys.readouterr().err
     assert "drod: error: --poisson is only used with --out-of-plane" in err and "[0, 0.5]" in err
+
+
+def test_ramp_reports_the_first_out_of_plane_unstable_load(tmp_path):
+    import json
+
+    from drod.cli.main import main
+
+    sc = tmp_path / "s.toml"
+    sc.write_text('name = "oop"\n[rod]\nn = 2\nsegments = 40\n[load]\npath = [0.0, 60.0, 20.0]\nstep = 5.0\n'
+                  '[output]\nrerun = false\nfigures = false\n')
+    out = tmp_path / "o"
+    assert main(["ramp", str(sc), "--out", str(out), "--quiet"]) == 0
+    oop = json.loads((out / "summary.json").read_text())["out_of_plane"]
+    up, down = oop["legs"]
+    assert oop["poisson"] == 0.35 and up["direction"] == "up" and down["direction"] == "down"
+    # the onset of n = 2 at nu = 0.35 is 44.31 (reference); the ramp's loads are multiples of 5
+    assert up["onset_alpha"] == pytest.approx(44.30991013, abs=1e-6)  # located to 1e-10 relative
+    assert up["first_unstable_alpha"] == pytest.approx(45.0)
+    import csv
+
+    rows = list(csv.DictReader(open(out / "equilibria.csv")))
+    ups = [float(r["alpha"]) for r in rows if r["direction"] == "up"]
+    assert up["piece"] == 0 and up["records"] == len(ups)
+    assert up["unstable_records"] == sum(a > up["onset_alpha"] for a in ups)
+    assert down["first_unstable_alpha"] is not None and down["first_unstable_alpha"] >= 44.31
+    assert json.loads((out / "jumps.json").read_text()) == []  # no fold below 60

@@ -1,7 +1,15 @@
 """``drod ramp SCENARIO [--out DIR] [--resume]``: run a load-ramp scenario.
 
 Writes equilibria.csv (as it goes), jumps.json, summary.json, ramp.png and ramp.rrd into DIR
-(default ``out/<scenario name>``); prints the jumps next to the reference folds. DIR is locked for
+(default ``out/<scenario name>``); prints the jumps next to the reference folds.
+
+Out of plane (issue 22): when the reference is compared, summary.json's ``out_of_plane`` says for
+each leg the first load at which the followed state was unstable out of its plane (the reference's
+out-of-plane operator at the same state, docs/out-of-plane.md; Poisson's ratio the scenario's
+``[rod] poisson`` if it has one, else 0.35), and every jump in jumps.json gains
+``out_of_plane_unstable_before`` (was the state it left already unstable out of plane?) and
+``leg_first_out_of_plane_unstable_alpha``. A planar snap after that load is one a free filament
+does not make: it has left the plane before. DIR is locked for
 the duration of the run (a second run into it refuses); a fresh run first removes every file drod
 wrote there before (drod.ramp.output.OWNED_FILES), and nothing else.
 """
@@ -149,6 +157,10 @@ def _run(args, sc, out, run_dir, params, relax_params, use_richardson) -> int:
         if not check.consistent:
             print(f"drod: warning: {check.message()}", file=sys.stderr)
     records = run_dir.read_records()
+    oop = None
+    if branch is not None:
+        oop = _out_of_plane(sc, branch, records, jumps)
+        run_dir.write_jumps(jumps)
     totals = run_dir.run_totals(result)
     summary = {
         "scenario": sc.to_dict(),
@@ -175,6 +187,8 @@ def _run(args, sc, out, run_dir, params, relax_params, use_richardson) -> int:
             {"alpha": f.alpha, "kind": f.kind, "clamp_curvature": f.clamp_curvature} for f in branch.folds
         ],
     }
+    if oop is not None:
+        summary["out_of_plane"] = oop
     if rich is not None:
         summary["richardson"] = {k: v for k, v in rich.to_dict().items() if k != "jumps_fine"}
     if sc.output.figures and not args.no_figures:
@@ -185,6 +199,29 @@ def _run(args, sc, out, run_dir, params, relax_params, use_richardson) -> int:
     if not args.quiet:
         _print_table(sc, out, jumps, summary)
     return 0
+
+
+def _out_of_plane(sc, branch, records, jumps) -> dict:
+    """summary.json's ``out_of_plane`` and the jumps' out-of-plane keys (in place): the reference's
+    out-of-plane stability of the followed states, leg by leg (drod.reference.legs_out_of_plane)."""
+    from drod.reference import legs_out_of_plane, out_of_plane_onsets
+    from drod.reference.out_of_plane import DEFAULT_POISSON
+
+    nu = getattr(sc.rod, "poisson", None)
+    nu = DEFAULT_POISSON if nu is None else float(nu)
+    res = out_of_plane_onsets(branch, poisson=nu)
+    legs = legs_out_of_plane(branch, records, poisson=nu, onsets=res)
+    for j in jumps:
+        before = j["before"]
+        a = float(before["alpha"])
+        leg = next((lg for lg in legs if lg["direction"] == j["direction"]
+                    and min(lg["alpha_start"], lg["alpha_end"]) <= a <= max(lg["alpha_start"], lg["alpha_end"])), None)
+        j["leg_first_out_of_plane_unstable_alpha"] = None if leg is None else leg["first_unstable_alpha"]
+        # the state the snap leaves, on its own (a piece may regain stability later in the leg)
+        alone = legs_out_of_plane(branch, [before], poisson=nu, onsets=res)
+        j["out_of_plane_unstable_before"] = bool(alone and alone[0]["unstable_records"] == 1)
+    return {"poisson": nu, "status": res.status, "message": res.message,
+            "onsets": [o.to_json() for o in res.onsets], "legs": legs}
 
 
 def _print_table(sc, out, jumps, summary) -> None:
@@ -207,4 +244,13 @@ def _print_table(sc, out, jumps, summary) -> None:
             if rich:
                 line += f"  {j['richardson_alpha']:14.8g}  {fmt(j.get('richardson_relative_error'), '10.2e'):>10}"
             print(line)
+    oop = summary.get("out_of_plane")
+    if oop is not None:
+        for lg in oop["legs"]:
+            first = lg["first_unstable_alpha"]
+            print(f"  leg {lg['leg']} ({lg['direction']}, alpha {lg['alpha_start']:g} -> {lg['alpha_end']:g}): "
+                  + ("stable out of plane throughout" if first is None else
+                     f"out-of-plane unstable from alpha = {first:g}"
+                     + ("" if lg["onset_alpha"] is None else f" (onset {lg['onset_alpha']:.8g})")
+                     + f", piece {lg['piece']} (nu = {oop['poisson']:g})"))
     print(f"  wrote {out}/")

@@ -34,10 +34,11 @@ from drod.reference.out_of_plane import (  # noqa: E402
     Onset,
     OutOfPlaneMode,
     OutOfPlaneOnsets,
+    legs_out_of_plane,
     out_of_plane_eigenvalue,
     out_of_plane_mode,
     out_of_plane_onsets,
 )
 
-__all__ += ["OnsetParams", "Onset", "OutOfPlaneMode", "OutOfPlaneOnsets", "out_of_plane_eigenvalue",
+__all__ += ["legs_out_of_plane", "OnsetParams", "Onset", "OutOfPlaneMode", "OutOfPlaneOnsets", "out_of_plane_eigenvalue",
             "out_of_plane_mode", "out_of_plane_onsets"]

@@ -51,7 +51,7 @@ from threadpoolctl import threadpool_limits
 
 __all__ = ["DEFAULT_POISSON", "check_poisson", "OutOfPlaneOperator", "OutOfPlaneMode", "out_of_plane_operator",
            "out_of_plane_eigenvalue", "out_of_plane_mode", "Onset", "OnsetParams", "OutOfPlaneOnsets",
-           "out_of_plane_onsets"]
+           "out_of_plane_onsets", "legs_out_of_plane"]
 
 # PLA's Poisson ratio (the seed's filament); every function takes it as a keyword.
 DEFAULT_POISSON = 0.35
@@ -333,6 +333,9 @@ class OutOfPlaneOnsets:
     onsets: list
     status: str
     message: str
+    # (piece index, alpha_lo, alpha_hi): the loads of each stable piece where it is unstable out of
+    # plane (between onsets, or a piece end and an onset), ascending in alpha
+    unstable_intervals: list = dataclasses.field(default_factory=list)
 
     @property
     def success(self) -> bool:
@@ -340,7 +343,8 @@ class OutOfPlaneOnsets:
 
     def to_json(self) -> dict:
         return {"poisson": self.poisson, "status": self.status, "message": self.message,
-                "onsets": [o.to_json() for o in self.onsets]}
+                "onsets": [o.to_json() for o in self.onsets],
+                "unstable_intervals": [list(iv) for iv in self.unstable_intervals]}
 
 
 def _bisect(piece, branch, a_lo, f_lo, a_hi, f_hi, poisson, prm):
@@ -421,10 +425,11 @@ def _onsets(branch, nu, prm) -> OutOfPlaneOnsets:
             lam[k], x = _lowest(op, hint)
         hint = (lam[k], x)
     known = {(float(branch.alpha[k]), float(branch.theta_nodes[k][-1])): lam[k] for k in range(len(branch))}
-    onsets, failed = [], 0
+    onsets, failed, intervals = [], 0, []
     for piece in branch.stable_pieces:
         vals = _piece_values(branch, piece, nu, known)
         a = piece.alphas
+        first = len(onsets)
         for j in range(a.size - 1):
             f0, f1 = vals[j], vals[j + 1]
             if not (np.isfinite(f0) and np.isfinite(f1)) or (f0 > 0) == (f1 > 0):
@@ -440,6 +445,7 @@ def _onsets(branch, nu, prm) -> OutOfPlaneOnsets:
             alpha, br, sol, mode = found
             onsets.append(Onset(alpha=alpha, kind=kind, bracket=br, piece=piece.index, located=True,
                                 solution=sol, mode=mode))
+        intervals += _intervals(piece, vals, onsets[first:])
     if failed:
         status, message = "not_located", (f"{failed} of {len(onsets)} out-of-plane sign changes bracketed but "
                                           f"not located (planar refinement failed inside the bracket)")
@@ -448,7 +454,24 @@ def _onsets(branch, nu, prm) -> OutOfPlaneOnsets:
         message = (f"{len(onsets)} out-of-plane onsets on {len(branch.stable_pieces)} stable pieces "
                    f"(nu = {nu:g})" if onsets else
                    f"every stable planar state sampled is stable out of plane (nu = {nu:g})")
-    return OutOfPlaneOnsets(nu, lam, onsets, status, message)
+    return OutOfPlaneOnsets(nu, lam, onsets, status, message, intervals)
+
+
+def _intervals(piece, vals, onsets) -> list:
+    """The alpha intervals of ``piece`` where the out-of-plane eigenvalue is negative: start from
+    the sign at the piece's low-alpha end and toggle at each onset (alpha is monotone on a piece)."""
+    a = piece.alphas
+    lo_end = 0 if a[0] <= a[-1] else a.size - 1
+    negative = bool(vals[lo_end] < 0)
+    cuts = sorted(o.alpha for o in onsets)
+    out, start = [], piece.alpha_min
+    for c in cuts:
+        if negative:
+            out.append((piece.index, start, c))
+        negative, start = not negative, c
+    if negative:
+        out.append((piece.index, start, piece.alpha_max))
+    return out
 
 
 def _piece_values(branch, piece, nu, known) -> np.ndarray:
@@ -469,3 +492,59 @@ def _piece_values(branch, piece, nu, known) -> np.ndarray:
             out[j], x = _lowest(op, hint)
         hint = (out[j], x)
     return out
+
+
+# ---------------------------------------------------------------------------------------------
+# along a quasi-static path (drod ramp): the followed states' out-of-plane stability
+
+
+def legs_out_of_plane(branch, records, *, poisson: float = DEFAULT_POISSON, onsets: OutOfPlaneOnsets | None = None) -> list:
+    """For each leg of a ramp (a maximal run of ``records`` with the same ``direction``), the first
+    load at which the followed state was unstable out of the plane.
+
+    ``records``: objects or dicts with ``alpha``, ``clamp_curvature`` and ``direction`` ("up" /
+    "down"), in ramp order (e.g. drod.ramp Records or the rows of equilibria.csv). Each record is
+    matched to the stable piece of ``branch`` whose state at its alpha (the piece's interpolant)
+    has the nearest clamp curvature, and is out-of-plane unstable if its alpha lies in one of that
+    piece's unstable intervals (:func:`out_of_plane_onsets`, passed as ``onsets`` or computed).
+    Returns one dict per leg: ``leg``, ``direction``, ``alpha_start`` / ``alpha_end``, ``records``,
+    ``unstable_records``, ``first_unstable_alpha`` (the first record's load, None if none),
+    ``piece`` (its stable piece), ``onset_alpha`` (the located onset crossed just before it on the
+    same piece; None when the leg starts, or lands by a snap, on an already unstable state)."""
+    nu = check_poisson(poisson)
+    res = onsets if onsets is not None else out_of_plane_onsets(branch, poisson=nu)
+    pieces = branch.stable_pieces
+    D0 = branch.grid.D[0]
+    get = (lambda r, k: r[k]) if records and isinstance(records[0], dict) else (lambda r, k: getattr(r, k))
+    legs, cur = [], None
+    prev = None  # (piece, unstable) of the previous record in the leg
+    for rec in records:
+        a, kc, d = float(get(rec, "alpha")), float(get(rec, "clamp_curvature")), str(get(rec, "direction"))
+        if cur is None or d != cur["direction"]:
+            cur = {"leg": len(legs), "direction": d, "alpha_start": a, "alpha_end": a, "records": 0,
+                   "unstable_records": 0, "first_unstable_alpha": None, "piece": None, "onset_alpha": None}
+            legs.append(cur)
+            prev = None
+        cur["alpha_end"] = a
+        cur["records"] += 1
+        best = None
+        for p in pieces:
+            if p.alpha_min <= a <= p.alpha_max and p.alphas.size > 1:
+                dk = abs(float(D0 @ p.guess(a)) - kc)
+                if best is None or dk < best[0]:
+                    best = (dk, p.index)
+        if best is None:
+            prev = None
+            continue
+        piece = best[1]
+        unstable = any(iv[0] == piece and iv[1] <= a <= iv[2] for iv in res.unstable_intervals)
+        if unstable:
+            cur["unstable_records"] += 1
+            if cur["first_unstable_alpha"] is None:
+                cur["first_unstable_alpha"], cur["piece"] = a, piece
+                if prev is not None and prev[0] == piece and not prev[1]:
+                    lo, hi = sorted((prev[2], a))
+                    cross = [o.alpha for o in res.onsets if o.piece == piece and lo <= o.alpha <= hi]
+                    cur["onset_alpha"] = cross[0] if cross else None
+        prev = (piece, unstable, a)
+    return legs
