@@ -580,10 +580,10 @@ def out_of_plane_map_figure(rows: Sequence[dict], path=None) -> Figure:
         for r in sel:
             n = r["n"]
             for idx, lo, hi in r["pieces"]:
-                dx = 0.06 * (idx - 1)
+                dx = 0.07 * idx  # piece k drawn k * 0.07 to the right of its n
                 ax.plot([n + dx, n + dx], [max(lo, 1.0), hi], color=_OOP_STABLE, lw=3, solid_capstyle="butt")
             for idx, lo, hi in r["unstable_intervals"]:
-                dx = 0.06 * (idx - 1)
+                dx = 0.07 * idx  # piece k drawn k * 0.07 to the right of its n
                 ax.plot([n + dx, n + dx], [max(lo, 1.0), hi], color=_OOP_UNSTABLE, lw=3, solid_capstyle="butt")
             f = [o["alpha"] for o in r["onsets"] if o["piece"] == 0 and o["kind"] == "loss"]
             if f:
@@ -591,8 +591,7 @@ def out_of_plane_map_figure(rows: Sequence[dict], path=None) -> Figure:
         if first:
             ax.plot(*np.array(first).T, "k.-", lw=1, ms=4, label="first loss of out-of-plane stability")
         ax.axhline(15.3, color="0.3", ls=":", lw=1)
-        ax.text(ax.get_xlim()[0] if False else (sel[0]["n"] if sel else 1), 16.5, r"seed's $\alpha = 15.3$",
-                fontsize=7, color="0.3")
+        ax.text(sel[0]["n"] if sel else 1.0, 16.5, r"seed's $\alpha = 15.3$", fontsize=7, color="0.3")
         ax.set_yscale("log")
         ax.set_xlabel(r"winding number $n$")
         if i == 0:
@@ -603,7 +602,8 @@ def out_of_plane_map_figure(rows: Sequence[dict], path=None) -> Figure:
         ax.plot([], [], color=_OOP_UNSTABLE, lw=3, label="stable in plane, unstable out of plane")
         if i == 0:
             ax.legend(fontsize=7, loc="lower right", framealpha=0.95)
-    fig.suptitle("Stable planar states: stable in 3D (green) or not (red); bars = stable pieces", fontsize=10)
+    fig.suptitle("Stable planar states: stable in 3D (green) or unstable out of plane (red). One bar per stable "
+                 "piece, piece k offset 0.07 k to the right of its n", fontsize=10)
     return _finish(fig, path)
 
 

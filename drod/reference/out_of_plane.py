@@ -51,7 +51,8 @@ from threadpoolctl import threadpool_limits
 
 __all__ = ["DEFAULT_POISSON", "check_poisson", "OutOfPlaneOperator", "OutOfPlaneMode", "out_of_plane_operator",
            "out_of_plane_eigenvalue", "out_of_plane_mode", "Onset", "OnsetParams", "OutOfPlaneOnsets",
-           "out_of_plane_onsets", "legs_out_of_plane"]
+           "out_of_plane_onsets", "legs_out_of_plane", "eigenvalue_gradient", "OnsetSystem", "OnsetCurve",
+           "trace_onset_curve"]
 
 # PLA's Poisson ratio (the seed's filament); every function takes it as a keyword.
 DEFAULT_POISSON = 0.35
@@ -548,3 +549,190 @@ def legs_out_of_plane(branch, records, *, poisson: float = DEFAULT_POISSON, onse
                     cur["onset_alpha"] = cross[0] if cross else None
         prev = (piece, unstable, a)
     return legs
+
+
+# ---------------------------------------------------------------------------------------------
+# onset curves in (n, alpha): the fold map's companion (drod folds --out-of-plane)
+
+
+def eigenvalue_gradient(solution, x, *, poisson: float = DEFAULT_POISSON):
+    """Derivatives of an out-of-plane eigenvalue lambda (a simple one, eigenvector ``x`` (2M,),
+    W-normalised) with respect to the planar state: (d lambda / d theta (M+1,), d lambda / d alpha,
+    d lambda / d n) by Hellmann-Feynman, lambda' = x^T A' x, differentiating (OP1) through
+    kappa = D theta, mu = D theta + 2 pi n, sin / cos theta and q = alpha (1 - s)."""
+    nu = check_poisson(poisson)
+    c = 1.0 / (1.0 + nu)
+    g = solution.grid
+    th = np.asarray(solution.theta_nodes, dtype=float)
+    m = g.m
+    kappa = g.D @ th
+    mu = kappa + 2.0 * math.pi * float(solution.n)
+    oms = 1.0 - g.s
+    q = float(solution.alpha) * oms
+    p1 = np.concatenate([[0.0], x[:m]])
+    p3 = np.concatenate([[0.0], x[m:]])
+    d1, d3 = g.D @ p1, g.D @ p3
+    w = g.w
+    b1, b3 = d1 + kappa * p3, d3 - kappa * p1
+    sq = p1 * p1 + p3 * p3
+    cross = p3 * d1 - p1 * d3
+    g_mu = w * (-cross - kappa * sq)  # dQ / d mu_i
+    g_kappa = w * (2.0 * b1 * p3 - 2.0 * c * b3 * p1 - mu * sq) + g_mu  # dQ / d kappa_i (mu follows)
+    g_theta = g.D.T @ g_kappa + w * q * (-np.sin(th) * p1 * p3 - np.cos(th) * p1 * p1)
+    g_alpha = float(w @ (oms * (np.cos(th) * p1 * p3 - np.sin(th) * p1 * p1)))
+    g_n = 2.0 * math.pi * float(np.sum(g_mu))
+    return g_theta, g_alpha, g_n
+
+
+class OnsetSystem:
+    """The onset system G(theta, a; n) = [F(theta, alpha; n); lambda_oop(theta, alpha; n)] = 0 in
+    the continuation protocol of drod.reference.continuation (u = (theta (M+1,), a), alpha =
+    a * alpha_unit, p = n), as foldmap.FoldSystem for folds: its solutions are the planar states
+    whose lowest out-of-plane eigenvalue is zero, a curve in (n, alpha)."""
+
+    def __init__(self, grid, *, alpha_ref: float, poisson: float = DEFAULT_POISSON):
+        from drod.reference.bvp import RodBVP, Solution
+
+        self._RodBVP, self._Solution = RodBVP, Solution
+        self.grid = grid
+        self.poisson = check_poisson(poisson)
+        self.size = grid.m + 2
+        self.alpha_unit = float(alpha_ref) / math.sqrt(self.size)
+        self._key, self._cache, self._hint = None, None, None
+
+    def pack(self, theta, alpha) -> np.ndarray:
+        return np.concatenate([theta, [alpha / self.alpha_unit]])
+
+    def unpack(self, u):
+        return u[:-1], float(u[-1]) * self.alpha_unit
+
+    def _eig(self, u, n):
+        key = (u.tobytes(), float(n))
+        if self._key != key:
+            th, alpha = self.unpack(u)
+            sol = self._Solution(float(n), alpha, th, self.grid)
+            op = _assemble(sol, self.poisson)
+            lam, x = _lowest(op, self._hint)
+            self._hint = (lam, x)
+            self._key, self._cache = key, (sol, lam, x)
+        return self._cache
+
+    def residual(self, u, n):
+        th, alpha = self.unpack(u)
+        _, lam, _ = self._eig(u, n)
+        return np.concatenate([self._RodBVP(n, self.grid).residual(th, alpha), [lam]])
+
+    def jacobian(self, u, n):
+        th, alpha = self.unpack(u)
+        rod = self._RodBVP(n, self.grid)
+        sol, _, x = self._eig(u, n)
+        gt, ga, _ = eigenvalue_gradient(sol, x, poisson=self.poisson)
+        m1 = th.size
+        A = np.empty((m1 + 1, m1 + 1))
+        A[:m1, :m1] = rod.jacobian(th, alpha)
+        A[:m1, m1] = rod.jacobian_p(th, alpha) * self.alpha_unit
+        A[m1, :m1] = gt
+        A[m1, m1] = ga * self.alpha_unit
+        return A
+
+    def jacobian_p(self, u, n):
+        th, alpha = self.unpack(u)
+        sol, _, x = self._eig(u, n)
+        _, _, gn = eigenvalue_gradient(sol, x, poisson=self.poisson)
+        return np.concatenate([self._RodBVP(n, self.grid).jacobian_n(th, alpha), [gn]])
+
+    def residual_floor(self, u, n) -> float:
+        """The rod rows' round-off (RodBVP.residual_floor); the eigenvalue row's (~1e-10) is below."""
+        th, alpha = self.unpack(u)
+        return self._RodBVP(n, self.grid).residual_floor(th, alpha)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class OnsetCurve:
+    """A curve of out-of-plane onsets in (n, alpha), in curve order: ``n``, ``alpha``, ``tip_angle``
+    (K,), ``in_plane_stable`` (K,) bool (only there is it an onset of a planar-stable state: the
+    curve may run on through in-plane unstable states), ``turns`` the indices where n turns
+    (the curve's folds in n), ``status`` "ok" or why it stopped, ``seed`` (n0, alpha0)."""
+
+    n: np.ndarray
+    alpha: np.ndarray
+    tip_angle: np.ndarray
+    in_plane_stable: np.ndarray
+    turns: list
+    status: str
+    seed: tuple
+    poisson: float
+
+    def to_json(self) -> dict:
+        return {"poisson": self.poisson, "status": self.status, "seed": list(self.seed),
+                "turns": [int(k) for k in self.turns],
+                "points": [[float(a), float(b), float(t), bool(s)] for a, b, t, s in
+                           zip(self.n, self.alpha, self.tip_angle, self.in_plane_stable)],
+                "point_keys": ["n", "alpha", "tip_angle", "in_plane_stable"]}
+
+
+def trace_onset_curve(grid, theta0, alpha0, n0, *, poisson: float = DEFAULT_POISSON, alpha_ref: float,
+                      n_lo: float, n_hi: float, alpha_lo: float = 1.0, alpha_cap: float,
+                      ds: float = 0.02, ds_max: float = 0.25, ds_min: float = 1e-9, n_scale: float = 0.28,
+                      newton_tol: float = 1e-8, chunk_steps: int = 25, max_steps: int = 2000) -> OnsetCurve:
+    """Follow the onset through (theta0 on ``grid``, alpha0, n0) in both directions of n by
+    pseudo-arclength continuation of :class:`OnsetSystem` (drod.reference.continuation, the fold
+    map's engine and step controls: ds, ds_max in its W-norm with n weighted by n_scale, as
+    FoldMapParams), until n leaves [n_lo, n_hi] or alpha leaves [alpha_lo, alpha_cap]."""
+    from drod.reference.continuation import ContinuationParams, continue_branch, newton_fixed_p
+
+    system = OnsetSystem(grid, alpha_ref=alpha_ref, poisson=poisson)
+    with _one_blas_thread():
+        u0 = newton_fixed_p(system, system.pack(np.asarray(theta0, float), float(alpha0)), n0, tol=1e-10,
+                            max_iter=30)
+        if u0 is None:
+            return OnsetCurve(np.array([n0]), np.array([alpha0]), np.array([theta0[-1]]), np.array([True]), [],
+                              "seed_failed", (float(n0), float(alpha0)), system.poisson)
+        halves, statuses = [], []
+        for sign in (1.0, -1.0):
+            pts, turns, status = [(u0, float(n0))], [], "ok"
+            u, n, step, sgn = u0, float(n0), ds, sign
+            steps = 0
+            while steps < max_steps:
+                prm = ContinuationParams(ds=sgn * step, ds_min=ds_min, ds_max=ds_max, p_min=n_lo, p_max=n_hi,
+                                         max_steps=chunk_steps, u_weight=1.0, p_scale=n_scale,
+                                         newton_tol=newton_tol, newton_max_iter=10, newton_easy_iter=4,
+                                         fold_tol=1e-10)
+                res = continue_branch(system, u, n, params=prm)
+                if len(res.points) < 2:
+                    status = f"{res.status}: {res.message}"
+                    break
+                folds = {f.index for f in res.folds}
+                out_of_range = False
+                for k in range(1, len(res.points)):
+                    if k - 1 in folds:
+                        turns.append(len(pts))
+                    a = system.unpack(res.points[k].u)[1]
+                    pts.append((res.points[k].u, float(res.points[k].p)))
+                    if not alpha_lo <= a <= alpha_cap:
+                        out_of_range = True
+                        break
+                steps += len(res.points) - 1
+                last = res.points[-1]
+                u, n = last.u, last.p
+                if out_of_range or res.status == "left_domain":
+                    break
+                if res.status != "max_steps":
+                    status = f"{res.status}: {res.message}"
+                    break
+                sgn = 1.0 if last.t_p > 0 else -1.0
+                step = ds_max / 2
+            halves.append((pts, turns))
+            statuses.append(status)
+        (fw, tf), (bw, tb) = halves
+        pts = bw[::-1][:-1] + fw
+        turns = sorted([len(bw) - 1 - k for k in tb] + [len(bw) - 1 + k for k in tf])
+        K = len(pts)
+        n_arr, a_arr, tip, st = np.empty(K), np.empty(K), np.empty(K), np.empty(K, bool)
+        oms = 1.0 - grid.s
+        for k, (uk, nk) in enumerate(pts):
+            th, a = system.unpack(uk)
+            n_arr[k], a_arr[k], tip[k] = nk, a, th[-1]
+            st[k] = grid.lowest_eigenvalue(a * oms * np.sin(th)) > 0  # bvp.py (4)
+    status = "ok" if all(s == "ok" for s in statuses) else "; ".join(statuses)
+    return OnsetCurve(n_arr, a_arr, tip, st, turns, status, (float(n0), float(alpha0)), system.poisson)
