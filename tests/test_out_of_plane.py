@@ -246,3 +246,45 @@ def test_ramp_reports_the_first_out_of_plane_unstable_load(tmp_path):
     assert up["unstable_records"] == sum(a > up["onset_alpha"] for a in ups)
     assert down["first_unstable_alpha"] is not None and down["first_unstable_alpha"] >= 44.31
     assert json.loads((out / "jumps.json").read_text()) == []  # no fold below 60
+
+
+def test_eigenvalue_gradient_matches_finite_differences():
+    from drod.reference import Solution
+    from drod.reference.out_of_plane import eigenvalue_gradient
+
+    sol = equilibrium(2.0, 100.0)
+    mode = out_of_plane_mode(sol, poisson=0.35)
+    m = sol.grid.m
+    x = np.concatenate([mode.tilt[1:], mode.twist[1:]])
+    gt, ga, gn = eigenvalue_gradient(sol, x, poisson=0.35)
+
+    def lam(th=sol.theta_nodes, a=100.0, n=2.0):
+        return out_of_plane_eigenvalue(Solution(n, a, th, sol.grid), poisson=0.35)
+
+    d = np.random.default_rng(1).standard_normal(m + 1) * 1e-6
+    # central differences: truncation ~h^2 lambda''' and round-off ~1e-10 / h; 1e-5 relative holds both
+    assert (lam(th=sol.theta_nodes + d) - lam(th=sol.theta_nodes - d)) / 2 == pytest.approx(gt @ d, rel=1e-5)
+    assert (lam(a=100.0 + 1e-5) - lam(a=100.0 - 1e-5)) / 2e-5 == pytest.approx(ga, rel=1e-5)
+    assert (lam(n=2.0 + 1e-6) - lam(n=2.0 - 1e-6)) / 2e-6 == pytest.approx(gn, rel=1e-5)
+
+
+@pytest.mark.slow
+def test_traced_onset_curve_meets_the_branch_onsets():
+    """A short piece of the n-continuation of the onset (n = 2 -> 2.3): its alpha at n = 2.25
+    (interpolated between curve points) is the onset out_of_plane_onsets locates on that n's branch."""
+    from drod.reference.bvp import ChebyshevGrid
+    from drod.reference.out_of_plane import trace_onset_curve
+
+    grid = ChebyshevGrid.get(128)
+    o = out_of_plane_onsets(compute_branch(2.0, alpha_max=60.0), poisson=0.35).onsets[0]
+    c = trace_onset_curve(grid, o.solution.theta(grid.s), o.alpha, 2.0, poisson=0.35, alpha_ref=10.0,
+                          n_lo=1.95, n_hi=2.3, alpha_cap=200.0)
+    assert c.status == "ok", c.status
+    assert c.n.min() <= 1.95 + 1e-9 or c.n.max() >= 2.3 - 1e-9
+    on = out_of_plane_onsets(compute_branch(2.25, alpha_max=70.0), poisson=0.35).onsets[0]
+    k = int(np.searchsorted(c.n, 2.25))
+    a = np.interp(2.25, c.n[k - 1:k + 1], c.alpha[k - 1:k + 1])
+    # linear interpolation between points ~0.04 apart in n on a curve of curvature ~|d2alpha/dn2|
+    # ~ 50: error <~ 0.01; the two grids (128 vs auto) agree to ~1e-9
+    assert a == pytest.approx(on.alpha, abs=0.05)
+    assert np.all(c.in_plane_stable)
