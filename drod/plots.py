@@ -405,7 +405,7 @@ def plot_ramp(path, records, jumps, *, branch=None, title: str = "", snaps=None)
 
 # --- fold map (drod folds) --------------------------------------------------------------------
 
-def foldmap_figure(fmap, path=None, *, n_samples: int = 1200, alpha_samples: int = 400) -> Figure:
+def foldmap_figure(fmap, path=None, *, n_samples: int = 1200, alpha_samples: int = 400, onset_curves=None) -> Figure:
     """The fold map of a :class:`drod.reference.foldmap.FoldMap`. Top: alpha of every fold against
     n (log alpha; upper folds solid, lower folds dashed, cusps starred), the (n, alpha) plane shaded
     by the number of coexisting stable states, integer n dotted. Bottom: the number of folds
@@ -444,8 +444,13 @@ def foldmap_figure(fmap, path=None, *, n_samples: int = 1200, alpha_samples: int
     for k in range(int(np.ceil(n_lo)), int(np.floor(n_hi)) + 1):
         ax.axvline(k, color="0.4", ls=":", lw=0.8)
         axc.axvline(k, color="0.4", ls=":", lw=0.8)
+    for i, c in enumerate(onset_curves or []):
+        # only where the state is stable in the plane is it an onset of a planar-stable state
+        a = np.where(c.in_plane_stable, c.alpha, np.nan)
+        ax.plot(c.n, a, "-", color=_OOP_UNSTABLE, lw=2.0,
+                label=rf"out-of-plane stability lost / regained ($\nu = {c.poisson:g}$)" if i == 0 else None)
     ax.set_yscale("log")
-    ax.set_ylim(a_lo, a_hi)
+    ax.set_ylim(a_lo if not onset_curves else min(a_lo, 10.0), a_hi)
     ax.set_xlim(n_lo, n_hi)
     ax.set_ylabel(r"load $\alpha = \rho g L^3 / K$ (dimensionless)")
     ax.set_title("Folds of the branch from the rest shape over the winding number n")

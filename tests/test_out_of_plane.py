@@ -288,3 +288,22 @@ def test_traced_onset_curve_meets_the_branch_onsets():
     # ~ 50: error <~ 0.01; the two grids (128 vs auto) agree to ~1e-9
     assert a == pytest.approx(on.alpha, abs=0.05)
     assert np.all(c.in_plane_stable)
+
+
+@pytest.mark.slow
+def test_folds_out_of_plane_writes_the_onset_curve(tmp_path):
+    import json
+
+    from drod.cli.main import main
+
+    out = tmp_path / "f"
+    assert main(["folds", "--n-min", "1.8", "--n-max", "2.6", "--out", str(out), "--out-of-plane", "--quiet",
+                 "--workers", "1", "--no-confirm"]) == 0
+    d = json.loads((out / "out_of_plane.json").read_text())
+    assert d["status"] == "ok" and d["poisson"] == 0.35
+    pts = np.array([p[:2] for p in d["curves"][0]["points"]])
+    # the curve passes through n = 2's onset (44.31) and spans the window
+    assert pts[:, 0].min() <= 1.8 + 1e-6 and pts[:, 0].max() >= 2.6 - 1e-6
+    k = int(np.argmin(abs(pts[:, 0] - 2.0)))
+    assert pts[k, 0] == pytest.approx(2.0, abs=1e-12) and pts[k, 1] == pytest.approx(44.3099101, abs=1e-5)
+    assert (out / "foldmap.png").stat().st_size > 0

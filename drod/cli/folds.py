@@ -14,6 +14,11 @@ Writes into DIR (default ``out/folds-n{A}-{B}``):
 * ``fold_counts.json``: the number of folds at every integer and half-integer n of the window,
   beside the seed's rule 2(n - 1);
 * ``foldmap.png``: the figure (see :func:`drod.plots.foldmap_figure`);
+* with ``--out-of-plane [--poisson NU]`` (issue 22): ``out_of_plane.json``, the curve in (n, alpha)
+  where the state connected to the rest shape loses out-of-plane stability (and, past the curve's
+  turn in n, regains it on the same piece), followed by continuation of the onset system
+  (drod.reference.out_of_plane.compute_onset_map) up to alpha = 60 n_max; each point carries
+  ``in_plane_stable`` (only there is it a planar-stable state's onset); drawn on foldmap.png;
 * ``work/``: each seed branch's folds and each fold curve, written as soon as it is computed;
   ``--resume`` reads them back instead of recomputing (same numbers as an uninterrupted run).
 """
@@ -48,6 +53,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="skip the confirmation of each cusp by compute_branch either side")
     parser.add_argument("--no-figure", action="store_true", help="do not draw foldmap.png")
     parser.add_argument("--quiet", action="store_true", help="no progress lines")
+    parser.add_argument("--out-of-plane", action="store_true",
+                        help="also the curve where the rest-connected state loses out-of-plane stability "
+                             "(out_of_plane.json, drawn on foldmap.png)")
+    parser.add_argument("--poisson", default=None, metavar="NU",
+                        help="Poisson's ratio for --out-of-plane, in [0, 0.5] (default 0.35)")
 
 
 def _integer(text, name: str) -> int:
@@ -60,7 +70,7 @@ def _integer(text, name: str) -> int:
     return v
 
 
-def write_outputs(fmap, out: Path, *, figure: bool = True, extra: dict | None = None) -> None:
+def write_outputs(fmap, out: Path, *, figure: bool = True, extra: dict | None = None, onset_map=None) -> None:
     """folds_vs_n.csv, cusps.json, fold_counts.json (and foldmap.png) of ``fmap`` into ``out``."""
     from drod.reference.foldmap import seed_rule
 
@@ -89,10 +99,13 @@ def write_outputs(fmap, out: Path, *, figure: bool = True, extra: dict | None = 
     if extra:
         summary.update(extra)
     (out / "fold_counts.json").write_text(json.dumps(summary, indent=2) + "\n")
+    if onset_map is not None:
+        (out / "out_of_plane.json").write_text(json.dumps(onset_map.to_json(), indent=1) + "\n")
     if figure:
         from drod import plots
 
-        plots.foldmap_figure(fmap, out / "foldmap.png")
+        plots.foldmap_figure(fmap, out / "foldmap.png",
+                             onset_curves=None if onset_map is None else onset_map.curves)
 
 
 def run(args) -> int:
@@ -106,6 +119,14 @@ def run(args) -> int:
     prm = FoldMapParams() if args.seed_spacing is None else FoldMapParams(
         seed_spacing=number_arg(args.seed_spacing, "--seed-spacing"))
     out = Path(args.out) if args.out is not None else Path(f"out/folds-n{n_min:g}-{n_max:g}")
+    poisson = None
+    if args.poisson is not None and not args.out_of_plane:
+        raise ValueError("--poisson is only used with --out-of-plane")
+    if args.out_of_plane:
+        from drod.reference.out_of_plane import DEFAULT_POISSON, check_poisson
+
+        poisson = DEFAULT_POISSON if args.poisson is None else check_poisson(
+            number_arg(args.poisson, "--poisson", allow_zero=True))
     work = out / "work"
     if work.exists() and not args.resume:
         shutil.rmtree(work)
@@ -132,15 +153,30 @@ def run(args) -> int:
     except RuntimeError as exc:
         print(f"drod: fold map failed: {exc}", flush=True)
         return 1
+    onset_map = None
+    extra = {}
+    if poisson is not None:
+        from drod.reference.out_of_plane import compute_onset_map
+
+        t1, c1 = time.perf_counter(), time.process_time()
+        onset_map = compute_onset_map(n_min, n_max, poisson=poisson)
+        extra = {"out_of_plane_wall_s": time.perf_counter() - t1, "out_of_plane_cpu_s": time.process_time() - c1}
+        if not args.quiet:
+            print(f"[{time.perf_counter() - t0:7.1f} s] out of plane (nu = {poisson:g}): {onset_map.message}", flush=True)
     wall = time.perf_counter() - t0
-    write_outputs(fmap, out, figure=not args.no_figure,
-                  extra={"wall_s": wall, "cpu_s_main_process": time.process_time() - c0, "workers": workers})
+    write_outputs(fmap, out, figure=not args.no_figure, onset_map=onset_map,
+                  extra={"wall_s": wall, "cpu_s_main_process": time.process_time() - c0, "workers": workers,
+                         **extra})
     print(f"n in [{n_min:g}, {n_max:g}], M = {fmap.n_nodes}: {len(fmap.curves)} fold curves, "
           f"{len(fmap.cusps)} cusps, {wall:.1f} s")
     print(f"{'cusp n':>14} {'alpha':>14} {'kind':>6} confirmed")
     for c in fmap.cusps:
         print(f"{c.n:>14.9f} {c.alpha:>14.6f} {c.kind:>6} {c.confirmed}")
-    print(f"wrote {out}/folds_vs_n.csv, cusps.json, fold_counts.json" + ("" if args.no_figure else ", foldmap.png"))
+    print(f"wrote {out}/folds_vs_n.csv, cusps.json, fold_counts.json" + ("" if args.no_figure else ", foldmap.png")
+          + ("" if onset_map is None else ", out_of_plane.json"))
+    if onset_map is not None and not onset_map.success:
+        print(f"drod: out-of-plane onset curve: {onset_map.message}")
+        return 1
     unconfirmed = [c for c in fmap.cusps if c.confirmed is False]
     if unconfirmed:
         print(f"drod: warning: {len(unconfirmed)} cusps not confirmed by compute_branch either side")

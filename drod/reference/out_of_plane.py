@@ -52,7 +52,7 @@ from threadpoolctl import threadpool_limits
 __all__ = ["DEFAULT_POISSON", "check_poisson", "OutOfPlaneOperator", "OutOfPlaneMode", "out_of_plane_operator",
            "out_of_plane_eigenvalue", "out_of_plane_mode", "Onset", "OnsetParams", "OutOfPlaneOnsets",
            "out_of_plane_onsets", "legs_out_of_plane", "eigenvalue_gradient", "OnsetSystem", "OnsetCurve",
-           "trace_onset_curve"]
+           "trace_onset_curve", "OnsetMap", "compute_onset_map"]
 
 # PLA's Poisson ratio (the seed's filament); every function takes it as a keyword.
 DEFAULT_POISSON = 0.35
@@ -736,3 +736,77 @@ def trace_onset_curve(grid, theta0, alpha0, n0, *, poisson: float = DEFAULT_POIS
             st[k] = grid.lowest_eigenvalue(a * oms * np.sin(th)) > 0  # bvp.py (4)
     status = "ok" if all(s == "ok" for s in statuses) else "; ".join(statuses)
     return OnsetCurve(n_arr, a_arr, tip, st, turns, status, (float(n0), float(alpha0)), system.poisson)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class OnsetMap:
+    """The out-of-plane onset curves over windings [n_min, n_max] (drod folds --out-of-plane):
+    ``curves`` (OnsetCurve), ``alpha_cap`` the load above which they are not followed, ``seeds``
+    the n0 tried; ``status`` "ok" / "no_onset" (no onset found at any seed) / a curve's failure."""
+
+    n_min: float
+    n_max: float
+    poisson: float
+    alpha_cap: float
+    n_nodes: int
+    curves: list
+    seeds: list
+    status: str
+    message: str
+
+    @property
+    def success(self) -> bool:
+        return self.status in ("ok", "no_onset")
+
+    def to_json(self) -> dict:
+        return {"n_min": self.n_min, "n_max": self.n_max, "poisson": self.poisson, "alpha_cap": self.alpha_cap,
+                "n_nodes": self.n_nodes, "seeds": self.seeds, "status": self.status, "message": self.message,
+                "curves": [c.to_json() for c in self.curves]}
+
+
+# Onset-map numerics. The first piece loses out-of-plane stability at 17-35 n (nu in [0, 0.5],
+# n = 1.2 .. 8: results/out_of_plane/map.json), so a seed branch to 50 n + 20 holds that onset;
+# the curve is followed up to alpha_cap = ONSET_ALPHA_FACTOR * n_max, past every first-piece onset
+# of the window (the regain on the last piece, ~34-59 n^3, lies far above and is not followed: a
+# grid resolving it costs ~(n^3)^(1/3) more nodes, see auto_nodes).
+ONSET_SEED_FACTOR = 50.0
+ONSET_ALPHA_FACTOR = 60.0
+
+
+def compute_onset_map(n_min: float, n_max: float, *, poisson: float = DEFAULT_POISSON) -> OnsetMap:
+    """The curve in (n, alpha) where the first stable piece (the state connected to the rest shape)
+    loses out-of-plane stability, followed over [n_min, n_max] by :func:`trace_onset_curve` from
+    the first seed n0 (2, then the integers of the window, then its ends) whose branch has an
+    onset on its first piece. The curve turns where the window of instability is born (n ~ 1.1-1.4)
+    and returns as the upper edge of that window (the regain on the same piece) until alpha_cap."""
+    from drod.reference.bvp import ChebyshevGrid, auto_nodes, compute_branch
+
+    nu = check_poisson(poisson)
+    n_min, n_max = float(n_min), float(n_max)
+    cap = ONSET_ALPHA_FACTOR * n_max
+    m = auto_nodes(n_max, cap)
+    grid = ChebyshevGrid.get(m)
+    cands = [2.0] + [float(k) for k in range(math.ceil(n_min), math.floor(n_max) + 1)] + [n_min, n_max]
+    seeds, seen = [], set()
+    for n0 in cands:
+        if not n_min <= n0 <= n_max or n0 in seen:
+            continue
+        seen.add(n0)
+        seeds.append(n0)
+        br = compute_branch(n0, alpha_max=ONSET_SEED_FACTOR * n0 + 20.0)
+        if not br.success:
+            continue
+        res = out_of_plane_onsets(br, poisson=nu)
+        first = [o for o in res.onsets if o.piece == 0 and o.kind == "loss" and o.located]
+        if not first:
+            continue
+        o = first[0]
+        curve = trace_onset_curve(grid, o.solution.theta(grid.s), o.alpha, n0, poisson=nu,
+                                  alpha_ref=cap / (2 * math.pi * n_max), n_lo=n_min, n_hi=n_max, alpha_cap=cap)
+        status = "ok" if curve.status == "ok" else "curve_failed"
+        msg = (f"onset curve from n = {n0:g}, alpha = {o.alpha:.8g}: {len(curve.n)} points, n in "
+               f"[{curve.n.min():.4g}, {curve.n.max():.4g}] ({curve.status})")
+        return OnsetMap(n_min, n_max, nu, cap, m, [curve], seeds, status, msg)
+    return OnsetMap(n_min, n_max, nu, cap, m, [], seeds, "no_onset",
+                    f"no out-of-plane onset on the first piece below alpha = {ONSET_SEED_FACTOR:g} n + 20 at any "
+                    f"seed n = {', '.join(f'{s:g}' for s in seeds)}")
