@@ -25,6 +25,16 @@ question asked.
 Before any work: DIR is claimed (drod.cli.outdir: a file, read-only, busy or holding another
 run's results is refused; --force replaces another run's results) and the resolution the branch
 needs is checked (drod.cli.limits.check_reference).
+
+--out-of-plane [--poisson NU] (issue 22): branch.csv gains the column out_of_plane_eigenvalue (the
+lowest eigenvalue of the out-of-plane operator, docs/out-of-plane.md (OP1)-(OP2), K/L^2), every fold
+entry of folds.json gains the key out_of_plane_eigenvalue (its state's), and folds.json gains, after
+the folds, one entry per out-of-plane onset along a stable piece (a planar-stable state losing or
+regaining stability out of the plane, located to 1e-10 relative in alpha): the fold entries' keys
+with kind "out_of_plane_loss" / "out_of_plane_regain", plus "piece" and "poisson"; the bifurcation
+figure marks them. NU is Poisson's ratio in [0, 0.5] (default 0.35); --poisson without
+--out-of-plane is refused.
+
 """
 
 from __future__ import annotations
@@ -45,6 +55,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="stop when alpha leaves [0, A] (default 25 n^3: just past the last fold)")
     parser.add_argument("--out", default=None, metavar="DIR",
                         help="output directory (default out/continue-n{N})")
+    parser.add_argument("--out-of-plane", action="store_true",
+                        help="also the out-of-plane (bend-twist) stability of every state: a column in branch.csv, "
+                             "the onsets in folds.json and on the figure")
+    parser.add_argument("--poisson", default=None, metavar="NU",
+                        help="Poisson's ratio for --out-of-plane, in [0, 0.5] (default 0.35: C = K / (1 + NU))")
     from drod.cli.outdir import add_force_flag
 
     add_force_flag(parser)
@@ -85,8 +100,17 @@ def run(args) -> int:
     n = number_arg(args.n, "--n")
     alpha_given = number_arg(args.alpha_max, "--alpha-max")
     out = Path(args.out) if args.out is not None else Path(f"out/continue-n{n:g}")
+    poisson = None
+    if args.poisson is not None and not args.out_of_plane:
+        raise ValueError("--poisson is only used with --out-of-plane")
+    if args.out_of_plane:
+        from drod.reference.out_of_plane import DEFAULT_POISSON, check_poisson
+
+        poisson = DEFAULT_POISSON if args.poisson is None else check_poisson(number_arg(args.poisson, "--poisson",
+                                                                                         allow_zero=True))
     # the directory first: its refusals need no numerical import (None: the default range)
-    claim(out, command="continue", arguments={"n": n, "alpha_max": alpha_given},
+    claim(out, command="continue", arguments={"n": n, "alpha_max": alpha_given, "out_of_plane": args.out_of_plane,
+                                              "poisson": poisson},
           owned=("branch.csv", "folds.json", "bifurcation.png", "shapes.png", "hamiltonian.png"), force=args.force)
     alpha_max = cli_alpha_max(n) if alpha_given is None else alpha_given
     fix = (f"lower --n (at most {largest_n(cli_alpha_max):g} with the default --alpha-max)" if alpha_given is None
@@ -103,8 +127,19 @@ def run(args) -> int:
         return 1
     n_all = len(branch)
     branch = within_range(branch)
+    oop = None
+    if poisson is not None:
+        from drod.reference import out_of_plane_onsets
+
+        oop = out_of_plane_onsets(branch, poisson=poisson)
+        if oop.status == "branch_failed":
+            print(f"drod: out-of-plane stability not computed: {oop.message}; nothing written", file=sys.stderr)
+            return 1
 
     rows = branch.to_rows()
+    if oop is not None:
+        for r, lam in zip(rows, oop.eigenvalue):
+            r["out_of_plane_eigenvalue"] = float(lam)
     with open(out / "branch.csv", "w", newline="") as fh:
         cols = list(rows[0]) if rows else ["alpha"]
         w = csv.DictWriter(fh, fieldnames=cols)
@@ -115,10 +150,16 @@ def run(args) -> int:
               "bracket": [f.bracket[0], f.bracket[1]], "tip_angle": f.tip_angle, "tip_x": f.tip_x,
               "tip_y": f.tip_y, "located": f.located,
               "neighbours": [f.neighbours[0], f.neighbours[1]]} for f in branch.folds]
+    if oop is not None:
+        from drod.reference import out_of_plane_eigenvalue
+
+        for entry, f in zip(folds, branch.folds):
+            entry["out_of_plane_eigenvalue"] = out_of_plane_eigenvalue(f.solution, poisson=poisson)
+        folds += [_onset_entry(branch, oop, o) for o in oop.onsets]
     (out / "folds.json").write_text(json.dumps(folds, indent=2) + "\n")
 
     if len(branch):
-        plots.bifurcation_figure(branch, out / "bifurcation.png")
+        plots.bifurcation_figure(branch, out / "bifurcation.png", onsets=None if oop is None else oop.onsets)
         sols = plots.pick_solutions(branch, 6)
         plots.shapes_figure(plots.pick_shapes(branch), out / "shapes.png")
         plots.hamiltonian_figure(sols, out / "hamiltonian.png")
@@ -130,5 +171,34 @@ def run(args) -> int:
     for i, f in enumerate(branch.folds):
         print(f"{i:>3} {f.index:>6} {f.kind:>6} {f.alpha:>18.10f} {f.clamp_curvature:>18.10f}  "
               f"[{f.bracket[0]:.10f}, {f.bracket[1]:.10f}]")
+    if oop is not None:
+        print(f"out of plane (nu = {poisson:g}): {oop.message}")
+        for o in oop.onsets:
+            print(f"    {o.kind:>6} on stable piece {o.piece} at alpha = {o.alpha:.10f}  "
+                  f"[{o.bracket[0]:.10f}, {o.bracket[1]:.10f}]{'' if o.located else ' (not located)'}")
+        if not oop.success:
+            print(f"drod: out-of-plane onsets: {oop.message}", file=sys.stderr)
     print(f"wrote {out}/branch.csv, folds.json, bifurcation.png, shapes.png, hamiltonian.png")
-    return 0
+    return 0 if oop is None or oop.success else 1
+
+
+def _onset_entry(branch, oop, o) -> dict:
+    """folds.json's entry for an out-of-plane onset: a fold entry's keys (index = the branch point
+    before it: the sign change of out_of_plane_eigenvalue lies between index and index + 1)."""
+
+    lam, a = oop.eigenvalue, branch.alpha
+    index = -1
+    for k in range(len(branch) - 1):
+        if (lam[k] > 0) != (lam[k + 1] > 0) and min(a[k], a[k + 1]) <= o.alpha <= max(a[k], a[k + 1]):
+            index = k
+            break
+    sol = o.solution
+    nan = float("nan")
+    return {"index": index, "kind": f"out_of_plane_{o.kind}", "alpha": o.alpha,
+            "clamp_curvature": sol.clamp_curvature if sol is not None else nan,
+            "bracket": [o.bracket[0], o.bracket[1]], "tip_angle": sol.tip_angle if sol is not None else nan,
+            "tip_x": sol.tip_x if sol is not None else nan, "tip_y": sol.tip_y if sol is not None else nan,
+            "located": o.located,
+            "neighbours": [float(a[index]), float(a[index + 1])] if index >= 0 else [nan, nan],
+            "piece": o.piece, "poisson": oop.poisson,
+            "out_of_plane_eigenvalue": o.mode.eigenvalue if o.mode is not None else nan}
