@@ -109,8 +109,10 @@ def run(args) -> int:
         poisson = DEFAULT_POISSON if args.poisson is None else check_poisson(number_arg(args.poisson, "--poisson",
                                                                                          allow_zero=True))
     # the directory first: its refusals need no numerical import (None: the default range)
-    claim(out, command="continue", arguments={"n": n, "alpha_max": alpha_given, "out_of_plane": args.out_of_plane,
-                                              "poisson": poisson},
+    arguments = {"n": n, "alpha_max": alpha_given}
+    if poisson is not None:  # only then: a plain run's manifest stays what it was
+        arguments["out_of_plane_poisson"] = poisson
+    claim(out, command="continue", arguments=arguments,
           owned=("branch.csv", "folds.json", "bifurcation.png", "shapes.png", "hamiltonian.png"), force=args.force)
     alpha_max = cli_alpha_max(n) if alpha_given is None else alpha_given
     fix = (f"lower --n (at most {largest_n(cli_alpha_max):g} with the default --alpha-max)" if alpha_given is None
