@@ -140,13 +140,58 @@ def test_shapes_hang_down_in_view_coordinates(run):
     assert allpts[:, 1].min() >= y0 and allpts[:, 1].max() <= y1
 
 
-def test_finished_recording_is_compacted(run):
-    """Each step is flushed on its own (see the kill -9 test), leaving one chunk per entity and
-    step; a finished run's file is compacted: far fewer chunks than steps, the same rows."""
+def test_finished_recording_holds_each_step_once(run):
+    """The file is streamed as the ramp goes (each step flushed on its own, see the kill -9 test)
+    and left as written (no compaction at the end, which reloads the whole file): every step's
+    shape is in it exactly once."""
     rows = list(csv.DictReader((run / "equilibria.csv").open()))
-    chunks = [c for c in RrdReader(run / "ramp.rrd").stream() if c.entity_path == "/rod/shape"]
-    assert len(chunks) < len(rows) / 10
-    assert sum(c.to_record_batch().num_rows for c in chunks) == len(rows)
+    steps = sorted(t["step"] for _, t in _rows(run / "ramp.rrd", "/rod/shape"))
+    assert steps == list(range(len(rows)))
+
+
+RSS_PROBE = """\
+import json, sys
+from pathlib import Path
+from drod.ramp import RampParams, run_ramp
+from drod.ramp.recorder import RerunRecorder
+
+def rss_mb():
+    with open("/proc/self/status") as f:
+        for line in f:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024.0
+
+class Probe:
+    rss = []
+    def on_equilibrium(self, record, state): pass
+    def on_jump(self, jump, state): Probe.rss.append(rss_mb())
+
+path = [0.0] + [200.0, 140.0] * 10
+rec = RerunRecorder(Path(sys.argv[1]), name="probe", n=2.0, load_path=path)
+res = run_ramp(2.0, 24, RampParams(path=tuple(path), step=8.0), observers=[rec, Probe()])
+rec.close()
+print(json.dumps({"success": bool(res.success), "jumps": len(res.jumps), "rss": Probe.rss}))
+"""
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not Path("/proc/self/status").exists(), reason="reads the resident set size from /proc")
+def test_recorder_holds_no_history(tmp_path):
+    """A 20-leg zig-zag through the fold pair (20 snaps, each with its own timeline): the
+    recorder's memory stays flat from the 4th snap to the last. Holding what it wrote (rerun's
+    footer manifest grows with chunks x timelines) made it grow by 124 MB over these 16 snaps,
+    streaming by 2.6 MB (measured; a fresh process, so nothing else grows)."""
+    script = tmp_path / "probe.py"
+    script.write_text(RSS_PROBE)
+    proc = subprocess.run([sys.executable, str(script), str(tmp_path / "probe.rrd")], capture_output=True, text=True,
+                          timeout=600, env=dict(os.environ))
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert out["success"] and out["jumps"] == 20
+    rss = out["rss"]
+    # 20 MB over 16 snaps: what a snap logs (60 frames of 25 nodes, ~0.1 MB) is far below it, as
+    # is the allocator's noise (~3 MB here); history held grows by ~8 MB per snap at this point
+    assert rss[-1] - rss[3] < 20.0, [round(r) for r in rss]
 
 
 def test_scrubbing_the_step_timeline_never_flips_branches(run):
@@ -192,6 +237,10 @@ def test_each_jump_has_its_frames(run):
     # each snap is announced in the jump log, on the step timeline, with its timeline's name
     texts = [r[0]["TextLog:text"][0] for r in _rows(run / "ramp.rrd", "/events/jumps")]
     assert [("snap1" in texts[0]), ("snap2" in texts[1])] == [True, True]
+    # and at frame 0 of its own timeline, so the log is not empty while a snap plays
+    for k in (1, 2):
+        mine = [r[0]["TextLog:text"][0] for r in _rows(run / "ramp.rrd", "/events/snap") if r[1].get(f"snap{k}") == 0]
+        assert len(mine) == 1 and mine[0] == texts[k - 1]
 
 
 def _recording_ids(path: Path) -> list[str]:

@@ -4,7 +4,9 @@ check against the reference.
     engine.py     predict / relax / classify / localise / certify, one ramp engine
     scenario.py   TOML scenarios, validated
     output.py     the run directory (CSV as it goes, checkpoint, resume)
-    observers.py  progress bar, rerun recording
+    protocol.py   the observer protocol, progress bar
+    snap.py       the damped motion of a snap (for the recording)
+    recorder.py   the rerun recording (observers.py re-exports these three)
     check.py      jumps against the reference folds, expected jumps, the reference check and range, Richardson
 """
 
