@@ -637,10 +637,10 @@ def viewer_screenshots(rrd, outdir, shots: Sequence[tuple[str, int]], *, views: 
                 os.environ[k] = v
     paths = {}
     try:
-        viewer.open(str(Path(rrd).resolve()))
+        _patient(viewer.open, str(Path(rrd).resolve()))
         time.sleep(2 * settle)  # the blueprint applies after the file's initial load
         ids = {}
-        for vw in viewer.get_state().views:
+        for vw in _patient(viewer.get_state).views:
             for prefix in views:
                 if str(vw.name).startswith(prefix):
                     ids[prefix] = vw.view_id
@@ -648,15 +648,27 @@ def viewer_screenshots(rrd, outdir, shots: Sequence[tuple[str, int]], *, views: 
         if missing:
             raise ViewerUnavailable(f"the viewer shows no view named {missing[0]!r}... (the blueprint did not load)")
         for timeline, index in shots:
-            viewer.set_time(timeline, sequence=int(index), play_state="paused")
+            _patient(viewer.set_time, timeline, sequence=int(index), play_state="paused")
             time.sleep(settle)
             for prefix, vid in ids.items():
                 path = out / f"{timeline}-{index}-{prefix}.png"
-                viewer.save_screenshot(str(path.resolve()), vid)
+                _patient(viewer.save_screenshot, str(path.resolve()), vid)
                 paths[(timeline, int(index), prefix)] = path
             path = out / f"{timeline}-{index}.png"
-            viewer.save_screenshot(str(path.resolve()))
+            _patient(viewer.save_screenshot, str(path.resolve()))
             paths[(timeline, int(index), "window")] = path
     finally:
         viewer.quit()
     return paths
+
+
+def _patient(call, *args, attempts: int = 3, **kwargs):
+    """``call(*args, **kwargs)``, tried again on a timeout: each viewer request waits at most 15 s,
+    which a software renderer on a loaded machine can exceed (seen at a load average of 9 on 2
+    cores); three attempts, then the timeout stands."""
+    for k in range(attempts):
+        try:
+            return call(*args, **kwargs)
+        except Exception as exc:  # rerun's timeout ("Deadline expired ..."), whichever class it comes as
+            if k == attempts - 1 or not ("Timeout" in type(exc).__name__ or "Deadline expired" in str(exc)):
+                raise
