@@ -55,19 +55,20 @@ def _chunks(path: Path, entity: str):
 
 
 def _at(path: Path, entity: str, timeline: str | None, index: int | None) -> dict:
-    """The row of ``entity`` in effect at ``timeline`` = ``index`` (latest at or before; static
-    rows when ``timeline`` is None)."""
-    best, best_t = None, None
+    """What ``entity`` shows at ``timeline`` = ``index``: each column's latest value at or before
+    it (rerun's latest-at: the recorder logs a colour only when it changes), over the static rows
+    (``timeline`` None: the static rows alone)."""
+    static, timed = {}, []
     for row, times in _chunks(path, entity):
-        if timeline is None:
-            if not times:
-                best = row
-            continue
-        t = times.get(timeline)
-        if t is not None and t <= index and (best_t is None or t >= best_t):
-            best, best_t = row, t
-    assert best is not None, f"{entity} has no row at {timeline} = {index}"
-    return best
+        if not times:
+            static.update({c: v for c, v in row.items() if v is not None})
+        elif timeline is not None and times.get(timeline) is not None and times[timeline] <= index:
+            timed.append((times[timeline], row))
+    out = dict(static)
+    for _, row in sorted(timed, key=lambda r: r[0]):
+        out.update({c: v for c, v in row.items() if v is not None})
+    assert out, f"{entity} has no row at {timeline} = {index}"
+    return out
 
 
 def _bounds(path: Path, prefix: str) -> tuple[list, list]:

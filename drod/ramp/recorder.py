@@ -186,6 +186,10 @@ class RerunRecorder:
         self._segment = None  # (first step, points so far, colour) of the current diagram strip
         self._leg = None
         self._jumps = 0
+        # (timeline, entity) -> the style (colour, ...) last logged there: an entity's colour, radius
+        # and draw order are logged when they change and otherwise left to rerun's latest-at (a
+        # full archetype costs ~0.3 ms to build, its changing field alone ~0.03-0.1 ms)
+        self._styled: dict = {}
         self._log_static()
         if branch is not None:
             self.log_reference(branch)
@@ -406,16 +410,15 @@ class RerunRecorder:
                 text = f"leg {leg}: ramp {record.direction} ({where} step {record.index})"
             rec.log("events/legs", rr.TextLog(text, level=rr.TextLogLevel.INFO))
         xy = np.asarray(record.nodes, dtype=float) * np.array([1.0, -1.0])
-        rec.log("rod/shape", rr.LineStrips2D([xy], colors=[color], radii=[0.004], draw_order=_Z_TRACE))
+        self._strips("step", "rod/shape", xy, color, 0.004, _Z_TRACE)
         status = f"step {record.index}, leg {leg} ({record.direction}), α = {record.alpha:.6g}"
-        rows = self._label_rows()
-        rec.log("rod/status", rr.Points2D([rows[0]], labels=[status], colors=[color], radii=[0.0], show_labels=True))
+        self._label("step", "rod/status", self._label_rows()[0], status, color)
         ref = self._reference_shape(record)
         if ref is not None:
-            rec.log("rod/reference", rr.LineStrips2D([ref], colors=[PALETTE["reference"]], radii=[0.009],
-                                                     draw_order=_Z_REFERENCE))
+            self._strips("step", "rod/reference", ref, PALETTE["reference"], 0.009, _Z_REFERENCE)
         elif self.branch is not None:
             rec.log("rod/reference", rr.Clear(recursive=False))
+            self._styled.pop(("step", "rod/reference"), None)  # cleared: the next one is logged whole
         for key in self.SCALARS:
             rec.log(f"scalars/{key}", rr.Scalars(float(getattr(record, key))))
         rec.log("scalars/leg", rr.Scalars(float(leg)))
@@ -431,14 +434,12 @@ class RerunRecorder:
             seg["tail"], seg["block"] = seg["tail"][-1:], block
         seg["tail"].append(p)
         seg["count"] += 1
-        rec.log(f"diagram/der/seg{seg['first']}/{block}",
-                rr.LineStrips2D([seg["tail"]], colors=[color], radii=[1.5e-3 * self.alpha_max], draw_order=_Z_TRACE))
-        rec.log("diagram/current", rr.Points2D([p], radii=[6e-3 * self.alpha_max], colors=[PALETTE["current"]],
-                                               draw_order=_Z_CURRENT))
-        g = self._diagram_geometry()
+        self._strips("step", f"diagram/der/seg{seg['first']}/{block}", seg["tail"], color, 1.5e-3 * self.alpha_max,
+                     _Z_TRACE)
+        self._point("step", "diagram/current", p, PALETTE["current"])
         readout = f"step {record.index}: α = {record.alpha:.5g}, θ(1) = {record.tip_angle:.4g} rad"
-        rec.log("diagram/readout", rr.Points2D([[0.62 * self.alpha_max, g["header_y"]]], labels=[readout], radii=[0.0],
-                                               colors=[PALETTE["current"]], show_labels=True))
+        self._label("step", "diagram/readout", [0.62 * self.alpha_max, self._diagram_geometry()["header_y"]], readout,
+                    PALETTE["current"])
         # on disk before the run directory checkpoints this step (the recorder is called first):
         # a killed run's recording then holds every step its checkpoint holds
         rec.flush()
@@ -496,13 +497,41 @@ class RerunRecorder:
             rec.set_time(line, sequence=f)
             xy = dm.nodes(motion.phi[f]) * np.array([1.0, -1.0])
             label = f"snap{k} {jump.direction} at α = {a.alpha:.6g}: frame {f + 1}/{F}, pseudo-time {motion.pseudo_time[f]:.0f}{note}"
-            rec.log("rod/snap", rr.LineStrips2D([xy], colors=[PALETTE["snap"]], radii=[0.005], draw_order=_Z_TRACE))
-            rec.log("rod/status", rr.Points2D([rows[0]], labels=[label], colors=[PALETTE["snap"]], radii=[0.0], show_labels=True))
-            rec.log("diagram/current", rr.Points2D([self._dxy(a.alpha, motion.tip_angle[f])], radii=[6e-3 * self.alpha_max],
-                                                   colors=[PALETTE["snap"]], draw_order=_Z_CURRENT))
+            self._strips(line, "rod/snap", xy, PALETTE["snap"], 0.005, _Z_TRACE)
+            self._label(line, "rod/status", rows[0], label, PALETTE["snap"])
+            self._point(line, "diagram/current", self._dxy(a.alpha, motion.tip_angle[f]), PALETTE["snap"])
             rec.log("scalars/snap_tip_angle", rr.Scalars(float(motion.tip_angle[f])))
             rec.log("scalars/snap_energy", rr.Scalars(dm.energy(model, motion.phi[f], float(a.alpha))))
         rec.flush()
+
+    # -- logging with the style sent only when it changes --------------------------------------
+    def _strips(self, timeline: str, entity: str, pts, color, radius: float, z: float) -> None:
+        rr = self._rr
+        style = (color, radius, z)
+        if self._styled.get((timeline, entity)) != style:
+            self.rec.log(entity, rr.LineStrips2D([pts], colors=[color], radii=[radius], draw_order=z))
+            self._styled[(timeline, entity)] = style
+        else:
+            self.rec.log(entity, rr.LineStrips2D.from_fields(strips=[pts]))
+
+    def _label(self, timeline: str, entity: str, at, text: str, color) -> None:
+        """A label-only point (radius 0) at the fixed place ``at``."""
+        rr = self._rr
+        style = (color, tuple(at))
+        if self._styled.get((timeline, entity)) != style:
+            self.rec.log(entity, rr.Points2D([at], labels=[text], colors=[color], radii=[0.0], show_labels=True))
+            self._styled[(timeline, entity)] = style
+        else:
+            self.rec.log(entity, rr.Points2D.from_fields(labels=[text]))
+
+    def _point(self, timeline: str, entity: str, p, color) -> None:
+        """The diagram's current-state dot."""
+        rr = self._rr
+        if self._styled.get((timeline, entity)) != color:
+            self.rec.log(entity, rr.Points2D([p], radii=[6e-3 * self.alpha_max], colors=[color], draw_order=_Z_CURRENT))
+            self._styled[(timeline, entity)] = color
+        else:
+            self.rec.log(entity, rr.Points2D.from_fields(positions=[p]))
 
     def close(self, *, compact: bool = False) -> None:
         """Flush and close the file. ``compact`` is kept for callers of the old signature and
