@@ -26,6 +26,7 @@ from typing import Sequence
 import numpy as np
 
 from drod.ramp.snap import SnapParams, snap_motion
+from drod.reference import STATE_MATCH_TOL, match_state
 
 __all__ = ["RerunRecorder", "run_recording_id", "RECORDING_ID_FILE", "PALETTE", "contrast_ratio", "ViewerUnavailable",
            "viewer_screenshots"]
@@ -85,9 +86,10 @@ def contrast_ratio(c1, c2) -> float:
 
 
 # largest max-norm difference (rad) between a DER state's edge angles and a reference solution's
-# theta at the edge midpoints for the two to be drawn as the same equilibrium: coexisting stable
-# states differ by a coil's worth (~3 rad at the tip); the DER's own error is ~0.7 n^2 h^2 rad.
-_MATCH_TOL = 0.5
+# theta at the edge midpoints for the two to be drawn as the same equilibrium: the reference's one
+# threshold (STATE_MATCH_TOL: coexisting stable states differ by a coil's worth, ~3 rad at the tip;
+# the DER's own error is ~0.7 n^2 h^2 rad)
+_MATCH_TOL = STATE_MATCH_TOL
 # points per logged block of a diagram strip: a step's log stays O(1) instead of O(steps so far)
 _BLOCK = 64
 # within this relative distance in alpha of a fold, the reference shape is Newton-refined; elsewhere
@@ -348,17 +350,13 @@ class RerunRecorder:
             return None
         phi = np.asarray(record.phi, float)
         E_edge, E_draw = self._evaluators(phi.size)
-        best, best_d = None, _MATCH_TOL
-        for piece in br.stable_pieces:
-            if not piece.alpha_min <= record.alpha <= piece.alpha_max or piece.alphas.size < 2:
-                continue
-            th = piece.guess(record.alpha)
-            d = float(np.max(np.abs(E_edge @ th - phi)))
-            if d < best_d:
-                best, best_d = (piece, th), d
-        if best is None:
+        # the one rule for "which reference state is this DER state?" (drod.reference.match_state,
+        # the ramp check's and the plots' too), on the pieces' linear interpolation (microseconds)
+        match = match_state(br, float(record.alpha), edge_angles=phi, tol=_MATCH_TOL, refine=False)
+        if match is None:
             return None
-        piece, th = best
+        piece, sol, best_d = match
+        th = sol.theta_nodes
         near = [f.alpha for f in (piece.lower_fold, piece.upper_fold) if f is not None]
         if any(abs(record.alpha - fa) <= _REFINE_NEAR_FOLD * fa for fa in near):
             from threadpoolctl import threadpool_limits
