@@ -87,10 +87,14 @@ __all__ = [
     "hessian_dense",
     "gradient_alpha",
     "node_terms",
+    "node_derivatives",
+    "assemble_gradient",
+    "assemble_banded",
     "twist",
     "turning_angles",
     "out_of_plane_block",
     "in_plane_block",
+    "sub_block",
     "BANDWIDTH",
 ]
 
@@ -358,40 +362,29 @@ def energy(model: Rod3DModel, quats, alpha: float, dq=None) -> float:
     return float(np.sum(_node_jets(model, q, alpha, dq, V=0).v))
 
 
-def _assemble_gradient(model: Rod3DModel, e: J.Jet) -> np.ndarray:
+def node_derivatives(model: Rod3DModel, quats, alpha: float, dq=None):
+    """(values (N,), gradients (N, 6), Hessians (N, 6, 6)) of the node terms (2) in the local
+    coordinates (edge i-1's, then edge i's) of each stencil: the numpy reference of the Warp
+    kernel drod.rod3d.kernels.node_terms_kernel."""
+    q = _check_quats(model, quats)
+    alpha = check_alpha(alpha)
+    e = _node_jets(model, q, alpha, dq)
+    return e.v, e.g, e.h
+
+
+def assemble_gradient(model: Rod3DModel, local_g: np.ndarray) -> np.ndarray:
+    """(3N,) gradient from the stencils' local gradients (N, 6); node 0's clamp part is dropped."""
     N = model.segments
     g = np.zeros((N, 3))
-    g += e.g[:, 3:]
-    g[:-1] += e.g[1:, :3]  # node i's A edge is edge i-1; node 0's A is the clamp (dropped)
+    g += local_g[:, 3:]
+    g[:-1] += local_g[1:, :3]  # node i's A edge is edge i-1
     return g.reshape(-1)
 
 
-def gradient(model: Rod3DModel, quats, alpha: float, dq=None) -> np.ndarray:
-    """(3N,) gradient of the energy in the local coordinates (rho1, rho2, theta) of each edge, at
-    ``dq`` (default zero, the chart's centre) [K/L per rad]."""
-    q = _check_quats(model, quats)
-    alpha = check_alpha(alpha)
-    return _assemble_gradient(model, _node_jets(model, q, alpha, dq))
-
-
-def gradient_alpha(model: Rod3DModel, quats) -> np.ndarray:
-    """(3N,) d(gradient)/d(alpha) at the chart's centre: the gravity term's gradient at alpha = 1
-    (bending and twist do not depend on alpha)."""
-    q = _check_quats(model, quats)
-    return gradient(model, q, 1.0) - gradient(model, q, 0.0)
-
-
-def _local_hessians(model: Rod3DModel, q: np.ndarray, alpha: float, dq=None):
-    e = _node_jets(model, q, alpha, dq)
-    return e.h
-
-
-def hessian_banded(model: Rod3DModel, quats, alpha: float, dq=None) -> np.ndarray:
-    """The Hessian (3N x 3N, symmetric, half-bandwidth 5) in upper banded storage, shape (6, 3N):
-    ab[5 + r - c, c] = H[r, c] for r <= c (scipy.linalg's solveh_banded / eigvals_banded layout)."""
-    q = _check_quats(model, quats)
-    alpha = check_alpha(alpha)
-    H = _local_hessians(model, q, alpha, dq)
+def assemble_banded(model: Rod3DModel, local_h: np.ndarray) -> np.ndarray:
+    """The Hessian (3N x 3N, symmetric, half-bandwidth 5) from the stencils' local Hessians
+    (N, 6, 6), in upper banded storage (6, 3N): ab[5 + r - c, c] = H[r, c] for r <= c (scipy.linalg's
+    solveh_banded / eigvals_banded layout)."""
     N = model.segments
     u = BANDWIDTH
     ab = np.zeros((u + 1, 3 * N))
@@ -401,8 +394,27 @@ def hessian_banded(model: Rod3DModel, quats, alpha: float, dq=None) -> np.ndarra
             rows = base + a
             cols = base + b
             keep = rows >= 0  # node 0: the clamp's coordinates are not unknowns
-            np.add.at(ab, (u + rows[keep] - cols[keep], cols[keep]), H[keep, a, b])
+            # each (row, col) appears once per stencil term: plain fancy-index accumulation
+            np.add.at(ab, (u + rows[keep] - cols[keep], cols[keep]), local_h[keep, a, b])
     return ab
+
+
+def gradient(model: Rod3DModel, quats, alpha: float, dq=None) -> np.ndarray:
+    """(3N,) gradient of the energy in the local coordinates (rho1, rho2, theta) of each edge, at
+    ``dq`` (default zero, the chart's centre) [K/L per rad]."""
+    return assemble_gradient(model, node_derivatives(model, quats, alpha, dq)[1])
+
+
+def gradient_alpha(model: Rod3DModel, quats) -> np.ndarray:
+    """(3N,) d(gradient)/d(alpha) at the chart's centre: the gravity term's gradient at alpha = 1
+    (bending and twist do not depend on alpha)."""
+    q = _check_quats(model, quats)
+    return gradient(model, q, 1.0) - gradient(model, q, 0.0)
+
+
+def hessian_banded(model: Rod3DModel, quats, alpha: float, dq=None) -> np.ndarray:
+    """The Hessian in upper banded storage (6, 3N) (see :func:`assemble_banded`)."""
+    return assemble_banded(model, node_derivatives(model, quats, alpha, dq)[2])
 
 
 def hessian_dense(model: Rod3DModel, quats, alpha: float, dq=None) -> np.ndarray:
@@ -419,7 +431,7 @@ def hessian_dense(model: Rod3DModel, quats, alpha: float, dq=None) -> np.ndarray
     return H
 
 
-def _sub_block(ab: np.ndarray, keep: list[int]) -> np.ndarray:
+def sub_block(ab: np.ndarray, keep: list[int]) -> np.ndarray:
     """The sub-Hessian on the coordinates ``keep`` (a subset of (0, 1, 2)) of every edge, in upper
     banded storage of half-bandwidth 2 len(keep) - 1."""
     n = ab.shape[1]
@@ -440,10 +452,10 @@ def out_of_plane_block(model: Rod3DModel, quats, alpha: float) -> np.ndarray:
     """The Hessian restricted to the out-of-plane coordinates (rho1, theta) of each edge (2N x 2N,
     upper banded, half-bandwidth 3). At a planar state these decouple exactly from rho2 (the
     symmetry z -> -z), so its lowest eigenvalue is the planar state's out-of-plane stability."""
-    return _sub_block(hessian_banded(model, quats, alpha), [0, 2])
+    return sub_block(hessian_banded(model, quats, alpha), [0, 2])
 
 
 def in_plane_block(model: Rod3DModel, quats, alpha: float) -> np.ndarray:
     """The Hessian restricted to rho2 (N x N, upper banded, half-bandwidth 1): at a planar state the
     planar DER's tridiagonal Hessian in its edge angles."""
-    return _sub_block(hessian_banded(model, quats, alpha), [1])
+    return sub_block(hessian_banded(model, quats, alpha), [1])

@@ -19,21 +19,24 @@ from scipy import linalg
 from drod.der import RelaxParams, relax
 from drod.quantities import check_alpha
 from drod.rod3d import model as M
+from drod.rod3d.relax import Evaluator
 
 __all__ = ["OnsetParams", "OnsetResult", "out_of_plane_eigenvalue", "planar_out_of_plane_eigenvalue",
            "out_of_plane_onset"]
 
 
-def out_of_plane_eigenvalue(model: M.Rod3DModel, quats, alpha: float) -> float:
+def out_of_plane_eigenvalue(model: M.Rod3DModel, quats, alpha: float, *, backend="numpy") -> float:
     """Lowest eigenvalue per unit length (H/h) of the out-of-plane block of the Hessian at a
-    planar state ``quats`` (N, 4)."""
-    ab = M.out_of_plane_block(model, quats, alpha)
+    planar state ``quats`` (N, 4); the Hessian from ``backend`` ("numpy", "warp" or an
+    :class:`drod.rod3d.relax.Evaluator`)."""
+    ev = backend if isinstance(backend, Evaluator) else Evaluator(model, backend)
+    ab = M.sub_block(ev.hessian(quats, alpha), [0, 2])
     return float(linalg.eigvals_banded(ab, lower=False, select="i", select_range=(0, 0))[0] / model.h)
 
 
-def planar_out_of_plane_eigenvalue(model: M.Rod3DModel, phi, alpha: float) -> float:
+def planar_out_of_plane_eigenvalue(model: M.Rod3DModel, phi, alpha: float, *, backend="numpy") -> float:
     """:func:`out_of_plane_eigenvalue` at the planar state of edge angles ``phi`` (N,)."""
-    return out_of_plane_eigenvalue(model, M.planar_state(model, phi), alpha)
+    return out_of_plane_eigenvalue(model, M.planar_state(model, phi), alpha, backend=backend)
 
 
 @dataclass(frozen=True)
@@ -88,15 +91,18 @@ def _continuity(phi_a, phi_b, h) -> float:
 
 
 def out_of_plane_onset(n, segments, *, poisson: float = M.DEFAULT_POISSON, alpha_max: float = 400.0,
-                       params: OnsetParams | None = None, allow_coarse: bool = False) -> OnsetResult:
+                       params: OnsetParams | None = None, allow_coarse: bool = False,
+                       backend: str = "numpy") -> OnsetResult:
     """The out-of-plane instability load of the planar branch of the n-covered rod with ``segments``
     edges: scan the planar DER's states from the rest shape in steps ``params.step`` (warm starts),
     bracket the first sign change of the out-of-plane eigenvalue, then Illinois (a bracketed
-    secant) on it with planar states relaxed at every trial load from the nearer bracket end."""
+    secant) on it with planar states relaxed at every trial load from the nearer bracket end. The
+    3D Hessian comes from ``backend`` ("numpy", the reference jets, or "warp", the kernel)."""
     params = OnsetParams() if params is None else params
     alpha_max = check_alpha(alpha_max, "alpha_max", allow_zero=False)
     model = M.Rod3DModel(n, segments, poisson)
     rp = RelaxParams(tol=params.state_tol)
+    ev = Evaluator(model, backend)
     evals = 0
 
     def state(alpha, phi0):
@@ -110,7 +116,7 @@ def out_of_plane_onset(n, segments, *, poisson: float = M.DEFAULT_POISSON, alpha
     try:
         a_prev = 0.0
         r_prev = state(0.0, None)
-        lam_prev = planar_out_of_plane_eigenvalue(model, r_prev.phi, 0.0)
+        lam_prev = planar_out_of_plane_eigenvalue(model, r_prev.phi, 0.0, backend=ev)
         scan = [(0.0, lam_prev, r_prev.min_eigenvalue)]
         if lam_prev <= 0.0:
             return OnsetResult("found", True, "the rest shape is already out-of-plane unstable", 0.0, (0.0, 0.0),
@@ -123,7 +129,7 @@ def out_of_plane_onset(n, segments, *, poisson: float = M.DEFAULT_POISSON, alpha
                 return OnsetResult("none", True, f"no out-of-plane crossing before the planar branch's snap in "
                                    f"({a_prev:g}, {a:g})", snap_bracket=(a_prev, a), scan=tuple(scan),
                                    evaluations=evals)
-            lam = planar_out_of_plane_eigenvalue(model, r.phi, a)
+            lam = planar_out_of_plane_eigenvalue(model, r.phi, a, backend=ev)
             scan.append((a, lam, r.min_eigenvalue))
             if lam <= 0.0:
                 break
@@ -144,7 +150,7 @@ def out_of_plane_onset(n, segments, *, poisson: float = M.DEFAULT_POISSON, alpha
                 x = 0.5 * (lo + hi)
             start = plo if (x - lo) <= (hi - x) else phi_hi
             rx = state(x, start)
-            fx = planar_out_of_plane_eigenvalue(model, rx.phi, x)
+            fx = planar_out_of_plane_eigenvalue(model, rx.phi, x, backend=ev)
             if fx > 0.0:
                 lo, flo, plo = x, fx, rx.phi
                 if side == +1:

@@ -1,8 +1,10 @@
 """Static equilibria of the 3D rod (drod/rod3d/model.py) by a modified Newton method on its banded
 Hessian, and their stability.
 
-Method ("newton-pd", host side, scipy's banded LAPACK: a first version; the Warp kernel is not
-written yet). At each iterate the Hessian H (3N x 3N, half-bandwidth 5) is Cholesky-factorised
+Method ("newton-pd"): the node terms, their gradients and Hessians come from one Warp kernel
+launch per iterate (drod/rod3d/kernels.py; or the numpy reference, ``backend="numpy"``); the
+banded algebra is scipy's LAPACK on the host (a first version: the factorisation is not in the
+kernel yet). At each iterate the Hessian H (3N x 3N, half-bandwidth 5) is Cholesky-factorised
 (``scipy.linalg.cholesky_banded``); where it is not positive definite the shift H + tau I is used,
 tau raised tenfold from ``shift_start`` times the largest diagonal until the factorisation
 succeeds (Levenberg's modification). The step d = -(H + tau I)^-1 g is capped at ``max_step`` rad
@@ -34,7 +36,12 @@ from scipy import linalg
 from drod.quantities import check_alpha
 from drod.rod3d import model as M
 
-__all__ = ["Relax3DParams", "Relax3DResult", "relax3d", "stability", "lowest_mode", "STATUSES"]
+__all__ = ["Relax3DParams", "Relax3DResult", "relax3d", "stability", "banded_stability", "lowest_mode", "tip_dz",
+           "Evaluator", "STATUSES", "BACKENDS"]
+
+# "warp": the node terms by the Warp kernel (drod/rod3d/kernels.py); "numpy": by the numpy jets
+# (drod/rod3d/model.py), the reference. The banded solves are scipy's in both (host side).
+BACKENDS = ("warp", "numpy")
 
 # converged: an equilibrium (stable or not: see ``stable``); max_iterations: budget spent;
 # stalled: no step lowers the energy though the Newton step is above tol (round-off floor reached
@@ -71,8 +78,12 @@ class Relax3DParams:
     escape_step: float = 1e-3
     # Escapes per relaxation (a saddle of index k needs up to k).
     max_escapes: int = 8
+    # Who evaluates the node terms and their derivatives (BACKENDS).
+    backend: str = "warp"
 
     def __post_init__(self):
+        if self.backend not in BACKENDS:
+            raise ValueError(f"backend must be one of {BACKENDS}, got {self.backend!r}")
         for name in ("tol", "max_step", "shift_start", "energy_floor", "escape_step"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
@@ -118,76 +129,156 @@ class Relax3DResult:
         return self.status == "converged"
 
 
-def stability(model: M.Rod3DModel, quats, alpha: float) -> tuple[int, float]:
-    """(morse index, lowest eigenvalue of H/h) of the Hessian at ``quats``."""
-    ab = M.hessian_banded(model, quats, alpha)
-    lam = linalg.eigvals_banded(ab, lower=False, select="i", select_range=(0, 0))[0] / model.h
+class Evaluator:
+    """Energy, gradient and banded Hessian of one model by the Warp kernel ("warp",
+    drod.rod3d.launch) or the numpy jets ("numpy", drod.rod3d.model): the same formulas, equal to
+    round-off (tests/test_rod3d_kernels.py)."""
+
+    def __init__(self, model: M.Rod3DModel, backend: str = "warp"):
+        if backend not in BACKENDS:
+            raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+        self.model = model
+        self.backend = backend
+        if backend == "warp":
+            from drod.rod3d import launch  # Warp is loaded only when the kernel backend is used
+            self._ws = launch.workspace(model)
+
+    def terms(self, q, alpha, dq=None):
+        if self.backend == "warp":
+            return self._ws.node_terms(q, alpha, dq)
+        return M.node_derivatives(self.model, q, alpha, dq)
+
+    def energy(self, q, alpha) -> float:
+        if self.backend == "warp":
+            return float(np.sum(self._ws.node_terms(q, alpha)[0]))
+        return M.energy(self.model, q, alpha)
+
+    def gradient_hessian(self, q, alpha):
+        """(gradient (3N,), upper banded Hessian (6, 3N))."""
+        _, g, h = self.terms(q, alpha)
+        return M.assemble_gradient(self.model, g), M.assemble_banded(self.model, h)
+
+    def hessian(self, q, alpha) -> np.ndarray:
+        return self.gradient_hessian(q, alpha)[1]
+
+
+def _evaluator(model, backend) -> Evaluator:
+    return backend if isinstance(backend, Evaluator) else Evaluator(model, backend)
+
+
+def banded_stability(ab: np.ndarray, h: float) -> tuple[int, float]:
+    """(number of eigenvalues <= 0, lowest eigenvalue / h) of an upper banded symmetric matrix."""
+    lam = linalg.eigvals_banded(ab, lower=False, select="i", select_range=(0, 0))[0] / h
     index = linalg.eigvals_banded(ab, lower=False, select="v", select_range=(-np.inf, 0.0)).size
     return int(index), float(lam)
 
 
-def lowest_mode(model: M.Rod3DModel, quats, alpha: float) -> tuple[float, np.ndarray]:
+def stability(model: M.Rod3DModel, quats, alpha: float, *, backend="numpy") -> tuple[int, float]:
+    """(Morse index, lowest eigenvalue of H/h) of the Hessian at ``quats``."""
+    return banded_stability(_evaluator(model, backend).hessian(quats, alpha), model.h)
+
+
+def lowest_mode(model: M.Rod3DModel, quats, alpha: float, *, backend="numpy") -> tuple[float, np.ndarray]:
     """(lowest eigenvalue of H/h, its unit eigenvector (3N,)) with the reproducible sign: the tip
     moves to +z along it (if it does not move in z, the largest component is positive)."""
-    ab = M.hessian_banded(model, quats, alpha)
+    ab = _evaluator(model, backend).hessian(quats, alpha)
     lam, vec = linalg.eig_banded(ab, lower=False, select="i", select_range=(0, 0))
     v = vec[:, 0]
-    dz = _tip_dz(model, quats, v)
-    if abs(dz) > 1e-12:
+    dz = tip_dz(model, quats, v)
+    if abs(dz) > 1e-12:  # a tip motion above round-off of a unit vector's components
         v = v * math.copysign(1.0, dz)
     else:
         v = v * math.copysign(1.0, v[np.argmax(np.abs(v))])
     return float(lam[0] / model.h), v
 
 
-def _tip_dz(model, quats, v) -> float:
-    """First-order tip displacement in z along the coordinates ``v`` (3N,): dt_k = F_k (rho2, -rho1, 0)
-    ... computed as the tangent change of the body rotation (rho1, rho2, 0) applied to e3."""
+def tip_dz(model: M.Rod3DModel, quats, v) -> float:
+    """First-order z displacement of the tip along the coordinates ``v`` (3N,): the body rotation
+    (rho1, rho2, 0) moves each tangent by F_k (rho2, -rho1, 0), and the tip by h times their sum."""
     F = M.frames(quats)
-    r = v.reshape(-1, 3)
-    # body rotation (r1, r2, 0) moves e3 by (r1, r2, 0) x e3 = (r2, -r1, 0)
+    r = np.asarray(v, dtype=np.float64).reshape(-1, 3)
     dt = np.einsum("kij,kj->ki", F, np.stack([r[:, 1], -r[:, 0], np.zeros(len(r))], axis=1))
     return float(model.h * dt[:, 2].sum())
 
 
-def _newton_step(model, q, alpha, params):
-    """(step (3N,), unshifted: bool) of the shifted Newton iteration, or (None, False) if not finite."""
-    g = M.gradient(model, q, alpha)
-    ab = M.hessian_banded(model, q, alpha)
-    if not (np.all(np.isfinite(g)) and np.all(np.isfinite(ab))):
-        return None, False, g
+def _shifted_step(ab, g, params):
+    """(step, unshifted) of the Levenberg-modified Newton iteration, or (None, False)."""
     scale = float(np.max(ab[-1]))
     tau = 0.0
-    for _ in range(40):
-        a = ab.copy()
-        a[-1] += tau
+    for _ in range(40):  # 40 tenfold raises from 1e-10 x scale: far beyond any negative eigenvalue
+        a = ab if tau == 0.0 else ab + np.pad(np.full((1, ab.shape[1]), tau), ((ab.shape[0] - 1, 0), (0, 0)))
         try:
             c = linalg.cholesky_banded(a, lower=False)
-            return -linalg.cho_solve_banded((c, False), g), tau == 0.0, g
+            return -linalg.cho_solve_banded((c, False), g), tau == 0.0
         except linalg.LinAlgError:
             tau = params.shift_start * scale if tau == 0.0 else 10.0 * tau
-    return None, False, g
+    return None, False
 
 
-def _plain_newton_residual(model, q, alpha) -> float:
-    """||H^-1 g||_inf with the indefinite H (LDL^T-free: a banded LU), inf where singular."""
-    g = M.gradient(model, q, alpha)
-    ab = M.hessian_banded(model, q, alpha)
-    try:
-        return float(np.max(np.abs(linalg.solveh_banded(ab, g, lower=False, check_finite=False))))
-    except linalg.LinAlgError:
-        pass
+def _plain_newton_step(ab, g):
+    """-H^-1 g with the indefinite H (a banded LU), None where singular or not finite."""
     u = ab.shape[0] - 1
-    # full band for the general banded solver
     n = ab.shape[1]
     full = np.zeros((2 * u + 1, n))
     full[:u + 1] = ab
     for k in range(1, u + 1):
         full[u + k, :n - k] = ab[u - k, k:]
     try:
-        return float(np.max(np.abs(linalg.solve_banded((u, u), full, g))))
+        x = linalg.solve_banded((u, u), full, g)
     except (linalg.LinAlgError, ValueError):
-        return math.inf
+        return None
+    return -x if np.all(np.isfinite(x)) else None
+
+
+def _plain_newton_residual(ab, g) -> float:
+    """||H^-1 g||_inf with the indefinite H, inf where singular."""
+    x = _plain_newton_step(ab, g)
+    return math.inf if x is None else float(np.max(np.abs(x)))
+
+
+def _descend(ev: Evaluator, q, alpha, params, budget: int):
+    """Modified Newton from q until converged (at a minimum or a gradient-free saddle), stalled,
+    diverged or ``budget`` iterations. Returns (status, message, q, E, residual, iterations)."""
+    E = ev.energy(q, alpha)
+    residual = math.inf
+    for it in range(1, budget + 1):
+        g, ab = ev.gradient_hessian(q, alpha)
+        if not (np.all(np.isfinite(g)) and np.all(np.isfinite(ab)) and math.isfinite(E)):
+            return "diverged", f"non-finite energy, gradient or Hessian at iteration {it}", q, E, residual, it
+        step, unshifted = _shifted_step(ab, g, params)
+        if step is None:
+            return "diverged", f"no positive definite shift of the Hessian at iteration {it}", q, E, residual, it
+        residual = float(np.max(np.abs(step)))
+        if residual < params.tol:
+            if unshifted:
+                return "converged", "", q, E, residual, it
+            # Near a saddle whose gradient has no component along its negative directions (a
+            # planar state past its out-of-plane onset) the shift damps every component of the
+            # step: finish with plain Newton steps, which converge there quadratically.
+            plain = _plain_newton_step(ab, g)
+            if plain is None:
+                return "stalled", "singular Hessian at a saddle", q, E, residual, it
+            residual = float(np.max(np.abs(plain)))
+            if residual < params.tol:
+                return "converged", "", q, E, residual, it
+            step = plain
+        if residual > params.max_step:
+            step = step * (params.max_step / residual)
+        for _ in range(params.max_halvings):
+            qn = M.apply_step(ev.model, q, step)
+            En = ev.energy(qn, alpha)
+            if math.isfinite(En) and En <= E + params.energy_floor * (abs(E) + 1.0):
+                break
+            step = 0.5 * step
+        else:
+            residual = _plain_newton_residual(ab, g)
+            if residual < params.tol:
+                return "converged", "", q, E, residual, it
+            return ("stalled", f"no energy-decreasing step at iteration {it} (Newton step {residual:.3g} rad)",
+                    q, E, residual, it)
+        q, E = qn, En
+    return ("max_iterations", f"no convergence in {params.max_iterations} Newton iterations (last step "
+            f"{residual:.3g} rad)", q, E, residual, budget)
 
 
 def relax3d(model: M.Rod3DModel, alpha: float, quats0, *, params: Relax3DParams | None = None) -> Relax3DResult:
@@ -196,83 +287,26 @@ def relax3d(model: M.Rod3DModel, alpha: float, quats0, *, params: Relax3DParams 
     params = Relax3DParams() if params is None else params
     alpha = check_alpha(alpha)
     t0 = time.perf_counter()
+    ev = Evaluator(model, params.backend)
     q = M._check_quats(model, quats0).copy()
-    E = M.energy(model, q, alpha)
-    it = 0
-    escapes = 0
-    signs = []
-    status, message, residual = "max_iterations", "", math.inf
-    while it < params.max_iterations:
-        it += 1
-        step, unshifted, g = _newton_step(model, q, alpha, params)
-        if step is None:
-            status, message = "diverged", f"non-finite gradient or Hessian at iteration {it}"
+    used, escapes, signs = 0, 0, []
+    while True:
+        status, message, q, E, residual, it = _descend(ev, q, alpha, params, params.max_iterations - used)
+        used += it
+        index, lam = (banded_stability(ev.hessian(q, alpha), model.h) if status == "converged" else (-1, math.nan))
+        if not (status == "converged" and index > 0 and params.escape and escapes < params.max_escapes
+                and used < params.max_iterations):
             break
-        residual = float(np.max(np.abs(step)))
-        if unshifted and residual < params.tol:
-            status = "converged"
-            break
-        big = residual
-        if big > params.max_step:
-            step = step * (params.max_step / big)
-        accepted = False
-        for _ in range(params.max_halvings):
-            qn = M.apply_step(model, q, step)
-            En = M.energy(model, qn, alpha)
-            if math.isfinite(En) and En <= E + params.energy_floor * (abs(E) + 1.0):
-                accepted = True
-                break
-            step = 0.5 * step
-        if not accepted:
-            # No descent along the shifted step: a saddle whose gradient has no component along
-            # its negative directions, or the round-off floor. Decide with the plain Newton step.
-            residual = _plain_newton_residual(model, q, alpha)
-            if residual < params.tol:
-                status = "converged"
-            else:
-                status, message = "stalled", f"no energy-decreasing step at iteration {it} (Newton step {residual:.3g} rad)"
-            break
-        q, E = qn, En
-        if not unshifted and residual < params.tol:
-            # a saddle with zero gradient along its negative directions: the shifted step is tiny
-            residual = _plain_newton_residual(model, q, alpha)
-            if residual < params.tol:
-                status = "converged"
-                index, _ = stability(model, q, alpha)
-                if params.escape and index > 0 and escapes < params.max_escapes:
-                    q, E, sign = _escape(model, q, alpha, params)
-                    escapes += 1
-                    signs.append(sign)
-                    status = "max_iterations"
-                    continue
-                break
-    if status == "converged":
-        index, lam = stability(model, q, alpha)
-        if params.escape and index > 0 and escapes < params.max_escapes:
-            # converged onto a saddle via an unshifted step: leave it and relax again
-            q, E, sign = _escape(model, q, alpha, params)
-            rest = relax3d(model, alpha, q, params=params if escapes + 1 < params.max_escapes else params)
-            rest.iterations += it
-            rest.escapes += escapes + 1
-            rest.escape_signs = tuple(signs) + (sign,) + tuple(rest.escape_signs)
-            rest.wall_s = time.perf_counter() - t0
-            return rest
-    else:
-        index, lam = -1, math.nan
-    if status == "max_iterations" and not message:
-        message = f"no convergence in {params.max_iterations} Newton iterations (last step {residual:.3g} rad)"
+        # leave the saddle along its lowest mode (+z image), then descend again
+        _, v = lowest_mode(model, q, alpha, backend=ev)
+        q = M.apply_step(model, q, v * (params.escape_step / float(np.max(np.abs(v)))))
+        escapes += 1
+        signs.append(1)
     if status == "converged":
         message = ("converged to a stable equilibrium" if index == 0 else
                    f"converged to an UNSTABLE equilibrium (Morse index {index})")
-    return _result(model, q, alpha, status, message, E, residual, it, index, lam, escapes, tuple(signs),
+    return _result(model, q, alpha, status, message, E, residual, used, index, lam, escapes, tuple(signs),
                    time.perf_counter() - t0)
-
-
-def _escape(model, q, alpha, params):
-    lam, v = lowest_mode(model, q, alpha)
-    step = v * (params.escape_step / float(np.max(np.abs(v))))
-    qn = M.apply_step(model, q, step)
-    return qn, M.energy(model, qn, alpha), 1
 
 
 def _result(model, q, alpha, status, message, E, residual, it, index, lam, escapes, signs, wall) -> Relax3DResult:

@@ -1,0 +1,248 @@
+"""Warp kernels of the 3D rod (float64, CPU): the node terms (2) of drod/rod3d/model.py with their
+exact gradients and Hessians in the six local coordinates of each stencil, on second-order jets
+(the Warp twin of drod/rod3d/jets.py), one node per thread.
+
+Every ``@wp.func`` here mirrors a numpy function of drod/rod3d/model.py or jets.py operation for
+operation (same series, same switch to the closed form of asin at u = 1e-2), so the two agree to
+round-off (tests/test_rod3d_kernels.py). Only this module and drod/rod3d/launch.py import Warp.
+"""
+
+from __future__ import annotations
+
+import warp as wp
+
+wp.config.quiet = True
+# Forward only: no adjoints are needed (the derivatives are the jets'), and generating them would
+# triple the compiled code of these heavily inlined functions.
+wp.set_module_options({"enable_backward": False})
+
+vec6d = wp.types.vector(length=6, dtype=wp.float64)
+mat66d = wp.types.matrix(shape=(6, 6), dtype=wp.float64)
+
+
+@wp.struct
+class Jet:
+    v: wp.float64
+    g: vec6d
+    h: mat66d
+
+
+@wp.struct
+class JQuat:
+    w: Jet
+    x: Jet
+    y: Jet
+    z: Jet
+
+
+@wp.func
+def jconst(x: wp.float64):
+    r = Jet()
+    r.v = x
+    r.g = vec6d()
+    r.h = mat66d()
+    return r
+
+
+@wp.func
+def jvar(x: wp.float64, k: int):
+    r = Jet()
+    r.v = x
+    r.g = vec6d()
+    r.g[k] = wp.float64(1.0)
+    r.h = mat66d()
+    return r
+
+
+@wp.func
+def jadd(a: Jet, b: Jet):
+    r = Jet()
+    r.v = a.v + b.v
+    r.g = a.g + b.g
+    r.h = a.h + b.h
+    return r
+
+
+@wp.func
+def jsub(a: Jet, b: Jet):
+    r = Jet()
+    r.v = a.v - b.v
+    r.g = a.g - b.g
+    r.h = a.h - b.h
+    return r
+
+
+@wp.func
+def jaddc(a: Jet, c: wp.float64):
+    r = Jet()
+    r.v = a.v + c
+    r.g = a.g
+    r.h = a.h
+    return r
+
+
+@wp.func
+def jscale(a: Jet, s: wp.float64):
+    r = Jet()
+    r.v = a.v * s
+    r.g = a.g * s
+    r.h = a.h * s
+    return r
+
+
+@wp.func
+def jmul(a: Jet, b: Jet):
+    r = Jet()
+    r.v = a.v * b.v
+    r.g = a.v * b.g + b.v * a.g
+    o = wp.outer(a.g, b.g)
+    r.h = a.v * b.h + b.v * a.h + o + wp.transpose(o)
+    return r
+
+
+@wp.func
+def japply(a: Jet, f0: wp.float64, f1: wp.float64, f2: wp.float64):
+    r = Jet()
+    r.v = f0
+    r.g = f1 * a.g
+    r.h = f1 * a.h + f2 * wp.outer(a.g, a.g)
+    return r
+
+
+@wp.func
+def jrecip(a: Jet):
+    x = a.v
+    return japply(a, wp.float64(1.0) / x, -wp.float64(1.0) / (x * x), wp.float64(2.0) / (x * x * x))
+
+
+@wp.func
+def jdiv(a: Jet, b: Jet):
+    return jmul(a, jrecip(b))
+
+
+@wp.func
+def jsqrt(a: Jet):
+    r = wp.sqrt(a.v)
+    return japply(a, r, wp.float64(0.5) / r, -wp.float64(0.25) / (r * a.v))
+
+
+@wp.func
+def jsin(a: Jet):
+    s = wp.sin(a.v)
+    c = wp.cos(a.v)
+    return japply(a, s, c, -s)
+
+
+@wp.func
+def jcos(a: Jet):
+    s = wp.sin(a.v)
+    c = wp.cos(a.v)
+    return japply(a, c, -s, -c)
+
+
+@wp.func
+def jatan(a: Jet):
+    x = a.v
+    d = wp.float64(1.0) / (wp.float64(1.0) + x * x)
+    return japply(a, wp.atan(x), d, -wp.float64(2.0) * x * d * d)
+
+
+@wp.func
+def jasin(a: Jet):
+    x = a.v
+    r = wp.float64(1.0) / wp.sqrt(wp.float64(1.0) - x * x)
+    return japply(a, wp.asin(x), r, x * r * r * r)
+
+
+@wp.func
+def jseries(x: Jet, c: wp.array(dtype=wp.float64)):
+    """sum_k c_k x^k by Horner's rule (jets.series)."""
+    n = c.shape[0]
+    out = jconst(c[n - 1])
+    for k in range(n - 2, -1, -1):
+        out = jaddc(jmul(out, x), c[k])
+    return out
+
+
+@wp.func
+def local_quaternion(qa: wp.vec4d, r1: Jet, r2: Jet, th: Jet, cos_half: wp.array(dtype=wp.float64),
+                     sinc_half: wp.array(dtype=wp.float64)):
+    """q_a (x) exp((r1, r2, 0)/2) (x) exp((0, 0, th)/2) on jets (model._local_quaternion)."""
+    rr = jadd(jmul(r1, r1), jmul(r2, r2))
+    C = jseries(rr, cos_half)
+    S = jseries(rr, sinc_half)
+    half = jscale(th, wp.float64(0.5))
+    ct = jcos(half)
+    st = jsin(half)
+    pw = jmul(C, ct)
+    px = jmul(S, jadd(jmul(r1, ct), jmul(r2, st)))
+    py = jmul(S, jsub(jmul(r2, ct), jmul(r1, st)))
+    pz = jmul(C, st)
+    w = qa[0]
+    x = qa[1]
+    y = qa[2]
+    z = qa[3]
+    q = JQuat()
+    q.w = jsub(jsub(jsub(jscale(pw, w), jscale(px, x)), jscale(py, y)), jscale(pz, z))
+    q.x = jsub(jadd(jadd(jscale(px, w), jscale(pw, x)), jscale(pz, y)), jscale(py, z))
+    q.y = jadd(jadd(jsub(jscale(py, w), jscale(pz, x)), jscale(pw, y)), jscale(px, z))
+    q.z = jadd(jsub(jadd(jscale(pz, w), jscale(py, x)), jscale(px, y)), jscale(pw, z))
+    return q
+
+
+@wp.func
+def psi_over_sigma(u: Jet, asin_series: wp.array(dtype=wp.float64), max_u: wp.float64):
+    """2 asin(sqrt(u))/sqrt(u) on jets, series below max_u (model._psi_over_sigma)."""
+    if u.v < max_u:
+        return jscale(jseries(u, asin_series), wp.float64(2.0))
+    sq = jsqrt(u)
+    return jscale(jdiv(jasin(sq), sq), wp.float64(2.0))
+
+
+@wp.kernel
+def node_terms_kernel(quats: wp.array(dtype=wp.vec4d), dq: wp.array(dtype=wp.vec3d), clamp: wp.vec4d,
+                      lengths: wp.array(dtype=wp.float64), weights: wp.array(dtype=wp.float64),
+                      kappa0: wp.float64, twist_stiffness: wp.float64, alpha: wp.float64, h: wp.float64,
+                      cos_half: wp.array(dtype=wp.float64), sinc_half: wp.array(dtype=wp.float64),
+                      asin_series: wp.array(dtype=wp.float64), max_u: wp.float64,
+                      out_e: wp.array(dtype=wp.float64), out_g: wp.array(dtype=vec6d),
+                      out_h: wp.array(dtype=mat66d)):
+    """Node i's term (2) of drod/rod3d/model.py: value, gradient and Hessian in the coordinates
+    (rho1, rho2, theta) of edge i-1 (the clamp for i = 0, whose derivatives the host drops) and of
+    edge i."""
+    i = wp.tid()
+    qa = clamp
+    da = wp.vec3d()
+    if i > 0:
+        qa = quats[i - 1]
+        da = dq[i - 1]
+    qb = quats[i]
+    db = dq[i]
+    QA = local_quaternion(qa, jvar(da[0], 0), jvar(da[1], 1), jvar(da[2], 2), cos_half, sinc_half)
+    QB = local_quaternion(qb, jvar(db[0], 3), jvar(db[1], 4), jvar(db[2], 5), cos_half, sinc_half)
+    # Q = conj(QA) (x) QB
+    w = jadd(jadd(jadd(jmul(QA.w, QB.w), jmul(QA.x, QB.x)), jmul(QA.y, QB.y)), jmul(QA.z, QB.z))
+    x = jadd(jsub(jsub(jmul(QA.w, QB.x), jmul(QA.x, QB.w)), jmul(QA.y, QB.z)), jmul(QA.z, QB.y))
+    y = jsub(jsub(jadd(jmul(QA.w, QB.y), jmul(QA.x, QB.z)), jmul(QA.y, QB.w)), jmul(QA.z, QB.x))
+    z = jsub(jadd(jsub(jmul(QA.w, QB.z), jmul(QA.x, QB.y)), jmul(QA.y, QB.x)), jmul(QA.z, QB.w))
+    if w.v < wp.float64(0.0):
+        w = jscale(w, wp.float64(-1.0))
+        x = jscale(x, wp.float64(-1.0))
+        y = jscale(y, wp.float64(-1.0))
+        z = jscale(z, wp.float64(-1.0))
+    u = jadd(jmul(x, x), jmul(y, y))
+    ps = psi_over_sigma(u, asin_series, max_u)
+    psi2 = jmul(jmul(ps, ps), u)
+    c = jsqrt(jadd(jmul(w, w), jmul(z, z)))
+    kb_b = jdiv(jmul(ps, jsub(jmul(w, y), jmul(z, x))), c)
+    kb_a = jdiv(jmul(ps, jadd(jmul(z, x), jmul(w, y))), c)
+    m = jscale(jatan(jdiv(z, w)), wp.float64(2.0))
+    l = lengths[i]
+    bend = jscale(jaddc(jsub(psi2, jscale(jadd(kb_a, kb_b), l * kappa0)), l * l * kappa0 * kappa0),
+                  wp.float64(0.5) / l)
+    tw = jscale(jmul(m, m), wp.float64(0.5) * twist_stiffness / l)
+    grav = jscale(jsub(jmul(QB.y, QB.z), jmul(QB.w, QB.x)), wp.float64(2.0) * alpha * h * weights[i])
+    e = jadd(jadd(bend, tw), grav)
+    out_e[i] = e.v
+    out_g[i] = e.g
+    out_h[i] = e.h

@@ -1,0 +1,65 @@
+"""Host side of the 3D rod's Warp kernels: a workspace per model (arrays allocated once), the
+launch, and the typed call :meth:`Workspace.node_terms` that the relaxation uses in place of
+drod.rod3d.model's numpy jets. Only this module and kernels.py import Warp."""
+
+from __future__ import annotations
+
+import numpy as np
+import warp as wp
+
+from drod.rod3d import kernels as K
+from drod.rod3d import model as M
+
+__all__ = ["Workspace", "workspace"]
+
+DEVICE = "cpu"
+
+
+class Workspace:
+    """Warp arrays of one model: quats (N, vec4d), dq (N, vec3d), the outputs and the model's
+    constants, allocated once and reused by every launch."""
+
+    def __init__(self, model: M.Rod3DModel):
+        self.model = model
+        N = model.segments
+        f64 = wp.float64
+        self.quats = wp.zeros(N, dtype=wp.vec4d, device=DEVICE)
+        self.dq = wp.zeros(N, dtype=wp.vec3d, device=DEVICE)
+        self.lengths = wp.array(np.asarray(model.lengths), dtype=f64, device=DEVICE)
+        self.weights = wp.array(np.asarray(model.weights), dtype=f64, device=DEVICE)
+        self.cos_half = wp.array(np.array(M._COS_HALF), dtype=f64, device=DEVICE)
+        self.sinc_half = wp.array(np.array(M._SINC_HALF), dtype=f64, device=DEVICE)
+        self.asin_series = wp.array(np.array(M._ASIN_SERIES), dtype=f64, device=DEVICE)
+        self.out_e = wp.zeros(N, dtype=f64, device=DEVICE)
+        self.out_g = wp.zeros(N, dtype=K.vec6d, device=DEVICE)
+        self.out_h = wp.zeros(N, dtype=K.mat66d, device=DEVICE)
+        self.clamp = wp.vec4d(*[float(c) for c in M.CLAMP_QUATERNION])
+
+    def node_terms(self, quats: np.ndarray, alpha: float, dq: np.ndarray | None = None):
+        """(values (N,), gradients (N, 6), Hessians (N, 6, 6)) of the node terms at ``quats`` (N, 4)
+        moved by ``dq`` (N, 3) (default zero): drod.rod3d.model.node_jets' twin."""
+        m = self.model
+        self.quats.assign(np.ascontiguousarray(quats, dtype=np.float64))
+        if dq is None:
+            self.dq.zero_()
+        else:
+            self.dq.assign(np.ascontiguousarray(np.asarray(dq, dtype=np.float64).reshape(m.segments, 3)))
+        wp.launch(K.node_terms_kernel, dim=m.segments, device=DEVICE,
+                  inputs=[self.quats, self.dq, self.clamp, self.lengths, self.weights, m.kappa0,
+                          m.twist_stiffness, float(alpha), m.h, self.cos_half, self.sinc_half,
+                          self.asin_series, M._ASIN_SERIES_MAX_U, self.out_e, self.out_g, self.out_h])
+        return self.out_e.numpy().copy(), self.out_g.numpy().copy(), self.out_h.numpy().copy()
+
+
+_CACHE: dict = {}
+
+
+def workspace(model: M.Rod3DModel) -> Workspace:
+    """The workspace of a model, cached per (n, segments, poisson) (the 16 most recent)."""
+    key = (model.n, model.segments, model.poisson)
+    ws = _CACHE.get(key)
+    if ws is None:
+        if len(_CACHE) >= 16:
+            _CACHE.pop(next(iter(_CACHE)))
+        ws = _CACHE[key] = Workspace(model)
+    return ws
