@@ -20,7 +20,8 @@ from matplotlib.ticker import MaxNLocator
 from threadpoolctl import threadpool_limits
 
 __all__ = ["bifurcation_figure", "shapes_figure", "hamiltonian_figure", "pick_solutions", "pick_shapes",
-           "smooth_branch", "plot_ramp", "foldmap_figure", "fit_figure", "curvature_figure", "profile_figure"]
+           "smooth_branch", "plot_ramp", "foldmap_figure", "fit_figure", "curvature_figure", "profile_figure",
+           "plot_ramp3d"]
 
 # ---------------------------------------------------------------------------------------------
 # shared helpers
@@ -539,4 +540,67 @@ def profile_figure(result, path=None) -> Figure:
     az.set_title(f"fitted piece {result.piece}: alpha = {result.alpha:.5g} [{lo:.5g}, {hi:.5g}]", fontsize=9)
     ax.legend(fontsize=7)
     az.legend(fontsize=7)
+    return _finish(fig, path)
+
+
+# ---------------------------------------------------------------------------------------------
+# the 3D rod's ramp (drod.rod3d)
+
+
+def plot_ramp3d(path, records, events, *, title: str = "", planar_records=None) -> Figure:
+    """The figure of a 3D ramp: (a) the out-of-plane tip displacement z(1) against alpha (loading
+    blue, unloading orange; events marked), (b) the tip height y(1) against alpha, with the planar
+    DER's ramp on the same path when ``planar_records`` (rows with alpha, tip_y, direction) are
+    given, (c) the rod seen from the side (x-y) and (d) from below the clamp (x-z) at a few loads.
+    ``records``: drod.rod3d.ramp.Record3D (or rows with their keys); ``events``: jumps.json dicts."""
+    fig = Figure(figsize=(9.0, 7.2))
+    axs = fig.subplots(2, 2)
+    rows = [r if isinstance(r, dict) else r.row() for r in records]
+    for ax, key, label in ((axs[0, 0], "tip_z", r"out-of-plane tip displacement $z(1)$ ($L$)"),
+                           (axs[0, 1], "tip_y", r"tip height $y(1)$ ($L$)")):
+        for direction, color in (("up", _UP), ("down", _DOWN)):
+            pts = [(float(r["alpha"]), float(r[key])) for r in rows if r["direction"] == direction]
+            if pts:
+                a, v = np.array(pts).T
+                ax.plot(a, v, "^" if direction == "up" else "v", ms=3, color=color, label=f"3D, {direction}")
+        ax.set_xlabel(_ALPHA_LABEL)
+        ax.set_ylabel(label)
+    if planar_records:
+        for direction, color in (("up", "0.55"), ("down", "0.3")):
+            pts = [(float(r["alpha"]), float(r["tip_y"])) for r in planar_records if r["direction"] == direction]
+            if pts:
+                a, v = np.array(pts).T
+                axs[0, 1].plot(a, v, "-", lw=1.0, color=color, label=f"planar DER, {direction}")
+    for e in events:
+        for ax, key in ((axs[0, 0], "tip_z"), (axs[0, 1], "tip_y")):
+            ax.axvline(e["alpha"], color=_JUMP, lw=0.8, ls=":")
+        axs[0, 0].annotate(e["kind"], (e["alpha"], e["landing"]["tip_z"]), xytext=(6, 6),
+                           textcoords="offset points", fontsize=8, color=_JUMP)
+    axs[0, 0].axhline(0.0, color="0.7", lw=0.6)
+    axs[0, 0].legend(fontsize=8, loc="best")
+    axs[0, 1].legend(fontsize=8, loc="best")
+    shaped = [r for r in records if not isinstance(r, dict) and r.nodes is not None]
+    if shaped:
+        ups = [r for r in shaped if r.direction == "up"]
+        pick = ups if ups else shaped
+        idx = np.unique(np.linspace(0, len(pick) - 1, 6).round().astype(int))
+        cmap = [(0.1 + 0.8 * k / max(len(idx) - 1, 1)) for k in range(len(idx))]
+        for c, k in zip(cmap, idx):
+            r = pick[k]
+            x = np.asarray(r.nodes)
+            col = (c, 0.3, 1.0 - c)
+            axs[1, 0].plot(x[:, 0], x[:, 1], color=col, lw=1.2, label=rf"$\alpha$ = {r.alpha:.4g}")
+            axs[1, 1].plot(x[:, 0], x[:, 2], color=col, lw=1.2)
+        for ax, yl in ((axs[1, 0], r"$y$ ($L$)"), (axs[1, 1], r"$z$ ($L$), out of the rest plane")):
+            ax.set_aspect("equal", adjustable="datalim")
+            ax.set_xlabel(r"$x$ ($L$)")
+            ax.set_ylabel(yl)
+            ax.plot([0], [0], "ks", ms=5)
+        axs[1, 0].legend(fontsize=7, loc="best")
+        axs[1, 0].set_title("side view (x-y), loading", fontsize=9)
+        axs[1, 1].set_title("seen from below (x-z), loading", fontsize=9)
+    for ax, letter in zip(axs.flat, "abcd"):
+        ax.set_title(f"({letter})", loc="left", fontsize=10)
+    if title:
+        fig.suptitle(title, fontsize=11)
     return _finish(fig, path)

@@ -65,6 +65,10 @@ def run(args) -> int:
     from drod.ramp.scenario import load_scenario
 
     sc = load_scenario(args.scenario)
+    if sc.rod.model == "3d":  # the 3D rod's ramp (drod.rod3d): its own engine, files and figure
+        from drod.cli.ramp3d import run3d
+
+        return run3d(args, sc)
     out = Path(args.out) if args.out else safe_out_dir("out", sc.name)
     use_richardson = sc.detect.richardson or args.richardson
     params, relax_params = _numerics(sc, use_richardson)

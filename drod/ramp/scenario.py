@@ -20,6 +20,9 @@ Example (the keys every scenario may hold, with their defaults where they have o
     n = 2              # windings of the rest circle (real, > 0)
     segments = 100     # DER edges (integer >= 4)
     allow_coarse = false       # run a rod too coarse for its n or the path's largest alpha anyway
+    model = "planar"           # "planar" (the planar DER) or "3d" (drod.rod3d: leaves the plane, twists)
+    poisson = 0.35             # Poisson's ratio of the 3D rod (torsional stiffness K / (1 + nu))
+    diameter = 0.0029          # filament diameter in L for the 3D rod's self-contact distance
     [load]
     path = [0.0, 300.0, 0.0]   # alpha waypoints, ramped in straight pieces (>= 2 values, >= 0)
     step = 2.0                 # largest alpha increment between equilibria (> 0)
@@ -100,6 +103,19 @@ class RodSpec:
     # A rod too coarse for n or for the path's largest alpha (drod.der.model.check_resolution: N >=
     # 10 n, estimated clamp-curvature error <= 5 %) is refused unless this is set.
     allow_coarse: bool = False
+    # Which rod: "planar" (the planar DER, drod.der) or "3d" (the 3D rod of drod.rod3d: it may
+    # leave the plane and twist). The default keeps every existing scenario as it was.
+    model: str = "planar"
+    # Poisson's ratio nu of the 3D rod (torsional stiffness K / (1 + nu)); 0.35 for PLA (issue 22).
+    poisson: float = 0.35
+    # Filament diameter in L for the 3D rod's self-contact distance; None: drod.rod3d.contact's
+    # default, the seed's 1.75 mm over 600 mm.
+    diameter: float | None = None
+
+
+# the rod models a scenario may ask for
+ROD_MODELS = ("planar", "3d")
+_ROD_DEFAULTS = {"model": "planar", "poisson": 0.35, "diameter": None}
 
 
 @dataclass(frozen=True)
@@ -157,6 +173,11 @@ class Scenario:
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
         d["load"]["path"] = list(self.load.path)
+        # the rod keys added with the 3D model appear only when set away from their defaults, so a
+        # planar scenario's summary.json and resume fingerprint are what they were before them
+        for key, default in _ROD_DEFAULTS.items():
+            if d["rod"][key] == default:
+                del d["rod"][key]
         return d
 
 
@@ -228,7 +249,7 @@ def parse_scenario(data: dict[str, Any], *, source: str = "") -> Scenario:
     description = _take(data, "description", "str", src, "", default="")
 
     rod_t = _take(data, "rod", "table", src, "", required=True)
-    _no_unknown(rod_t, {"n", "segments", "allow_coarse"}, src, "rod")
+    _no_unknown(rod_t, {"n", "segments", "allow_coarse", "model", "poisson", "diameter"}, src, "rod")
     n = _take(rod_t, "n", "number", src, "rod", required=True)
     _positive(n, "rod.n", src)
     segments = _take(rod_t, "segments", "int", src, "rod", required=True)
@@ -238,6 +259,14 @@ def parse_scenario(data: dict[str, Any], *, source: str = "") -> Scenario:
         raise ValueError(f"{_where(src, 'rod.segments')} = {segments!r} is more than {MAX_SEGMENTS} edges (memory)")
 
     allow_coarse = _take(rod_t, "allow_coarse", "bool", src, "rod", default=False)
+    model = _take(rod_t, "model", "str", src, "rod", default="planar")
+    if model not in ROD_MODELS:
+        raise ValueError(f"{_where(src, 'rod.model')} must be one of {', '.join(repr(m) for m in ROD_MODELS)}, got {model!r}")
+    poisson = _take(rod_t, "poisson", "number", src, "rod", default=0.35)
+    if not 0.0 <= poisson <= 0.5:
+        raise ValueError(f"{_where(src, 'rod.poisson')} (Poisson's ratio) must be in [0, 0.5], got {poisson!r}")
+    diameter = _take(rod_t, "diameter", "number", src, "rod", default=None)
+    _positive(diameter, "rod.diameter", src)
 
     load_t = _take(data, "load", "table", src, "", required=True)
     _no_unknown(load_t, {"path", "step", "max_equilibria"}, src, "load")
@@ -314,7 +343,8 @@ def parse_scenario(data: dict[str, Any], *, source: str = "") -> Scenario:
                 "(the segments needed overflow)"
             ) from None
     return Scenario(
-        name=name, description=description, rod=RodSpec(n=n, segments=segments, allow_coarse=allow_coarse),
+        name=name, description=description, rod=RodSpec(n=n, segments=segments, allow_coarse=allow_coarse,
+                                                         model=model, poisson=poisson, diameter=diameter),
         load=LoadSpec(path=path, step=step, max_equilibria=max_eq), relax=relax, detect=detect, reference=reference,
         output=output, source=src,
     )

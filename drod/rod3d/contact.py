@@ -2,10 +2,13 @@
 only measures how close they come: the smallest distance between non-neighbouring parts of the
 centreline, in filament diameters, so that states that pass through themselves are flagged.
 
-"Non-neighbouring": two edges whose midpoints are more than pi d apart along the centreline (d the
-filament diameter). Closer than that, a curve whose radius of curvature is at least d/2 (a
-filament cannot bend tighter than its own radius) cannot bring its points within d of each other,
-so such pairs say nothing about contact. The n-covered rest circle lies on itself (its windings
+"Non-neighbouring": two edges whose nearest points are more than w apart along the centreline,
+w = max(pi d, pi / kappa_max) with kappa_max the state's largest discrete curvature. By Schur's
+comparison theorem an arc of length s <= pi / kappa_max (curvature <= kappa_max) spans a chord of
+at least (2 / kappa_max) sin(kappa_max s / 2) >= (2 / pi) s, so points closer along the rod than w
+are no closer in space than ~ (2/pi) w: their distance says nothing about contact. (A window of
+pi d alone would count edges a few h apart on a coarse rod, whose distance is ~h.)
+The n-covered rest circle lies on itself (its windings
 coincide in the plane): every planar state near the rest shape is flagged. A real coil stacks its
 windings side by side; drod's planar model and this 3D rod both ignore that.
 """
@@ -55,7 +58,17 @@ def min_distance(nodes, *, diameter: float = DEFAULT_DIAMETER) -> float:
     x = np.asarray(nodes, dtype=np.float64)
     N = x.shape[0] - 1
     h = 1.0 / N
-    gap = int(math.floor(math.pi * diameter / h)) + 1  # edges whose midpoints are > pi d apart
+    e = np.diff(x, axis=0)
+    t = e / np.linalg.norm(e, axis=1)[:, None]
+    turn = np.arctan2(np.linalg.norm(np.cross(t[:-1], t[1:]), axis=1), np.einsum("ij,ij->i", t[:-1], t[1:]))
+    kappa_max = float(np.max(turn) / h) if turn.size else 0.0
+    if kappa_max * 1.0 < math.pi:  # a rod of unit length turning less than pi cannot come back
+        return math.inf
+    window = max(math.pi * diameter, math.pi / kappa_max)
+    # edges i < j have nearest points (j - i - 1) h apart along the rod at least
+    gap = int(math.ceil(window / h - 1e-12)) + 1
+    if gap >= N:
+        return math.inf
     i, j = np.triu_indices(N, k=max(gap, 2))
     if i.size == 0:
         return math.inf

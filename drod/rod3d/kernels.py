@@ -206,10 +206,10 @@ def node_terms_kernel(quats: wp.array(dtype=wp.vec4d), dq: wp.array(dtype=wp.vec
                       cos_half: wp.array(dtype=wp.float64), sinc_half: wp.array(dtype=wp.float64),
                       asin_series: wp.array(dtype=wp.float64), max_u: wp.float64,
                       out_e: wp.array(dtype=wp.float64), out_g: wp.array(dtype=vec6d),
-                      out_h: wp.array(dtype=mat66d)):
+                      out_h: wp.array(dtype=mat66d), out_ga: wp.array(dtype=vec6d)):
     """Node i's term (2) of drod/rod3d/model.py: value, gradient and Hessian in the coordinates
     (rho1, rho2, theta) of edge i-1 (the clamp for i = 0, whose derivatives the host drops) and of
-    edge i."""
+    edge i; ``out_ga`` the gradient of the gravity term per unit alpha."""
     i = wp.tid()
     qa = clamp
     da = wp.vec3d()
@@ -241,8 +241,10 @@ def node_terms_kernel(quats: wp.array(dtype=wp.vec4d), dq: wp.array(dtype=wp.vec
     bend = jscale(jaddc(jsub(psi2, jscale(jadd(kb_a, kb_b), l * kappa0)), l * l * kappa0 * kappa0),
                   wp.float64(0.5) / l)
     tw = jscale(jmul(m, m), wp.float64(0.5) * twist_stiffness / l)
-    grav = jscale(jsub(jmul(QB.y, QB.z), jmul(QB.w, QB.x)), wp.float64(2.0) * alpha * h * weights[i])
-    e = jadd(jadd(bend, tw), grav)
+    # gravity per unit alpha: its gradient is also dg/dalpha, the load direction of the tangent
+    grav = jscale(jsub(jmul(QB.y, QB.z), jmul(QB.w, QB.x)), wp.float64(2.0) * h * weights[i])
+    e = jadd(jadd(bend, tw), jscale(grav, alpha))
     out_e[i] = e.v
     out_g[i] = e.g
     out_h[i] = e.h
+    out_ga[i] = grav.g

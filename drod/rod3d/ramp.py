@@ -31,19 +31,18 @@ between non-neighbouring parts of the centreline in diameters, and ``passes_thro
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
 from typing import Protocol, Sequence
 
 import numpy as np
-from scipy import linalg
-
 from drod.quantities import check_n, check_segments
 from drod.ramp.engine import check_path
 from drod.rod3d import contact
 from drod.rod3d import model as M
-from drod.rod3d.relax import Evaluator, Relax3DParams, banded_stability, lowest_mode, relax3d
+from drod.rod3d.relax import Evaluator, Relax3DParams, branch_tangent, lowest_mode, relax3d
 
 __all__ = ["Ramp3DParams", "Record3D", "Event3D", "Ramp3DResult", "run_ramp3d", "RECORD3D_KEYS",
            "curvature_vectors", "EVENT_KINDS"]
@@ -128,7 +127,8 @@ class Event3D:
     """A loss of stability: ``kind`` (EVENT_KINDS), ``direction`` ("up"/"down"), ``alpha`` (the
     bracket's midpoint), ``bracket`` (last stable load, first unstable one), ``eigenvalue`` (the
     lowest eigenvalue of H/h of the failing state, NaN for a fold), ``mirror`` ("+z": the image
-    taken), ``before`` and ``after`` (the landing) records."""
+    taken when leaving along the lowest mode; "none" when the descent itself left, past a fold),
+    ``before`` and ``after`` (the landing) records."""
 
     kind: str
     direction: str
@@ -204,19 +204,13 @@ class _Run:
         if self.relaxations >= self.params.max_relaxations:
             raise _Failed(f"relaxation budget of {self.params.max_relaxations} spent")
         self.relaxations += 1
-        rp = self.rp if not escape else Relax3DParams(**{**self.rp.__dict__, "escape": True})
+        rp = self.rp if not escape else dataclasses.replace(self.rp, escape=True)
         r = relax3d(self.model, alpha, q, params=rp)
         self.iterations += r.iterations
         return r
 
     def tangent(self, q, alpha):
-        g, ab = self.ev.gradient_hessian(q, alpha)
-        ga = M.assemble_gradient(self.model, self.ev.terms(q, 1.0)[1]) - M.assemble_gradient(
-            self.model, self.ev.terms(q, 0.0)[1])
-        try:
-            return -linalg.solveh_banded(ab, ga, lower=False)
-        except linalg.LinAlgError:
-            return None
+        return branch_tangent(self.ev, q, alpha)
 
     def record(self, r, direction) -> Record3D:
         md = contact.min_distance(r.nodes, diameter=self.params.diameter)
@@ -304,7 +298,8 @@ def run_ramp3d(n, segments, params: Ramp3DParams, *, relax_params: Relax3DParams
                     return result("failed", f"no stable landing after the {kind} at alpha = {a:.10g}: {land.message}")
                 after = run.record(land, direction)
                 ev = Event3D(kind=kind, direction=direction, alpha=0.5 * (cur.alpha + a),
-                             bracket=(min(cur.alpha, a), max(cur.alpha, a)), eigenvalue=lam, mirror="+z",
+                             bracket=(min(cur.alpha, a), max(cur.alpha, a)), eigenvalue=lam,
+                             mirror="+z" if land.escapes > 0 else "none",
                              before=cur, after=after)
                 run.events.append(ev)
                 for ob in run.observers:

@@ -37,7 +37,7 @@ from drod.quantities import check_alpha
 from drod.rod3d import model as M
 
 __all__ = ["Relax3DParams", "Relax3DResult", "relax3d", "stability", "banded_stability", "lowest_mode", "tip_dz",
-           "Evaluator", "STATUSES", "BACKENDS"]
+           "Evaluator", "branch_tangent", "STATUSES", "BACKENDS"]
 
 # "warp": the node terms by the Warp kernel (drod/rod3d/kernels.py); "numpy": by the numpy jets
 # (drod/rod3d/model.py), the reference. The banded solves are scipy's in both (host side).
@@ -149,9 +149,16 @@ class Evaluator:
         return M.node_derivatives(self.model, q, alpha, dq)
 
     def energy(self, q, alpha) -> float:
-        if self.backend == "warp":
-            return float(np.sum(self._ws.node_terms(q, alpha)[0]))
+        # The line search's energy is the numpy sum of the node terms' values in both backends
+        # (no derivatives: ~0.5 ms at N = 100, against ~3.5 ms for a kernel launch with its jets);
+        # the descent test compares energies of that one function.
         return M.energy(self.model, q, alpha)
+
+    def load_gradient(self, q) -> np.ndarray:
+        """(3N,) dg/dalpha at q (the gravity term's gradient per unit alpha)."""
+        if self.backend == "warp":
+            return M.assemble_gradient(self.model, self._ws.node_terms_alpha(q, 0.0)[3])
+        return M.gradient_alpha(self.model, q)
 
     def gradient_hessian(self, q, alpha):
         """(gradient (3N,), upper banded Hessian (6, 3N))."""
@@ -167,10 +174,27 @@ def _evaluator(model, backend) -> Evaluator:
 
 
 def banded_stability(ab: np.ndarray, h: float) -> tuple[int, float]:
-    """(number of eigenvalues <= 0, lowest eigenvalue / h) of an upper banded symmetric matrix."""
-    lam = linalg.eigvals_banded(ab, lower=False, select="i", select_range=(0, 0))[0] / h
+    """(number of eigenvalues <= 0, lowest eigenvalue / h) of an upper banded symmetric matrix.
+    The index is 0 iff the Cholesky factorisation succeeds (positive definite: drod's one
+    definition of stable, as the planar DER's LDL^T pivots); otherwise it is counted from the
+    eigenvalues <= 0."""
+    lam = float(linalg.eigvals_banded(ab, lower=False, select="i", select_range=(0, 0))[0] / h)
+    try:
+        linalg.cholesky_banded(ab, lower=False)
+        return 0, lam
+    except linalg.LinAlgError:
+        pass
     index = linalg.eigvals_banded(ab, lower=False, select="v", select_range=(-np.inf, 0.0)).size
-    return int(index), float(lam)
+    return max(int(index), 1), lam
+
+
+def branch_tangent(ev: "Evaluator", q, alpha: float) -> np.ndarray | None:
+    """(3N,) dq/dalpha = -H^-1 dg/dalpha at an equilibrium q (None where H is singular)."""
+    _, ab = ev.gradient_hessian(q, alpha)
+    try:
+        return -linalg.solveh_banded(ab, ev.load_gradient(q), lower=False)
+    except linalg.LinAlgError:
+        return _plain_newton_step(ab, ev.load_gradient(q))
 
 
 def stability(model: M.Rod3DModel, quats, alpha: float, *, backend="numpy") -> tuple[int, float]:

@@ -1,0 +1,88 @@
+"""``drod ramp SCENARIO`` for a scenario with ``[rod] model = "3d"``: the 3D rod's ramp
+(drod.rod3d.ramp), its run directory, recording and figure. Called by drod/cli/ramp.py."""
+
+from __future__ import annotations
+
+import platform
+from pathlib import Path
+
+
+def _versions() -> dict:
+    import numpy
+    import warp
+
+    import drod
+
+    return {"drod": drod.__version__, "python": platform.python_version(), "numpy": numpy.__version__,
+            "warp": warp.__version__}
+
+
+def run3d(args, sc) -> int:
+    from drod.ramp.output import safe_out_dir
+    from drod.rod3d.contact import DEFAULT_DIAMETER
+    from drod.rod3d.output import RunDirectory3D
+    from drod.rod3d.ramp import Ramp3DParams, run_ramp3d
+    from drod.rod3d.relax import Relax3DParams
+
+    if args.resume:
+        raise ValueError(f"{sc.source}: --resume is not supported for [rod] model = \"3d\" yet (no checkpoint)")
+    if sc.detect.richardson or args.richardson:
+        raise ValueError(f"{sc.source}: --richardson / [detect] richardson is not supported for [rod] model = \"3d\"")
+    if sc.relax.method not in ("preconditioned", "newton"):
+        raise ValueError(f"{sc.source}: 'relax.method' = {sc.relax.method!r}: the 3D rod relaxes by its modified "
+                         "Newton method only (leave the key out, or use \"preconditioned\")")
+    out = Path(args.out) if args.out else safe_out_dir("out", sc.name)
+    params = Ramp3DParams(path=sc.load.path, step=sc.load.step, poisson=sc.rod.poisson, fold_tol=sc.detect.fold_tol,
+                          continuity_tol=sc.detect.continuity_tol,
+                          diameter=sc.rod.diameter if sc.rod.diameter is not None else DEFAULT_DIAMETER)
+    rkw = {k: getattr(sc.relax, k) for k in ("tol", "max_iterations") if getattr(sc.relax, k) is not None}
+    relax_params = Relax3DParams(**rkw)
+    run_dir = RunDirectory3D(out)
+    observers = [run_dir]
+    recorder = None
+    try:
+        if sc.output.rerun and not args.no_rerun:
+            from drod.rod3d.recording import Rerun3DRecorder
+
+            recorder = Rerun3DRecorder(out / "ramp.rrd", name=sc.name)
+            observers.insert(0, recorder)
+        result = run_ramp3d(sc.rod.n, sc.rod.segments, params, relax_params=relax_params, observers=observers,
+                            allow_coarse=sc.rod.allow_coarse)
+    finally:
+        if recorder is not None:
+            recorder.close()
+        run_dir.close()
+    events = [e.to_dict() for e in result.events]
+    run_dir.write_jumps(events)
+    if not result.success:
+        import sys
+
+        print(f"drod: ramp failed: {result.message}", file=sys.stderr)
+        return 1
+    summary = {
+        "scenario": sc.to_dict(), "versions": _versions(), "model": "3d", "status": result.status,
+        "message": result.message, "wall_s": result.wall_s, "cpu_s": result.cpu_s,
+        "totals": {"equilibria": len(result.records), "events": len(events), "relaxations": result.relaxations,
+                   "iterations": result.iterations,
+                   "passes_through": sum(r.passes_through for r in result.records)},
+        "numerics": {"fold_tol": params.fold_tol, "poisson": params.poisson, "diameter": params.diameter},
+        "self_contact": "not modelled: min_distance_d in equilibria.csv is the smallest distance between "
+                        "non-neighbouring parts of the centreline in diameters; passes_through flags < 1",
+    }
+    run_dir.write_summary(summary)
+    if sc.output.figures and not args.no_figures:
+        from drod.plots import plot_ramp3d
+
+        plot_ramp3d(out / "ramp.png", result.records, events, title=f"{sc.name} (3D rod, ν = {params.poisson:g})")
+    if not args.quiet:
+        print(f"{sc.name}: 3D rod, n = {sc.rod.n:g}, N = {sc.rod.segments}, nu = {params.poisson:g}, "
+              f"path {list(sc.load.path)}")
+        print(f"  {len(result.records)} equilibria, {result.relaxations} relaxations, solver {result.wall_s:.2f} s wall, "
+              f"{result.cpu_s:.2f} s CPU")
+        for e in events:
+            print(f"  {e['kind']:>24} {e['direction']:>4} at alpha in [{e['bracket'][0]:.8g}, {e['bracket'][1]:.8g}]"
+                  f"  landing tip z {e['landing']['tip_z']:+.4g} ({e['mirror']})")
+        if not events:
+            print("  no events")
+        print(f"  wrote {out}/")
+    return 0
