@@ -155,9 +155,8 @@ def jasin(a: Jet):
 
 
 @wp.func
-def jseries(x: Jet, c: wp.array(dtype=wp.float64)):
-    """sum_k c_k x^k by Horner's rule (jets.series)."""
-    n = c.shape[0]
+def jseries(x: Jet, c: wp.array(dtype=wp.float64), n: int):
+    """sum_{k < n} c_k x^k by Horner's rule (jets.series)."""
     out = jconst(c[n - 1])
     for k in range(n - 2, -1, -1):
         out = jaddc(jmul(out, x), c[k])
@@ -166,11 +165,12 @@ def jseries(x: Jet, c: wp.array(dtype=wp.float64)):
 
 @wp.func
 def local_quaternion(qa: wp.vec4d, r1: Jet, r2: Jet, th: Jet, cos_half: wp.array(dtype=wp.float64),
-                     sinc_half: wp.array(dtype=wp.float64)):
-    """q_a (x) exp((r1, r2, 0)/2) (x) exp((0, 0, th)/2) on jets (model._local_quaternion)."""
+                     sinc_half: wp.array(dtype=wp.float64), terms: int):
+    """q_a (x) exp((r1, r2, 0)/2) (x) exp((0, 0, th)/2) on jets (model._local_quaternion), the
+    exponential's series in r^2 truncated to ``terms`` terms."""
     rr = jadd(jmul(r1, r1), jmul(r2, r2))
-    C = jseries(rr, cos_half)
-    S = jseries(rr, sinc_half)
+    C = jseries(rr, cos_half, terms)
+    S = jseries(rr, sinc_half, terms)
     half = jscale(th, wp.float64(0.5))
     ct = jcos(half)
     st = jsin(half)
@@ -194,7 +194,7 @@ def local_quaternion(qa: wp.vec4d, r1: Jet, r2: Jet, th: Jet, cos_half: wp.array
 def psi_over_sigma(u: Jet, asin_series: wp.array(dtype=wp.float64), max_u: wp.float64):
     """2 asin(sqrt(u))/sqrt(u) on jets, series below max_u (model._psi_over_sigma)."""
     if u.v < max_u:
-        return jscale(jseries(u, asin_series), wp.float64(2.0))
+        return jscale(jseries(u, asin_series, asin_series.shape[0]), wp.float64(2.0))
     sq = jsqrt(u)
     return jscale(jdiv(jasin(sq), sq), wp.float64(2.0))
 
@@ -204,12 +204,14 @@ def node_terms_kernel(quats: wp.array(dtype=wp.vec4d), dq: wp.array(dtype=wp.vec
                       lengths: wp.array(dtype=wp.float64), weights: wp.array(dtype=wp.float64),
                       kappa0: wp.float64, twist_stiffness: wp.float64, alpha: wp.float64, h: wp.float64,
                       cos_half: wp.array(dtype=wp.float64), sinc_half: wp.array(dtype=wp.float64),
-                      asin_series: wp.array(dtype=wp.float64), max_u: wp.float64,
+                      asin_series: wp.array(dtype=wp.float64), max_u: wp.float64, terms: int,
                       out_e: wp.array(dtype=wp.float64), out_g: wp.array(dtype=vec6d),
                       out_h: wp.array(dtype=mat66d), out_ga: wp.array(dtype=vec6d)):
     """Node i's term (2) of drod/rod3d/model.py: value, gradient and Hessian in the coordinates
     (rho1, rho2, theta) of edge i-1 (the clamp for i = 0, whose derivatives the host drops) and of
-    edge i; ``out_ga`` the gradient of the gravity term per unit alpha."""
+    edge i; ``out_ga`` the gradient of the gravity term per unit alpha. ``terms``: the series
+    length of the exponential map (model.CENTRED_TERMS at the chart's centre, dq = 0, where the
+    truncated series has the exact value, gradient and Hessian; the full length elsewhere)."""
     i = wp.tid()
     qa = clamp
     da = wp.vec3d()
@@ -218,8 +220,8 @@ def node_terms_kernel(quats: wp.array(dtype=wp.vec4d), dq: wp.array(dtype=wp.vec
         da = dq[i - 1]
     qb = quats[i]
     db = dq[i]
-    QA = local_quaternion(qa, jvar(da[0], 0), jvar(da[1], 1), jvar(da[2], 2), cos_half, sinc_half)
-    QB = local_quaternion(qb, jvar(db[0], 3), jvar(db[1], 4), jvar(db[2], 5), cos_half, sinc_half)
+    QA = local_quaternion(qa, jvar(da[0], 0), jvar(da[1], 1), jvar(da[2], 2), cos_half, sinc_half, terms)
+    QB = local_quaternion(qb, jvar(db[0], 3), jvar(db[1], 4), jvar(db[2], 5), cos_half, sinc_half, terms)
     # Q = conj(QA) (x) QB
     w = jadd(jadd(jadd(jmul(QA.w, QB.w), jmul(QA.x, QB.x)), jmul(QA.y, QB.y)), jmul(QA.z, QB.z))
     x = jadd(jsub(jsub(jmul(QA.w, QB.x), jmul(QA.x, QB.w)), jmul(QA.y, QB.z)), jmul(QA.z, QB.y))

@@ -48,13 +48,14 @@ class Workspace:
         wp.launch(K.node_terms_kernel, dim=m.segments, device=DEVICE,
                   inputs=[self.quats, self.dq, self.clamp, self.lengths, self.weights, m.kappa0,
                           m.twist_stiffness, float(alpha), m.h, self.cos_half, self.sinc_half,
-                          self.asin_series, M._ASIN_SERIES_MAX_U, self.out_e, self.out_g, self.out_h,
+                          self.asin_series, M._ASIN_SERIES_MAX_U,
+                          M.CENTRED_TERMS if dq is None else len(M._COS_HALF), self.out_e, self.out_g, self.out_h,
                           self.out_ga])
         return self.out_e.numpy().copy(), self.out_g.numpy().copy(), self.out_h.numpy().copy()
 
-    def node_terms_alpha(self, quats: np.ndarray, alpha: float):
+    def node_terms_alpha(self, quats: np.ndarray, alpha: float, dq: np.ndarray | None = None):
         """:meth:`node_terms` plus the local gradients of gravity per unit alpha (N, 6) (dg/dalpha)."""
-        e, g, h = self.node_terms(quats, alpha)
+        e, g, h = self.node_terms(quats, alpha, dq)
         return e, g, h, self.out_ga.numpy().copy()
 
 

@@ -114,6 +114,11 @@ _SINC_HALF = [(-1.0) ** k / (2.0 * 4.0**k * math.factorial(2 * k + 1)) for k in 
 # edges); 10 terms leave < 1e-20 there. Above it the closed form is exact and well conditioned.
 _ASIN_SERIES = [math.factorial(2 * k) / (4.0**k * math.factorial(k) ** 2 * (2 * k + 1)) for k in range(10)]
 _ASIN_SERIES_MAX_U = 1e-2
+# At the chart's centre (dq = 0) r^2 is a jet with zero value and gradient: every power r^(2k),
+# k >= 2, has zero value, gradient and Hessian there, so two terms of the exponential's series
+# give its exact jets (the relaxation always differentiates at the centre; the tests at dq != 0
+# use the full series).
+CENTRED_TERMS = 2
 
 
 def check_poisson(nu) -> float:
@@ -251,13 +256,13 @@ def apply_step(model: Rod3DModel, quats, dq) -> np.ndarray:
 
 
 # ----------------------------------------------------------------------------- the energy on jets
-def _local_quaternion(qa, coords):
+def _local_quaternion(qa, coords, terms: int = len(_COS_HALF)):
     """Jets of q_a exp((rho1, rho2, 0)/2) exp((0, 0, theta)/2) for constant q_a (M, 4) and jets
-    coords = (rho1, rho2, theta)."""
+    coords = (rho1, rho2, theta); the exponential's series truncated to ``terms`` terms."""
     r1, r2, th = coords
     rr = r1 * r1 + r2 * r2
-    C = J.series(rr, _COS_HALF)
-    S = J.series(rr, _SINC_HALF)
+    C = J.series(rr, _COS_HALF[:terms])
+    S = J.series(rr, _SINC_HALF[:terms])
     ct, st = (0.5 * th).cos(), (0.5 * th).sin()
     # (C, S r1, S r2, 0) (x) (ct, 0, 0, st)
     p = (C * ct, S * (r1 * ct + r2 * st), S * (r2 * ct - r1 * st), C * st)
@@ -304,8 +309,9 @@ def _node_jets(model: Rod3DModel, q: np.ndarray, alpha: float, dq=None, *, V: in
         xs = J.variables(vals)
     else:
         xs = [J.constant(vals[:, k], 0) for k in range(6)]
-    QA = _local_quaternion(qa, xs[:3])
-    QB = _local_quaternion(qb, xs[3:])
+    terms = CENTRED_TERMS if dq is None else len(_COS_HALF)
+    QA = _local_quaternion(qa, xs[:3], terms)
+    QB = _local_quaternion(qb, xs[3:], terms)
     # The clamp's frame is fixed: its coordinates are zero and its derivatives are dropped on assembly.
     aw, ax, ay, az = QA
     bw, bx, by, bz = QB
@@ -391,11 +397,10 @@ def assemble_banded(model: Rod3DModel, local_h: np.ndarray) -> np.ndarray:
     base = 3 * (np.arange(N) - 1)  # global index of the stencil's local coordinate 0
     for a in range(6):
         for b in range(a, 6):
-            rows = base + a
-            cols = base + b
-            keep = rows >= 0  # node 0: the clamp's coordinates are not unknowns
-            # each (row, col) appears once per stencil term: plain fancy-index accumulation
-            np.add.at(ab, (u + rows[keep] - cols[keep], cols[keep]), local_h[keep, a, b])
+            # node 0: the clamp's coordinates (a < 3) are not unknowns
+            k0 = 1 if a < 3 else 0
+            # for one (a, b) the columns base + b of different stencils are distinct: plain +=
+            ab[u + a - b, base[k0:] + b] += local_h[k0:, a, b]
     return ab
 
 

@@ -256,6 +256,7 @@ def run_ramp3d(n, segments, params: Ramp3DParams, *, relax_params: Relax3DParams
         if not (r.success and r.stable):
             return result("failed", f"the rest shape did not relax to a stable equilibrium: {r.message}")
         cur = run.record(r, "up")
+        cur_tangent = r.tangent
         path = params.path
         for leg in range(len(path) - 1):
             direction = _direction(path, leg)
@@ -264,7 +265,7 @@ def run_ramp3d(n, segments, params: Ramp3DParams, *, relax_params: Relax3DParams
             step = params.step
             while (end - cur.alpha) * sign > 0:
                 loc = params.fold_tol * max(abs(cur.alpha), 1.0)
-                t = run.tangent(cur.quats, cur.alpha)
+                t = cur_tangent if cur_tangent is not None else run.tangent(cur.quats, cur.alpha)
                 d = min(step, abs(end - cur.alpha))
                 if t is not None and np.max(np.abs(t)) * d > params.max_predictor:
                     d = max(params.max_predictor / np.max(np.abs(t)), min(loc, d))
@@ -277,6 +278,7 @@ def run_ramp3d(n, segments, params: Ramp3DParams, *, relax_params: Relax3DParams
                 continuous = dev <= params.continuity_tol
                 if rr.stable and continuous:
                     cur = run.record(rr, direction)
+                    cur_tangent = rr.tangent
                     step = min(params.step, step * params.growth)
                     continue
                 if abs(a - cur.alpha) > loc:
@@ -305,6 +307,7 @@ def run_ramp3d(n, segments, params: Ramp3DParams, *, relax_params: Relax3DParams
                 for ob in run.observers:
                     ob.on_jump(ev, model)
                 cur = after
+                cur_tangent = land.tangent
                 step = params.step
     except _Failed as exc:
         return result("failed", str(exc))

@@ -103,7 +103,7 @@ class Relax3DResult:
     ``min_eigenvalue`` the lowest eigenvalue of H/h; ``escapes`` how many saddles were left (each
     along its lowest mode, ``escape_signs`` the mirror image taken: +1 for the +z image);
     ``tip`` (3,) the free end; ``max_out_of_plane`` max |z| of the nodes; ``max_twist`` the largest
-    |m_i| / l_i [rad/L]."""
+    |m_i| / l_i [rad/L]; ``energy`` [K/L]."""
 
     status: str
     success: bool
@@ -123,6 +123,8 @@ class Relax3DResult:
     tip: np.ndarray = field(default_factory=lambda: np.zeros(3))
     max_out_of_plane: float = 0.0
     max_twist: float = 0.0
+    # (3N,) dq/dalpha at a stable end state (None otherwise): the ramps' predictor
+    tangent: np.ndarray | None = field(default=None, repr=False)
 
     @property
     def converged(self) -> bool:
@@ -145,8 +147,16 @@ class Evaluator:
 
     def terms(self, q, alpha, dq=None):
         if self.backend == "warp":
-            return self._ws.node_terms(q, alpha, dq)
+            e, g, h, ga = self._ws.node_terms_alpha(q, alpha, dq)
+            self._last = (np.array(q, copy=True), ga)
+            return e, g, h
         return M.node_derivatives(self.model, q, alpha, dq)
+
+    def evaluate(self, q, alpha):
+        """(energy, gradient (3N,), upper banded Hessian (6, 3N)) at the chart's centre q, from one
+        evaluation of the node terms."""
+        e, g, h = self.terms(q, alpha)
+        return float(np.sum(e)), M.assemble_gradient(self.model, g), M.assemble_banded(self.model, h)
 
     def energy(self, q, alpha) -> float:
         # The line search's energy is the numpy sum of the node terms' values in both backends
@@ -157,6 +167,9 @@ class Evaluator:
     def load_gradient(self, q) -> np.ndarray:
         """(3N,) dg/dalpha at q (the gravity term's gradient per unit alpha)."""
         if self.backend == "warp":
+            last = getattr(self, "_last", None)
+            if last is not None and np.array_equal(last[0], q):
+                return M.assemble_gradient(self.model, last[1])  # the kernel's last launch had it
             return M.assemble_gradient(self.model, self._ws.node_terms_alpha(q, 0.0)[3])
         return M.gradient_alpha(self.model, q)
 
@@ -262,47 +275,48 @@ def _plain_newton_residual(ab, g) -> float:
 
 def _descend(ev: Evaluator, q, alpha, params, budget: int):
     """Modified Newton from q until converged (at a minimum or a gradient-free saddle), stalled,
-    diverged or ``budget`` iterations. Returns (status, message, q, E, residual, iterations)."""
-    E = ev.energy(q, alpha)
+    diverged or ``budget`` iterations. Each trial point is evaluated once (energy, gradient and
+    Hessian together); an accepted trial's derivatives serve the next iteration. Returns
+    (status, message, q, E, ab, residual, iterations), ab the Hessian at the returned q."""
+    E, g, ab = ev.evaluate(q, alpha)
     residual = math.inf
     for it in range(1, budget + 1):
-        g, ab = ev.gradient_hessian(q, alpha)
         if not (np.all(np.isfinite(g)) and np.all(np.isfinite(ab)) and math.isfinite(E)):
-            return "diverged", f"non-finite energy, gradient or Hessian at iteration {it}", q, E, residual, it
+            return "diverged", f"non-finite energy, gradient or Hessian at iteration {it}", q, E, ab, residual, it
         step, unshifted = _shifted_step(ab, g, params)
         if step is None:
-            return "diverged", f"no positive definite shift of the Hessian at iteration {it}", q, E, residual, it
+            return "diverged", f"no positive definite shift of the Hessian at iteration {it}", q, E, ab, residual, it
         residual = float(np.max(np.abs(step)))
         if residual < params.tol:
             if unshifted:
-                return "converged", "", q, E, residual, it
+                return "converged", "", q, E, ab, residual, it
             # Near a saddle whose gradient has no component along its negative directions (a
             # planar state past its out-of-plane onset) the shift damps every component of the
             # step: finish with plain Newton steps, which converge there quadratically.
             plain = _plain_newton_step(ab, g)
             if plain is None:
-                return "stalled", "singular Hessian at a saddle", q, E, residual, it
+                return "stalled", "singular Hessian at a saddle", q, E, ab, residual, it
             residual = float(np.max(np.abs(plain)))
             if residual < params.tol:
-                return "converged", "", q, E, residual, it
+                return "converged", "", q, E, ab, residual, it
             step = plain
         if residual > params.max_step:
             step = step * (params.max_step / residual)
         for _ in range(params.max_halvings):
             qn = M.apply_step(ev.model, q, step)
-            En = ev.energy(qn, alpha)
+            En, gn, abn = ev.evaluate(qn, alpha)
             if math.isfinite(En) and En <= E + params.energy_floor * (abs(E) + 1.0):
                 break
             step = 0.5 * step
         else:
             residual = _plain_newton_residual(ab, g)
             if residual < params.tol:
-                return "converged", "", q, E, residual, it
+                return "converged", "", q, E, ab, residual, it
             return ("stalled", f"no energy-decreasing step at iteration {it} (Newton step {residual:.3g} rad)",
-                    q, E, residual, it)
-        q, E = qn, En
+                    q, E, ab, residual, it)
+        q, E, g, ab = qn, En, gn, abn
     return ("max_iterations", f"no convergence in {params.max_iterations} Newton iterations (last step "
-            f"{residual:.3g} rad)", q, E, residual, budget)
+            f"{residual:.3g} rad)", q, E, ab, residual, budget)
 
 
 def relax3d(model: M.Rod3DModel, alpha: float, quats0, *, params: Relax3DParams | None = None) -> Relax3DResult:
@@ -315,9 +329,9 @@ def relax3d(model: M.Rod3DModel, alpha: float, quats0, *, params: Relax3DParams 
     q = M._check_quats(model, quats0).copy()
     used, escapes, signs = 0, 0, []
     while True:
-        status, message, q, E, residual, it = _descend(ev, q, alpha, params, params.max_iterations - used)
+        status, message, q, E, ab, residual, it = _descend(ev, q, alpha, params, params.max_iterations - used)
         used += it
-        index, lam = (banded_stability(ev.hessian(q, alpha), model.h) if status == "converged" else (-1, math.nan))
+        index, lam = (banded_stability(ab, model.h) if status == "converged" else (-1, math.nan))
         if not (status == "converged" and index > 0 and params.escape and escapes < params.max_escapes
                 and used < params.max_iterations):
             break
@@ -329,8 +343,14 @@ def relax3d(model: M.Rod3DModel, alpha: float, quats0, *, params: Relax3DParams 
     if status == "converged":
         message = ("converged to a stable equilibrium" if index == 0 else
                    f"converged to an UNSTABLE equilibrium (Morse index {index})")
-    return _result(model, q, alpha, status, message, E, residual, used, index, lam, escapes, tuple(signs),
-                   time.perf_counter() - t0)
+    tangent = None
+    if status == "converged" and index == 0:
+        # the branch tangent dq/dalpha = -H^-1 dg/dalpha at the end state (a ramp's predictor)
+        tangent = linalg.cho_solve_banded((linalg.cholesky_banded(ab, lower=False), False), -ev.load_gradient(q))
+    res = _result(model, q, alpha, status, message, E, residual, used, index, lam, escapes, tuple(signs),
+                  time.perf_counter() - t0)
+    res.tangent = tangent
+    return res
 
 
 def _result(model, q, alpha, status, message, E, residual, it, index, lam, escapes, signs, wall) -> Relax3DResult:
