@@ -16,6 +16,8 @@ Discrete elastic rod (edge-angle DER, dynamic relaxation in Warp CPU kernels): d
 Load ramps: drod.ramp
     run_ramp, RampParams, RampResult, compare_jumps, expected_jumps, richardson,
     load_scenario, Scenario
+3D discrete elastic rod (leaves the plane, twists; Warp kernel + banded Newton): drod.rod3d
+    Rod3DModel, relax3d, Relax3DParams, out_of_plane_onset, run_ramp3d, Ramp3DParams
 """
 
 from __future__ import annotations
@@ -52,6 +54,12 @@ _WHERE = {
     "richardson": "drod.ramp",
     "load_scenario": "drod.ramp",
     "Scenario": "drod.ramp",
+    "Rod3DModel": "drod.rod3d",
+    "relax3d": "drod.rod3d",
+    "Relax3DParams": "drod.rod3d",
+    "out_of_plane_onset": "drod.rod3d",
+    "run_ramp3d": "drod.rod3d",
+    "Ramp3DParams": "drod.rod3d",
 }
 
 __all__ = ["__version__", *_WHERE]
