@@ -200,8 +200,8 @@ def test_out_of_plane_compliance_of_rest_arc_converges_to_castigliano(nu):
         compliance = c @ linalg.solveh_banded(M.hessian_banded(m, q, 0.0), c)
         errors.append(abs(compliance - exact))
     order = np.polyfit(np.log([25, 50, 100, 200]), np.log(errors), 1)[0]
-    assert -2.05 < order < -1.95  # second order (measured -1.98 to -1.99)
-    assert errors[-1] < 2e-3 * exact  # and small: 0.7-1.2e-3 relative at N = 200 (measured)
+    assert -2.05 < order < -1.95  # second order (fitted -1.96 to -1.97; successive orders 1.90 -> 1.99)
+    assert errors[-1] < 2e-3 * exact  # and small: 1.2-1.7e-3 relative at N = 200 (measured)
 
 
 # ----------------------------------------------------------------------------- equilibria
