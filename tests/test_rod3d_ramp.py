@@ -134,3 +134,11 @@ def test_cli_3d_ramp_writes_its_files(tmp_path):
     head = (out / "equilibria.csv").read_text().splitlines()[0].split(",")
     assert "tip_z" in head and "min_distance_d" in head and "passes_through" in head
     assert main(["ramp", str(scen), "--out", str(out), "--resume", "--quiet"]) == 2
+    # the recording holds the 3D view and the out-of-plane scalars, one rod per equilibrium
+    from rerun.chunk import RrdReader
+
+    paths = {}
+    for chunk in RrdReader(out / "ramp.rrd").stream():
+        paths[chunk.entity_path] = paths.get(chunk.entity_path, 0) + 1
+    for entity in ("/world/rod", "/world/rest_plane", "/scalars/tip_z", "/scalars/max_twist", "/events/jumps"):
+        assert entity in paths, (entity, sorted(paths))

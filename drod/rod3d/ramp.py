@@ -238,7 +238,7 @@ def run_ramp3d(n, segments, params: Ramp3DParams, *, relax_params: Relax3DParams
     if not allow_coarse:
         from drod.der.model import check_resolution  # the planar DER's resolution rule, public module
 
-        check_resolution(n, segments, params.path and max(params.path))
+        check_resolution(n, segments, max(params.path))
     for ob in observers:
         if not (callable(getattr(ob, "on_equilibrium", None)) and callable(getattr(ob, "on_jump", None))):
             raise ValueError(f"observers must have on_equilibrium and on_jump methods, got {ob!r}")

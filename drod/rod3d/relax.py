@@ -56,8 +56,9 @@ class Relax3DParams:
     # Newton-step tolerance [rad]: the planar DER's default (drod.der.RelaxParams.tol), 1e4 below
     # the O(h^2) discretisation error at N = 400, and 1e5 above the float64 floor of the step.
     tol: float = 1e-10
-    # Newton iterations per relaxation. From a neighbouring load step 4-8 suffice; from the planar
-    # saddle after an escape, 30-80 were measured (n = 2, N = 100); 400 only bites on a stall.
+    # Newton iterations per relaxation. From a neighbouring load step 3-5 suffice (the n = 2 ramp
+    # of results/rod3d/bench.md: 1937 iterations for 519 relaxations); from the rest shape at
+    # alpha = 60 with an escape, 15 (n = 2, N = 100); 400 only bites on a stall.
     max_iterations: int = 400
     # Largest step component [rad]: a rotation of an edge by at most 0.3 rad keeps the chart's
     # series (drod/rod3d/model.py) far inside its range and stops a shifted Newton step from
