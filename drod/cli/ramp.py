@@ -104,6 +104,10 @@ def run(args) -> int:
     from drod.ramp.scenario import load_scenario
 
     sc = load_scenario(args.scenario)
+    if sc.rod.model == "3d":  # the 3D rod's ramp (drod.rod3d): its own engine, files and figure
+        from drod.cli.ramp3d import run3d
+
+        return run3d(args, sc)
     out = Path(args.out) if args.out else safe_out_dir("out", sc.name)
     if sc.reference.compare:  # the reference branch it is held against must be computable
         from drod.cli.limits import check_reference
