@@ -42,13 +42,54 @@ from typing import Callable
 
 import numpy as np
 
+from drod.fit.problem import (ModelFailure, PieceModels, PlacementProblem, SolveFailure, bounds, coarse_alphas,
+                              mad_sigma, sampler, solve)
+from drod.fit.uncertainty import (CHI2_1_95, autocorr_tau, combine_interval, jackknife, piece_profiles,
+                                  profile_interval)
+
 __all__ = ["FitParams", "Centreline", "Placement", "PieceFit", "FitResult", "fit_centreline",
-           "read_centreline_csv", "young_modulus", "STANDARD_GRAVITY"]
+           "read_centreline_csv", "young_modulus", "STANDARD_GRAVITY", "FIT_STATUSES", "FitError", "FitRefused",
+           "FitFailed"]
 
 # m/s^2, the conventional value (CGPM 1901); local g differs by < 0.3 %
 STANDARD_GRAVITY = 9.80665
-# chi-square quantile, 1 degree of freedom, 95 %
-_CHI2_1_95 = 3.841458820694124
+
+# The fit's statuses, the one list (FitResult.status and FitError.status): status -> (success,
+# meaning). A success is returned as a FitResult; a failure is raised as a FitError, which is a
+# ValueError for a refusal of the input (exit 2 in the CLI) and a RuntimeError for a numerical
+# failure (exit 1).
+FIT_STATUSES = {
+    "fitted": (True, "alpha, piece and interval from converged fits; every jackknife block refitted"),
+    "interval_flagged": (True, "alpha and piece fitted; the interval crossed profile points with no stable "
+                               "equilibrium or an unconverged placement (counted inside: widened, never "
+                               "narrowed) or jackknife blocks that failed (listed)"),
+    "bad_input": (False, "n <= 0, too few points, coincident points, a scale <= 0"),
+    "unordered": (False, "the points are not one curve in order along the filament"),
+    "no_equilibrium": (False, "the best fit misses the points (RMS, inliers) or no stable piece could be fitted"),
+    "at_bound": (False, "the best fit needs the largest rotation, a scale on its bound or runs into the "
+                        "search limit in alpha"),
+    "not_converged": (False, "the final least squares did not converge within max_nfev"),
+    "reference_failed": (False, "the reference continuation failed"),
+}
+
+
+class FitError(Exception):
+    """A fit that gave no answer: ``status`` (a failure of :data:`FIT_STATUSES`), ``message``."""
+
+    def __init__(self, status: str, message: str):
+        if status not in FIT_STATUSES or FIT_STATUSES[status][0]:
+            raise ValueError(f"not a failure status of the fit: {status!r}")
+        super().__init__(message)
+        self.status, self.message, self.success = status, message, False
+
+
+class FitRefused(FitError, ValueError):
+    """The input fits no equilibrium or is unusable (statuses bad_input, unordered,
+    no_equilibrium, at_bound)."""
+
+
+class FitFailed(FitError, RuntimeError):
+    """A numerical failure (statuses not_converged, reference_failed)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -122,6 +163,15 @@ class FitParams:
     # least_squares budgets
     max_nfev_coarse: int = 30
     max_nfev: int = 200
+    # order along the filament: the polyline through the points in their order must be at most
+    # max_order_length_ratio x their Euclidean minimum spanning tree. Measured on digitised
+    # centrelines (n = 0.5-3, alpha = 10-400, 2 px spacing): 1.00-1.19 in order with 0.5 px
+    # noise, up to 2.07 with 4 px noise; sorted by x 23-260, shuffled 55-370
+    max_order_length_ratio: float = 5.0
+    # ... and an unordered set is put in order only when every point hangs off the tree's
+    # longest path by at most order_spur_factor x the tree's median edge (noise of 2 px at 2 px
+    # spacing makes spurs of ~1-2 edges; a crossing strand makes spurs of ~100)
+    order_spur_factor: float = 5.0
 
     def __post_init__(self):
         for f in dataclasses.fields(self):
@@ -140,6 +190,9 @@ class Centreline:
     points: np.ndarray
     segment: np.ndarray
     diameter_px: float | None = None
+    # True when the points were put in order along the curve (Centreline.from_points, a CSV
+    # whose points were not in order)
+    reordered: bool = False
 
     def __post_init__(self):
         p = np.asarray(self.points, float)
@@ -164,6 +217,27 @@ class Centreline:
         seg = np.concatenate([[0], np.cumsum(d > gap_factor * max(med, 1e-9))])
         return cls(p, seg.astype(int), diameter_px)
 
+    @classmethod
+    def from_points(cls, points, *, params: "FitParams | None" = None, diameter_px=None) -> "Centreline":
+        """Points along the filament in order, or in any order (sorted by x, shuffled) when the
+        order along the curve is unambiguous (:func:`order_along_curve`; ``reordered`` is then
+        True). Raises FitRefused (status "unordered") when the points are not in order and their
+        order is ambiguous (a curve that crosses or passes close to itself)."""
+        prm = params if params is not None else FitParams()
+        p = np.asarray(points, float)
+        if p.ndim != 2 or p.shape[1] != 2:
+            raise ValueError(f"centreline points must have shape (N, 2), got {p.shape}")
+        why = order_problem(p, max_length_ratio=prm.max_order_length_ratio)
+        if why is None:
+            return cls.from_ordered(p, gap_factor=prm.gap_factor, diameter_px=diameter_px)
+        order, why2 = order_along_curve(p, spur_factor=prm.order_spur_factor,
+                                        max_length_ratio=prm.max_order_length_ratio)
+        if order is None:
+            raise FitRefused("unordered", f"the points are not in order along the filament ({why}) and cannot be "
+                                          f"put in order: {why2}; give them in order from one end to the other")
+        c = cls.from_ordered(p[order], gap_factor=prm.gap_factor, diameter_px=diameter_px)
+        return dataclasses.replace(c, reordered=True)
+
     @property
     def path_length(self) -> float:
         """Length of the polyline through the points in order, gaps bridged straight (px),
@@ -182,9 +256,11 @@ class Centreline:
         return float(np.sum(np.hypot(*np.diff(np.array(kept), axis=0).T)))
 
 
-def read_centreline_csv(path, *, gap_factor: float = 4.0) -> Centreline:
+def read_centreline_csv(path, *, gap_factor: float = 4.0, params: "FitParams | None" = None) -> Centreline:
     """A centreline CSV with header ``x,y`` (more columns allowed; a ``used`` column of 0/1, as
-    drod fit writes, keeps only used points), image pixels, in order along the filament."""
+    drod fit writes, keeps only used points), image pixels, in order along the filament; points
+    in another order (sorted by x, shuffled) are put in order where that is unambiguous
+    (``reordered`` True), else FitRefused (status "unordered", naming the file)."""
     import csv
 
     with open(path, newline="") as fh:
@@ -209,7 +285,99 @@ def read_centreline_csv(path, *, gap_factor: float = 4.0) -> Centreline:
         if iu is not None and r[iu].strip().lower() in ("0", "false", "no"):
             continue
         pts.append((x, y))
-    return Centreline.from_ordered(np.array(pts, float).reshape(-1, 2), gap_factor=gap_factor)
+    prm = dataclasses.replace(params if params is not None else FitParams(), gap_factor=gap_factor)
+    try:
+        return Centreline.from_points(np.array(pts, float).reshape(-1, 2), params=prm)
+    except FitRefused as exc:
+        raise FitRefused(exc.status, f"{path}: {exc.message}") from None
+
+
+def _emst(points):
+    """The Euclidean minimum spanning tree of points (N, 2): a scipy sparse matrix (N, N) of edge
+    lengths (upper triangle), from the Delaunay triangulation (which holds every EMST edge).
+    Duplicate points are joined by zero-length edges implicitly (they are merged first)."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import minimum_spanning_tree
+    from scipy.spatial import Delaunay, QhullError
+
+    try:
+        tri = Delaunay(points, qhull_options="QJ")  # QJ: joggle collinear/duplicate points
+    except (QhullError, ValueError):
+        order = np.lexsort((points[:, 1], points[:, 0]))  # collinear: the line in order
+        i, j = order[:-1], order[1:]
+    else:
+        s = tri.simplices
+        i = np.concatenate([s[:, 0], s[:, 1], s[:, 2]])
+        j = np.concatenate([s[:, 1], s[:, 2], s[:, 0]])
+    a, b = np.minimum(i, j), np.maximum(i, j)
+    key = np.unique(a.astype(np.int64) * len(points) + b)
+    a, b = key // len(points), key % len(points)
+    w = np.hypot(*(points[a] - points[b]).T) + 1e-12  # > 0: a zero weight is "no edge" to scipy
+    g = coo_matrix((w, (a, b)), shape=(len(points), len(points))).tocsr()
+    return minimum_spanning_tree(g)
+
+
+def order_problem(points, *, max_length_ratio: float) -> str | None:
+    """Why ``points`` (N, 2) are not in order along one curve, or None if they are: the polyline
+    through them in the given order is longer than ``max_length_ratio`` x their Euclidean minimum
+    spanning tree (the shortest network joining them, which follows the curve whatever the order;
+    gaps are bridged by both). Points in order along a curve give a ratio near 1 (pixel noise adds
+    the zig-zag of neighbouring points); sorted by x or shuffled, the polyline jumps between
+    strands and the ratio is many times larger."""
+    p = np.asarray(points, float)
+    if len(p) < 3:
+        return None
+    ratio = _order_length_ratio(p)
+    if ratio > max_length_ratio:
+        return (f"the path through the points in their order is {ratio:.3g} times the length of the shortest "
+                f"network joining them (at most {max_length_ratio:g} for a curve in order)")
+    return None
+
+
+def _order_length_ratio(p):
+    poly = float(np.sum(np.hypot(*np.diff(p, axis=0).T)))
+    tree = float(_emst(p).sum())
+    return poly / max(tree, 1e-300)
+
+
+def order_along_curve(points, *, spur_factor: float, max_length_ratio: float):
+    """(order (N,) int, None) putting ``points`` (N, 2) in order along the curve when that order
+    is unambiguous, else (None, why). The order is the longest path of the Euclidean minimum
+    spanning tree (its two ends are the curve's ends); every other point must hang off that path
+    by at most ``spur_factor`` x the tree's median edge (pixel noise makes such short spurs). A
+    curve that crosses or touches itself, or has gaps where a strand passes close, makes long
+    branches: its order is ambiguous."""
+    from scipy.sparse.csgraph import dijkstra
+
+    p = np.asarray(points, float)
+    if len(p) < 3:
+        return np.arange(len(p)), None
+    t = _emst(p)
+    edge = float(np.median(t.data)) if t.nnz else 0.0
+    t = t + t.T
+    d0 = dijkstra(t, indices=0)
+    a = int(np.argmax(np.where(np.isfinite(d0), d0, -1.0)))
+    da, pred = dijkstra(t, indices=a, return_predecessors=True)
+    b = int(np.argmax(np.where(np.isfinite(da), da, -1.0)))
+    path = [b]
+    while path[-1] != a:
+        path.append(int(pred[path[-1]]))
+    path = np.array(path[::-1])
+    # sources: the path node each point hangs from
+    dist, _, src = dijkstra(t, indices=path, min_only=True, return_predecessors=True)
+    spur = float(np.max(dist))
+    if spur > spur_factor * max(edge, 1e-300):
+        return None, (f"the points branch off one curve by up to {spur:.3g} px ({spur / max(edge, 1e-300):.3g} "
+                      f"point spacings; a curve crossing or passing close to itself): its order is ambiguous")
+    pos = np.empty(len(p))
+    pos[path] = np.arange(len(path), dtype=float)
+    where = pos[src] + 0.5 * dist / max(float(np.max(dist)), 1e-300)
+    where[path] = np.arange(len(path), dtype=float)
+    order = np.argsort(where, kind="stable")
+    why = order_problem(p[order], max_length_ratio=max_length_ratio)
+    if why is not None:
+        return None, why
+    return order, None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -240,188 +408,6 @@ class Placement:
         c, s = math.cos(self.phi), math.sin(self.phi)
         dx, dy = p_img[..., 0] - self.c_up[0], -p_img[..., 1] - self.c_up[1]
         return np.stack([self.sigma * (c * dx + s * dy), -s * dx + c * dy], axis=-1) / self.k
-
-
-class _Model:
-    """The model at one alpha on one piece: polyline (S, 2) in L, its d/dalpha, a k-d tree."""
-
-    def __init__(self, sol, dtheta, sampler, samples):
-        from scipy.spatial import cKDTree
-
-        g = sol.grid
-        th = sol.theta_nodes
-        xs, ys = g.Q @ np.cos(th), g.Q @ np.sin(th)
-        dxs, dys = g.Q @ (-np.sin(th) * dtheta), g.Q @ (np.cos(th) * dtheta)
-        vals = sampler @ np.stack([xs, ys, dxs, dys], axis=1)
-        self.sol = sol
-        self.alpha = sol.alpha
-        self.dtheta = dtheta
-        self.m = np.ascontiguousarray(vals[:, :2])
-        self.dm = np.ascontiguousarray(vals[:, 2:])
-        self.s = np.linspace(0.0, 1.0, samples)
-        self.tree = cKDTree(self.m)
-
-    def project(self, q):
-        """Feet of q (N, 2) on the polyline: (foot (N,2), d foot/d alpha (N,2), unit u (N,2),
-        foot arclength s (N,))."""
-        m = self.m
-        S = m.shape[0]
-        _, j = self.tree.query(q)
-        best = None
-        for a in (np.maximum(j - 1, 0), np.minimum(j, S - 2)):
-            b = a + 1
-            e = m[b] - m[a]
-            ee = np.maximum(np.einsum("ij,ij->i", e, e), 1e-300)
-            t = np.clip(np.einsum("ij,ij->i", q - m[a], e) / ee, 0.0, 1.0)
-            f = m[a] + t[:, None] * e
-            d2 = np.einsum("ij,ij->i", q - f, q - f)
-            cand = (d2, a, t, f, e)
-            if best is None:
-                best = cand
-            else:
-                sel = cand[0] < best[0]
-                best = tuple(np.where(sel[:, None], c, bb) if np.ndim(c) == 2 else np.where(sel, c, bb)
-                             for c, bb in zip(cand, best))
-        d2, a, t, f, e = best
-        a = a.astype(int)
-        df = self.dm[a] + t[:, None] * (self.dm[a + 1] - self.dm[a])
-        en = e / np.sqrt(np.maximum(np.einsum("ij,ij->i", e, e), 1e-300))[:, None]
-        u = np.stack([-en[:, 1], en[:, 0]], axis=1)
-        cap = ((a == 0) & (t <= 0.0)) | ((a == S - 2) & (t >= 1.0))
-        if np.any(cap):
-            w = q[cap] - f[cap]
-            nw = np.sqrt(np.maximum(np.einsum("ij,ij->i", w, w), 1e-300))
-            u[cap] = w / nw[:, None]
-        s = self.s[a] + t * (self.s[1] - self.s[0])
-        return f, df, u, s
-
-
-class _PieceModels:
-    """Solutions on one stable piece, cached by alpha; a new alpha starts Newton from the
-    nearest cached one moved along its tangent (a few ms), falling back to the piece's own
-    interpolation (StablePiece.solution_at)."""
-
-    def __init__(self, branch, piece, params: FitParams, sampler):
-        self.branch, self.piece, self.params, self.sampler = branch, piece, params, sampler
-        self.problem = branch.problem()
-        self.cache: dict[float, _Model] = {}
-        lo, hi = piece.alpha_min, piece.alpha_max
-        # stay off the bounding folds, where d theta / d alpha is infinite
-        pad = 1e-6 * max(hi - lo, 1.0)
-        self.lo = lo + (pad if piece.lower_fold is not None else 0.0)
-        self.hi = hi - (pad if piece.upper_fold is not None else 0.0)
-
-    def _tangent(self, th, alpha):
-        J = self.problem.jacobian(th, alpha)
-        return -np.linalg.solve(J, self.problem.jacobian_p(th, alpha))
-
-    def get(self, alpha: float) -> "_Model | None":
-        from drod.reference import Solution
-        from drod.reference.continuation import newton_fixed_p
-
-        alpha = float(min(max(alpha, self.lo), self.hi))
-        hit = self.cache.get(alpha)
-        if hit is not None:
-            return hit
-        sol = None
-        if self.cache:
-            a0 = min(self.cache, key=lambda a: abs(a - alpha))
-            # a warm start is trusted within 2 % of the piece's range (the branch's own points
-            # are further apart); beyond that the piece's interpolation is the safer guess
-            if abs(a0 - alpha) <= 0.02 * max(self.hi - self.lo, 1e-9):
-                m0 = self.cache[a0]
-                th = newton_fixed_p(self.problem, m0.sol.theta_nodes + m0.dtheta * (alpha - a0), alpha,
-                                    tol=1e-9, max_iter=20)  # tol: the reference's own Newton tolerance
-                if th is not None:
-                    sol = Solution(self.branch.n, alpha, th, self.branch.grid)
-        if sol is None:
-            sol = self.piece.solution_at(self.branch, alpha)
-            if sol is None:
-                return None
-        mdl = _Model(sol, self._tangent(sol.theta_nodes, alpha), self.sampler, self.params.samples)
-        if len(self.cache) > 400:
-            self.cache.pop(next(iter(self.cache)))
-        self.cache[alpha] = mdl
-        return mdl
-
-
-def _rot(phi):
-    c, s = math.cos(phi), math.sin(phi)
-    return c, s
-
-
-class _Problem:
-    """Residuals (R) and their Jacobian for one piece, one orientation; parameter vector
-    [alpha?, phi, cx, cy, log k?] (alpha absent at fixed alpha, log k absent at fixed scale)."""
-
-    def __init__(self, p_up, sigma, *, models: _PieceModels, k_guess: float, alpha=None, k=None,
-                 clamp_box=None):
-        self.p = p_up
-        self.sigma = sigma
-        self.models = models
-        self.alpha_fixed = alpha
-        self.k_fixed = k
-        # the scale stays within a factor 10 of the data's path length (a start that is off by
-        # more is not a fit of this filament)
-        prm = models.params
-        self.logk_range = (math.log(k_guess / prm.scale_below), math.log(k_guess * prm.scale_above))
-        self.max_rotation = math.radians(prm.max_rotation_deg)
-        # coarse stage: ((cx, cy), half width) box the clamp must stay in, else None
-        self.clamp_box = clamp_box
-        self._last = None
-
-    def unpack(self, x):
-        i = 0
-        if self.alpha_fixed is None:
-            alpha = x[0]
-            i = 1
-        else:
-            alpha = self.alpha_fixed
-        phi, cx, cy = x[i], x[i + 1], x[i + 2]
-        k = self.k_fixed if self.k_fixed is not None else math.exp(x[i + 3])
-        return alpha, phi, cx, cy, k
-
-    def evaluate(self, x):
-        key = tuple(np.asarray(x, float))
-        if self._last is not None and self._last[0] == key:
-            return self._last[1]
-        alpha, phi, cx, cy, k = self.unpack(x)
-        mdl = self.models.get(alpha)
-        if mdl is None:
-            raise _ModelFailure(alpha)
-        c, s = _rot(phi)
-        dx, dy = self.p[:, 0] - cx, self.p[:, 1] - cy
-        sg = self.sigma
-        q = np.stack([sg * (c * dx + s * dy), -s * dx + c * dy], axis=1) / k
-        f, df, u, sfoot = mdl.project(q)
-        r = k * np.einsum("ij,ij->i", u, q - f)
-        cols = []
-        if self.alpha_fixed is None:
-            cols.append(-k * np.einsum("ij,ij->i", u, df))
-        # d q / d phi (times k): diag(sg,1) dR(-phi)/dphi (p - C)
-        dqphi = np.stack([sg * (-s * dx + c * dy), -c * dx - s * dy], axis=1)
-        cols.append(np.einsum("ij,ij->i", u, dqphi))
-        # d q / d C (times k) = -diag(sg,1) R(-phi)
-        cols.append(-(u[:, 0] * sg * c - u[:, 1] * s))
-        cols.append(-(u[:, 0] * sg * s + u[:, 1] * c))
-        if self.k_fixed is None:
-            cols.append(-k * np.einsum("ij,ij->i", u, f))
-        J = np.stack(cols, axis=1)
-        out = (r, J, sfoot, mdl)
-        self._last = (key, out)
-        return out
-
-    def fun(self, x):
-        return self.evaluate(x)[0]
-
-    def jac(self, x):
-        return self.evaluate(x)[1]
-
-
-class _ModelFailure(Exception):
-    def __init__(self, alpha):
-        super().__init__(f"no stable equilibrium found at alpha = {alpha:g}")
-        self.alpha = alpha
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -471,6 +457,21 @@ class FitResult:
     alpha_search_max: float
     scale_given: bool
     wall_s: float
+    # "fitted" or "interval_flagged" (FIT_STATUSES), and one sentence
+    status: str = "fitted"
+    message: str = ""
+    # profile points whose misfit is unknown (no stable equilibrium or an unconverged placement;
+    # counted inside the interval), the jackknife blocks whose refit failed, and the refit alpha
+    # of each block (NaN where failed)
+    profile_failures: tuple = ()
+    jackknife_failed: tuple = ()
+    jackknife_alphas: tuple = ()
+    # warm starts of the model's Newton rejected because they landed on an unstable state
+    unstable_warm_starts: int = 0
+
+    @property
+    def success(self) -> bool:
+        return FIT_STATUSES[self.status][0]
 
     @property
     def points_used(self) -> int:
@@ -533,113 +534,120 @@ class FitResult:
         return out
 
 
-def _sampler(grid, samples):
-    from numpy.polynomial import chebyshev as C
-
-    s = np.linspace(0.0, 1.0, samples)
-    return C.chebvander(2.0 * s - 1.0, grid.m) @ grid.coefficients(np.eye(grid.m + 1))
-
-
-def _coarse_alphas(models: _PieceModels, prm: FitParams):
-    a_ref = prm.grid_alpha_ref
-    t0, t1 = math.log1p(models.lo / a_ref), math.log1p(models.hi / a_ref)
-    count = max(prm.grid_min, int(math.ceil((t1 - t0) / prm.grid_step)) + 1)
-    return [a_ref * math.expm1(t) for t in np.linspace(t0, t1, count)]
-
-
-def _solve(prob: _Problem, x0, *, lower, upper, loss, f_scale, max_nfev):
-    from scipy.optimize import least_squares
-
-    x0 = np.clip(np.asarray(x0, float), lower, upper)
-    return least_squares(prob.fun, x0, jac=prob.jac, bounds=(lower, upper), loss=loss, f_scale=f_scale,
-                         x_scale="jac", max_nfev=max_nfev, method="trf")
-
-
-def _bounds(prob: _Problem, models: _PieceModels):
-    lo, hi = [], []
-    if prob.alpha_fixed is None:
-        lo.append(models.lo)
-        hi.append(models.hi)
-    rot = prob.max_rotation
-    box = prob.clamp_box
-    if box is None:
-        lo += [-rot, -np.inf, -np.inf]
-        hi += [rot, np.inf, np.inf]
-    else:
-        (c0x, c0y), half = box
-        lo += [-rot, c0x - half, c0y - half]
-        hi += [rot, c0x + half, c0y + half]
-    if prob.k_fixed is None:
-        lo.append(prob.logk_range[0])
-        hi.append(prob.logk_range[1])
-    return np.array(lo), np.array(hi)
-
-
-def _mad_sigma(r):
-    return 1.4826 * float(np.median(np.abs(r - np.median(r)))) if r.size else 0.0
-
-
-def _autocorr_tau(r, segment, max_lag):
-    """Integrated autocorrelation 1 + 2 sum rho_j of residuals along each segment (pooled),
-    summed while rho_j > 0."""
-    r = r - r.mean()
-    var = float(np.mean(r * r))
-    if var <= 0:
-        return 1.0
-    tau = 1.0
-    for j in range(1, max_lag + 1):
-        num, cnt = 0.0, 0
-        same = segment[j:] == segment[:-j]
-        if not np.any(same):
-            break
-        num = float(np.sum((r[j:] * r[:-j])[same]))
-        cnt = int(same.sum())
-        rho = num / cnt / var
-        if rho <= 0:
-            break
-        tau += 2.0 * rho
-    return tau
-
 
 def fit_centreline(centreline: Centreline, n, *, k_px_per_length: float | None = None,
                    params: FitParams | None = None, branch=None,
-                   log: Callable[[str], None] | None = None) -> FitResult:
+                   log: Callable[[str], None] | None = None, uncertainty: bool = True) -> FitResult:
     """Fit the reference model to ``centreline`` for windings ``n``.
 
     ``k_px_per_length``: pixels per filament length L, when known (pixel scale and L both given);
     None fits it. ``branch``: a drod.reference Branch of this n to reuse (its alpha_max bounds
-    the search). Raises ValueError for unusable input: n <= 0, too few points, a curve that fits
-    no stable equilibrium. ``log(msg)`` receives progress lines.
+    the search). ``uncertainty=False`` skips the interval, the jackknife and the per-piece
+    profiles (the interval is then (alpha, alpha) and the status "fitted": for quick comparisons
+    such as :func:`neighbour_n`). Returns a FitResult with ``success`` True (status "fitted" or
+    "interval_flagged", see :data:`FIT_STATUSES`); raises :class:`FitRefused` (a ValueError) for
+    unusable input or a curve that fits no stable equilibrium, :class:`FitFailed` (a
+    RuntimeError) for a numerical failure. ``log(msg)`` receives progress lines.
     """
     from threadpoolctl import threadpool_limits
 
     # the dense solves here are ~100-300 wide: one BLAS thread is fastest (drod.reference's note)
     with threadpool_limits(limits=1, user_api="blas"):
         return _fit_centreline(centreline, n, k_px_per_length=k_px_per_length, params=params,
-                               branch=branch, log=log)
+                               branch=branch, log=log, uncertainty=uncertainty)
 
 
-def _fit_centreline(centreline, n, *, k_px_per_length, params, branch, log):
-    from drod.reference import compute_branch, default_alpha_max
-
+def _fit_centreline(centreline, n, *, k_px_per_length, params, branch, log, uncertainty):
     t_start = time.perf_counter()
     prm = params if params is not None else FitParams()
     say = log if log is not None else (lambda msg: None)
     if isinstance(n, bool) or not isinstance(n, (int, float, np.integer, np.floating)) \
             or not math.isfinite(float(n)) or float(n) <= 0:
-        raise ValueError(f"n (number of windings) must be a finite number > 0, got {n!r}")
+        raise FitRefused("bad_input", f"n (number of windings) must be a finite number > 0, got {n!r}")
     n = float(n)
     pts = np.asarray(centreline.points, float)
     if len(pts) < prm.min_points:
-        raise ValueError(f"too few centreline points: {len(pts)} (at least {prm.min_points} needed)")
+        raise FitRefused("bad_input", f"too few centreline points: {len(pts)} (at least {prm.min_points} needed)")
     span = float(np.max(np.ptp(pts, axis=0)))
     if span <= 0:
-        raise ValueError("the centreline points all coincide")
+        raise FitRefused("bad_input", "the centreline points all coincide")
     if k_px_per_length is not None and not (math.isfinite(k_px_per_length) and k_px_per_length > 0):
-        raise ValueError(f"pixels per length must be > 0, got {k_px_per_length!r}")
+        raise FitRefused("bad_input", f"pixels per length must be > 0, got {k_px_per_length!r}")
+    why = order_problem(pts, max_length_ratio=prm.max_order_length_ratio)
+    if why is not None:
+        raise FitRefused("unordered", f"the centreline is not one curve in order along the filament: {why} "
+                                      "(give the points in order from one end to the other; "
+                                      "Centreline.from_points orders them where the order is unambiguous)")
     p_up = np.stack([pts[:, 0], -pts[:, 1]], axis=1)
     seg = np.asarray(centreline.segment)
     k0 = k_px_per_length if k_px_per_length is not None else max(centreline.path_length, span)
+
+    branch, best, pieces, models_by_piece, problems = _search(n, branch, p_up, k0, k_px_per_length, prm, say)
+    final = _final_fit(n, best, models_by_piece[best.piece], problems[best.piece], p_up, k0, k_px_per_length,
+                       prm, say)
+    prob, x, used, cost, n_used, placement = (final[k] for k in ("prob", "x", "used", "cost", "n_used",
+                                                                   "placement"))
+    alpha_fit = float(x[0])
+    r_used, _, s_used, mdl = prob.evaluate(x)
+    rms = math.sqrt(cost / n_used)
+    sigma2 = cost / max(n_used - x.size, 1)
+    # residuals in data order along the centreline (for the autocorrelation)
+    tau = autocorr_tau(r_used, seg[used], prm.max_lag)
+    threshold = CHI2_1_95 * sigma2 * tau
+    say(f"best: piece {best.piece}, alpha = {alpha_fit:.6g}, rms = {rms:.3g} px, tau = {tau:.3g}")
+    models = models_by_piece[best.piece]
+
+    status, notes = "fitted", []
+    if uncertainty:
+        prof = profile_interval(prob, x, cost, threshold, prm)
+        jack = jackknife(prob, x, s_used, prm)
+        interval = combine_interval(alpha_fit, prof, jack, models.lo, models.hi)
+        if prof.failures:
+            notes.append(f"{len(prof.failures)} profile point(s) had no stable equilibrium or an unconverged "
+                         f"placement (alpha = {', '.join(f'{a:.5g}' for a in prof.failures[:4])}"
+                         f"{', ...' if len(prof.failures) > 4 else ''}; counted inside the interval)")
+        if jack.failed:
+            notes.append(f"jackknife block(s) {', '.join(str(b) for b in jack.failed)} of {prm.jackknife_blocks} "
+                         "failed to refit" + (" (fewer than 3 left: profile interval only)"
+                                              if not math.isfinite(jack.sd) else ""))
+        if notes:
+            status = "interval_flagged"
+        profiles = piece_profiles(pieces, models_by_piece, p_up[used], k0, k_px_per_length, prm,
+                                  best_piece=best.piece, best_points=prof.points, n_used=n_used,
+                                  pack=lambda pf: _pack(pf, k_px_per_length))
+        pts_sorted = sorted(prof.points)
+        interval_profile = (np.array(pts_sorted), np.sqrt(np.array([prof.points[a] for a in pts_sorted]) / n_used))
+        at_fold, prof_iv, jack_sd = prof.at_fold, prof.interval, jack.sd
+        failures, jfailed, jalphas = prof.failures, jack.failed, jack.alphas
+    else:
+        interval = prof_iv = (alpha_fit, alpha_fit)
+        at_fold, jack_sd, profiles = (False, False), math.nan, {}
+        interval_profile = (np.array([alpha_fit]), np.array([rms]))
+        failures, jfailed, jalphas = (), (), ()
+        notes.append("no interval computed (uncertainty=False)")
+
+    # every point's residual and foot at the final placement (used or not)
+    prob_all = problems[best.piece]
+    r_all, _, s_all, _ = prob_all.evaluate(_pack_values(alpha_fit, placement, k_px_per_length))
+    message = (f"piece {best.piece}, alpha = {alpha_fit:.6g}, rms {rms:.3g} px"
+               + ("; " + "; ".join(notes) if notes else ""))
+    return FitResult(n=n, alpha=alpha_fit, alpha_interval=interval, interval_at_fold=at_fold,
+                     profile_interval=prof_iv, jackknife_sd=jack_sd,
+                     piece=best.piece, placement=placement, solution=mdl.sol, centreline=centreline,
+                     residual_px=r_all, used=used, s_foot=s_all, rms_px=rms, sigma_px=math.sqrt(sigma2),
+                     tau=tau, pieces=pieces, profile=profiles, interval_profile=interval_profile,
+                     profile_threshold_rms_px=math.sqrt((cost + threshold) / n_used),
+                     alpha_search_max=float(branch.alpha_max), scale_given=k_px_per_length is not None,
+                     wall_s=time.perf_counter() - t_start, status=status, message=message,
+                     profile_failures=failures, jackknife_failed=jfailed, jackknife_alphas=jalphas,
+                     unstable_warm_starts=sum(m.unstable_warm_starts for m in models_by_piece.values()))
+
+
+def _search(n, branch, p_up, k0, k_fixed, prm, say):
+    """Every stable piece searched on a branch that reaches past the best fit (doubling
+    alpha_max while the best fit sits at its top): (branch, best PieceFit, pieces, models by
+    piece, the all-points problem by piece)."""
+    from drod.reference import compute_branch, default_alpha_max
 
     alpha_max = max(prm.alpha_floor, 1.25 * default_alpha_max(n))
     if branch is not None:
@@ -649,200 +657,68 @@ def _fit_centreline(centreline, n, *, k_px_per_length, params, branch, log):
             say(f"reference branch n = {n:g} up to alpha = {alpha_max:g}")
             branch = compute_branch(n, alpha_max=alpha_max)
             if not branch.success:
-                raise RuntimeError(f"reference continuation failed for n = {n:g}: {branch.message}")
-        result = _fit_on_branch(branch, p_up, seg, centreline, k0, k_px_per_length, prm, say)
-        best = result[0]
+                raise FitFailed("reference_failed", f"reference continuation failed for n = {n:g}: {branch.message}")
+        best, pieces, models_by_piece, problems = _fit_on_branch(branch, p_up, k0, k_fixed, prm, say)
         top = branch.stable_pieces[-1]
-        if (best.piece == top.index and top.upper_fold is None
-                and best.alpha >= (1 - prm.edge_fraction) * top.alpha_max and alpha_max < prm.alpha_cap):
+        at_top = (best.piece == top.index and top.upper_fold is None
+                  and best.alpha >= (1 - prm.edge_fraction) * top.alpha_max)
+        if at_top and alpha_max < prm.alpha_cap:
             alpha_max = min(2.0 * alpha_max, prm.alpha_cap)
             branch = None
             continue
         break
-    best, pieces, models_by_piece, problems = result
-    fit_rms_limit = prm.max_rms_fraction * best.placement.k
-    if best.piece == top.index and top.upper_fold is None and best.alpha >= (1 - prm.edge_fraction) * top.alpha_max:
-        raise ValueError(f"the centreline fits no equilibrium of n = {n:g} up to alpha = {alpha_max:g} "
-                         f"(the best fit runs into the search limit)")
-    # final: inliers, plain least squares, profile interval
-    models = models_by_piece[best.piece]
-    prob_all = problems[best.piece]
-    x = _pack(best, k_px_per_length)
-    r, _, sfoot, _ = prob_all.evaluate(x)
-    sig = _mad_sigma(r)
+    if at_top:
+        raise FitRefused("at_bound", f"the centreline fits no equilibrium of n = {n:g} up to alpha = {alpha_max:g} "
+                                     f"(the best fit runs into the search limit)")
+    return branch, best, pieces, models_by_piece, problems
+
+
+def _final_fit(n, best, models, prob_all, p_up, k0, k_fixed, prm, say):
+    """Inliers of the best piece's fit, refitted by plain least squares to convergence; the
+    refusals of a fit that misses. Returns a dict: prob (inliers, alpha free), x, used (N,),
+    cost (px^2), n_used, placement."""
+    x = _pack(best, k_fixed)
+    r, _, _, _ = prob_all.evaluate(x)
+    sig = mad_sigma(r)
     used = np.abs(r) <= max(prm.reject_mad * sig, prm.reject_floor)
     if used.mean() < prm.min_inlier_fraction or not np.any(used):
-        raise ValueError(f"the centreline fits no equilibrium of n = {n:g}: only {100 * used.mean():.0f} % "
-                         f"of the points lie near the best model (alpha = {best.alpha:.4g})")
-    prob = _Problem(p_up[used], best.placement.sigma, models=models, k_guess=k0, k=k_px_per_length)
-    lo, hi = _bounds(prob, models)
-    sol_ls = _solve(prob, x, lower=lo, upper=hi, loss="linear", f_scale=1.0, max_nfev=prm.max_nfev)
+        raise FitRefused("no_equilibrium", f"the centreline fits no equilibrium of n = {n:g}: only "
+                                           f"{100 * used.mean():.0f} % of the points lie near the best model "
+                                           f"(alpha = {best.alpha:.4g})")
+    prob = PlacementProblem(p_up[used], best.placement.sigma, models=models, k_guess=k0, k=k_fixed)
+    lo, hi = bounds(prob, models)
+    try:
+        sol_ls = solve(prob, x, lower=lo, upper=hi, loss="linear", f_scale=1.0, max_nfev=prm.max_nfev,
+                       converged=True)
+    except SolveFailure as exc:
+        raise FitFailed("not_converged", f"the final fit (piece {best.piece}, alpha near {best.alpha:.4g}) did "
+                                         f"not converge: {exc}") from None
+    except ModelFailure as exc:
+        raise FitFailed("not_converged", f"the final fit (piece {best.piece}) left the piece's solutions: "
+                                         f"{exc}") from None
     x = sol_ls.x
-    r_used, _, _, mdl = prob.evaluate(x)
+    r_used = prob.fun(x)
     n_used = int(used.sum())
-    n_par = x.size
     cost = float(r_used @ r_used)
     rms = math.sqrt(cost / n_used)
-    if rms > fit_rms_limit:
-        raise ValueError(f"the centreline fits no equilibrium of n = {n:g}: the best fit (piece "
-                         f"{best.piece}, alpha = {best.alpha:.4g}) misses the points by {rms:.3g} px RMS, "
-                         f"{100 * rms / best.placement.k:.2g} % of the filament length "
-                         f"(limit {100 * prm.max_rms_fraction:g} %)")
+    if rms > prm.max_rms_fraction * best.placement.k:
+        raise FitRefused("no_equilibrium", f"the centreline fits no equilibrium of n = {n:g}: the best fit (piece "
+                                           f"{best.piece}, alpha = {best.alpha:.4g}) misses the points by "
+                                           f"{rms:.3g} px RMS, {100 * rms / best.placement.k:.2g} % of the filament "
+                                           f"length (limit {100 * prm.max_rms_fraction:g} %)")
     alpha_fit, phi, cx, cy, k = prob.unpack(x)
     if abs(phi) >= prob.max_rotation * (1 - 1e-6):
-        raise ValueError(f"the centreline fits no equilibrium of n = {n:g}: the best fit (piece {best.piece}, "
-                         f"alpha = {alpha_fit:.4g}) needs the largest rotation allowed, "
-                         f"{prm.max_rotation_deg:g} degrees (a level camera is within a few)")
-    if k_px_per_length is None and not (prob.logk_range[0] + 1e-6 < math.log(k) < prob.logk_range[1] - 1e-6):
-        raise ValueError(f"the centreline fits no equilibrium of n = {n:g}: the best fit's size ({k:.4g} px "
-                         f"per length) ends on its bound, {prm.scale_below:g}x below to {prm.scale_above:g}x "
-                         f"above the data's path length")
+        raise FitRefused("at_bound", f"the centreline fits no equilibrium of n = {n:g}: the best fit (piece "
+                                     f"{best.piece}, alpha = {alpha_fit:.4g}) needs the largest rotation allowed, "
+                                     f"{prm.max_rotation_deg:g} degrees (a level camera is within a few)")
+    if k_fixed is None and not (prob.logk_range[0] + 1e-6 < math.log(k) < prob.logk_range[1] - 1e-6):
+        raise FitRefused("at_bound", f"the centreline fits no equilibrium of n = {n:g}: the best fit's size "
+                                     f"({k:.4g} px per length) ends on its bound, {prm.scale_below:g}x below to "
+                                     f"{prm.scale_above:g}x above the data's path length")
     placement = Placement(phi=float(phi), c_up=(float(cx), float(cy)), k=float(k),
                           sigma=best.placement.sigma, clamp_first=best.placement.clamp_first)
-    sigma2 = cost / max(n_used - n_par, 1)
-    # order of the used points along the data (for the autocorrelation)
-    tau = _autocorr_tau(r_used, seg[used], prm.max_lag)
-    threshold = _CHI2_1_95 * sigma2 * tau
-    say(f"best: piece {best.piece}, alpha = {alpha_fit:.6g}, rms = {rms:.3g} px, tau = {tau:.3g}")
+    return {"prob": prob, "x": x, "used": used, "cost": cost, "n_used": n_used, "placement": placement}
 
-    prof_prob = _Problem(p_up[used], placement.sigma, models=models, alpha=alpha_fit, k_guess=k0, k=k_px_per_length)
-    plo, phi_ = _bounds(prof_prob, models)
-    state = {"x": x[1:].copy()}
-    prof_pts: dict[float, float] = {alpha_fit: cost}
-
-    def profile(a):
-        if a in prof_pts:
-            return prof_pts[a]
-        prof_prob.alpha_fixed = a
-        prof_prob._last = None
-        res = _solve(prof_prob, state["x"], lower=plo, upper=phi_, loss="linear", f_scale=1.0,
-                     max_nfev=prm.max_nfev)
-        state["x"] = res.x
-        val = float(2.0 * res.cost)
-        prof_pts[a] = val
-        return val
-
-    edges = []
-    at_fold = []
-    for direction in (+1, -1):
-        bound = models.hi if direction > 0 else models.lo
-        step = prm.interval_step * max(alpha_fit, 1.0)
-        inner, outer = alpha_fit, None
-        state["x"] = x[1:].copy()
-        while True:
-            a = alpha_fit + direction * step
-            if (a - bound) * direction >= 0:
-                a = bound
-            try:
-                val = profile(a)
-            except _ModelFailure:
-                val = math.inf
-            if val - cost > threshold:
-                outer = a
-                break
-            inner = a
-            if a == bound:
-                break
-            step *= 2.0
-        if outer is None:
-            edges.append(bound)
-            at_fold.append(True)
-            continue
-        # bisection between inner (inside) and outer (outside)
-        while abs(outer - inner) > prm.interval_xtol * max(alpha_fit, 1.0):
-            mid = 0.5 * (inner + outer)
-            try:
-                val = profile(mid)
-            except _ModelFailure:
-                val = math.inf
-            if val - cost > threshold:
-                outer = mid
-            else:
-                inner = mid
-        edges.append(0.5 * (inner + outer))
-        at_fold.append(False)
-    interval_profile = (min(edges), max(edges))
-    interval_at_fold = (at_fold[1], at_fold[0])
-
-    # block jackknife: refit with each of `jackknife_blocks` stretches of the centreline (equal
-    # counts of used points in arclength order) left out. Errors that are correlated along the
-    # filament over more than tau points (pixel locking of a centreline, a local misfit of the
-    # physics) move whole blocks, so the spread of these refits sees them where the profile,
-    # which assumes errors independent beyond tau, does not.
-    _, _, s_used, _ = prob.evaluate(x)
-    order = np.argsort(s_used)
-    blocks = np.array_split(order, prm.jackknife_blocks)
-    p_in = p_up[used]
-    jack = []
-    for blk in blocks:
-        keep = np.ones(n_used, bool)
-        keep[blk] = False
-        pj = _Problem(p_in[keep], placement.sigma, models=models, k_guess=k0, k=k_px_per_length)
-        try:
-            rj = _solve(pj, x, lower=lo, upper=hi, loss="linear", f_scale=1.0, max_nfev=prm.max_nfev)
-        except _ModelFailure:
-            continue
-        jack.append(float(rj.x[0]))
-    jack_sd = math.nan
-    interval = interval_profile
-    if len(jack) >= 3:
-        kb = len(jack)
-        jack_sd = math.sqrt((kb - 1) / kb * float(np.sum((np.array(jack) - np.mean(jack)) ** 2)))
-        from scipy.stats import t as student_t
-
-        half = float(student_t.ppf(0.975, kb - 1)) * jack_sd
-        interval = (max(min(interval_profile[0], alpha_fit - half), models.lo),
-                    min(max(interval_profile[1], alpha_fit + half), models.hi))
-
-    # every point's residual and foot at the final placement (used or not)
-    prob_all.alpha_fixed = None
-    prob_all._last = None
-    r_all, _, s_all, _ = prob_all.evaluate(_pack_values(alpha_fit, placement, k_px_per_length))
-
-    # profile curves per piece (inliers, placement refitted at each coarse alpha)
-    profiles = {}
-    for pf in pieces:
-        mods = models_by_piece[pf.piece]
-        p_used = p_up[used]
-        p_used = p_used[::max(1, int(math.ceil(len(p_used) / prm.search_points)))]
-        pp = _Problem(p_used, pf.placement.sigma, models=mods, alpha=pf.alpha, k_guess=k0, k=k_px_per_length)
-        blo, bhi = _bounds(pp, mods)
-        alphas = sorted(set(_coarse_alphas(mods, prm)) | {pf.alpha})
-        if pf.piece == best.piece:
-            alphas = sorted(set(alphas) | set(prof_pts))
-        xs = _pack(pf, k_px_per_length)[1:]
-        # start at the piece's best and walk outwards both ways (warm starts)
-        k_best = alphas.index(pf.alpha) if pf.alpha in alphas else 0
-        vals = {}
-        for seq in (alphas[k_best:], alphas[:k_best + 1][::-1]):
-            xw = xs.copy()
-            for a in seq:
-                if pf.piece == best.piece and a in prof_pts:
-                    vals[a] = prof_pts[a] * len(p_used) / n_used
-                    continue
-                pp.alpha_fixed = a
-                pp._last = None
-                try:
-                    res = _solve(pp, xw, lower=blo, upper=bhi, loss="linear", f_scale=1.0,
-                                 max_nfev=prm.max_nfev_coarse)
-                except _ModelFailure:
-                    continue
-                xw = res.x
-                vals[a] = float(2.0 * res.cost)
-        aa = np.array(sorted(vals))
-        profiles[pf.piece] = (aa, np.sqrt(np.array([vals[a] for a in aa]) / len(p_used)))
-
-    final_sol = mdl.sol
-    return FitResult(n=n, alpha=float(alpha_fit), alpha_interval=interval, interval_at_fold=interval_at_fold,
-                     profile_interval=interval_profile, jackknife_sd=jack_sd,
-                     piece=best.piece, placement=placement, solution=final_sol, centreline=centreline,
-                     residual_px=r_all, used=used, s_foot=s_all, rms_px=rms, sigma_px=math.sqrt(sigma2),
-                     tau=tau, pieces=pieces, profile=profiles,
-                     interval_profile=(np.array(sorted(prof_pts)),
-                                       np.sqrt(np.array([prof_pts[a] for a in sorted(prof_pts)]) / n_used)),
-                     profile_threshold_rms_px=math.sqrt((cost + threshold) / n_used),
-                     alpha_search_max=float(branch.alpha_max), scale_given=k_px_per_length is not None,
-                     wall_s=time.perf_counter() - t_start)
 
 
 def _pack(pf: PieceFit, k_fixed):
@@ -876,36 +752,38 @@ def _initial_placements(p_up, k0, k_fixed, lead_px):
     return out
 
 
-def _fit_on_branch(branch, p_up, seg, centreline, k0, k_fixed, prm: FitParams, say):
-    sampler = _sampler(branch.grid, prm.samples)
+def _fit_on_branch(branch, p_up, k0, k_fixed, prm: FitParams, say):
+    smp = sampler(branch.grid, prm.samples)
     step = max(1, int(math.ceil(len(p_up) / prm.coarse_points)))
     p_coarse = p_up[::step]
     p_search = p_up[::max(1, int(math.ceil(len(p_up) / prm.search_points)))]
     starts = _initial_placements(p_up, k0, k_fixed, prm.lead_fraction * k0)
     models_by_piece, problems, pieces = {}, {}, []
     for piece in branch.stable_pieces:
-        models = _PieceModels(branch, piece, prm, sampler)
+        models = PieceModels(branch, piece, prm, smp)
         models_by_piece[piece.index] = models
-        # coarse: placement fitted at each grid alpha, for every start
+        # coarse: placement fitted at each grid alpha, for every start (a small budget: the
+        # coarse stage ranks starts, an unconverged placement is accepted)
         coarse = []
         for pl in starts:
-            prob = _Problem(p_coarse, pl.sigma, models=models, k_guess=k0, k=k_fixed,
-                            clamp_box=(pl.c_up, prm.clamp_box_fraction * k0))
+            prob = PlacementProblem(p_coarse, pl.sigma, models=models, k_guess=k0, k=k_fixed,
+                                    clamp_box=(pl.c_up, prm.clamp_box_fraction * k0))
             x_start = _pack_values(0.0, pl, k_fixed)[1:]
-            for a in _coarse_alphas(models, prm):
-                prob.alpha_fixed = a
-                prob._last = None
-                lo, hi = _bounds(prob, models)
+            for a in coarse_alphas(models, prm):
+                pa = prob.at_alpha(a)
+                lo, hi = bounds(pa, models)
                 try:
-                    res = _solve(prob, x_start, lower=lo, upper=hi, loss="soft_l1",
-                                 f_scale=prm.coarse_loss_fraction * k0, max_nfev=prm.max_nfev_coarse)
-                except _ModelFailure:
+                    res = solve(pa, x_start, lower=lo, upper=hi, loss="soft_l1",
+                                f_scale=prm.coarse_loss_fraction * k0, max_nfev=prm.max_nfev_coarse,
+                                converged=False)
+                except ModelFailure:
                     continue
                 coarse.append((res.cost, a, res.x.copy(), pl))
         if not coarse:
             continue
         # refine the best `refine_starts` coarse points (distinct alphas), alpha free, robust
-        # loss; then once more at the MAD scale; keep the best
+        # loss; then once more at the MAD scale; keep the best (the final fit of the best piece
+        # converges from here and is checked; another piece's result only ranks it)
         coarse.sort(key=lambda c: c[0])
         picked = []
         for c in coarse:
@@ -915,16 +793,17 @@ def _fit_on_branch(branch, p_up, seg, centreline, k0, k_fixed, prm: FitParams, s
                 break
         best = None
         for _, a, xp, pl in picked:
-            prob = _Problem(p_search, pl.sigma, models=models, k_guess=k0, k=k_fixed)
-            lo, hi = _bounds(prob, models)
+            prob = PlacementProblem(p_search, pl.sigma, models=models, k_guess=k0, k=k_fixed)
+            lo, hi = bounds(prob, models)
             x0 = np.concatenate([[a], xp])
             try:
-                res = _solve(prob, x0, lower=lo, upper=hi, loss="soft_l1", f_scale=prm.loss_scale_px,
-                             max_nfev=prm.max_nfev)
+                res = solve(prob, x0, lower=lo, upper=hi, loss="soft_l1", f_scale=prm.loss_scale_px,
+                            max_nfev=prm.max_nfev, converged=False)
                 r = prob.fun(res.x)
-                fs = max(prm.loss_scale_mad * _mad_sigma(r), prm.loss_scale_floor)
-                res = _solve(prob, res.x, lower=lo, upper=hi, loss="soft_l1", f_scale=fs, max_nfev=prm.max_nfev)
-            except _ModelFailure:
+                fs = max(prm.loss_scale_mad * mad_sigma(r), prm.loss_scale_floor)
+                res = solve(prob, res.x, lower=lo, upper=hi, loss="soft_l1", f_scale=fs, max_nfev=prm.max_nfev,
+                            converged=False)
+            except ModelFailure:
                 continue
             r = prob.fun(res.x)
             score = float(np.sum(2.0 * (np.sqrt(1.0 + (r / prm.loss_scale_px) ** 2) - 1.0)))
@@ -933,9 +812,9 @@ def _fit_on_branch(branch, p_up, seg, centreline, k0, k_fixed, prm: FitParams, s
         if best is None:
             continue
         _, res, pl = best
-        prob = _Problem(p_up, pl.sigma, models=models, k_guess=k0, k=k_fixed)
+        prob = PlacementProblem(p_up, pl.sigma, models=models, k_guess=k0, k=k_fixed)
         r = prob.fun(res.x)
-        sig = _mad_sigma(r)
+        sig = mad_sigma(r)
         inl = np.abs(r) <= max(prm.reject_mad * sig, prm.reject_floor)
         rms = math.sqrt(float(np.mean(r[inl] ** 2))) if np.any(inl) else math.inf
         alpha, phi, cx, cy, k = prob.unpack(res.x)
@@ -952,9 +831,10 @@ def _fit_on_branch(branch, p_up, seg, centreline, k0, k_fixed, prm: FitParams, s
         say(f"piece {piece.index} [{piece.alpha_min:.4g}, {piece.alpha_max:.4g}]: alpha = {alpha:.6g}, "
             f"rms = {rms:.3g} px{' (at the end of the piece)' if at_bound else ''}")
     if not pieces:
-        raise ValueError("the centreline fits no stable equilibrium (no piece could be fitted)")
+        raise FitRefused("no_equilibrium", "the centreline fits no stable equilibrium (no piece could be fitted)")
     best = min(pieces, key=lambda p: p.cost)
     return best, pieces, models_by_piece, problems
+
 
 
 def young_modulus(alpha: float, alpha_interval: tuple[float, float], *, length_mm: float,

@@ -1,0 +1,303 @@
+"""The fit's least-squares problem: the model curve at one alpha, the solutions of one stable
+piece, the residuals (R) of :mod:`drod.fit.fit` with their Jacobian, and one checked call of
+scipy's ``least_squares``. Shared by the fit (:mod:`drod.fit.fit`) and its uncertainty
+(:mod:`drod.fit.uncertainty`); internal to :mod:`drod.fit` (not exported from it).
+
+Caching, and what each cache depends on:
+- :class:`PieceModels` caches model curves by alpha. A curve depends on (branch, piece, alpha,
+  sampler, samples), and everything but alpha is fixed when the object is made.
+- :class:`PlacementProblem` caches its last evaluation by the parameter vector x. Everything
+  else an evaluation reads (the points, the mirror, the fixed alpha, the fixed scale, the piece's
+  models) is fixed when the problem is made: a problem at another alpha is another object
+  (:meth:`PlacementProblem.at_alpha`), so the cache cannot go stale and needs no resets.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+__all__ = ["ModelCurve", "PieceModels", "PlacementProblem", "ModelFailure", "SolveFailure", "solve",
+           "bounds", "sampler", "coarse_alphas", "mad_sigma"]
+
+
+class ModelFailure(Exception):
+    """No stable equilibrium of the piece could be computed at ``alpha``."""
+
+    def __init__(self, alpha):
+        super().__init__(f"no stable equilibrium found at alpha = {alpha:g}")
+        self.alpha = alpha
+
+
+class SolveFailure(Exception):
+    """``least_squares`` ended without converging (``status`` its status: 0 = max_nfev reached,
+    -1 = improper input)."""
+
+    def __init__(self, status: int, message: str):
+        super().__init__(f"least_squares did not converge (status {status}: {message})")
+        self.status = status
+
+
+class ModelCurve:
+    """The model at one alpha on one piece: polyline ``m`` (S, 2) in L, its d/dalpha ``dm``
+    (S, 2), a k-d tree; ``sol`` the reference Solution, ``dtheta`` (M+1,) d theta / d alpha."""
+
+    def __init__(self, sol, dtheta, sampler_matrix, samples):
+        from scipy.spatial import cKDTree
+
+        g = sol.grid
+        th = sol.theta_nodes
+        xs, ys = g.Q @ np.cos(th), g.Q @ np.sin(th)
+        dxs, dys = g.Q @ (-np.sin(th) * dtheta), g.Q @ (np.cos(th) * dtheta)
+        vals = sampler_matrix @ np.stack([xs, ys, dxs, dys], axis=1)
+        self.sol = sol
+        self.alpha = sol.alpha
+        self.dtheta = dtheta
+        self.m = np.ascontiguousarray(vals[:, :2])
+        self.dm = np.ascontiguousarray(vals[:, 2:])
+        self.s = np.linspace(0.0, 1.0, samples)
+        self.tree = cKDTree(self.m)
+
+    def project(self, q):
+        """Feet of q (N, 2) on the polyline: (foot (N,2), d foot/d alpha (N,2), unit u (N,2),
+        foot arclength s (N,))."""
+        m = self.m
+        S = m.shape[0]
+        _, j = self.tree.query(q)
+        best = None
+        for a in (np.maximum(j - 1, 0), np.minimum(j, S - 2)):
+            b = a + 1
+            e = m[b] - m[a]
+            ee = np.maximum(np.einsum("ij,ij->i", e, e), 1e-300)
+            t = np.clip(np.einsum("ij,ij->i", q - m[a], e) / ee, 0.0, 1.0)
+            f = m[a] + t[:, None] * e
+            d2 = np.einsum("ij,ij->i", q - f, q - f)
+            cand = (d2, a, t, f, e)
+            if best is None:
+                best = cand
+            else:
+                sel = cand[0] < best[0]
+                best = tuple(np.where(sel[:, None], c, bb) if np.ndim(c) == 2 else np.where(sel, c, bb)
+                             for c, bb in zip(cand, best))
+        d2, a, t, f, e = best
+        a = a.astype(int)
+        df = self.dm[a] + t[:, None] * (self.dm[a + 1] - self.dm[a])
+        en = e / np.sqrt(np.maximum(np.einsum("ij,ij->i", e, e), 1e-300))[:, None]
+        u = np.stack([-en[:, 1], en[:, 0]], axis=1)
+        cap = ((a == 0) & (t <= 0.0)) | ((a == S - 2) & (t >= 1.0))
+        if np.any(cap):
+            w = q[cap] - f[cap]
+            nw = np.sqrt(np.maximum(np.einsum("ij,ij->i", w, w), 1e-300))
+            u[cap] = w / nw[:, None]
+        s = self.s[a] + t * (self.s[1] - self.s[0])
+        return f, df, u, s
+
+
+class PieceModels:
+    """Solutions on one stable piece, cached by alpha; a new alpha starts Newton from the
+    nearest cached one moved along its tangent (a few ms), falling back to the piece's own
+    interpolation (StablePiece.solution_at). A warm-started Newton can converge to the unstable
+    state that shares the piece's range near a fold; its result is kept only if it is stable
+    (``Solution.stable``, the lowest eigenvalue of the reference's stability operator > 0, the
+    test ``solution_at`` applies), else the piece's own refinement is used."""
+
+    def __init__(self, branch, piece, params, sampler_matrix):
+        self.branch, self.piece, self.params, self.sampler = branch, piece, params, sampler_matrix
+        self.problem = branch.problem()
+        self.cache: dict[float, ModelCurve] = {}
+        # warm starts rejected because Newton landed on an unstable state (a diagnostic)
+        self.unstable_warm_starts = 0
+        lo, hi = piece.alpha_min, piece.alpha_max
+        # stay off the bounding folds, where d theta / d alpha is infinite
+        pad = 1e-6 * max(hi - lo, 1.0)
+        self.lo = lo + (pad if piece.lower_fold is not None else 0.0)
+        self.hi = hi - (pad if piece.upper_fold is not None else 0.0)
+
+    def _tangent(self, th, alpha):
+        J = self.problem.jacobian(th, alpha)
+        return -np.linalg.solve(J, self.problem.jacobian_p(th, alpha))
+
+    def warm_start(self, alpha: float, near: ModelCurve):
+        """Newton at ``alpha`` from ``near`` moved along its tangent: the Solution (stable or
+        not: the caller checks), or None if Newton did not converge."""
+        from drod.reference import Solution
+        from drod.reference.continuation import newton_fixed_p
+
+        th = newton_fixed_p(self.problem, near.sol.theta_nodes + near.dtheta * (alpha - near.alpha), alpha,
+                            tol=1e-9, max_iter=20)  # tol: the reference's own Newton tolerance
+        return None if th is None else Solution(self.branch.n, alpha, th, self.branch.grid)
+
+    def get(self, alpha: float) -> "ModelCurve | None":
+        alpha = float(min(max(alpha, self.lo), self.hi))
+        hit = self.cache.get(alpha)
+        if hit is not None:
+            return hit
+        sol = None
+        if self.cache:
+            a0 = min(self.cache, key=lambda a: abs(a - alpha))
+            # a warm start is trusted within 2 % of the piece's range (the branch's own points
+            # are further apart); beyond that the piece's interpolation is the safer guess
+            if abs(a0 - alpha) <= 0.02 * max(self.hi - self.lo, 1e-9):
+                sol = self.warm_start(alpha, self.cache[a0])
+                if sol is not None and not sol.stable:
+                    self.unstable_warm_starts += 1
+                    sol = None
+        if sol is None:
+            sol = self.piece.solution_at(self.branch, alpha)
+            if sol is None:
+                return None
+        return self.add(sol)
+
+    def add(self, sol) -> ModelCurve:
+        """Cache the curve of the Solution ``sol`` (at ``sol.alpha``) and return it."""
+        mdl = ModelCurve(sol, self._tangent(sol.theta_nodes, sol.alpha), self.sampler, self.params.samples)
+        if len(self.cache) > 400:
+            self.cache.pop(next(iter(self.cache)))
+        self.cache[float(sol.alpha)] = mdl
+        return mdl
+
+
+class PlacementProblem:
+    """Residuals (R) and their Jacobian for one piece, one orientation; parameter vector
+    [alpha?, phi, cx, cy, log k?] (alpha absent at fixed alpha, log k absent at fixed scale).
+    Immutable: :meth:`at_alpha` makes the same problem at another fixed alpha (or alpha free)."""
+
+    def __init__(self, p_up, sigma, *, models: PieceModels, k_guess: float, alpha=None, k=None,
+                 clamp_box=None):
+        self.p = p_up
+        self.sigma = sigma
+        self.models = models
+        self.alpha_fixed = alpha
+        self.k_fixed = k
+        self.k_guess = k_guess
+        # the scale stays within [k0 / scale_below, k0 * scale_above] of the data's path length
+        # (a start that is off by more is not a fit of this filament)
+        prm = models.params
+        self.logk_range = (math.log(k_guess / prm.scale_below), math.log(k_guess * prm.scale_above))
+        self.max_rotation = math.radians(prm.max_rotation_deg)
+        # coarse stage: ((cx, cy), half width) box the clamp must stay in, else None
+        self.clamp_box = clamp_box
+        self._last = None
+        self._frozen = True  # from here on only the evaluation cache changes
+
+    def __setattr__(self, name, value):
+        if getattr(self, "_frozen", False) and name != "_last":
+            raise AttributeError(f"PlacementProblem is immutable (use at_alpha): cannot set {name}")
+        object.__setattr__(self, name, value)
+
+    def at_alpha(self, alpha) -> "PlacementProblem":
+        """The same points, mirror, models, scale and clamp box at fixed ``alpha`` (None: free)."""
+        return PlacementProblem(self.p, self.sigma, models=self.models, k_guess=self.k_guess, alpha=alpha,
+                                k=self.k_fixed, clamp_box=self.clamp_box)
+
+    def subset(self, keep) -> "PlacementProblem":
+        """The same problem on the points ``p[keep]``."""
+        return PlacementProblem(self.p[keep], self.sigma, models=self.models, k_guess=self.k_guess,
+                                alpha=self.alpha_fixed, k=self.k_fixed, clamp_box=self.clamp_box)
+
+    def unpack(self, x):
+        i = 0
+        if self.alpha_fixed is None:
+            alpha = x[0]
+            i = 1
+        else:
+            alpha = self.alpha_fixed
+        phi, cx, cy = x[i], x[i + 1], x[i + 2]
+        k = self.k_fixed if self.k_fixed is not None else math.exp(x[i + 3])
+        return alpha, phi, cx, cy, k
+
+    def evaluate(self, x):
+        """(r (N,) px, J (N, P), foot arclength (N,), ModelCurve) at parameters x (P,)."""
+        key = tuple(np.asarray(x, float))
+        last = self._last
+        if last is not None and last[0] == key:
+            return last[1]
+        alpha, phi, cx, cy, k = self.unpack(x)
+        mdl = self.models.get(alpha)
+        if mdl is None:
+            raise ModelFailure(alpha)
+        c, s = math.cos(phi), math.sin(phi)
+        dx, dy = self.p[:, 0] - cx, self.p[:, 1] - cy
+        sg = self.sigma
+        q = np.stack([sg * (c * dx + s * dy), -s * dx + c * dy], axis=1) / k
+        f, df, u, sfoot = mdl.project(q)
+        r = k * np.einsum("ij,ij->i", u, q - f)
+        cols = []
+        if self.alpha_fixed is None:
+            cols.append(-k * np.einsum("ij,ij->i", u, df))
+        # d q / d phi (times k): diag(sg,1) dR(-phi)/dphi (p - C)
+        dqphi = np.stack([sg * (-s * dx + c * dy), -c * dx - s * dy], axis=1)
+        cols.append(np.einsum("ij,ij->i", u, dqphi))
+        # d q / d C (times k) = -diag(sg,1) R(-phi)
+        cols.append(-(u[:, 0] * sg * c - u[:, 1] * s))
+        cols.append(-(u[:, 0] * sg * s + u[:, 1] * c))
+        if self.k_fixed is None:
+            cols.append(-k * np.einsum("ij,ij->i", u, f))
+        J = np.stack(cols, axis=1)
+        out = (r, J, sfoot, mdl)
+        self._last = (key, out)
+        return out
+
+    def fun(self, x):
+        return self.evaluate(x)[0]
+
+    def jac(self, x):
+        return self.evaluate(x)[1]
+
+
+def sampler(grid, samples):
+    """(samples, M+1) matrix: node values on the Chebyshev grid -> values at s uniform in [0, 1]."""
+    from numpy.polynomial import chebyshev as C
+
+    s = np.linspace(0.0, 1.0, samples)
+    return C.chebvander(2.0 * s - 1.0, grid.m) @ grid.coefficients(np.eye(grid.m + 1))
+
+
+def coarse_alphas(models: PieceModels, prm):
+    """The coarse grid of the piece: uniform in t = log(1 + alpha / grid_alpha_ref)."""
+    a_ref = prm.grid_alpha_ref
+    t0, t1 = math.log1p(models.lo / a_ref), math.log1p(models.hi / a_ref)
+    count = max(prm.grid_min, int(math.ceil((t1 - t0) / prm.grid_step)) + 1)
+    return [a_ref * math.expm1(t) for t in np.linspace(t0, t1, count)]
+
+
+def solve(prob: PlacementProblem, x0, *, lower, upper, loss, f_scale, max_nfev, converged: bool):
+    """scipy ``least_squares`` (trust-region reflective) on ``prob`` from x0 within the bounds.
+    ``converged=True``: a result that did not converge (status <= 0: max_nfev reached, improper
+    input) raises :class:`SolveFailure`; ``converged=False`` accepts it (the coarse stages,
+    which only rank starts within a small budget). ModelFailure propagates."""
+    from scipy.optimize import least_squares
+
+    x0 = np.clip(np.asarray(x0, float), lower, upper)
+    res = least_squares(prob.fun, x0, jac=prob.jac, bounds=(lower, upper), loss=loss, f_scale=f_scale,
+                        x_scale="jac", max_nfev=max_nfev, method="trf")
+    if converged and res.status <= 0:
+        raise SolveFailure(int(res.status), str(res.message))
+    return res
+
+
+def bounds(prob: PlacementProblem, models: PieceModels):
+    """(lower, upper) bounds of prob's parameter vector."""
+    lo, hi = [], []
+    if prob.alpha_fixed is None:
+        lo.append(models.lo)
+        hi.append(models.hi)
+    rot = prob.max_rotation
+    box = prob.clamp_box
+    if box is None:
+        lo += [-rot, -np.inf, -np.inf]
+        hi += [rot, np.inf, np.inf]
+    else:
+        (c0x, c0y), half = box
+        lo += [-rot, c0x - half, c0y - half]
+        hi += [rot, c0x + half, c0y + half]
+    if prob.k_fixed is None:
+        lo.append(prob.logk_range[0])
+        hi.append(prob.logk_range[1])
+    return np.array(lo), np.array(hi)
+
+
+def mad_sigma(r):
+    """Noise estimate 1.4826 x the median absolute deviation (the Gaussian sigma)."""
+    return 1.4826 * float(np.median(np.abs(r - np.median(r)))) if r.size else 0.0
