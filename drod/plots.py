@@ -540,3 +540,44 @@ def profile_figure(result, path=None) -> Figure:
     ax.legend(fontsize=7)
     az.legend(fontsize=7)
     return _finish(fig, path)
+
+
+def series_figure(doc: dict, path=None) -> Figure:
+    """Young's modulus per photo of a series (``doc``: the series.json document of
+    :func:`drod.fit.series.fit_series`) with its 95 % interval, the joint value and its 95 %
+    band; failed photos are marked on the axis. GPa."""
+    fig = Figure(figsize=(7.5, 4.5))
+    ax = fig.add_subplot(1, 1, 1)
+    photos = doc["photos"]
+    xs = np.arange(len(photos))
+    joint = doc.get("joint")
+    if joint is not None:
+        lo, hi = joint["young_modulus_interval"]
+        ax.axhspan(lo / 1e9, hi / 1e9, color="tab:green", alpha=0.25, label="joint E, 95 %")
+        ax.axhline(joint["young_modulus_pa"] / 1e9, color="tab:green", lw=1.2)
+    outlier = (doc.get("consistency") or {}).get("outlier") or {}
+    for x, p in zip(xs, photos):
+        if "young_modulus_pa" not in p:
+            ax.annotate("failed", (x, 0.0), xycoords=("data", "axes fraction"), xytext=(0, 6),
+                        textcoords="offset points", ha="center", fontsize=7, color="tab:red")
+            continue
+        e = p["young_modulus_pa"] / 1e9
+        lo, hi = (v / 1e9 for v in p["young_modulus_interval"])
+        colour = "tab:red" if p["name"] == outlier.get("name") else "k"
+        ax.errorbar([x], [e], yerr=[[e - lo], [hi - e]], fmt="o", color=colour, capsize=4, ms=5)
+        if "pull_sigma" in p:
+            ax.annotate(f"{p['pull_sigma']:+.1f}σ", (x, hi), xytext=(0, 4), textcoords="offset points",
+                        ha="center", fontsize=7, color=colour)
+    ax.set_xticks(xs)
+    ax.set_xticklabels([f"{p['name']}\nn = {p['n']:g}" for p in photos], fontsize=8)
+    ax.set_ylabel("Young's modulus E (GPa)")
+    cons = doc.get("consistency")
+    title = "E per photo (95 % intervals; per-photo parts only where d is common)"
+    if cons is not None:
+        title = (f"chi² = {cons['chi2']:.3g}, dof = {cons['dof']}, p = {cons['p_value']:.3g}"
+                 + ("" if cons["consistent"] else f": {outlier.get('name')} stands out"))
+    ax.set_title(title, fontsize=9)
+    ax.grid(alpha=0.3)
+    if joint is not None:
+        ax.legend(fontsize=8)
+    return _finish(fig, path)

@@ -220,3 +220,171 @@ def test_cli_bad_photos(tmp_path, capsys):
     (tmp_path / "junk.png").write_bytes(b"not an image")
     rc, err = _cli_error(capsys, ["fit", str(tmp_path / "junk.png"), "--n", "2"])
     assert rc == 2 and len(err) == 1 and "cannot read" in err[0]
+
+
+# --- the driver's failure paths (issue 19 item 4) and the problem cache (issue 20 item 5) -------
+
+def test_warm_started_newton_that_lands_on_the_unstable_state_is_not_used():
+    """Just below n = 2's first upper fold (alpha_f = 180.53), Newton warm-started from the
+    stable state 1e-3 below the fold (as far as the model goes) moved along its tangent to alpha 1 % of the piece lower
+    converges to the *unstable* state there (found by a scan of such pairs); the piece's model
+    must be the stable one, as StablePiece.solution_at gives."""
+    from drod.fit import FitParams
+    from drod.fit.problem import PieceModels, sampler
+
+    branch = _branch(2.0)
+    piece = branch.stable_pieces[0]
+    prm = FitParams()
+    models = PieceModels(branch, piece, prm, sampler(branch.grid, prm.samples))
+    a0 = models.hi - 1e-3
+    near = models.add(piece.solution_at(branch, a0))
+    a = a0 - 0.01 * (models.hi - models.lo)
+    assert not models.warm_start(a, near).stable  # the trap is real
+    got = models.get(a)
+    assert got is not None and got.sol.stable and models.unstable_warm_starts == 1
+    ref = piece.solution_at(branch, a)
+    # the same state as the piece's own refinement (both Newton-converged to tol 1e-9)
+    assert np.max(np.abs(got.sol.theta_nodes - ref.theta_nodes)) < 1e-6
+
+
+def test_placement_problem_cache_cannot_go_stale():
+    """The evaluation cache is keyed on x; every other input is fixed per object, and a problem
+    at another alpha is another object (today's code re-used the cached residuals of the old
+    alpha when alpha_fixed was changed without a manual reset)."""
+    from drod.fit import FitParams
+    from drod.fit.problem import PieceModels, PlacementProblem, sampler
+
+    branch = _branch(2.0)
+    prm = FitParams()
+    models = PieceModels(branch, branch.stable_pieces[0], prm, sampler(branch.grid, prm.samples))
+    spec = SyntheticFilament(n=2.0, alpha=60.0)
+    pts, _ = digitised_points(spec, model_solution(spec, branch=branch), noise_px=0.5, seed=1)
+    p_up = np.stack([pts[:, 0], -pts[:, 1]], axis=1)
+    prob = PlacementProblem(p_up, 1, models=models, k_guess=spec.px_per_length, alpha=60.0)
+    x = np.array([0.0, p_up[0, 0], p_up[0, 1], np.log(spec.px_per_length)])
+    r60 = prob.fun(x).copy()
+    r30 = prob.at_alpha(30.0).fun(x)
+    assert np.max(np.abs(r60 - r30)) > 1.0  # another alpha, other residuals (px)
+    with pytest.raises(AttributeError):
+        prob.alpha_fixed = 30.0
+
+
+def test_unconverged_final_fit_is_a_failure_not_an_answer():
+    """least_squares' status is checked: with a budget of 2 evaluations the final fit cannot
+    converge, and the fit says so (today: a result from the unconverged parameters, exit 0)."""
+    from drod.fit import FitFailed, FitParams
+
+    spec = SyntheticFilament(n=2.0, alpha=60.0)
+    branch = _branch(2.0)
+    pts, _ = digitised_points(spec, model_solution(spec, branch=branch), noise_px=0.5, seed=1)
+    with pytest.raises(FitFailed) as err:
+        fit_centreline(Centreline.from_ordered(pts), 2.0, branch=branch, params=FitParams(max_nfev=2))
+    assert err.value.status == "not_converged" and isinstance(err.value, RuntimeError)
+
+
+def _fit_60(**kw):
+    spec = SyntheticFilament(n=2.0, alpha=60.0)
+    branch = _branch(2.0)
+    pts, _ = digitised_points(spec, model_solution(spec, branch=branch), noise_px=0.5, seed=2)
+    return fit_centreline(Centreline.from_ordered(pts), 2.0, branch=branch, **kw)
+
+
+def test_model_failure_inside_the_profile_widens_the_interval_never_narrows_it(monkeypatch):
+    """No stable equilibrium found just above the fit (a band of alpha where the model fails)
+    must not end the interval there: today it counted as 'outside' and cut the interval's upper
+    side to the band's edge; now the failure is counted inside, the interval is at least as wide
+    as without the failure, and the result is flagged."""
+    from drod.fit.problem import PieceModels
+
+    clean = _fit_60()
+    assert clean.status == "fitted" and clean.success and not clean.profile_failures
+    lo, hi = clean.alpha_interval
+    plo, phi = clean.profile_interval
+    band = (clean.alpha + 0.5 * (phi - clean.alpha), clean.alpha + 0.95 * (phi - clean.alpha))
+    # the clean profile search evaluated a point inside the band (so the failure is met)
+    assert np.any((clean.interval_profile[0] >= band[0]) & (clean.interval_profile[0] <= band[1]))
+    get = PieceModels.get
+
+    def failing_get(self, alpha):
+        return None if band[0] <= alpha <= band[1] else get(self, alpha)
+
+    monkeypatch.setattr(PieceModels, "get", failing_get)
+    res = _fit_60()
+    assert res.profile_failures and res.status == "interval_flagged" and res.success
+    assert "profile point" in res.message
+    # the profile's upper edge lies beyond the failing band (today: inside it), and the
+    # interval is nowhere narrower than without the failure (to the bisection's
+    # tolerance, interval_xtol = 1e-4 x alpha)
+    assert res.profile_interval[1] > band[1]
+    assert res.profile_interval[1] >= phi - 1e-4 * 60 and res.profile_interval[0] <= plo + 1e-4 * 60
+    assert res.alpha_interval[0] <= lo + 1e-4 * 60 and res.alpha_interval[1] >= hi - 1e-4 * 60
+    assert 60.0 >= res.alpha_interval[0] and 60.0 <= res.alpha_interval[1]
+
+
+def test_failed_jackknife_blocks_are_reported(monkeypatch):
+    """A jackknife refit that fails is listed (today it was dropped silently) and flags the
+    interval."""
+    import drod.fit.uncertainty as unc
+    from drod.fit.problem import SolveFailure
+
+    real = unc.solve
+    calls = {"n": 0}
+
+    def solve(prob, *a, **kw):
+        # the jackknife's refits are the only solves with alpha free on a subset of the points
+        if prob.alpha_fixed is None:
+            calls["n"] += 1
+            if calls["n"] in (2, 5):
+                raise SolveFailure(0, "The maximum number of function evaluations is exceeded.")
+        return real(prob, *a, **kw)
+
+    monkeypatch.setattr(unc, "solve", solve)
+    res = _fit_60()
+    assert res.jackknife_failed == (1, 4) and res.status == "interval_flagged"
+    assert np.isnan(res.jackknife_alphas[1]) and np.isfinite(res.jackknife_alphas[0])
+    assert "jackknife block(s) 1, 4" in res.message
+
+
+# --- centrelines not in order along the filament (issue 19 item 8) -----------------------------
+
+def test_centreline_sorted_by_x_of_a_crossing_coil_is_refused(tmp_path, capsys):
+    """The seed's n = 2, alpha = 15.3 coil crosses itself: its points sorted by x (as digitisers
+    export) have no unambiguous order. Today: alpha = 1.46, exit 0; now exit 2, one line."""
+    spec = SyntheticFilament(n=2.0, alpha=15.3)
+    pts, _ = digitised_points(spec, model_solution(spec, branch=_branch(2.0)), noise_px=0.5, seed=3)
+    for name, q in (("sorted", pts[np.argsort(pts[:, 0])]),
+                    ("shuffled", pts[np.random.default_rng(0).permutation(len(pts))])):
+        src = tmp_path / f"{name}.csv"
+        np.savetxt(src, q, delimiter=",", header="x,y", comments="", fmt="%.3f")
+        rc, err = _cli_error(capsys, ["fit", str(src), "--n", "2", "--out", str(tmp_path / name), "--quiet"])
+        assert rc == 2 and len(err) == 1 and "not in order along the filament" in err[0], err
+        assert src.name in err[0]
+        assert not (tmp_path / name / "fit.json").exists()
+    # the library refuses an unordered Centreline given directly, too
+    from drod.fit import FitRefused
+
+    with pytest.raises(FitRefused) as exc:
+        fit_centreline(Centreline.from_ordered(pts[np.argsort(pts[:, 0])]), 2.0, branch=_branch(2.0))
+    assert exc.value.status == "unordered"
+
+
+def test_centreline_in_no_order_is_put_in_order_where_unambiguous(tmp_path):
+    """n = 2, alpha = 170 on piece 1 does not cross itself: sorted by x or shuffled, its points
+    have one order along the curve, and the fit recovers what the ordered points give."""
+    from drod.fit import read_centreline_csv
+
+    spec = SyntheticFilament(n=2.0, alpha=170.0, piece=1, tilt_deg=2.5)
+    branch = _branch(2.0)
+    pts, _ = digitised_points(spec, model_solution(spec, branch=branch), noise_px=0.5, seed=3)
+    src = tmp_path / "sorted.csv"
+    np.savetxt(src, pts[np.argsort(pts[:, 0])], delimiter=",", header="x,y", comments="", fmt="%.4f")
+    cl = read_centreline_csv(src)
+    assert cl.reordered
+    res = fit_centreline(cl, 2.0, branch=branch)
+    _check(res, spec, 0.01)
+    shuffled = Centreline.from_points(pts[np.random.default_rng(1).permutation(len(pts))])
+    assert shuffled.reordered
+    assert abs(fit_centreline(shuffled, 2.0, branch=branch).alpha - res.alpha) < 1e-3 * res.alpha
+    # points already in order are left as they are
+    same = Centreline.from_points(pts)
+    assert not same.reordered and np.array_equal(same.points, pts)

@@ -26,6 +26,7 @@ _COMMANDS = {
     "ramp": ("drod.cli.ramp", "quasi-static load ramp of a scenario: jumps at folds, rerun log, figures"),
     "fit": ("drod.cli.fit", "fit a photographed (or digitised) filament: alpha, its stable state, Young's modulus"),
     "folds": ("drod.cli.folds", "the fold map over the winding number n: folds, cusps, multistable regions"),
+    "fit-series": ("drod.cli.fit_series", "fit a series of photos of one material: one Young's modulus, a consistency test"),
 }
 
 
