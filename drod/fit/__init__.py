@@ -23,12 +23,16 @@ from drod.fit.fit import (
     FitParams,
     FitRefused,
     FitResult,
+    NeighbourCheck,
+    NeighbourFit,
     PieceFit,
     Placement,
     fit_centreline,
+    neighbour_n,
     read_centreline_csv,
     young_modulus,
 )
 
 __all__ = ["Centreline", "FitParams", "FitResult", "PieceFit", "Placement", "fit_centreline",
-           "read_centreline_csv", "young_modulus", "FIT_STATUSES", "FitError", "FitRefused", "FitFailed"]
+           "read_centreline_csv", "young_modulus", "FIT_STATUSES", "FitError", "FitRefused", "FitFailed",
+           "NeighbourCheck", "NeighbourFit", "neighbour_n"]

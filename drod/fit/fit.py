@@ -49,7 +49,7 @@ from drod.fit.uncertainty import (CHI2_1_95, autocorr_tau, combine_interval, jac
 
 __all__ = ["FitParams", "Centreline", "Placement", "PieceFit", "FitResult", "fit_centreline",
            "read_centreline_csv", "young_modulus", "STANDARD_GRAVITY", "FIT_STATUSES", "FitError", "FitRefused",
-           "FitFailed"]
+           "FitFailed", "NeighbourFit", "NeighbourCheck", "neighbour_n"]
 
 # m/s^2, the conventional value (CGPM 1901); local g differs by < 0.3 %
 STANDARD_GRAVITY = 9.80665
@@ -168,6 +168,24 @@ class FitParams:
     # centrelines (n = 0.5-3, alpha = 10-400, 2 px spacing): 1.00-1.19 in order with 0.5 px
     # noise, up to 2.07 with 4 px noise; sorted by x 23-260, shuffled 55-370
     max_order_length_ratio: float = 5.0
+    # neighbouring n (scale fitted): another n "fits clearly better" when its inlier RMS is
+    # below the given n's by this factor. Measured (scale fitted, 0.5 px noise): with the right
+    # n, n -+ 1/2 fit 2.6-11x worse; n = 2 data (alpha = 15.3) fitted with n = 3 give 1.90 px,
+    # with n = 2.5 1.31 px (1.45x better)
+    n_better_factor: float = 1.2
+    # perspective (H) of drod.fit.problem: after the final fit, the placement is refitted with
+    # the two projective parameters of a pitched / yawed camera free (each within
+    # +-max_perspective: a 10 % scale change from the data's centre to its edge, 5x the issue's
+    # 2 % pitch); they are kept when they lower the misfit by more than perspective_chi2 sigma^2
+    # tau (the chi-square of 2 degrees of freedom at 99.9 %: a level camera keeps the plain fit
+    # but in 1 of 1000 photos)
+    max_perspective: float = 0.1
+    perspective_chi2: float = 13.815510557964274
+    # ... and when they explain at least this share of the misfit S: a 2 % pitch explains 45-93 %
+    # at 0.5 px noise (n = 1.5-3, alpha = 15-400), while the curvature bias of 2 px noise at 2 px
+    # spacing on a level camera (n = 1.5, alpha = 400) passes the chi-square with 2.7 % and
+    # would move alpha by 2.6 % (pitch and alpha are correlated there)
+    perspective_min_explained: float = 0.2
     # ... and an unordered set is put in order only when every point hangs off the tree's
     # longest path by at most order_spur_factor x the tree's median edge (noise of 2 px at 2 px
     # spacing makes spurs of ~1-2 edges; a crossing strand makes spurs of ~100)
@@ -468,6 +486,8 @@ class FitResult:
     jackknife_alphas: tuple = ()
     # warm starts of the model's Newton rejected because they landed on an unstable state
     unstable_warm_starts: int = 0
+    # how much of the residual is systematic: the perspective refit (see _perspective), JSON-able
+    systematic: dict | None = None
 
     @property
     def success(self) -> bool:
@@ -587,12 +607,18 @@ def _fit_centreline(centreline, n, *, k_px_per_length, params, branch, log, unce
                        prm, say)
     prob, x, used, cost, n_used, placement = (final[k] for k in ("prob", "x", "used", "cost", "n_used",
                                                                    "placement"))
-    alpha_fit = float(x[0])
     r_used, _, s_used, mdl = prob.evaluate(x)
-    rms = math.sqrt(cost / n_used)
     sigma2 = cost / max(n_used - x.size, 1)
     # residuals in data order along the centreline (for the autocorrelation)
     tau = autocorr_tau(r_used, seg[used], prm.max_lag)
+    prob, x, cost, systematic = _perspective(prob, x, cost, lambda r, n_par: (
+        float(r @ r) / max(n_used - n_par, 1) * autocorr_tau(r, seg[used], prm.max_lag)), prm, say)
+    if systematic["perspective_fitted"]:
+        r_used, _, s_used, mdl = prob.evaluate(x)
+        sigma2 = cost / max(n_used - x.size, 1)
+        tau = autocorr_tau(r_used, seg[used], prm.max_lag)
+    alpha_fit = float(x[0])
+    rms = math.sqrt(cost / n_used)
     threshold = CHI2_1_95 * sigma2 * tau
     say(f"best: piece {best.piece}, alpha = {alpha_fit:.6g}, rms = {rms:.3g} px, tau = {tau:.3g}")
     models = models_by_piece[best.piece]
@@ -627,8 +653,12 @@ def _fit_centreline(centreline, n, *, k_px_per_length, params, branch, log, unce
         notes.append("no interval computed (uncertainty=False)")
 
     # every point's residual and foot at the final placement (used or not)
-    prob_all = problems[best.piece]
-    r_all, _, s_all, _ = prob_all.evaluate(_pack_values(alpha_fit, placement, k_px_per_length))
+    prob_all = problems[best.piece].with_perspective(prob.perspective)
+    placement = _placement(prob, x, best)
+    x_all = _pack_values(alpha_fit, placement, k_px_per_length)
+    if prob.perspective is not None:
+        x_all = np.concatenate([x_all, x[-2:]])
+    r_all, _, s_all, _ = prob_all.evaluate(x_all)
     message = (f"piece {best.piece}, alpha = {alpha_fit:.6g}, rms {rms:.3g} px"
                + ("; " + "; ".join(notes) if notes else ""))
     return FitResult(n=n, alpha=alpha_fit, alpha_interval=interval, interval_at_fold=at_fold,
@@ -640,7 +670,130 @@ def _fit_centreline(centreline, n, *, k_px_per_length, params, branch, log, unce
                      alpha_search_max=float(branch.alpha_max), scale_given=k_px_per_length is not None,
                      wall_s=time.perf_counter() - t_start, status=status, message=message,
                      profile_failures=failures, jackknife_failed=jfailed, jackknife_alphas=jalphas,
-                     unstable_warm_starts=sum(m.unstable_warm_starts for m in models_by_piece.values()))
+                     unstable_warm_starts=sum(m.unstable_warm_starts for m in models_by_piece.values()),
+                     systematic=systematic)
+
+
+def _placement(prob, x, best) -> Placement:
+    _, phi, cx, cy, k = prob.unpack(x)
+    return Placement(phi=float(phi), c_up=(float(cx), float(cy)), k=float(k), sigma=best.placement.sigma,
+                     clamp_first=best.placement.clamp_first)
+
+
+def _perspective(prob, x, cost, noise2, prm, say):
+    """The final fit refitted with the perspective (H) of a pitched or yawed camera free. Returns
+    (problem, x, cost, systematic): the perspective problem and its optimum when it lowers the
+    misfit S by more than perspective_chi2 x sigma^2 tau of the perspective fit's residuals
+    (``noise2(r, n_par)``, px^2: the noise is estimated under the larger model, as an F-test
+    does, since a systematic misfit left in the plain fit's residuals inflates both sigma and
+    tau), else the plain ones;
+    ``systematic`` (JSON-able) says how much of the residual is the camera's: pitch_percent /
+    yaw_percent the fitted scale change from the data's centre to its top-bottom / left-right
+    edge (%), explained_fraction the share of S the perspective explains, significant,
+    alpha_plain / alpha_perspective, and a message."""
+    p = prob.p
+    lo_b, hi_b = p.min(axis=0), p.max(axis=0)
+    centre = 0.5 * (lo_b + hi_b)
+    h = 0.5 * float(np.max(hi_b - lo_b))
+    pprob = prob.with_perspective(((float(centre[0]), float(centre[1])), h))
+    lo, hi = bounds(pprob, prob.models)
+    out = {"perspective_fitted": False, "alpha_plain": float(x[0])}
+    try:
+        res = solve(pprob, np.concatenate([x, [0.0, 0.0]]), lower=lo, upper=hi, loss="linear", f_scale=1.0,
+                    max_nfev=prm.max_nfev, converged=True)
+    except (ModelFailure, SolveFailure) as exc:
+        out.update({"pitch_percent": None, "yaw_percent": None, "explained_fraction": None, "significant": None,
+                    "alpha_perspective": None,
+                    "message": f"the perspective refit failed ({exc}): the plain fit is kept"})
+        return prob, x, cost, out
+    cost_p = float(2.0 * res.cost)
+    gx, gy = pprob.perspective_of(res.x)
+    half = 0.5 * (hi_b - lo_b)
+    pitch, yaw = 100.0 * gy * half[1] / h, 100.0 * gx * half[0] / h
+    drop = cost - cost_p
+    significant = bool(drop > prm.perspective_chi2 * noise2(pprob.fun(res.x), res.x.size))
+    explained = drop / cost if cost > 0 else 0.0
+    use = significant and explained >= prm.perspective_min_explained
+    out.update({"pitch_percent": pitch, "yaw_percent": yaw, "explained_fraction": explained,
+                "significant": significant, "alpha_perspective": float(res.x[0]), "perspective_fitted": use})
+    if use:
+        out["message"] = (f"{100 * explained:.0f} % of the misfit is a camera not square to the wall (scale "
+                          f"{pitch:+.2g} % top to bottom, {yaw:+.2g} % across, from the centre): fitted and "
+                          f"corrected (alpha {x[0]:.5g} -> {res.x[0]:.5g}); re-take the photo with the camera "
+                          "square to the wall for a better one")
+        say(out["message"])
+        return pprob, res.x, cost_p, out
+    out["message"] = (f"{'a significant but small' if significant else 'no significant'} perspective (scale "
+                      f"{pitch:+.2g} % top to bottom, {yaw:+.2g} % across would explain {100 * explained:.2g} % of "
+                      f"the misfit, below {100 * prm.perspective_min_explained:g} %): the plain fit is kept")
+    return prob, x, cost, out
+
+
+@dataclasses.dataclass(frozen=True)
+class NeighbourFit:
+    """The fit of the same centreline at another ``n``: ``status`` (FIT_STATUSES), its alpha,
+    stable piece and inlier RMS (px; NaN / -1 when it failed), ``message``."""
+
+    n: float
+    status: str
+    alpha: float
+    piece: int
+    rms_px: float
+    message: str
+
+
+@dataclasses.dataclass(frozen=True)
+class NeighbourCheck:
+    """The given ``n``'s fit against its neighbours: ``rms_px`` the given n's inlier RMS,
+    ``fits`` one NeighbourFit per neighbour, ``better_n`` the neighbour that fits clearly better
+    (RMS below rms_px / n_better_factor; the best such) or None, ``message`` one sentence."""
+
+    n: float
+    rms_px: float
+    fits: tuple[NeighbourFit, ...]
+    better_n: float | None
+    message: str
+
+    def to_json(self) -> dict:
+        return {"n": self.n, "rms_residual_px": self.rms_px, "better_n": self.better_n, "message": self.message,
+                "fits": [dataclasses.asdict(f) for f in self.fits]}
+
+
+def neighbour_n(centreline: Centreline, result: FitResult, *, k_px_per_length: float | None = None,
+                params: FitParams | None = None, offsets=(-0.5, 0.5),
+                log: Callable[[str], None] | None = None) -> NeighbourCheck:
+    """Fit ``centreline`` again at n + each of ``offsets`` (n - 1/2 and n + 1/2; offsets that
+    leave n <= 0 are skipped) without the interval, and say whether one fits clearly better than
+    ``result`` (the fit at the given n). With the scale fitted a wrong n still finds a plausible
+    alpha (a coil of more windings, drawn larger, at a larger load), so only the misfit tells."""
+    prm = params if params is not None else FitParams()
+    say = log if log is not None else (lambda msg: None)
+    fits = []
+    for off in offsets:
+        m = result.n + off
+        if m <= 0:
+            continue
+        say(f"neighbouring n = {m:g}")
+        try:
+            r = fit_centreline(centreline, m, k_px_per_length=k_px_per_length, params=prm, uncertainty=False)
+        except FitError as exc:
+            fits.append(NeighbourFit(n=m, status=exc.status, alpha=math.nan, piece=-1, rms_px=math.nan,
+                                     message=exc.message))
+            continue
+        fits.append(NeighbourFit(n=m, status=r.status, alpha=r.alpha, piece=r.piece, rms_px=r.rms_px,
+                                 message=r.message))
+    better = [f for f in fits if math.isfinite(f.rms_px) and f.rms_px * prm.n_better_factor < result.rms_px]
+    best = min(better, key=lambda f: f.rms_px) if better else None
+    if best is not None:
+        msg = (f"n = {best.n:g} fits clearly better than the given n = {result.n:g} (RMS {best.rms_px:.3g} px "
+               f"against {result.rms_px:.3g} px): check n (the best n may lie further "
+               f"{'down' if best.n < result.n else 'up'})")
+    else:
+        parts = ", ".join(f"n = {f.n:g}: " + (f"{f.rms_px:.3g} px" if math.isfinite(f.rms_px) else f.status)
+                          for f in fits)
+        msg = f"the given n = {result.n:g} fits best ({result.rms_px:.3g} px; {parts})"
+    return NeighbourCheck(n=result.n, rms_px=result.rms_px, fits=tuple(fits),
+                          better_n=None if best is None else best.n, message=msg)
 
 
 def _search(n, branch, p_up, k0, k_fixed, prm, say):

@@ -164,8 +164,14 @@ class PlacementProblem:
     Immutable: :meth:`at_alpha` makes the same problem at another fixed alpha (or alpha free)."""
 
     def __init__(self, p_up, sigma, *, models: PieceModels, k_guess: float, alpha=None, k=None,
-                 clamp_box=None):
+                 clamp_box=None, perspective=None):
         self.p = p_up
+        # perspective: None, or (centre (2,) y-up px, half extent px): two more parameters
+        # (g_x, g_y) at the end of x, the data corrected by the homography (H) before (P):
+        #   p' = c + (p - c) / (1 - g . (p - c) / h)                                       (H)
+        # g_y = +-0.02 is a scale changing by -+2 % from the centre to the top / bottom of
+        # the data (a pitched camera), g_x the same across (yaw)
+        self.perspective = perspective
         self.sigma = sigma
         self.models = models
         self.alpha_fixed = alpha
@@ -189,12 +195,23 @@ class PlacementProblem:
     def at_alpha(self, alpha) -> "PlacementProblem":
         """The same points, mirror, models, scale and clamp box at fixed ``alpha`` (None: free)."""
         return PlacementProblem(self.p, self.sigma, models=self.models, k_guess=self.k_guess, alpha=alpha,
-                                k=self.k_fixed, clamp_box=self.clamp_box)
+                                k=self.k_fixed, clamp_box=self.clamp_box, perspective=self.perspective)
 
     def subset(self, keep) -> "PlacementProblem":
         """The same problem on the points ``p[keep]``."""
-        return PlacementProblem(self.p[keep], self.sigma, models=self.models, k_guess=self.k_guess,
-                                alpha=self.alpha_fixed, k=self.k_fixed, clamp_box=self.clamp_box)
+        return self.with_points(self.p[keep])
+
+    def with_points(self, p_up) -> "PlacementProblem":
+        """The same problem on other points (N', 2)."""
+        return PlacementProblem(p_up, self.sigma, models=self.models, k_guess=self.k_guess,
+                                alpha=self.alpha_fixed, k=self.k_fixed, clamp_box=self.clamp_box,
+                                perspective=self.perspective)
+
+    def with_perspective(self, perspective) -> "PlacementProblem":
+        """The same problem with the perspective (H) parameters (None: without)."""
+        return PlacementProblem(self.p, self.sigma, models=self.models, k_guess=self.k_guess,
+                                alpha=self.alpha_fixed, k=self.k_fixed, clamp_box=self.clamp_box,
+                                perspective=perspective)
 
     def unpack(self, x):
         i = 0
@@ -207,6 +224,24 @@ class PlacementProblem:
         k = self.k_fixed if self.k_fixed is not None else math.exp(x[i + 3])
         return alpha, phi, cx, cy, k
 
+    def perspective_of(self, x):
+        """(g_x, g_y) of (H) at x ((0, 0) without perspective parameters)."""
+        return (float(x[-2]), float(x[-1])) if self.perspective is not None else (0.0, 0.0)
+
+    def corrected(self, x):
+        """The points corrected by (H) at x (N, 2) y-up px, and d p' / d g (N, 2, 2) or None."""
+        if self.perspective is None:
+            return self.p, None
+        (c0, c1), h = self.perspective
+        gx, gy = self.perspective_of(x)
+        d = self.p - np.array([c0, c1])
+        t = (gx * d[:, 0] + gy * d[:, 1]) / h
+        den = 1.0 - t
+        pc = np.array([c0, c1]) + d / den[:, None]
+        # d p' / d g_j = d (d_j / h) / den^2
+        dg = d[:, :, None] * (d[:, None, :] / h) / (den ** 2)[:, None, None]
+        return pc, dg
+
     def evaluate(self, x):
         """(r (N,) px, J (N, P), foot arclength (N,), ModelCurve) at parameters x (P,)."""
         key = tuple(np.asarray(x, float))
@@ -218,7 +253,8 @@ class PlacementProblem:
         if mdl is None:
             raise ModelFailure(alpha)
         c, s = math.cos(phi), math.sin(phi)
-        dx, dy = self.p[:, 0] - cx, self.p[:, 1] - cy
+        pc, dg = self.corrected(x)
+        dx, dy = pc[:, 0] - cx, pc[:, 1] - cy
         sg = self.sigma
         q = np.stack([sg * (c * dx + s * dy), -s * dx + c * dy], axis=1) / k
         f, df, u, sfoot = mdl.project(q)
@@ -234,6 +270,11 @@ class PlacementProblem:
         cols.append(-(u[:, 0] * sg * s + u[:, 1] * c))
         if self.k_fixed is None:
             cols.append(-k * np.einsum("ij,ij->i", u, f))
+        if dg is not None:
+            # d r / d g_j = u . diag(sg,1) R(-phi) d p' / d g_j
+            for j in range(2):
+                v = dg[:, :, j]
+                cols.append(u[:, 0] * sg * (c * v[:, 0] + s * v[:, 1]) + u[:, 1] * (-s * v[:, 0] + c * v[:, 1]))
         J = np.stack(cols, axis=1)
         out = (r, J, sfoot, mdl)
         self._last = (key, out)
@@ -295,6 +336,10 @@ def bounds(prob: PlacementProblem, models: PieceModels):
     if prob.k_fixed is None:
         lo.append(prob.logk_range[0])
         hi.append(prob.logk_range[1])
+    if prob.perspective is not None:
+        g = models.params.max_perspective
+        lo += [-g, -g]
+        hi += [g, g]
     return np.array(lo), np.array(hi)
 
 
