@@ -71,6 +71,8 @@ def test_csv_fit_recovers_alpha_piece_and_interval(n, alpha, piece, tol, noise):
     assert np.hypot(*(np.array(res.placement.clamp_px) - placed.clamp)) < 2.0
     # every other stable piece fits worse
     assert all(p.rms_px > res.rms_px for p in res.pieces if p.piece != res.piece)
+    # a level camera: the perspective is not taken for a pitch
+    assert res.status == "fitted" and not res.systematic["perspective_fitted"]
 
 
 def test_csv_fit_mirrored_reversed_with_given_scale_and_hidden_stretches():
@@ -388,3 +390,58 @@ def test_centreline_in_no_order_is_put_in_order_where_unambiguous(tmp_path):
     # points already in order are left as they are
     same = Centreline.from_points(pts)
     assert not same.reordered and np.array_equal(same.points, pts)
+
+
+# --- a pitched camera (issue 18 item 4) and the neighbouring n (issue 18 item 1) ---------------
+
+def _pitched(pts, g):
+    """The homography of a camera pitched about the data's centre: image offsets d from the
+    centre scaled by 1 / (1 + g d_y / h_y), h_y the data's half height (y down): the scale at
+    the top edge is 1 / (1 - g), at the bottom 1 / (1 + g)."""
+    c = pts.min(axis=0) + 0.5 * np.ptp(pts, axis=0)
+    d = pts - c
+    return c + d / (1.0 + g * d[:, 1] / (0.5 * np.ptp(pts[:, 1])))[:, None]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("n, alpha, piece, g", [(2.0, 60.0, 0, 0.02), (3.0, 400.0, 1, -0.02)])
+def test_pitched_camera_is_fitted_and_reported(n, alpha, piece, g):
+    """A +-2 % pitch with the scale fitted moved alpha by 1.8 % (n = 2) and 2.5 % (n = 3)
+    before the perspective was fitted; the issue asks for 2 %, and for fit.json to say how much
+    of the residual is systematic."""
+    spec = SyntheticFilament(n=n, alpha=alpha, piece=piece)
+    branch = _branch(n)
+    pts, _ = digitised_points(spec, model_solution(spec, branch=branch), noise_px=0.5, seed=1)
+    res = fit_centreline(Centreline.from_ordered(_pitched(pts, g)), n, branch=branch)
+    assert res.piece == piece
+    assert abs(res.alpha - alpha) <= 0.02 * alpha  # the issue's 2 %
+    sysr = res.systematic
+    assert sysr["perspective_fitted"] and sysr["significant"]
+    assert sysr["explained_fraction"] > 0.5  # most of the plain fit's misfit was the camera's
+    # the camera's scale at the top edge, 1 / (1 - g) - 1 = +-2.04 %: within 0.3 points
+    # (measured 1.78-2.12 % in magnitude over ten pitched cases)
+    assert abs(sysr["pitch_percent"] - 100 * (1 / (1 - g) - 1)) < 0.3
+    assert abs(sysr["yaw_percent"]) < 0.5  # no yaw rendered (measured |yaw| <= 0.44 %)
+    assert "re-take the photo" in sysr["message"]
+
+
+@pytest.mark.slow
+def test_a_wrong_n_with_the_scale_fitted_is_said(tmp_path, capsys):
+    """n = 2 data fitted with --n 3 and the scale fitted give a plausible alpha (27.1); both
+    neighbours fit clearly better (measured n = 2.5: 1.31 px, n = 3.5: 1.24 px, against 1.90 px),
+    and drod fit says so; with the right n, no neighbour does."""
+    spec = SyntheticFilament(n=2.0, alpha=15.3)
+    pts, _ = digitised_points(spec, model_solution(spec, branch=_branch(2.0)), noise_px=0.5, seed=1)
+    src = tmp_path / "n2.csv"
+    np.savetxt(src, pts, delimiter=",", header="x,y", comments="", fmt="%.3f")
+    assert main(["fit", str(src), "--n", "3", "--out", str(tmp_path / "n3"), "--quiet"]) == 0
+    out = capsys.readouterr().out
+    data = json.loads((tmp_path / "n3" / "fit.json").read_text())
+    assert data["neighbour_n"]["better_n"] in (2.5, 3.5)
+    assert [f["n"] for f in data["neighbour_n"]["fits"]] == [2.5, 3.5]
+    assert "fits clearly better than the given n = 3" in out and "warning:" in out
+    assert main(["fit", str(src), "--n", "2", "--out", str(tmp_path / "n2"), "--quiet"]) == 0
+    out = capsys.readouterr().out
+    data = json.loads((tmp_path / "n2" / "fit.json").read_text())
+    assert data["neighbour_n"]["better_n"] is None and "warning" not in out
+    assert data["status"] == "fitted" and data["systematic_residual"]["perspective_fitted"] is False

@@ -123,6 +123,17 @@ def run(args) -> int:
         data["diameter_px"] = extracted.diameter_px
         data["diameter_mm_measured"] = mm(extracted.diameter_px)
         data["sleeve_px"] = extracted.sleeve_px
+    # --- fitdriver: the fit's status, the systematic residual (perspective) and the neighbouring n
+    data["status"], data["message"] = res.status, res.message
+    data["systematic_residual"] = res.systematic
+    data["centreline_reordered"] = bool(getattr(centreline, "reordered", False))
+    neighbours = None
+    if k_fixed is None:  # with the scale fitted a wrong n still finds a plausible alpha
+        from drod.fit import neighbour_n
+
+        neighbours = neighbour_n(centreline, res, log=say)
+        data["neighbour_n"] = neighbours.to_json()
+    # --- end fitdriver
     if length_mm is not None and diameter_mm is not None and density is not None:
         data.update(young_modulus(res.alpha, res.alpha_interval, length_mm=length_mm, diameter_mm=diameter_mm,
                                   density=density, length_tol_mm=tol_l, diameter_tol_mm=tol_d))
@@ -151,6 +162,16 @@ def run(args) -> int:
         elo, ehi = data["young_modulus_interval"]
         line += f"; E = {data['young_modulus_pa'] / 1e9:.4g} GPa [{elo / 1e9:.4g}, {ehi / 1e9:.4g}]"
     print(line)
+    # --- fitdriver: one line each when the camera was not square or another n fits clearly better
+    if res.systematic is not None and (res.systematic.get("perspective_fitted") or res.systematic.get("significant")):
+        print(f"  perspective: {res.systematic['message']}")
+    if neighbours is not None and neighbours.better_n is not None:
+        print(f"  warning: {neighbours.message}")
+    elif neighbours is not None:
+        say(f"  {neighbours.message}")
+    if res.status != "fitted":
+        print(f"  {res.status}: {res.message}")
+    # --- end fitdriver
     for p in res.pieces:
         if p.piece != res.piece:
             say(f"  piece {p.piece}: best alpha = {p.alpha:.5g}, rms {p.rms_px:.3g} px"

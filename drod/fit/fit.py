@@ -688,8 +688,8 @@ def _perspective(prob, x, cost, noise2, prm, say):
     does, since a systematic misfit left in the plain fit's residuals inflates both sigma and
     tau), else the plain ones;
     ``systematic`` (JSON-able) says how much of the residual is the camera's: pitch_percent /
-    yaw_percent the fitted scale change from the data's centre to its top-bottom / left-right
-    edge (%), explained_fraction the share of S the perspective explains, significant,
+    yaw_percent the photo's scale at the data's top / right edge relative to its centre, - 1 (%;
+    the bottom / left edge has about minus that), explained_fraction the share of S the perspective explains, significant,
     alpha_plain / alpha_perspective, and a message."""
     p = prob.p
     lo_b, hi_b = p.min(axis=0), p.max(axis=0)
@@ -708,8 +708,10 @@ def _perspective(prob, x, cost, noise2, prm, say):
         return prob, x, cost, out
     cost_p = float(2.0 * res.cost)
     gx, gy = pprob.perspective_of(res.x)
+    # the photo's scale at the data's top (right) edge relative to its centre, - 1, in %: the
+    # correction (H) shrinks what the camera enlarged, so the camera's is minus g's
     half = 0.5 * (hi_b - lo_b)
-    pitch, yaw = 100.0 * gy * half[1] / h, 100.0 * gx * half[0] / h
+    pitch, yaw = -100.0 * gy * half[1] / h, -100.0 * gx * half[0] / h
     drop = cost - cost_p
     significant = bool(drop > prm.perspective_chi2 * noise2(pprob.fun(res.x), res.x.size))
     explained = drop / cost if cost > 0 else 0.0
@@ -718,14 +720,15 @@ def _perspective(prob, x, cost, noise2, prm, say):
                 "significant": significant, "alpha_perspective": float(res.x[0]), "perspective_fitted": use})
     if use:
         out["message"] = (f"{100 * explained:.0f} % of the misfit is a camera not square to the wall (scale "
-                          f"{pitch:+.2g} % top to bottom, {yaw:+.2g} % across, from the centre): fitted and "
+                          f"{pitch:+.2g} % at the top, {yaw:+.2g} % at the right, against the centre): fitted and "
                           f"corrected (alpha {x[0]:.5g} -> {res.x[0]:.5g}); re-take the photo with the camera "
                           "square to the wall for a better one")
         say(out["message"])
         return pprob, res.x, cost_p, out
-    out["message"] = (f"{'a significant but small' if significant else 'no significant'} perspective (scale "
-                      f"{pitch:+.2g} % top to bottom, {yaw:+.2g} % across would explain {100 * explained:.2g} % of "
-                      f"the misfit, below {100 * prm.perspective_min_explained:g} %): the plain fit is kept")
+    why = (f"below {100 * prm.perspective_min_explained:g} %" if significant
+           else "not significant against the noise")
+    out["message"] = (f"no perspective fitted: a scale {pitch:+.2g} % at the top, {yaw:+.2g} % at the right "
+                      f"would explain {100 * explained:.2g} % of the misfit ({why}): the plain fit is kept")
     return prob, x, cost, out
 
 
@@ -785,9 +788,11 @@ def neighbour_n(centreline: Centreline, result: FitResult, *, k_px_per_length: f
     better = [f for f in fits if math.isfinite(f.rms_px) and f.rms_px * prm.n_better_factor < result.rms_px]
     best = min(better, key=lambda f: f.rms_px) if better else None
     if best is not None:
-        msg = (f"n = {best.n:g} fits clearly better than the given n = {result.n:g} (RMS {best.rms_px:.3g} px "
-               f"against {result.rms_px:.3g} px): check n (the best n may lie further "
-               f"{'down' if best.n < result.n else 'up'})")
+        # the misfit need not fall monotonically towards the true n (n = 2 data fitted at
+        # n = 2.5, 3, 3.5: 1.31, 1.90, 1.24 px), so no direction is suggested
+        msg = (f"n = {best.n:g} fits clearly better than the given n = {result.n:g} (RMS "
+               + ", ".join(f"{f.rms_px:.3g} px at n = {f.n:g}" for f in sorted(better, key=lambda f: f.rms_px))
+               + f" against {result.rms_px:.3g} px): the given n is probably wrong; check it")
     else:
         parts = ", ".join(f"n = {f.n:g}: " + (f"{f.rms_px:.3g} px" if math.isfinite(f.rms_px) else f.status)
                           for f in fits)
