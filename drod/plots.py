@@ -544,8 +544,10 @@ def profile_figure(result, path=None) -> Figure:
 
 def series_figure(doc: dict, path=None) -> Figure:
     """Young's modulus per photo of a series (``doc``: the series.json document of
-    :func:`drod.fit.series.fit_series`) with its 95 % interval, the joint value and its 95 %
-    band; failed photos are marked on the axis. GPa."""
+    :func:`drod.fit.series.fit_series`) with its 95 % interval (thin; thick: the part that
+    differs between photos, without a diameter error common to all), the joint value and its
+    95 % band (light; dark: without the common diameter), each photo's pull in sigma; failed
+    photos are marked on the axis. GPa."""
     fig = Figure(figsize=(7.5, 4.5))
     ax = fig.add_subplot(1, 1, 1)
     photos = doc["photos"]
@@ -555,6 +557,8 @@ def series_figure(doc: dict, path=None) -> Figure:
         lo, hi = joint["young_modulus_interval"]
         ax.axhspan(lo / 1e9, hi / 1e9, color="tab:green", alpha=0.25, label="joint E, 95 %")
         ax.axhline(joint["young_modulus_pa"] / 1e9, color="tab:green", lw=1.2)
+        ej, si = joint["young_modulus_pa"] / 1e9, 1.959963984540054 * joint["sigma_independent_pa"] / 1e9
+        ax.axhspan(ej - si, ej + si, color="tab:green", alpha=0.35, label="joint E, 95 %, without the common d")
     outlier = (doc.get("consistency") or {}).get("outlier") or {}
     for x, p in zip(xs, photos):
         if "young_modulus_pa" not in p:
@@ -564,7 +568,10 @@ def series_figure(doc: dict, path=None) -> Figure:
         e = p["young_modulus_pa"] / 1e9
         lo, hi = (v / 1e9 for v in p["young_modulus_interval"])
         colour = "tab:red" if p["name"] == outlier.get("name") else "k"
-        ax.errorbar([x], [e], yerr=[[e - lo], [hi - e]], fmt="o", color=colour, capsize=4, ms=5)
+        ax.errorbar([x], [e], yerr=[[e - lo], [hi - e]], fmt="o", color=colour, capsize=4, ms=5, lw=0.8)
+        if "sigma_independent_pa" in p:  # the part that differs between photos (thick)
+            sd, su = (1.959963984540054 * v / 1e9 for v in p["sigma_independent_pa"])
+            ax.errorbar([x], [e], yerr=[[sd], [su]], fmt="none", color=colour, lw=4, alpha=0.6)
         if "pull_sigma" in p:
             ax.annotate(f"{p['pull_sigma']:+.1f}σ", (x, hi), xytext=(0, 4), textcoords="offset points",
                         ha="center", fontsize=7, color=colour)
@@ -572,7 +579,7 @@ def series_figure(doc: dict, path=None) -> Figure:
     ax.set_xticklabels([f"{p['name']}\nn = {p['n']:g}" for p in photos], fontsize=8)
     ax.set_ylabel("Young's modulus E (GPa)")
     cons = doc.get("consistency")
-    title = "E per photo (95 % intervals; per-photo parts only where d is common)"
+    title = "E per photo, 95 % intervals"
     if cons is not None:
         title = (f"chi² = {cons['chi2']:.3g}, dof = {cons['dof']}, p = {cons['p_value']:.3g}"
                  + ("" if cons["consistent"] else f": {outlier.get('name')} stands out"))

@@ -30,7 +30,17 @@ crossing S_min + chi2_1(0.95) sigma^2 tau: sigma^2 the residual variance and tau
 the integrated autocorrelation of the residuals along the centreline (neighbouring pixels of a
 centreline do not err independently; tau counts how many of them make one independent point),
 widened where needed to alpha +- t x the standard deviation of a block jackknife (10 stretches
-of the centreline left out in turn), which also sees errors correlated over long stretches.
+of the centreline left out in turn), which also sees errors correlated over long stretches
+(:mod:`drod.fit.uncertainty`; a profile point that fails counts inside, a failed block is listed:
+status "interval_flagged").
+
+Perspective: after the final fit the placement is refitted with the two projective parameters
+(H) of :mod:`drod.fit.problem` (a camera pitched or yawed against the wall), kept when they
+explain a significant and sizeable part of the misfit; ``FitResult.systematic`` says how much.
+
+Statuses: :data:`FIT_STATUSES`, the one list. Order: the points must be one curve in order
+(:func:`order_problem`); :meth:`Centreline.from_points` and :func:`read_centreline_csv` put
+points in order where that is unambiguous (:func:`order_along_curve`).
 """
 
 from __future__ import annotations

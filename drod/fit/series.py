@@ -286,7 +286,7 @@ def combine_series(series: Series, records: list[dict]) -> dict:
     common_d = len({(p.diameter_mm, p.diameter_tol_mm) for p in fitted}) == 1 and len(fitted) > 1
     photos_out, E, up, dn = [], [], [], []
     for i, (photo, rec) in enumerate(zip(series.photos, records)):
-        entry = {"name": photo.name, "file": str(photo.path), "n": photo.n, "length_mm": photo.length_mm,
+        entry = {"name": photo.name, "file": os.path.relpath(photo.path, series.source.parent.resolve()), "n": photo.n, "length_mm": photo.length_mm,
                  "diameter_mm": photo.diameter_mm, "density": photo.density, "mm_per_px": photo.mm_per_px,
                  **rec}
         if rec.get("success"):
