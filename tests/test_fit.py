@@ -71,6 +71,8 @@ def test_csv_fit_recovers_alpha_piece_and_interval(n, alpha, piece, tol, noise):
     assert np.hypot(*(np.array(res.placement.clamp_px) - placed.clamp)) < 2.0
     # every other stable piece fits worse
     assert all(p.rms_px > res.rms_px for p in res.pieces if p.piece != res.piece)
+    # a level camera: the perspective is not taken for a pitch
+    assert res.status == "fitted" and not res.systematic["perspective_fitted"]
 
 
 def test_csv_fit_mirrored_reversed_with_given_scale_and_hidden_stretches():
@@ -220,3 +222,226 @@ def test_cli_bad_photos(tmp_path, capsys):
     (tmp_path / "junk.png").write_bytes(b"not an image")
     rc, err = _cli_error(capsys, ["fit", str(tmp_path / "junk.png"), "--n", "2"])
     assert rc == 2 and len(err) == 1 and "cannot read" in err[0]
+
+
+# --- the driver's failure paths (issue 19 item 4) and the problem cache (issue 20 item 5) -------
+
+def test_warm_started_newton_that_lands_on_the_unstable_state_is_not_used():
+    """Just below n = 2's first upper fold (alpha_f = 180.53), Newton warm-started from the
+    stable state 1e-3 below the fold (as far as the model goes) moved along its tangent to alpha 1 % of the piece lower
+    converges to the *unstable* state there (found by a scan of such pairs); the piece's model
+    must be the stable one, as StablePiece.solution_at gives."""
+    from drod.fit import FitParams
+    from drod.fit.problem import PieceModels, sampler
+
+    branch = _branch(2.0)
+    piece = branch.stable_pieces[0]
+    prm = FitParams()
+    models = PieceModels(branch, piece, prm, sampler(branch.grid, prm.samples))
+    a0 = models.hi - 1e-3
+    near = models.add(piece.solution_at(branch, a0))
+    a = a0 - 0.01 * (models.hi - models.lo)
+    assert not models.warm_start(a, near).stable  # the trap is real
+    got = models.get(a)
+    assert got is not None and got.sol.stable and models.unstable_warm_starts == 1
+    ref = piece.solution_at(branch, a)
+    # the same state as the piece's own refinement (both Newton-converged to tol 1e-9)
+    assert np.max(np.abs(got.sol.theta_nodes - ref.theta_nodes)) < 1e-6
+
+
+def test_placement_problem_cache_cannot_go_stale():
+    """The evaluation cache is keyed on x; every other input is fixed per object, and a problem
+    at another alpha is another object (today's code re-used the cached residuals of the old
+    alpha when alpha_fixed was changed without a manual reset)."""
+    from drod.fit import FitParams
+    from drod.fit.problem import PieceModels, PlacementProblem, sampler
+
+    branch = _branch(2.0)
+    prm = FitParams()
+    models = PieceModels(branch, branch.stable_pieces[0], prm, sampler(branch.grid, prm.samples))
+    spec = SyntheticFilament(n=2.0, alpha=60.0)
+    pts, _ = digitised_points(spec, model_solution(spec, branch=branch), noise_px=0.5, seed=1)
+    p_up = np.stack([pts[:, 0], -pts[:, 1]], axis=1)
+    prob = PlacementProblem(p_up, 1, models=models, k_guess=spec.px_per_length, alpha=60.0)
+    x = np.array([0.0, p_up[0, 0], p_up[0, 1], np.log(spec.px_per_length)])
+    r60 = prob.fun(x).copy()
+    r30 = prob.at_alpha(30.0).fun(x)
+    assert np.max(np.abs(r60 - r30)) > 1.0  # another alpha, other residuals (px)
+    with pytest.raises(AttributeError):
+        prob.alpha_fixed = 30.0
+
+
+def test_unconverged_final_fit_is_a_failure_not_an_answer():
+    """least_squares' status is checked: with a budget of 2 evaluations the final fit cannot
+    converge, and the fit says so (today: a result from the unconverged parameters, exit 0)."""
+    from drod.fit import FitFailed, FitParams
+
+    spec = SyntheticFilament(n=2.0, alpha=60.0)
+    branch = _branch(2.0)
+    pts, _ = digitised_points(spec, model_solution(spec, branch=branch), noise_px=0.5, seed=1)
+    with pytest.raises(FitFailed) as err:
+        fit_centreline(Centreline.from_ordered(pts), 2.0, branch=branch, params=FitParams(max_nfev=2))
+    assert err.value.status == "not_converged" and isinstance(err.value, RuntimeError)
+
+
+def _fit_60(**kw):
+    spec = SyntheticFilament(n=2.0, alpha=60.0)
+    branch = _branch(2.0)
+    pts, _ = digitised_points(spec, model_solution(spec, branch=branch), noise_px=0.5, seed=2)
+    return fit_centreline(Centreline.from_ordered(pts), 2.0, branch=branch, **kw)
+
+
+def test_model_failure_inside_the_profile_widens_the_interval_never_narrows_it(monkeypatch):
+    """No stable equilibrium found just above the fit (a band of alpha where the model fails)
+    must not end the interval there: today it counted as 'outside' and cut the interval's upper
+    side to the band's edge; now the failure is counted inside, the interval is at least as wide
+    as without the failure, and the result is flagged."""
+    from drod.fit.problem import PieceModels
+
+    clean = _fit_60()
+    assert clean.status == "fitted" and clean.success and not clean.profile_failures
+    lo, hi = clean.alpha_interval
+    plo, phi = clean.profile_interval
+    band = (clean.alpha + 0.5 * (phi - clean.alpha), clean.alpha + 0.95 * (phi - clean.alpha))
+    # the clean profile search evaluated a point inside the band (so the failure is met)
+    assert np.any((clean.interval_profile[0] >= band[0]) & (clean.interval_profile[0] <= band[1]))
+    get = PieceModels.get
+
+    def failing_get(self, alpha):
+        return None if band[0] <= alpha <= band[1] else get(self, alpha)
+
+    monkeypatch.setattr(PieceModels, "get", failing_get)
+    res = _fit_60()
+    assert res.profile_failures and res.status == "interval_flagged" and res.success
+    assert "profile point" in res.message
+    # the profile's upper edge lies beyond the failing band (today: inside it), and the
+    # interval is nowhere narrower than without the failure (to the bisection's
+    # tolerance, interval_xtol = 1e-4 x alpha)
+    assert res.profile_interval[1] > band[1]
+    assert res.profile_interval[1] >= phi - 1e-4 * 60 and res.profile_interval[0] <= plo + 1e-4 * 60
+    assert res.alpha_interval[0] <= lo + 1e-4 * 60 and res.alpha_interval[1] >= hi - 1e-4 * 60
+    assert 60.0 >= res.alpha_interval[0] and 60.0 <= res.alpha_interval[1]
+
+
+def test_failed_jackknife_blocks_are_reported(monkeypatch):
+    """A jackknife refit that fails is listed (today it was dropped silently) and flags the
+    interval."""
+    import drod.fit.uncertainty as unc
+    from drod.fit.problem import SolveFailure
+
+    real = unc.solve
+    calls = {"n": 0}
+
+    def solve(prob, *a, **kw):
+        # the jackknife's refits are the only solves with alpha free on a subset of the points
+        if prob.alpha_fixed is None:
+            calls["n"] += 1
+            if calls["n"] in (2, 5):
+                raise SolveFailure(0, "The maximum number of function evaluations is exceeded.")
+        return real(prob, *a, **kw)
+
+    monkeypatch.setattr(unc, "solve", solve)
+    res = _fit_60()
+    assert res.jackknife_failed == (1, 4) and res.status == "interval_flagged"
+    assert np.isnan(res.jackknife_alphas[1]) and np.isfinite(res.jackknife_alphas[0])
+    assert "jackknife block(s) 1, 4" in res.message
+
+
+# --- centrelines not in order along the filament (issue 19 item 8) -----------------------------
+
+def test_centreline_sorted_by_x_of_a_crossing_coil_is_refused(tmp_path, capsys):
+    """The seed's n = 2, alpha = 15.3 coil crosses itself: its points sorted by x (as digitisers
+    export) have no unambiguous order. Today: alpha = 1.46, exit 0; now exit 2, one line."""
+    spec = SyntheticFilament(n=2.0, alpha=15.3)
+    pts, _ = digitised_points(spec, model_solution(spec, branch=_branch(2.0)), noise_px=0.5, seed=3)
+    for name, q in (("sorted", pts[np.argsort(pts[:, 0])]),
+                    ("shuffled", pts[np.random.default_rng(0).permutation(len(pts))])):
+        src = tmp_path / f"{name}.csv"
+        np.savetxt(src, q, delimiter=",", header="x,y", comments="", fmt="%.3f")
+        rc, err = _cli_error(capsys, ["fit", str(src), "--n", "2", "--out", str(tmp_path / name), "--quiet"])
+        assert rc == 2 and len(err) == 1 and "not in order along the filament" in err[0], err
+        assert src.name in err[0]
+        assert not (tmp_path / name / "fit.json").exists()
+    # the library refuses an unordered Centreline given directly, too
+    from drod.fit import FitRefused
+
+    with pytest.raises(FitRefused) as exc:
+        fit_centreline(Centreline.from_ordered(pts[np.argsort(pts[:, 0])]), 2.0, branch=_branch(2.0))
+    assert exc.value.status == "unordered"
+
+
+def test_centreline_in_no_order_is_put_in_order_where_unambiguous(tmp_path):
+    """n = 2, alpha = 170 on piece 1 does not cross itself: sorted by x or shuffled, its points
+    have one order along the curve, and the fit recovers what the ordered points give."""
+    from drod.fit import read_centreline_csv
+
+    spec = SyntheticFilament(n=2.0, alpha=170.0, piece=1, tilt_deg=2.5)
+    branch = _branch(2.0)
+    pts, _ = digitised_points(spec, model_solution(spec, branch=branch), noise_px=0.5, seed=3)
+    src = tmp_path / "sorted.csv"
+    np.savetxt(src, pts[np.argsort(pts[:, 0])], delimiter=",", header="x,y", comments="", fmt="%.4f")
+    cl = read_centreline_csv(src)
+    assert cl.reordered
+    res = fit_centreline(cl, 2.0, branch=branch)
+    _check(res, spec, 0.01)
+    shuffled = Centreline.from_points(pts[np.random.default_rng(1).permutation(len(pts))])
+    assert shuffled.reordered
+    assert abs(fit_centreline(shuffled, 2.0, branch=branch).alpha - res.alpha) < 1e-3 * res.alpha
+    # points already in order are left as they are
+    same = Centreline.from_points(pts)
+    assert not same.reordered and np.array_equal(same.points, pts)
+
+
+# --- a pitched camera (issue 18 item 4) and the neighbouring n (issue 18 item 1) ---------------
+
+def _pitched(pts, g):
+    """The homography of a camera pitched about the data's centre: image offsets d from the
+    centre scaled by 1 / (1 + g d_y / h_y), h_y the data's half height (y down): the scale at
+    the top edge is 1 / (1 - g), at the bottom 1 / (1 + g)."""
+    c = pts.min(axis=0) + 0.5 * np.ptp(pts, axis=0)
+    d = pts - c
+    return c + d / (1.0 + g * d[:, 1] / (0.5 * np.ptp(pts[:, 1])))[:, None]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("n, alpha, piece, g", [(2.0, 60.0, 0, 0.02), (3.0, 400.0, 1, -0.02)])
+def test_pitched_camera_is_fitted_and_reported(n, alpha, piece, g):
+    """A +-2 % pitch with the scale fitted moved alpha by 1.8 % (n = 2) and 2.5 % (n = 3)
+    before the perspective was fitted; the issue asks for 2 %, and for fit.json to say how much
+    of the residual is systematic."""
+    spec = SyntheticFilament(n=n, alpha=alpha, piece=piece)
+    branch = _branch(n)
+    pts, _ = digitised_points(spec, model_solution(spec, branch=branch), noise_px=0.5, seed=1)
+    res = fit_centreline(Centreline.from_ordered(_pitched(pts, g)), n, branch=branch)
+    assert res.piece == piece
+    assert abs(res.alpha - alpha) <= 0.02 * alpha  # the issue's 2 %
+    sysr = res.systematic
+    assert sysr["perspective_fitted"] and sysr["significant"]
+    assert sysr["explained_fraction"] > 0.5  # most of the plain fit's misfit was the camera's
+    # the camera's scale at the top edge, 1 / (1 - g) - 1 = +-2.04 %: within 0.3 points
+    # (measured 1.78-2.12 % in magnitude over ten pitched cases)
+    assert abs(sysr["pitch_percent"] - 100 * (1 / (1 - g) - 1)) < 0.3
+    assert abs(sysr["yaw_percent"]) < 0.5  # no yaw rendered (measured |yaw| <= 0.44 %)
+    assert "re-take the photo" in sysr["message"]
+
+
+@pytest.mark.slow
+def test_a_wrong_n_with_the_scale_fitted_is_said(tmp_path, capsys):
+    """n = 2 data fitted with --n 3 and the scale fitted give a plausible alpha (27.1); both
+    neighbours fit clearly better (measured n = 2.5: 1.31 px, n = 3.5: 1.24 px, against 1.90 px),
+    and drod fit says so; with the right n, no neighbour does."""
+    spec = SyntheticFilament(n=2.0, alpha=15.3)
+    pts, _ = digitised_points(spec, model_solution(spec, branch=_branch(2.0)), noise_px=0.5, seed=1)
+    src = tmp_path / "n2.csv"
+    np.savetxt(src, pts, delimiter=",", header="x,y", comments="", fmt="%.3f")
+    assert main(["fit", str(src), "--n", "3", "--out", str(tmp_path / "n3"), "--quiet"]) == 0
+    out = capsys.readouterr().out
+    data = json.loads((tmp_path / "n3" / "fit.json").read_text())
+    assert data["neighbour_n"]["better_n"] in (2.5, 3.5)
+    assert [f["n"] for f in data["neighbour_n"]["fits"]] == [2.5, 3.5]
+    assert "fits clearly better than the given n = 3" in out and "warning:" in out
+    assert main(["fit", str(src), "--n", "2", "--out", str(tmp_path / "n2"), "--quiet"]) == 0
+    out = capsys.readouterr().out
+    data = json.loads((tmp_path / "n2" / "fit.json").read_text())
+    assert data["neighbour_n"]["better_n"] is None and "warning" not in out
+    assert data["status"] == "fitted" and data["systematic_residual"]["perspective_fitted"] is False
