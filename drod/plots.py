@@ -21,7 +21,7 @@ from threadpoolctl import threadpool_limits
 
 __all__ = ["bifurcation_figure", "shapes_figure", "hamiltonian_figure", "pick_solutions", "pick_shapes",
            "smooth_branch", "plot_ramp", "foldmap_figure", "fit_figure", "curvature_figure", "profile_figure",
-           "out_of_plane_map_figure", "out_of_plane_branch_figure", "plot_ramp3d"]
+           "out_of_plane_map_figure", "out_of_plane_branch_figure", "plot_ramp3d", "series_figure"]
 
 # ---------------------------------------------------------------------------------------------
 # shared helpers

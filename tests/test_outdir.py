@@ -82,6 +82,15 @@ def _command(name, tmp_path, monkeypatch):
         monkeypatch.setattr(fit, "fit_centreline", work)
         monkeypatch.setattr(fit, "read_centreline_csv", work)
         return ["fit", str(_centreline(tmp_path)), "--n", "2", "--quiet"], work
+    if name == "fit-series":
+        import drod.fit.series as series
+
+        monkeypatch.setattr(series, "fit_series", work)
+        csv = _centreline(tmp_path)
+        toml = tmp_path / "series.toml"
+        toml.write_text(f'density = 1240\n[[photo]]\nfile = "{csv.name}"\nn = 2\nlength_mm = 600\n'
+                        'diameter_mm = 1.75\n')
+        return ["fit-series", str(toml), "--quiet"], work
     if name == "relax":
         import drod.ramp as api
 
@@ -90,7 +99,7 @@ def _command(name, tmp_path, monkeypatch):
     raise KeyError(name)
 
 
-COMMANDS = ["ramp", "continue", "folds", "fit", "relax"]
+COMMANDS = ["ramp", "continue", "folds", "fit", "fit-series", "relax"]
 
 
 # ---------------------------------------------------------------------------------------------

@@ -22,15 +22,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                                                              "diameter_mm (mm_per_px optional), density")
     parser.add_argument("--out", default=None, metavar="DIR", help="output directory (default out/series-<stem>)")
     parser.add_argument("--quiet", action="store_true", help="print only the result lines")
+    from drod.cli.outdir import add_force_flag
+
+    add_force_flag(parser)
 
 
 def run(args) -> int:
+    from drod.cli.outdir import claim
     from drod.fit.series import fit_series, load_series
 
     series = load_series(args.series)
     out = Path(args.out) if args.out is not None else Path("out") / f"series-{Path(args.series).stem}"
-    if out.exists() and not out.is_dir():
-        raise ValueError(f"--out {out} exists and is not a directory")
+    # the one output-directory guard (a file, read-only, busy or another run's results refused
+    # before any work); the same series file again resumes (photos/ holds each photo's fit)
+    claim(out, command="fit-series", arguments={"series": str(Path(args.series).resolve())},
+          owned=("series.json", "series.png", "photos"), force=args.force)
     say = (lambda msg: None) if args.quiet else (lambda msg: print(msg, flush=True))
     doc = fit_series(series, out, log=say)
 
