@@ -9,13 +9,15 @@ no layer edits a result it did not make.
 
 It also holds :class:`NumericalFailure`, the one exception type for a solver that could not produce
 an answer (never bad input: that is ``ValueError``, which the command line reports as exit 2).
-Nothing here imports anything of drod (it sits at the bottom of the layers, beside quantities.py).
+And :func:`code_versions`, the provenance every stored result carries (a checkpoint, a fold map's
+store), so that results of other code are refused instead of resumed. Nothing here imports anything
+of drod at import time (it sits at the bottom of the layers, beside quantities.py).
 """
 
 from __future__ import annotations
 
 __all__ = ["RELAX", "FOLLOW", "FROM_REST", "RAMP", "CONTINUATION", "BRANCH", "FOLD_CURVE", "CUSP", "FOLD_MAP",
-           "RICHARDSON", "REFERENCE_CHECK", "SETS", "SUCCESS", "NumericalFailure", "check_status"]
+           "RICHARDSON", "REFERENCE_CHECK", "SETS", "SUCCESS", "NumericalFailure", "check_status", "code_versions"]
 
 # drod.der.RelaxResult (one relaxation): only "converged" is an equilibrium (stable or not: see
 # RelaxResult.stable); "max_iterations" the step cap hit, "diverged" the energy blew up or went
@@ -82,3 +84,19 @@ class NumericalFailure(RuntimeError, ValueError):
     It also derives from ValueError only so that code written against the earlier contract
     (``equilibrium`` raised ValueError for these, tests/test_reference.py holds that) keeps
     working; classify with ``except NumericalFailure`` first."""
+
+
+def code_versions() -> dict:
+    """drod's and Warp's versions, ``{"drod": ..., "warp": ...}``: Warp's from its distribution
+    metadata (warp is not imported; only the kernel and launch modules do), "unknown" in an unusual
+    install rather than a guess. A checkpoint and a fold map's store record them; --resume refuses
+    results of other code."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    import drod
+
+    try:
+        warp = version("warp-lang")
+    except PackageNotFoundError:
+        warp = "unknown"
+    return {"drod": drod.__version__, "warp": warp}

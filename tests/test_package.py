@@ -60,7 +60,8 @@ def _modules():
 
 def test_only_the_kernel_and_launch_modules_import_warp():
     users = {m for m, deps in _modules().items() if any(d == "warp" or d.startswith("warp.") for d, _ in deps)}
-    assert users == {"drod.der.kernels", "drod.der.launch"}
+    # the planar DER's and the 3D rod's kernel and launch modules
+    assert users == {"drod.der.kernels", "drod.der.launch", "drod.rod3d.kernels", "drod.rod3d.launch"}
 
 
 def test_no_module_uses_another_modules_private_names():

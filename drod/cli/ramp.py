@@ -30,6 +30,8 @@ import sys
 import time
 from pathlib import Path
 
+from drod.status import code_versions  # the provenance a checkpoint records (tests patch it here)
+
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("scenario", metavar="SCENARIO", help="scenario file (TOML), e.g. scenarios/quick.toml")
@@ -43,21 +45,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     from drod.cli.outdir import add_force_flag
 
     add_force_flag(p)
-
-
-def code_versions() -> dict:
-    """The versions of the code that computes the numbers: drod's and Warp's (from the installed
-    package's metadata, without importing warp). A checkpoint records them; --resume refuses one
-    of other code."""
-    from importlib.metadata import PackageNotFoundError, version
-
-    import drod
-
-    try:
-        warp = version("warp-lang")
-    except PackageNotFoundError:  # an unusual install: say so rather than guess
-        warp = "unknown"
-    return {"drod": drod.__version__, "warp": warp}
 
 
 def _versions() -> dict:
@@ -107,7 +94,7 @@ def run(args) -> int:
     if sc.rod.model == "3d":  # the 3D rod's ramp (drod.rod3d): its own engine, files and figure
         from drod.cli.ramp3d import run3d
 
-        return run3d(args, sc)
+        return run3d(args, sc, held=held)
     out = Path(args.out) if args.out else safe_out_dir("out", sc.name)
     if sc.reference.compare:  # the reference branch it is held against must be computable
         from drod.cli.limits import check_reference

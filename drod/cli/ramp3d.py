@@ -9,15 +9,15 @@ from pathlib import Path
 
 def _versions() -> dict:
     import numpy
-    import warp
 
-    import drod
+    from drod.status import code_versions
 
-    return {"drod": drod.__version__, "python": platform.python_version(), "numpy": numpy.__version__,
-            "warp": warp.__version__}
+    # Warp's version from its distribution metadata (code_versions): only the kernel and launch
+    # modules import warp
+    return {**code_versions(), "python": platform.python_version(), "numpy": numpy.__version__}
 
 
-def run3d(args, sc) -> int:
+def run3d(args, sc, *, held=None) -> int:
     from drod.ramp.output import safe_out_dir
     from drod.rod3d.contact import DEFAULT_DIAMETER
     from drod.rod3d.output import RunDirectory3D
@@ -32,6 +32,17 @@ def run3d(args, sc) -> int:
         raise ValueError(f"{sc.source}: 'relax.method' = {sc.relax.method!r}: the 3D rod relaxes by its modified "
                          "Newton method only (leave the key out, or use \"preconditioned\")")
     out = Path(args.out) if args.out else safe_out_dir("out", sc.name)
+    # the one output-directory guard, before any work: a file, read-only, busy, or another run's
+    # results (e.g. of another scenario with the same name) refused in one line
+    from drod.cli.outdir import claim
+    from drod.ramp.output import OWNED_FILES, OWNED_PATTERNS, scenario_fingerprint
+
+    record = dict(command="ramp", arguments={"scenario": sc.name, "fingerprint": scenario_fingerprint(sc.to_dict())},
+                  owned=OWNED_FILES + OWNED_PATTERNS, force=args.force)
+    if held is not None:
+        held.record(**record)
+    else:
+        claim(out, **record)
     params = Ramp3DParams(path=sc.load.path, step=sc.load.step, poisson=sc.rod.poisson, fold_tol=sc.detect.fold_tol,
                           continuity_tol=sc.detect.continuity_tol,
                           diameter=sc.rod.diameter if sc.rod.diameter is not None else DEFAULT_DIAMETER)

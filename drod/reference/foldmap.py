@@ -70,7 +70,7 @@ from drod.reference.bvp import (MAX_NODES, ChebyshevGrid, ReferenceParams, RodBV
                                 default_alpha_max, fold_pieces, nodes_needed)
 from drod.reference.continuation import ContinuationParams, continue_branch, newton_fixed_p
 from drod.quantities import check_int, check_real
-from drod.status import check_status
+from drod.status import check_status, code_versions
 
 __all__ = ["FoldMapParams", "FoldSystem", "FoldCurve", "Cusp", "FoldMap", "MapFold", "compute_fold_map", "trace_fold_curve",
            "seed_rule"]
@@ -752,20 +752,6 @@ class _Inline:
         return False
 
 
-def _code_versions() -> dict:
-    """drod's and Warp's versions (package metadata; warp is not imported): recorded in a store's
-    meta.json, so that a store written by other code is refused instead of resumed."""
-    from importlib.metadata import PackageNotFoundError, version
-
-    import drod
-
-    try:
-        warp = version("warp-lang")
-    except PackageNotFoundError:
-        warp = "unknown"
-    return {"drod": drod.__version__, "warp": warp}
-
-
 def _worker_init(parent_pid: int) -> None:
     """Start of each worker process: Ctrl-C is the main process's to handle (the terminal sends
     SIGINT to the whole process group; a worker would print its own traceback), and a worker
@@ -867,7 +853,7 @@ def compute_fold_map(n_min: float, n_max: float, *, params: FoldMapParams | None
     store = Path(store) if store is not None else None
     if store is not None:
         store.mkdir(parents=True, exist_ok=True)
-        versions = _code_versions()
+        versions = code_versions()
         meta = {"n_min": n_min, "n_max": n_max, "params": dataclasses.asdict(prm), "versions": versions}
         mf = store / "meta.json"
         if mf.exists():
