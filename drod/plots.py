@@ -661,6 +661,9 @@ def out_of_plane_branch_figure(branch, results: dict, path=None) -> Figure:
     ax2.set_xlabel(r"arclength $s$ (from the clamp)")
     ax2.legend(fontsize=7)
     ax2.grid(alpha=0.3)
+    return _finish(fig, path)
+
+
 # ---------------------------------------------------------------------------------------------
 # the 3D rod's ramp (drod.rod3d)
 
@@ -721,6 +724,9 @@ def plot_ramp3d(path, records, events, *, title: str = "", planar_records=None) 
         ax.set_title(f"({letter})", loc="left", fontsize=10)
     if title:
         fig.suptitle(title, fontsize=11)
+    return _finish(fig, path)
+
+
 def series_figure(doc: dict, path=None) -> Figure:
     """Young's modulus per photo of a series (``doc``: the series.json document of
     :func:`drod.fit.series.fit_series`) with its 95 % interval (thin; thick: the part that

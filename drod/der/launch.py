@@ -26,7 +26,7 @@ import warp as wp
 from drod.der import kernels as K
 from drod.der.kernels import DEVICE, FOLLOW_NAMES, METHOD_NAMES, STATUS_NAMES, TRIDIAGONAL_METHODS
 
-__all__ = ["init", "KernelSettings", "RodBatch", "RelaxOutput", "relax_rods", "FollowSettings", "FollowOutput",
+__all__ = ["init", "init_warp", "KernelSettings", "RodBatch", "RelaxOutput", "relax_rods", "FollowSettings", "FollowOutput",
            "follow_rods", "thomas_solve", "min_eigenvalue", "inertia", "filter_native_stderr", "status_name", "METHOD_NAMES",
            "TRIDIAGONAL_METHODS", "STATUS_NAMES"]
 
@@ -73,12 +73,18 @@ def init() -> None:
     with _init_lock:
         if _initialised:
             return
-        # Warp's greeting and per-module "compiled/loaded" lines are INFO messages (warnings still
-        # show); set on first use, not at import, so that importing drod changes nothing global
-        wp.config.log_level = wp.LOG_WARNING
-        filter_native_stderr(wp.init)
+        init_warp()
         wp.load_module(K, device=DEVICE)
         _initialised = True
+
+
+def init_warp() -> None:
+    """Initialise Warp itself once (idempotent), quietly: what every kernel module of drod needs
+    before its first launch (drod.der here, drod.rod3d's launch module too)."""
+    # Warp's greeting and per-module "compiled/loaded" lines are INFO messages (warnings still
+    # show); set on first use, not at import, so that importing drod changes nothing global
+    wp.config.log_level = wp.LOG_WARNING
+    filter_native_stderr(wp.init)  # wp.init itself returns at once once Warp is up
 
 
 # ---------------------------------------------------------------------------------------------

@@ -7,6 +7,7 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
+from drod.der.launch import init_warp
 from drod.rod3d import kernels as K
 from drod.rod3d import model as M
 
@@ -20,6 +21,7 @@ class Workspace:
     constants, allocated once and reused by every launch."""
 
     def __init__(self, model: M.Rod3DModel):
+        init_warp()  # Warp up, quietly, as for the planar rod (its CUDA-driver line filtered)
         self.model = model
         N = model.segments
         f64 = wp.float64

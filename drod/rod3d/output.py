@@ -6,7 +6,7 @@ Files in DIR, written as they are obtained:
   - ``jumps.json``: the events so far (kind, direction, alpha, bracket, eigenvalue, mirror, before,
     landing), rewritten at each event;
   - ``summary.json`` at the end; ``ramp.png`` and ``ramp.rrd`` by the figure and the recorder.
-The directory is locked while a run writes it (the planar runs' lock file, ``fcntl.flock``), and
+The caller claims and locks the directory before (drod.cli.outdir, as for a planar ramp), and
 a fresh run first removes every file a drod ramp writes there (drod.ramp.output.OWNED_FILES and
 OWNED_PATTERNS), and nothing else. A 3D run cannot be resumed yet (no checkpoint is written).
 """
@@ -14,14 +14,12 @@ OWNED_PATTERNS), and nothing else. A 3D run cannot be resumed yet (no checkpoint
 from __future__ import annotations
 
 import csv
-import errno
-import fcntl
 import fnmatch
 import json
 import os
 from pathlib import Path
 
-from drod.ramp.output import LOCK_NAME, OWNED_FILES, OWNED_PATTERNS
+from drod.ramp.output import OWNED_FILES, OWNED_PATTERNS
 from drod.rod3d.ramp import RECORD3D_KEYS
 
 __all__ = ["RunDirectory3D"]
@@ -48,24 +46,11 @@ class RunDirectory3D:
         self.root = Path(root)
         self.events: list[dict] = []
         self._csv = None
-        self._lock_fd = None
-        if self.root.exists() and not self.root.is_dir():
-            raise ValueError(f"--out {self.root} exists and is not a directory")
+        # the caller claims and locks the directory first (drod.cli.outdir, as for a planar ramp)
         try:
             self.root.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
             raise ValueError(f"cannot create output directory {self.root}: {exc.strerror}") from None
-        self._lock_fd = os.open(self.root / LOCK_NAME, os.O_RDWR | os.O_CREAT, 0o644)
-        try:
-            fcntl.flock(self._lock_fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError as exc:
-            os.close(self._lock_fd)
-            self._lock_fd = None
-            if exc.errno in (errno.EAGAIN, errno.EACCES):
-                raise ValueError(f"{self.root} is being written by another drod run (lock {LOCK_NAME})") from None
-            raise
-        os.ftruncate(self._lock_fd, 0)
-        os.write(self._lock_fd, f"{os.getpid()}\n".encode())
         for p in self.root.iterdir():
             if p.is_file() and (p.name in OWNED_FILES or any(fnmatch.fnmatch(p.name, pat) for pat in OWNED_PATTERNS)):
                 p.unlink()
@@ -94,7 +79,3 @@ class RunDirectory3D:
         if self._csv is not None:
             self._csv.close()
             self._csv = None
-        if self._lock_fd is not None:
-            fcntl.flock(self._lock_fd, fcntl.LOCK_UN)
-            os.close(self._lock_fd)
-            self._lock_fd = None
