@@ -20,7 +20,7 @@ from matplotlib.ticker import MaxNLocator
 from threadpoolctl import threadpool_limits
 
 __all__ = ["bifurcation_figure", "shapes_figure", "hamiltonian_figure", "pick_solutions", "pick_shapes",
-           "smooth_branch", "plot_ramp", "foldmap_figure", "fit_figure", "curvature_figure", "profile_figure"]
+           "smooth_branch", "plot_ramp", "foldmap_figure", "fit_figure", "curvature_figure", "profile_figure", "extraction_figure"]
 
 # ---------------------------------------------------------------------------------------------
 # shared helpers
@@ -471,7 +471,7 @@ def fit_figure(result, path=None, *, image=None) -> Figure:
     fig = Figure(figsize=(7.0, min(max(7.0 * aspect, 4.0), 11.0) + 0.6))
     ax = fig.add_subplot()
     if image is not None:
-        ax.imshow(image, cmap="gray" if image.ndim == 2 else None, interpolation="nearest")
+        _show_photo(ax, image)
     used = result.used
     ax.plot(pts[used, 0], pts[used, 1], ".", color="tab:orange", ms=1.5, label="centreline (used)")
     if np.any(~used):
@@ -539,4 +539,90 @@ def profile_figure(result, path=None) -> Figure:
     az.set_title(f"fitted piece {result.piece}: alpha = {result.alpha:.5g} [{lo:.5g}, {hi:.5g}]", fontsize=9)
     ax.legend(fontsize=7)
     az.legend(fontsize=7)
+    return _finish(fig, path)
+
+
+# ---------------------------------------------------------------------------------------------
+# the photo front end (drod fit's extraction)
+
+# a photo is shown at most this many pixels (every k-th row and column): the figure is ~900 px
+# wide, and a 50 Mpx photo drawn whole would cost matplotlib a float copy of ~1 GB
+_SHOW_PIXELS = 2.0e6
+
+
+def _show_photo(ax, image) -> None:
+    """The photo (H, W[, C]) uint8/uint16/float, in its own pixel coordinates, decimated for
+    display; an opacity channel is dropped (shown composited over grey)."""
+    img = np.asarray(image)
+    h, w = img.shape[:2]
+    k = max(1, int(np.ceil(np.sqrt(h * w / _SHOW_PIXELS))))
+    sub = img[::k, ::k]
+    if sub.ndim == 3 and sub.shape[2] in (2, 4):
+        a = sub[..., -1:].astype(np.float32) / (255.0 if sub.dtype == np.uint8 else 65535.0)
+        col = sub[..., :-1].astype(np.float32)
+        sub = col * a + (1.0 - a) * 0.5 * col.max(initial=1.0)
+    if sub.ndim == 3 and sub.shape[2] == 1:
+        sub = sub[..., 0]
+    if sub.dtype != np.uint8:
+        top = float(sub.max()) if sub.size else 1.0
+        sub = np.clip(sub / max(top, 1e-12) * 255.0, 0, 255).astype(np.uint8)
+    ax.imshow(sub, cmap="gray" if sub.ndim == 2 else None, interpolation="nearest",
+              extent=(-0.5, w - 0.5, h - 0.5, -0.5))
+
+
+def extraction_figure(extracted, path=None, *, image=None) -> Figure:
+    """What the photo front end saw (``extracted``: drod.fit.image.ExtractedCentreline; ``image``:
+    the photo): the mask (translucent), the kept centreline coloured from the clamp (blue) to the
+    tip (green) in chain order, the rejected pieces in red with their count by reason, the clamp
+    (square) and the sleeve's box. Drawn for a failed extraction too (its title says why)."""
+    h, w = extracted.shape if extracted.shape != (0, 0) else (image.shape[:2] if image is not None else (100, 100))
+    aspect = h / max(w, 1)
+    fig = Figure(figsize=(7.0, min(max(7.0 * aspect, 4.0), 11.0) + 0.8))
+    ax = fig.add_subplot()
+    if image is not None:
+        _show_photo(ax, image)
+    if extracted.mask is not None and np.any(extracted.mask):
+        f = extracted.factor
+        x0, y0 = extracted.origin
+        mh, mw = extracted.mask.shape
+        k = max(1, int(np.ceil(np.sqrt(mh * mw / _SHOW_PIXELS))))
+        m = extracted.mask[::k, ::k]
+        rgba = np.zeros(m.shape + (4,), np.float32)
+        rgba[m] = (1.0, 0.85, 0.0, 0.35)
+        ax.imshow(rgba, interpolation="nearest",
+                  extent=(x0 - 0.5, x0 + mw * f - 0.5, y0 + mh * f - 0.5, y0 - 0.5))
+    from matplotlib import colormaps
+
+    cmap = colormaps["winter"]
+    total = sum(len(p.points) for p in extracted.kept)
+    done = 0
+    for i, p in enumerate(extracted.kept):
+        c = cmap(0.85 * done / max(total, 1))
+        ax.plot(p.points[:, 0], p.points[:, 1], "-", color=c, lw=1.2,
+                label="centreline, clamp (blue) to tip (green)" if i == 0 else None)
+        done += len(p.points)
+    reasons: dict = {}
+    for p in extracted.rejected:
+        key = p.reason.split(" ")[0] if p.reason else "?"
+        reasons[key] = reasons.get(key, 0) + 1
+        ax.plot(p.points[:, 0], p.points[:, 1], "-", color="tab:red", lw=0.9,
+                label="rejected" if len(reasons) == 1 and reasons[key] == 1 else None)
+    if extracted.sleeve_px is not None:
+        x0, y0, x1, y1 = extracted.sleeve_px
+        ax.plot([x0, x1, x1, x0, x0], [y0, y0, y1, y1, y0], "-", color="tab:green", lw=1.0, label="sleeve")
+    if extracted.clamp_px is not None:
+        cx, cy = extracted.clamp_px
+        ax.plot([cx], [cy], "s", mfc="none", mec="lime", mew=1.5, ms=7,
+                label=f"clamp ({extracted.clamp_source})")
+    ax.set_xlim(-0.5, w - 0.5)
+    ax.set_ylim(h - 0.5, -0.5)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (px)")
+    ax.set_ylabel("y (px)")
+    why = ", ".join(f"{v} {k}" for k, v in sorted(reasons.items()))
+    head = "extracted" if extracted.success else f"FAILED ({extracted.status})"
+    ax.set_title(f"{head}: {extracted.message}"[:160] + (f"\nrejected pieces: {why}" if why else "")
+                 + (f"; found at 1/{extracted.factor} scale" if extracted.factor > 1 else ""), fontsize=8)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=7, loc="best")
     return _finish(fig, path)

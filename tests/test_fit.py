@@ -208,15 +208,15 @@ def test_cli_bad_photos(tmp_path, capsys):
     rng = np.random.default_rng(0)
     blank = np.clip(200 + rng.normal(0, 3, size=(300, 400, 3)), 0, 255).astype(np.uint8)
     Image.fromarray(blank).save(tmp_path / "blank.png")
-    rc, err = _cli_error(capsys, ["fit", str(tmp_path / "blank.png"), "--n", "2"])
+    rc, err = _cli_error(capsys, ["fit", str(tmp_path / "blank.png"), "--n", "2", "--out", str(tmp_path / "o")])
     assert rc == 2 and len(err) == 1 and "blank" in err[0]
     # a wall with the sleeve alone and a few specks: no filament
     wall = blank.copy()
     wall[100:180, 120:240] = 70
     wall[40:43, 300:303] = 40
     Image.fromarray(wall).save(tmp_path / "sleeve.jpg")
-    rc, err = _cli_error(capsys, ["fit", str(tmp_path / "sleeve.jpg"), "--n", "2"])
+    rc, err = _cli_error(capsys, ["fit", str(tmp_path / "sleeve.jpg"), "--n", "2", "--out", str(tmp_path / "o")])
     assert rc == 2 and len(err) == 1 and "no filament" in err[0]
     (tmp_path / "junk.png").write_bytes(b"not an image")
-    rc, err = _cli_error(capsys, ["fit", str(tmp_path / "junk.png"), "--n", "2"])
+    rc, err = _cli_error(capsys, ["fit", str(tmp_path / "junk.png"), "--n", "2", "--out", str(tmp_path / "o")])
     assert rc == 2 and len(err) == 1 and "cannot read" in err[0]

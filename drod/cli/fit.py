@@ -1,13 +1,22 @@
-"""``drod fit INPUT --n N [--mm-per-px S] [--length-mm L] [--diameter-mm D] [--density RHO] [--out DIR]``
+"""``drod fit INPUT --n N [--mm-per-px S] [--length-mm L] [--diameter-mm D] [--density RHO] [--out DIR]
+[--filament auto|dark|light] [--clamp X,Y] [--roi X0,Y0,X1,Y1] [--centreline-out FILE.csv]``
 
-Fit the reference model to a photographed filament (INPUT .jpg/.jpeg/.png: the filament against a
-plain light background, the clamp sleeve in view) or to a digitised centreline (INPUT .csv with
-header ``x,y``, image pixels, y down, in order along the filament; gaps allowed).
+Fit the reference model to a photographed filament (INPUT .jpg/.jpeg/.png: any colour, darker or
+lighter than its background, the clamp sleeve in view; EXIF orientation honoured, 8/16 bit,
+grey/RGB/RGBA) or to a digitised centreline (INPUT .csv with header ``x,y``, image pixels, y down,
+in order along the filament; gaps allowed).
 
 Writes DIR (default ``out/fit-<stem>``): fit.json (alpha, its 95 % interval, the stable piece,
 placement, scale, residuals, the best fit on every other stable piece and, with L, d and rho,
 Young's modulus with its error budget), centreline.csv (x, y, used, residual_px, s), fit.png,
-curvature.png and profile.png.
+curvature.png and profile.png; for a photo also extraction.png (what the front end found: the
+mask, the centreline from the clamp, the rejected pieces, the clamp and the sleeve), written
+first and also when the extraction or the fit fails.
+
+Help for a hard photo: ``--clamp X,Y`` (the clamp's pixel: the centreline starts at the end
+nearest it), ``--roi X0,Y0,X1,Y1`` (only this box is searched), ``--filament dark|light`` (the
+polarity, instead of trying both), ``--centreline-out FILE.csv`` (the extracted centreline, x,y
+pixels, y down: correct it by hand and refit it as INPUT).
 
 Scale: with both ``--mm-per-px`` and ``--length-mm`` the model's size in the image is fixed;
 otherwise pixels per L is fitted and reported (``scale_mm_per_px`` = L / fitted size when only L is
@@ -19,6 +28,8 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import math
+import time
 from pathlib import Path
 
 from drod.cli.main import number_arg
@@ -38,10 +49,55 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--diameter-tol-mm", default="0.02", metavar="TD",
                         help="95 %% uncertainty of d (default 0.02 mm: a 1.75 mm filament's usual tolerance)")
     parser.add_argument("--out", default=None, metavar="DIR", help="output directory (default out/fit-<stem>)")
+    parser.add_argument("--filament", default="auto", metavar="auto|dark|light",
+                        help="photo: is the filament darker or lighter than its background (default auto: both tried)")
+    parser.add_argument("--clamp", default=None, metavar="X,Y",
+                        help="the clamp's pixel (x right, y down): the centreline starts at the end nearest it")
+    parser.add_argument("--roi", default=None, metavar="X0,Y0,X1,Y1",
+                        help="photo: search only this box (pixels, x right, y down); CSV: keep the points inside")
+    parser.add_argument("--centreline-out", default=None, metavar="FILE.csv",
+                        help="write the extracted centreline (x,y pixels, y down; drod fit reads it back)")
     parser.add_argument("--quiet", action="store_true", help="print only the result line")
 
 
+# the top-level packages of the 'fit' extra (and what they pull in): a missing one is an install
+# to make, not a bug
+_EXTRA_MODULES = ("skimage", "PIL", "scipy", "lazy_loader", "imageio", "tifffile", "networkx")
+
+
+def _numbers(text, flag: str, count: int, *, allow_negative: bool = False) -> tuple | None:
+    """``count`` comma-separated finite numbers for ``flag`` (None stays None); ValueError names
+    the flag and the expected form."""
+    if text is None:
+        return None
+    form = {2: "X,Y", 4: "X0,Y0,X1,Y1"}[count]
+    parts = str(text).replace(" ", "").split(",")
+    try:
+        vals = tuple(float(p) for p in parts)
+    except ValueError:
+        raise ValueError(f"{flag} must be {form} (numbers, pixels), got {text!r}") from None
+    if len(vals) != count or not all(math.isfinite(v) for v in vals):
+        raise ValueError(f"{flag} must be {form} ({count} finite numbers, pixels), got {text!r}")
+    if not allow_negative and any(v < 0 for v in vals):
+        raise ValueError(f"{flag} must be pixels >= 0, got {text!r}")
+    if count == 4 and not (vals[0] < vals[2] and vals[1] < vals[3]):
+        raise ValueError(f"{flag} must have X0 < X1 and Y0 < Y1, got {text!r}")
+    return vals
+
+
+def _write_centreline(path: Path, centreline) -> None:
+    """x,y pixels (y down) in order from the clamp, with the stretch each point belongs to:
+    the CSV format drod fit reads (read_centreline_csv)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["x", "y", "segment"])
+        for (x, y), g in zip(centreline.points, centreline.segment):
+            w.writerow([repr(float(x)), repr(float(y)), int(g)])
+
+
 def run(args) -> int:
+    t_command = time.perf_counter()
     n = number_arg(args.n, "--n")
     mm_per_px = number_arg(args.mm_per_px, "--mm-per-px")
     length_mm = number_arg(args.length_mm, "--length-mm")
@@ -55,26 +111,30 @@ def run(args) -> int:
     suffix = src.suffix.lower()
     if suffix not in _PHOTO + (".csv",):
         raise ValueError(f"INPUT must be a photo ({', '.join(_PHOTO)}) or a .csv centreline, got {src.name!r}")
+    filament = str(args.filament).strip().lower()
+    if filament not in ("auto", "dark", "light"):
+        raise ValueError(f"--filament must be auto, dark or light, got {args.filament!r}")
+    clamp = _numbers(args.clamp, "--clamp", 2)
+    roi = _numbers(args.roi, "--roi", 4)
+    centreline_out = Path(args.centreline_out) if args.centreline_out is not None else None
+    if centreline_out is not None and centreline_out.suffix.lower() != ".csv":
+        raise ValueError(f"--centreline-out must name a .csv file, got {args.centreline_out!r}")
     out = Path(args.out) if args.out is not None else Path("out") / f"fit-{src.stem}"
     say = (lambda msg: None) if args.quiet else (lambda msg: print(msg, flush=True))
 
     from drod.fit import fit_centreline, read_centreline_csv, young_modulus
 
-    image, extracted = None, None
+    image, extracted, extraction_s = None, None, None
     if suffix == ".csv":
-        centreline = read_centreline_csv(src)
+        centreline = _csv_centreline(read_centreline_csv(src), clamp=clamp, roi=roi)
     else:
-        try:
-            from drod.fit.image import extract_centreline, read_photo
-        except ModuleNotFoundError as exc:
-            raise ValueError(f"reading photos needs the 'fit' extra ({exc.name} is missing): "
-                             "pip install 'drod[fit]'") from None
-        image = read_photo(src)
-        extracted = extract_centreline(image)
+        image, extracted = _extract_photo(src, out, filament=filament, clamp=clamp, roi=roi, say=say)
+        extraction_s = time.perf_counter() - t_command
         centreline = extracted.centreline
-        say(f"{src.name}: {len(centreline.points)} centreline points in {int(centreline.segment.max()) + 1} "
-            f"stretches, filament {extracted.diameter_px:.2f} px wide"
-            + (", sleeve found" if extracted.sleeve_px is not None else ""))
+        say(f"{src.name}: {extracted.message}" + (", sleeve found" if extracted.sleeve_px is not None else "")
+            + f"; wrote {out}/extraction.png ({extraction_s:.1f} s)")
+    if centreline_out is not None:
+        _write_centreline(centreline_out, centreline)
 
     k_fixed = length_mm / mm_per_px if (length_mm is not None and mm_per_px is not None) else None
     try:
@@ -84,6 +144,10 @@ def run(args) -> int:
 
         print(f"drod: {exc}", file=sys.stderr)
         return 1
+    except ValueError as exc:  # fits no equilibrium: point a photo's user at what was extracted
+        if extracted is None:
+            raise
+        raise ValueError(f"{exc} (the extraction is in {out / 'extraction.png'})") from None
 
     k = res.placement.k
     scale = mm_per_px if mm_per_px is not None else (length_mm / k if length_mm is not None else None)
@@ -123,6 +187,11 @@ def run(args) -> int:
         data["diameter_px"] = extracted.diameter_px
         data["diameter_mm_measured"] = mm(extracted.diameter_px)
         data["sleeve_px"] = extracted.sleeve_px
+        data["extraction"] = {"status": extracted.status, "polarity": extracted.polarity,
+                              "clamp_px": list(extracted.clamp_px) if extracted.clamp_px else None,
+                              "clamp_source": extracted.clamp_source, "scale_factor": extracted.factor,
+                              "pieces_kept": len(extracted.kept), "pieces_rejected": len(extracted.rejected),
+                              "wall_s": extraction_s}
     if length_mm is not None and diameter_mm is not None and density is not None:
         data.update(young_modulus(res.alpha, res.alpha_interval, length_mm=length_mm, diameter_mm=diameter_mm,
                                   density=density, length_tol_mm=tol_l, diameter_tol_mm=tol_d))
@@ -155,5 +224,55 @@ def run(args) -> int:
         if p.piece != res.piece:
             say(f"  piece {p.piece}: best alpha = {p.alpha:.5g}, rms {p.rms_px:.3g} px"
                 + (" (at the end of its range)" if p.at_bound else ""))
-    say(f"wrote {out}/fit.json, centreline.csv, fit.png, curvature.png, profile.png ({res.wall_s:.1f} s)")
+    total_s = time.perf_counter() - t_command
+    say(f"wrote {out}/fit.json, centreline.csv, fit.png, curvature.png, profile.png"
+        + (", extraction.png" if extracted is not None else "") + f" ({total_s:.1f} s in all)")
     return 0
+
+
+def _csv_centreline(centreline, *, clamp, roi):
+    """A read centreline, restricted to ``roi`` and oriented to start at the end nearest
+    ``clamp`` (both optional)."""
+    import numpy as np
+
+    from drod.fit import Centreline
+
+    pts, seg = np.asarray(centreline.points), np.asarray(centreline.segment)
+    if roi is not None:
+        x0, y0, x1, y1 = roi
+        inside = (pts[:, 0] >= x0) & (pts[:, 0] <= x1) & (pts[:, 1] >= y0) & (pts[:, 1] <= y1)
+        if not np.any(inside):
+            raise ValueError(f"--roi {x0:g},{y0:g},{x1:g},{y1:g} holds none of the centreline's points")
+        pts, seg = pts[inside], seg[inside]
+    if clamp is not None and len(pts) > 1:
+        c = np.asarray(clamp)
+        if np.hypot(*(pts[-1] - c)) < np.hypot(*(pts[0] - c)):
+            pts, seg = pts[::-1], seg[::-1]
+    return Centreline(pts, seg, centreline.diameter_px)
+
+
+def _extract_photo(src: Path, out: Path, *, filament, clamp, roi, say):
+    """Read and extract the photo; extraction.png is written whatever the outcome. Returns
+    (image, ExtractedCentreline); ValueError (one line naming extraction.png) on failure, or
+    naming the extra to install when an image library is missing."""
+    try:
+        from drod.fit.image import extract_centreline
+        from drod.fit.photo import read_photo
+
+        image = read_photo(src)
+        extracted = extract_centreline(image, filament=filament, clamp=clamp, roi=roi)
+    except ModuleNotFoundError as exc:
+        top = (exc.name or "").split(".")[0]
+        if top not in _EXTRA_MODULES:
+            raise
+        raise ValueError(f"reading photos needs the 'fit' extra ({top} is missing): "
+                         "pip install 'drod[fit]'") from None
+    except MemoryError:
+        raise ValueError(f"the photo {src.name} does not fit in memory: shrink it (or give --roi)") from None
+    from drod import plots
+
+    out.mkdir(parents=True, exist_ok=True)
+    plots.extraction_figure(extracted, out / "extraction.png", image=image)
+    if not extracted.success:
+        raise ValueError(f"{extracted.message} (see {out / 'extraction.png'})")
+    return image, extracted

@@ -1,26 +1,45 @@
-"""Photo -> centreline: a dark filament against a plain light wall, the clamp sleeve in view.
+"""Photo -> centreline: a filament of any colour, darker or lighter than whatever is behind it.
 
-Steps (scikit-image and scipy.ndimage throughout):
+The photo (:mod:`drod.fit.photo`: EXIF-upright, 8/16 bit, grey/RGB/RGBA) is processed at a
+reduced scale, chosen so that the filament is ``target_width_px`` wide (a phone photo's filament
+is 15-40 px wide; 6-10 px keep the centreline sub-pixel while the work shrinks with the square of
+the factor). Steps (scipy.ndimage and scikit-image throughout):
 
-1. grey levels; a photo without contrast is refused as blank;
-2. a first Otsu threshold and the distance transform along its skeleton give the filament's
-   half-width r0;
-3. the wall is flattened: its brightness is the grey closing of the image over a square of
-   ``closing_diameters`` filament diameters (a dark object narrower than that - the filament,
-   its crossings - is closed away; the wall's illumination gradient and blotches, and anything as
-   wide as the sleeve, stay), and darkness = 1 - grey / wall. The sleeve (20 mm across, ~11
-   diameters) therefore drops out of the darkness image: it is never taken for filament. It is
-   located separately as the largest dark blob thicker than ``sleeve_diameters``;
-4. darkness is thresholded (Otsu), specks are removed, the mask is skeletonised;
-5. crossings: the skeleton is cut around every junction (crossing number >= 3) and wherever the
-   mask is thicker than ``thick_factor`` x a filament (a crossing's core, strands touching); the
-   rule is that a crossing's neighbourhood carries no trustworthy centreline, as in the seed
-   report, which dropped the overlaps;
-6. each remaining piece is reduced to its longest path (spurs drop), refined to sub-pixel
-   accuracy by the darkness-weighted centroid across the filament, and the pieces are chained
-   into one order along the filament by the straight-through rule at each gap (a strand passes a
-   crossing without turning): ends are joined greedily by gap length, each only when both ends
-   point at each other.
+1. **contrast against a local background**: the background is the median of each colour channel
+   over a window ``background_widths`` filament widths wide (computed on a coarse grid and
+   interpolated back: the filament covers a small part of any such window, lighting gradients and
+   the wall's colour vary slowly across it). The contrast is v = log(rgb) - log(background) per
+   channel: a ratio, so a lighting gradient multiplied in (a lamp from one side, a vignette)
+   cancels;
+2. **polarity and colour**: the feature is the contrast projected on the filament's colour
+   direction u (dark: u = -(1, 1, 1)/sqrt 3; light: +; then refined to the mean contrast vector
+   over the first mask, so a red filament on a red-brown board uses its chroma too). ``auto``
+   tries both polarities and keeps the one whose pieces carry more length x contrast; a light
+   filament's shadow is dark, so it has the opposite polarity and drops out;
+3. **mask**: hysteresis threshold at ``mask_low``/``mask_high`` of the filament's own contrast
+   (half height: the mask's width is the blurred profile's FWHM, the filament's width for blur
+   sigma well below it), restricted to thin lines by scikit-image's Sato ridge filter at the
+   measured width (a soft, wide cast shadow, the sleeve's or a label's interior, a ruler's body
+   are no ridges at that scale);
+4. **sleeve**: the largest blob of strong contrast (any colour) thicker than ``sleeve_widths``
+   filament widths, found by the distance transform (an opening by a disk is two distance
+   transforms: erosion is EDT > r, dilation EDT <= r; linear in the pixels, where
+   ``binary_opening`` with a disk grows with r^2 per pixel, ~the 4th power of the resolution);
+5. **pieces**: the skeleton is cut around junctions and where the mask is thicker than
+   ``thick_factor`` filaments (crossings, merged strands, as the seed report dropped them); each
+   piece is its longest path, refined across the filament by the centroid of the contrast above
+   half height (the tail of a touching shadow does not pull it);
+6. **consistency**: pieces whose width or contrast differ from the length-weighted median of all
+   pieces (a cable end, pen strokes, wood grain, a shadow) are rejected, as are those running
+   along the frame's edge;
+7. **chain from the clamp**: the clamp is ``clamp`` (given), else the end nearest the sleeve,
+   else the highest end (the filament hangs from it); pieces are chained through the crossings
+   by the straight-through rule (a strand passes a crossing without turning), and pieces not
+   connected to the clamp's chain within ``max_gap_widths`` are rejected.
+
+The result is an :class:`ExtractedCentreline`, never an exception for a photo that simply shows
+no filament: ``success``, ``status`` (``"ok"``, ``"blank"``, ``"no_filament"``, ``"too_short"``)
+and ``message``, with what was kept and rejected for the diagnostic figure.
 """
 
 from __future__ import annotations
@@ -31,82 +50,130 @@ import math
 import numpy as np
 
 from drod.fit.fit import Centreline
+from drod.fit.photo import factor_for, read_photo, to_float
 
-__all__ = ["ImageParams", "ExtractedCentreline", "read_photo", "extract_centreline"]
+__all__ = ["ImageParams", "ExtractedCentreline", "Piece", "read_photo", "extract_centreline",
+           "FILAMENT_CHOICES"]
+
+FILAMENT_CHOICES = ("auto", "dark", "light")
 
 
 @dataclasses.dataclass(frozen=True)
 class ImageParams:
-    """Controls of :func:`extract_centreline`; lengths in filament diameters d unless noted."""
+    """Controls of :func:`extract_centreline`; lengths in filament widths w unless noted."""
 
-    # blank: the 0.1-99.9 % grey-level range below this (grey in [0, 1]); a photo of a dark
-    # filament on a wall spans > 0.3, sensor noise alone ~0.05
-    blank_range: float = 0.08
-    # darkness below this everywhere: no dark object at all (the filament is ~0.7 dark)
-    min_darkness: float = 0.15
-    # wall estimate: grey closing over a square this many d wide (> a crossing's ~2 d, < the
-    # sleeve's ~11 d)
-    closing_diameters: float = 4.0
-    # specks: mask components smaller than this many d^2 are removed
-    min_blob_d2: float = 6.0
+    # scale: the first pass sees at most preview_pixels (a 4 Mpx photo at 1/2: a few hundred ms
+    # per filter), the second refines where the filament is to target_width_px, at most
+    # work_pixels (a 50 Mpx photo's filament box at full scale would be ~15 Mpx: too slow)
+    preview_pixels: float = 1.6e6
+    work_pixels: float = 5.0e6
+    target_width_px: float = 7.0
+    # blank: the 0.1-99.9 % luminance range below this (in [0, 1]); a photo of a filament spans
+    # > 0.2, sensor noise alone ~0.05
+    blank_range: float = 0.06
+    # local background: median over a window this many w wide (> a coil's local filament
+    # density allows the median to ignore: turns of an n = 2 coil are >= ~5 w apart); the
+    # sleeve's background window is sleeve_background_widths (the sleeve is ~11 w wide)
+    background_widths: float = 8.0
+    sleeve_background_widths: float = 40.0
+    # dark-noise floor of the log contrast (grey in [0, 1]): 8-bit black is ~1/64 with JPEG noise
+    log_floor: float = 1.0 / 64.0
+    # mask: hysteresis at these fractions of the filament's contrast (median over its skeleton)
+    mask_low: float = 0.35
+    mask_high: float = 0.55
+    # ... and the feature's noise: the mask needs > noise_sigmas x the background's MAD sigma
+    noise_sigmas: float = 4.0
+    # ridge test: Sato at sigma = ridge_sigma_widths x w; a mask pixel stays if within one w of
+    # a pixel whose ridge response is > ridge_fraction x the response's median on the filament
+    ridge_sigma_widths: float = 0.3
+    ridge_fraction: float = 0.25
+    # sleeve: blob thicker than sleeve_widths w (20 mm / 1.75 mm ~ 11 w), strong contrast
+    # (> sleeve_contrast x the filament's), within sleeve_reach w of a piece's end
+    sleeve_widths: float = 4.0
+    sleeve_contrast: float = 0.5
+    sleeve_reach: float = 6.0
     # skeleton cut where the mask's half-width exceeds thick_factor x the filament's (a
-    # perpendicular crossing's core reaches sqrt(2) = 1.41; straight filament 1.0 +- 0.1)
+    # perpendicular crossing's core reaches sqrt 2; straight filament 1.0 +- 0.1) and within
+    # clear_widths w of a junction or a thick point
     thick_factor: float = 1.3
-    # ... and within this many d of a junction or a thick point
-    clear_diameters: float = 1.5
-    # pieces of centreline shorter than this many d are dropped (spurs, crossing debris)
-    min_piece_diameters: float = 3.0
-    # no filament: less than this many d of centreline in all
-    min_length_diameters: float = 30.0
-    # chaining: gaps up to max_gap_diameters (where two turns lie side by side the mask merges
-    # them over long stretches: 110 px = 16 d in the seed's case); both ends must point across the gap to within
-    # acos(min_alignment) (60 degrees); the end direction is read over end_diameters
-    max_gap_diameters: float = 40.0
+    clear_widths: float = 1.5
+    # pieces shorter than this many w are dropped (spurs, crossing debris, pen strokes)
+    min_piece_widths: float = 3.0
+    # a filament is at least this many full-resolution px wide (the issue's thinnest is 4 px;
+    # a line of 1-2 px is an edge, a pen stroke, a crack)
+    min_width_px: float = 2.5
+    # consistency: width within [1/width_ratio, width_ratio] x the median, contrast above
+    # contrast_ratio x the median (a cable end is ~2x wider; a shadow's contrast is lower)
+    width_ratio: float = 1.6
+    contrast_ratio: float = 0.4
+    # frame edge: a piece with more than edge_fraction of its points within edge_widths w of
+    # the image's border is the frame's edge, not the filament
+    edge_widths: float = 1.0
+    edge_fraction: float = 0.5
+    # chaining: gaps up to max_gap_widths (two turns side by side merge over long stretches:
+    # 110 px = 16 w in the seed's case); both ends must point across the gap to within
+    # acos(min_alignment) (60 degrees); the end direction is read over end_widths
+    max_gap_widths: float = 40.0
     min_alignment: float = 0.5
-    end_diameters: float = 2.0
-    # sleeve: the largest dark blob thicker than sleeve_diameters (20 mm / 1.75 mm ~ 11)
-    sleeve_diameters: float = 4.0
+    end_widths: float = 2.0
+    # no filament: less than this many w of centreline in all
+    min_length_widths: float = 30.0
+
+    def __post_init__(self):
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
+                raise ValueError(f"ImageParams.{f.name} must be a finite number > 0, got {v!r}")
+        if not self.mask_low < self.mask_high:
+            raise ValueError("ImageParams.mask_low must be below mask_high")
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Piece:
+    """One stretch of skeleton: ``points`` (K, 2) full-resolution pixels (x right, y down),
+    ``width_px`` and ``contrast`` (log ratio to the background, along the filament's colour) as
+    medians along it, and ``reason`` why it was rejected (None when kept)."""
+
+    points: np.ndarray
+    width_px: float
+    contrast: float
+    reason: str | None = None
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class ExtractedCentreline:
-    """The centreline (drod.fit.Centreline, image pixels), the filament's width ``diameter_px``,
-    the sleeve's bounding box ``sleeve_px`` [x0, y0, x1, y1] (None if none was found), and the
-    masks (H, W) bool: ``mask`` (filament) and ``skeleton`` (cut skeleton)."""
+    """What :func:`extract_centreline` found.
 
-    centreline: Centreline
-    diameter_px: float
-    sleeve_px: list | None
-    mask: np.ndarray
-    skeleton: np.ndarray
+    ``success``, ``status`` ("ok", "blank", "no_filament", "too_short") and ``message`` (one
+    sentence); ``centreline`` (drod.fit.Centreline, full-resolution pixels, ordered from the
+    clamp; None on failure); ``diameter_px`` (the filament's width, full-resolution px);
+    ``sleeve_px`` [x0, y0, x1, y1] (None if none was found); ``clamp_px`` (x, y) and
+    ``clamp_source`` ("given", "sleeve", "highest end"); ``kept`` (Pieces in chain order) and
+    ``rejected`` (Pieces with their reasons); ``polarity`` ("dark"/"light"); ``factor`` (the
+    reduction the centreline was found at: 1 = full resolution); ``mask`` and ``skeleton``
+    ((h, w) bool at that scale) with ``origin`` (x0, y0), the full-resolution pixel of the
+    mask's corner (a ``--roi``/crop), so full = origin + (mask index + 0.5) * factor - 0.5."""
+
+    success: bool
+    status: str
+    message: str
+    centreline: Centreline | None = None
+    diameter_px: float | None = None
+    sleeve_px: list | None = None
+    clamp_px: tuple | None = None
+    clamp_source: str | None = None
+    kept: list = dataclasses.field(default_factory=list)
+    rejected: list = dataclasses.field(default_factory=list)
+    polarity: str | None = None
+    factor: int = 1
+    origin: tuple = (0, 0)
+    mask: np.ndarray | None = None
+    skeleton: np.ndarray | None = None
+    shape: tuple = (0, 0)
 
 
-def read_photo(path) -> np.ndarray:
-    """The photo as an (H, W, 3) uint8 array; ValueError if it cannot be read."""
-    from PIL import Image, UnidentifiedImageError
-
-    try:
-        with Image.open(path) as im:
-            return np.asarray(im.convert("RGB"))
-    except (UnidentifiedImageError, OSError) as exc:
-        raise ValueError(f"cannot read the photo {path}: {exc}") from None
-
-
-def _grey(image) -> np.ndarray:
-    from skimage.color import rgb2gray
-
-    img = np.asarray(image)
-    if img.ndim == 3 and img.shape[2] == 4:
-        img = img[..., :3]
-    if img.ndim == 3:
-        g = rgb2gray(img)
-    elif img.ndim == 2:
-        g = img.astype(float)
-        g = g / 255.0 if g.max() > 1.0 else g
-    else:
-        raise ValueError(f"the photo must be an (H, W) or (H, W, 3) image, got shape {img.shape}")
-    return np.asarray(g, float)
-
+# ---------------------------------------------------------------------------------------------
+# geometry helpers (working-scale pixels)
 
 def _crossing_number(skel):
     """Number of 0 -> 1 transitions around each pixel's 8-neighbourhood ring (>= 3: junction)."""
@@ -146,28 +213,35 @@ def _longest_path(coords):
     return np.array(path[::-1])
 
 
-def _refine(points_rc, darkness, radius):
-    """Darkness-weighted centroid in a (2R+1)^2 window around each (row, col) point."""
+def _refine(points_rc, feature, radius, level):
+    """Centroid of (feature - level)+ in a disk of ``radius`` around each (row, col) point: the
+    part of the profile above half height (``level`` (K,) per point), so that a neighbouring
+    lower shoulder (a touching shadow) does not pull the centre."""
     R = int(math.ceil(radius))
     off = np.arange(-R, R + 1)
     dy, dx = np.meshgrid(off, off, indexing="ij")
     disk = (dy**2 + dx**2) <= radius**2
     dy, dx = dy[disk], dx[disk]
-    h, w = darkness.shape
+    h, w = feature.shape
     rr = np.clip(points_rc[:, 0:1] + dy[None, :], 0, h - 1)
     cc = np.clip(points_rc[:, 1:2] + dx[None, :], 0, w - 1)
-    wgt = darkness[rr, cc]
-    tot = np.maximum(wgt.sum(axis=1), 1e-12)
-    return np.stack([(wgt * rr).sum(axis=1) / tot, (wgt * cc).sum(axis=1) / tot], axis=1)
+    wgt = np.maximum(feature[rr, cc] - level[:, None], 0.0)
+    tot = wgt.sum(axis=1)
+    ok = tot > 1e-12
+    out = points_rc.astype(float).copy()
+    out[ok, 0] = (wgt[ok] * rr[ok]).sum(axis=1) / tot[ok]
+    out[ok, 1] = (wgt[ok] * cc[ok]).sum(axis=1) / tot[ok]
+    return out
 
 
-def _chain(pieces, d, prm: ImageParams):
+def _chain(pieces, d, prm: ImageParams, *, terminal=None):
     """Order the pieces (list of (K_i, 2) xy arrays) along the filament: greedy straight-through
-    joins at the gaps. Returns a list of pieces, each possibly reversed, in chain order."""
+    joins at the gaps. ``terminal``: the end (2 i + 0 for piece i's start, + 1 for its end) that
+    is the clamp, never joined. Returns a list of chains, each a list of (piece index, reversed)."""
     m = len(pieces)
-    if m <= 1:
-        return pieces
-    nend = max(2, int(round(prm.end_diameters * d)))
+    if m == 0:
+        return []
+    nend = max(2, int(round(prm.end_widths * d)))
     ends = []  # (piece, which: 0 start / 1 end, position, outward unit direction)
     for i, p in enumerate(pieces):
         k = min(nend, len(p) - 1)
@@ -176,18 +250,20 @@ def _chain(pieces, d, prm: ImageParams):
             nv = np.hypot(*v)
             ends.append((i, which, a, v / nv if nv > 0 else v))
     cand = []
+    pos = np.array([e[2] for e in ends]) if ends else np.zeros((0, 2))
     for x in range(len(ends)):
-        for y in range(x + 1, len(ends)):
+        gvec = pos - pos[x]
+        gl_all = np.hypot(gvec[:, 0], gvec[:, 1])
+        for y in np.flatnonzero(gl_all <= prm.max_gap_widths * d):
+            if y <= x:
+                continue
             i, _, pa, ua = ends[x]
             j, _, pb, ub = ends[y]
-            if i == j:
+            if i == j or terminal in (x, y):
                 continue
-            g = pb - pa
-            gl = float(np.hypot(*g))
-            if gl > prm.max_gap_diameters * d:
-                continue
+            gl = float(gl_all[y])
             if gl > 0:
-                gu = g / gl
+                gu = gvec[y] / gl
                 if ua @ gu < prm.min_alignment or -(ub @ gu) < prm.min_alignment:
                     continue
             cand.append((gl, x, y))
@@ -200,19 +276,16 @@ def _chain(pieces, d, prm: ImageParams):
             i = parent[i]
         return i
 
-    used = set()
     link = {}
     for gl, x, y in cand:
-        if x in used or y in used:
+        if x in link or y in link:
             continue
         i, j = ends[x][0], ends[y][0]
         if root(i) == root(j):
             continue
         parent[root(i)] = root(j)
-        used.update((x, y))
         link[x] = y
         link[y] = x
-    # walk chains from free ends (end index e = 2 * piece + which)
     seen = set()
     chains = []
     for start in range(len(ends)):
@@ -223,155 +296,555 @@ def _chain(pieces, d, prm: ImageParams):
         while True:
             i, which = e // 2, e % 2
             seen.add(i)
-            p = pieces[i]
-            chain.append(p if which == 0 else p[::-1])
+            chain.append((i, which == 1))
             other = 2 * i + (1 - which)
             if other not in link:
                 break
             e = link[other]
         chains.append(chain)
-    chains.sort(key=lambda c: -sum(len(p) for p in c))
-    return [p for c in chains for p in c]
+    return chains
 
 
-def _order(pieces, d, prm: ImageParams, *, cut_zone, sleeve):
-    """Order the pieces so that the filament's true ends come first and last: an end that is not
-    at a cut (crossing) is a true end; the one nearest the sleeve (else the highest: the filament
-    hangs from its clamp) goes first, the other (the tip) last; the pieces between follow the
-    straight-through chain (:func:`_chain`). The fit tries both ends as the clamp regardless."""
+# ---------------------------------------------------------------------------------------------
+# one scale
+
+def _block_median(img, q, size):
+    """Median of each channel over ~``size`` x ``q`` pixels: the block means of q x q blocks,
+    median-filtered over size x size blocks, interpolated back (bilinear) to img's shape."""
     from scipy import ndimage as ndi
 
-    chained = _chain(pieces, d, prm)
-    if len(chained) == 1:
-        p = chained[0]
-        if sleeve is not None:
-            ds = ndi.distance_transform_edt(~sleeve)
-            at = lambda q: ds[int(round(min(max(q[1], 0), ds.shape[0] - 1))), int(round(min(max(q[0], 0), ds.shape[1] - 1)))]  # noqa: E731
-            return [p] if at(p[0]) <= at(p[-1]) else [p[::-1]]
-        return [p] if p[0][1] <= p[-1][1] else [p[::-1]]
-    dcut = ndi.distance_transform_edt(~cut_zone) if cut_zone is not None else None
-    dsl = ndi.distance_transform_edt(~sleeve) if sleeve is not None else None
-
-    def value(field, q):
-        if field is None:
-            return math.inf
-        r = int(round(min(max(q[1], 0), field.shape[0] - 1)))
-        c = int(round(min(max(q[0], 0), field.shape[1] - 1)))
-        return float(field[r, c])
-
-    ends = []  # (score for "clamp", piece index, which end) over the true ends
-    for i, p in enumerate(chained):
-        for which, q in ((0, p[0]), (1, p[-1])):
-            if value(dcut, q) > 3.0:  # not at a cut: a true end of the filament
-                score = value(dsl, q) if dsl is not None else q[1]
-                ends.append((score, i, which))
-    if not ends:
-        return chained
-    ends.sort()
-    _, i0, w0 = ends[0]
-    first = chained[i0] if w0 == 0 else chained[i0][::-1]
-    rest = [p for k, p in enumerate(chained) if k != i0]
-    last = None
-    for _, i1, w1 in ends[1:]:
-        if i1 != i0:
-            last = chained[i1] if w1 == 1 else chained[i1][::-1]
-            rest = [p for k, p in enumerate(chained) if k not in (i0, i1)]
-            break
-    return [first, *rest] + ([last] if last is not None else [])
+    h, w = img.shape[:2]
+    q = max(1, int(q))
+    hh, ww = max(1, h // q), max(1, w // q)
+    small = img[:hh * q, :ww * q].reshape(hh, q, ww, q, -1).mean(axis=(1, 3), dtype=np.float32)
+    med = np.empty_like(small)
+    for c in range(small.shape[2]):
+        med[..., c] = ndi.median_filter(small[..., c], size=int(size), mode="nearest")
+    # block centres at (i + 0.5) q - 0.5 in img pixels: bilinear back to img's shape
+    out = np.empty((h, w, small.shape[2]), np.float32)
+    for c in range(small.shape[2]):
+        out[..., c] = ndi.zoom(med[..., c], (h / hh, w / ww), order=1, mode="nearest", grid_mode=True,
+                               output=np.float32)[:h, :w]
+    return out
 
 
-def extract_centreline(image, *, params: ImageParams | None = None) -> ExtractedCentreline:
-    """The filament's centreline in a photo ((H, W, 3) or (H, W) array). ValueError for a blank
-    image or one without a filament."""
+_CONTRAST_CACHE: dict = {}
+
+
+def _contrast(rgb, window, prm):
+    """v = log(rgb) - log(local background), (h, w, 3) float32; the background is the median
+    over ~``window`` px (block median: blocks of window / 6, at least 2 px, a 7 x 7 median of
+    them). The last few are cached per image (both polarities use the same ones)."""
+    q = max(2, int(round(window / 6.0)))
+    key = (id(rgb), rgb.shape, q)
+    if key in _CONTRAST_CACHE:
+        return _CONTRAST_CACHE[key]
+    bg = _block_median(rgb, q, 7)
+    lf = np.float32(prm.log_floor)
+    v = np.log(rgb + lf)
+    v -= np.log(bg + lf)
+    if len(_CONTRAST_CACHE) >= 4:
+        _CONTRAST_CACHE.pop(next(iter(_CONTRAST_CACHE)))
+    _CONTRAST_CACHE[key] = v
+    return v
+
+
+@dataclasses.dataclass
+class _Scale:
+    """Working-scale state of one extraction (internal)."""
+
+    feature: np.ndarray
+    mask: np.ndarray
+    skeleton: np.ndarray
+    width: float
+    contrast: float
+    pieces: list          # (K, 2) xy working px
+    widths: list
+    contrasts: list
+    sleeve_blob: np.ndarray | None
+    u: np.ndarray
+    score: float
+
+
+def _robust_sigma(x):
+    med = np.median(x)
+    return 1.4826 * float(np.median(np.abs(x - med))) + 1e-6
+
+
+def _width_of(mask, skel, dt=None):
     from scipy import ndimage as ndi
+
+    if dt is None:
+        dt = ndi.distance_transform_edt(mask)
+    vals = dt[skel]
+    if vals.size == 0:
+        return None
+    # a skeleton pixel's EDT is the half-width + ~0.5 px (pixel centres): width = 2 EDT - 1
+    return max(2.0 * float(np.median(vals)) - 1.0, 1.0)
+
+
+def _feature(v, u):
+    return np.maximum(np.tensordot(v, u.astype(np.float32), axes=([2], [0])), 0.0).astype(np.float32)
+
+
+def _first_mask(f, prm):
+    """A provisional mask of ``f``: Otsu over the pixels above the noise, then the filament's
+    contrast (median over its skeleton) and width."""
     from skimage.filters import threshold_otsu
+    from skimage.morphology import skeletonize
+
+    sig = _robust_sigma(f[::4, ::4])
+    floor = prm.noise_sigmas * sig
+    cand = f[::2, ::2]
+    cand = cand[cand > floor]
+    if cand.size < 50:
+        return None
+    t = max(float(threshold_otsu(cand)), floor)
+    m = f > t
+    sk = skeletonize(m)
+    if not np.any(sk):
+        return None
+    c = float(np.median(f[sk]))
+    return m, sk, c, floor
+
+
+def _one_scale(rgb, opacity, prm: ImageParams, polarity: str, *, width_hint=None, u=None,
+               clamp_w=None, rough=False):
+    """Extraction at one working scale. Returns _Scale or a (status, message) tuple."""
+    from scipy import ndimage as ndi
+    from skimage.filters import apply_hysteresis_threshold, sato
     from skimage.measure import label
-    from skimage.morphology import disk, remove_small_objects, skeletonize
+    from skimage.morphology import remove_small_objects, skeletonize
 
-    prm = params if params is not None else ImageParams()
-    g = _grey(image)
-    if g.size == 0 or min(g.shape) < 8:
-        raise ValueError(f"the photo is too small ({g.shape[1]} x {g.shape[0]} px)")
-    lo, hi = np.percentile(g, [0.1, 99.9])
-    if hi - lo < prm.blank_range:
-        raise ValueError(f"the photo is blank: its grey levels span only {hi - lo:.3f} "
-                         f"(< {prm.blank_range:g}); no filament to fit")
-    # first guess of the filament's half-width from a plain threshold
-    t0 = threshold_otsu(g)
-    dark0 = g < t0
-    sk0 = skeletonize(dark0)
-    dt0 = ndi.distance_transform_edt(dark0)
-    if not np.any(sk0):
-        raise ValueError("no filament found in the photo (nothing dark against the wall)")
-    r0 = max(float(np.median(dt0[sk0])), 1.0)
-    # a photo whose darkest object is no thin line (a sleeve alone) gives a huge r0: cap the
-    # width at 1/20 of the photo (a filament is far thinner) to keep the filters small
-    d0 = min(2.0 * r0, max(min(g.shape) / 20.0, 2.0))
-    size = int(2 * math.ceil(prm.closing_diameters * d0 / 2) + 1)
-    wall = ndi.grey_closing(g, size=(size, size))
-    wall = ndi.uniform_filter(wall, size=size)
-    wall = np.maximum(wall, g)
-    darkness = np.clip(1.0 - g / np.maximum(wall, 1e-6), 0.0, 1.0)
-    if np.percentile(darkness, 99.95) < prm.min_darkness:
-        raise ValueError("no filament found in the photo (no thin dark line against the wall; "
-                         f"darkest 0.05 % only {np.percentile(darkness, 99.95):.2f} below the wall)")
-    t1 = threshold_otsu(darkness)
-    mask = darkness > max(t1, prm.min_darkness)
-    mask = remove_small_objects(mask, max_size=int(prm.min_blob_d2 * d0 * d0))
-
-    # sleeve: the largest dark blob thicker than sleeve_diameters (in the plain threshold mask)
-    sleeve_px, sleeve_blob = None, None
-    rad = max(1, int(round(prm.sleeve_diameters * d0 / 2)))
-    thick = ndi.binary_opening(dark0, structure=disk(rad))
-    if np.any(thick):
-        lab = label(thick)
-        sizes = np.bincount(lab.ravel())
-        sizes[0] = 0
-        blob = sleeve_blob = lab == int(np.argmax(sizes))
-        ys, xs = np.nonzero(blob)
-        sleeve_px = [int(xs.min()), int(ys.min()), int(xs.max()), int(ys.max())]
-        # nothing within a diameter of the sleeve is filament (its edge's darkness ramp)
-        mask &= ~ndi.binary_dilation(blob, iterations=int(math.ceil(d0)))
-
+    h, w = rgb.shape[:2]
+    if width_hint is None:
+        # first look: a generic background window (1/25 of the frame) for a width estimate
+        window = max(min(h, w) / 25.0, 8.0)
+    else:
+        window = max(prm.background_widths * width_hint, 8.0)
+    v = _contrast(rgb, window, prm)
+    transparent = None
+    if opacity is not None:
+        transparent = ndi.binary_dilation(opacity < 0.5, iterations=2)
+        v[transparent] = 0.0
+    sign = -1.0 if polarity == "dark" else 1.0
+    u0 = np.full(3, sign / math.sqrt(3.0), np.float32)
+    f = _feature(v, u0 if u is None else u)
+    first = _first_mask(f, prm)
+    if first is None:
+        return ("no_filament", f"no filament found: nothing {polarity}er than its surroundings")
+    m0, sk0, c0, floor = first
+    if u is None:
+        # the filament's colour: mean contrast vector over its provisional skeleton; kept when
+        # it separates better (contrast over the background's noise) than plain luminance
+        uc = v[sk0].mean(axis=0)
+        nu = float(np.linalg.norm(uc))
+        if nu > 0 and float(uc @ u0) > 0:
+            uc = (uc / nu).astype(np.float32)
+            fc = _feature(v, uc)
+            fc_first = _first_mask(fc, prm)
+            if fc_first is not None:
+                snr_l = c0 / max(floor, 1e-6)
+                snr_c = fc_first[2] / max(fc_first[3], 1e-6)
+                if snr_c > 1.1 * snr_l:
+                    f, first, u0 = fc, fc_first, uc
+                    m0, sk0, c0, floor = first
+        u = u0
+    wid = width_hint if width_hint is not None else _width_of(m0, sk0)
+    if wid is None:
+        return ("no_filament", "no filament found")
+    if width_hint is None:
+        # the first look's width, capped (a photo whose strongest object is no thin line)
+        wid = min(wid, min(h, w) / 20.0)
+    # the filament's contrast: median of f over the skeleton of the pixels at least half as
+    # contrasted as the provisional mask's median (thin lines of the right polarity)
+    c = c0
+    low = max(prm.mask_low * c, floor)
+    high = max(prm.mask_high * c, floor * 1.5)
+    mask = apply_hysteresis_threshold(f, low, high)
+    # ridge test at the filament's scale (Sato): thin lines stay, blob interiors and soft
+    # wide shadows go
+    sig_r = max(prm.ridge_sigma_widths * wid, 0.7)
+    ridge = sato(f, sigmas=[sig_r], black_ridges=False, mode="reflect")
+    ref = float(np.median(ridge[sk0])) if np.any(sk0) else float(ridge.max())
+    near_ridge = ndi.binary_dilation(ridge > prm.ridge_fraction * ref, iterations=max(1, int(round(wid))))
+    mask &= near_ridge
+    mask = remove_small_objects(mask, max_size=max(int(prm.min_piece_widths * wid * wid), 4))
     skel = skeletonize(mask)
     if not np.any(skel):
-        raise ValueError("no filament found in the photo (no thin dark line against the wall)")
+        return ("no_filament", f"no filament found: no thin {polarity} line")
     dt = ndi.distance_transform_edt(mask)
-    r = max(float(np.median(dt[skel])), 1.0)
-    # width = area / skeleton length over the pieces of plain filament (no crossings or merges:
-    # half-width within 15 % of the median), the skeleton's length counting diagonal steps sqrt 2
-    plain = skel & (dt <= 1.15 * r) & (dt >= 0.85 * r)
-    lab_p = label(plain, connectivity=2)
-    near = ndi.distance_transform_edt(lab_p == 0, return_distances=False, return_indices=True)
-    owner = lab_p[near[0], near[1]]
-    area = float(np.sum(mask & (owner > 0) & (ndi.distance_transform_edt(~plain) <= 1.5 * r)))
-    diag = plain[1:, 1:] & plain[:-1, :-1]
-    length = float(plain.sum()) + (math.sqrt(2) - 1) * float(diag.sum() + (plain[1:, :-1] & plain[:-1, 1:]).sum())
-    diameter = area / length if length > 0 else 2.0 * r
-    d = diameter
+    wid2 = _width_of(mask, skel, dt)
+    r = max(0.5 * (wid2 + 1.0), 1.0)  # EDT at the skeleton of a filament of width wid2
+    # sleeve: strong contrast of any colour over a wide background window, thicker than
+    # sleeve_widths: an opening by a disk done with two distance transforms
+    vs = _contrast(rgb, max(prm.sleeve_background_widths * wid2, min(h, w) / 4.0, 16.0), prm)
+    if transparent is not None:
+        vs[transparent] = 0.0
+    strong = np.sqrt(np.sum(vs * vs, axis=2)) > prm.sleeve_contrast * c
+    rad = max(1.0, 0.5 * prm.sleeve_widths * wid2)
+    core = ndi.distance_transform_edt(strong) > rad
+    sleeve_blob = None
+    if np.any(core):
+        opened = ndi.distance_transform_edt(~core) <= rad
+        opened &= strong
+        lab = label(opened)
+        sizes = np.bincount(lab.ravel())
+        sizes[0] = 0
+        sleeve_blob = _pick_sleeve(lab, sizes, skel, wid2, prm, clamp_w)
+    if sleeve_blob is not None:
+        # nothing within a width of the sleeve is filament (its edge's contrast ramp)
+        skel = skel & ~ndi.binary_dilation(sleeve_blob, iterations=int(math.ceil(wid2)) + 1)
+    # crossings and merged strands: cut
     cut = (skel & (_crossing_number(skel) >= 3)) | (skel & (dt > prm.thick_factor * r))
-    clear = None
     if np.any(cut):
-        clear = ndi.distance_transform_edt(~cut) <= prm.clear_diameters * d
-        skel = skel & ~clear
+        skel = skel & ~(ndi.distance_transform_edt(~cut) <= prm.clear_widths * wid2)
     lab = label(skel, connectivity=2)
-    pieces = []
-    for reg in range(1, int(lab.max()) + 1):
-        rc = np.argwhere(lab == reg)
-        if len(rc) < prm.min_piece_diameters * d:
+    pieces, widths, contrasts = [], [], []
+    objs = ndi.find_objects(lab)
+    for reg, sl in enumerate(objs, start=1):
+        if sl is None:
+            continue
+        sub = lab[sl] == reg
+        rc = np.argwhere(sub) + np.array([sl[0].start, sl[1].start])
+        if len(rc) < prm.min_piece_widths * wid2:
             continue
         path = rc[_longest_path(rc.astype(float))]
         steps = np.hypot(*np.diff(path, axis=0).T).sum() if len(path) > 1 else 0.0
-        if steps < prm.min_piece_diameters * d:
+        if steps < prm.min_piece_widths * wid2:
             continue
-        sub = _refine(path, darkness * mask, r + 1.0)
-        pieces.append(np.stack([sub[:, 1], sub[:, 0]], axis=1))  # (x, y)
-    total = sum(np.hypot(*np.diff(p, axis=0).T).sum() for p in pieces)
-    if total < prm.min_length_diameters * d:
-        raise ValueError(f"no filament found in the photo: only {total:.0f} px of thin dark line "
-                         f"({total / d:.0f} filament widths; at least {prm.min_length_diameters:g} needed)")
-    ordered = _order(pieces, d, prm, cut_zone=clear if np.any(cut) else None, sleeve=sleeve_blob)
-    pts = np.vstack(ordered)
-    seg = np.concatenate([np.full(len(p), i) for i, p in enumerate(ordered)])
-    return ExtractedCentreline(centreline=Centreline(pts, seg, diameter), diameter_px=diameter,
-                               sleeve_px=sleeve_px, mask=mask, skeleton=skel)
+        pw = max(2.0 * float(np.median(dt[path[:, 0], path[:, 1]])) - 1.0, 1.0)
+        pc = float(np.median(f[path[:, 0], path[:, 1]]))
+        if rough:
+            sub_rc = path.astype(float)
+        else:
+            level = 0.5 * f[path[:, 0], path[:, 1]]
+            sub_rc = _refine(path, f, r + 1.0, level)
+        pieces.append(np.stack([sub_rc[:, 1], sub_rc[:, 0]], axis=1))
+        widths.append(pw)
+        contrasts.append(pc)
+    score = float(sum(np.hypot(*np.diff(p, axis=0).T).sum() * cc for p, cc in zip(pieces, contrasts)))
+    return _Scale(feature=f, mask=mask, skeleton=skel, width=wid2, contrast=c, pieces=pieces, widths=widths,
+                  contrasts=contrasts, sleeve_blob=sleeve_blob, u=u, score=score)
+
+
+def _pick_sleeve(lab, sizes, skel, wid, prm, clamp_w):
+    """The sleeve: the largest thick blob that has filament skeleton within sleeve_reach widths
+    of it (or, with a given clamp, the thick blob nearest the clamp within that reach)."""
+    from scipy import ndimage as ndi
+
+    order = np.argsort(sizes)[::-1]
+    reach = prm.sleeve_reach * wid
+    for k in order[:8]:
+        if sizes[k] == 0:
+            break
+        blob = lab == k
+        objs = ndi.find_objects(blob.astype(np.int8))[0]
+        pad = int(math.ceil(reach)) + 1
+        sl = tuple(slice(max(s.start - pad, 0), s.stop + pad) for s in objs)
+        dist = ndi.distance_transform_edt(~blob[sl])
+        if clamp_w is not None:
+            cy, cx = int(round(clamp_w[1])) - sl[0].start, int(round(clamp_w[0])) - sl[1].start
+            if 0 <= cy < dist.shape[0] and 0 <= cx < dist.shape[1] and dist[cy, cx] <= reach:
+                return blob
+            continue
+        ring = (dist > 0) & (dist <= reach) & skel[sl]
+        if np.any(ring):
+            return blob
+    return None
+
+
+# ---------------------------------------------------------------------------------------------
+# selection and order
+
+def _select(sc: _Scale, prm: ImageParams, shape, clamp_w, factor):
+    """Consistency tests, chaining from the clamp. Returns (kept [(K,2)] in order, kept meta,
+    rejected [(points, width, contrast, reason)], clamp (x, y), clamp source)."""
+    from scipy import ndimage as ndi
+
+    pieces, widths, contrasts = sc.pieces, sc.widths, sc.contrasts
+    h, w = shape
+    if not pieces:
+        return [], [], [], None, None
+    lengths = np.array([np.hypot(*np.diff(p, axis=0).T).sum() for p in pieces])
+    wts = lengths / lengths.sum()
+
+    def wmedian(x):
+        o = np.argsort(x)
+        cw = np.cumsum(wts[o])
+        return float(np.asarray(x)[o][np.searchsorted(cw, 0.5)])
+
+    wmed = wmedian(np.array(widths))
+    cmed = wmedian(np.array(contrasts))
+    rejected, ok = [], []
+    edge = prm.edge_widths * sc.width
+    for i, p in enumerate(pieces):
+        reason = None
+        if widths[i] * factor < prm.min_width_px:
+            reason = f"width {widths[i] * factor:.1f} px, thinner than a filament ({prm.min_width_px:g} px)"
+        elif not (wmed / prm.width_ratio <= widths[i] <= wmed * prm.width_ratio):
+            reason = f"width {widths[i]:.1f} px against {wmed:.1f}"
+        elif contrasts[i] < prm.contrast_ratio * cmed:
+            reason = f"contrast {contrasts[i]:.2f} against {cmed:.2f}"
+        else:
+            at_edge = (p[:, 0] < edge) | (p[:, 0] > w - 1 - edge) | (p[:, 1] < edge) | (p[:, 1] > h - 1 - edge)
+            if at_edge.mean() > prm.edge_fraction:
+                reason = "along the frame's edge"
+        if reason is None:
+            ok.append(i)
+        else:
+            rejected.append((p, widths[i], contrasts[i], reason))
+    if not ok:
+        return [], [], rejected, None, None
+    sub = [pieces[i] for i in ok]
+    sub_len = lengths[ok]
+    # the clamp end, before chaining (it is never joined to anything): nearest the given clamp;
+    # else nearest the sleeve; else the highest end; among pieces of at least min_length_widths / 4
+    # widths (or the longest), so that crossing debris next to the sleeve does not take it
+    ends = [(2 * i + which, p[0] if which == 0 else p[-1]) for i, p in enumerate(sub) for which in (0, 1)]
+    if clamp_w is not None:
+        target = np.asarray(clamp_w, float)
+        key = lambda q: float(np.hypot(*(q - target)))  # noqa: E731
+        source = "given"
+    elif sc.sleeve_blob is not None:
+        # the filament leaves the sleeve through the middle of a short side (the seed's sleeve
+        # is 30 x 20 mm, the filament along its axis): the end nearest either mouth, the blob's
+        # centroid +- its half-length along the principal axis (a strand passing the sleeve's
+        # corner comes as close to the blob but not to a mouth)
+        ys, xs = np.nonzero(sc.sleeve_blob)
+        xy = np.stack([xs, ys], axis=1).astype(float)
+        cen = xy.mean(axis=0)
+        evals, evecs = np.linalg.eigh(np.cov((xy - cen).T))
+        axis = evecs[:, 1]
+        proj = (xy - cen) @ axis
+        mouths = [cen + proj.max() * axis, cen + proj.min() * axis]
+        key = lambda q: min(float(np.hypot(*(q - m))) for m in mouths)  # noqa: E731
+        source = "sleeve"
+    else:
+        key = lambda q: float(q[1])  # noqa: E731
+        source = "highest end"
+    long_enough = sub_len >= min(0.25 * prm.min_length_widths * sc.width, sub_len.max())
+    cands = [e for e in ends if long_enough[e[0] // 2]] if clamp_w is None else ends
+    term, clamp_pt = min(cands, key=lambda e: key(e[1]))
+    chains = _chain(sub, sc.width, prm, terminal=term)
+    ci = next(k for k, ch in enumerate(chains) if any(i == term // 2 for i, _ in ch))
+    ch = chains[ci]
+    first_i, first_rev = ch[0]
+    start_end = 2 * first_i + (1 if first_rev else 0)
+    main = ch if start_end == term else [(i, not rev) for i, rev in ch[::-1]]
+    order = list(main)
+    # other chains: kept if they come within max_gap_widths of what is kept (connected to the
+    # clamp through gaps the filament could hide in), appended in order of distance from the clamp
+    from scipy.spatial import cKDTree
+
+    kept_pts = np.vstack([sub[i] for i, _ in order])
+    rest = [c for k, c in enumerate(chains) if k != ci]
+    changed = True
+    while changed and rest:
+        changed = False
+        tree = cKDTree(kept_pts)
+        for k, ch in enumerate(rest):
+            pts = np.vstack([sub[i] for i, _ in ch])
+            dmin = float(tree.query(pts[:: max(1, len(pts) // 50)])[0].min())
+            if dmin <= prm.max_gap_widths * sc.width:
+                # orient the chain so its start is nearer the kept chain's end
+                tail = kept_pts[-1]
+                a = sub[ch[0][0]][-1] if ch[0][1] else sub[ch[0][0]][0]
+                b = sub[ch[-1][0]][0] if ch[-1][1] else sub[ch[-1][0]][-1]
+                if np.hypot(*(b - tail)) < np.hypot(*(a - tail)):
+                    ch = [(i, not rev) for i, rev in ch[::-1]]
+                order.extend(ch)
+                kept_pts = np.vstack([kept_pts, pts])
+                del rest[k]
+                changed = True
+                break
+    for ch in rest:
+        for i, _ in ch:
+            rejected.append((sub[i], widths[ok[i]], contrasts[ok[i]], "not connected to the clamp's chain"))
+    kept = [sub[i][::-1] if rev else sub[i] for i, rev in order]
+    meta = [(widths[ok[i]], contrasts[ok[i]]) for i, _ in order]
+    return kept, meta, rejected, tuple(float(v) for v in clamp_pt), source
+
+
+def _equivalent_width(sc: _Scale, kept, polarity):
+    """The filament's width (working px) as the integral of its linear contrast across it over
+    its peak: w = sum of d over the band around the centreline / (peak d x length), with d the
+    coverage-linear contrast (1 - exp(-f) dark, exp(f) - 1 light: a pixel half covered counts
+    half; a blur spreads d but keeps its integral). Only the band around each piece's interior
+    counts (a piece ends at a crossing, where the filament goes on)."""
+    from scipy import ndimage as ndi
+
+    f = sc.feature
+    d = (1.0 - np.exp(-f)) if polarity == "dark" else np.expm1(np.minimum(f, 5.0))
+    h, w = f.shape
+    r = 0.5 * sc.width
+    trim = r + 2.0
+    seed = np.zeros((h, w), bool)
+    interior = np.zeros((h, w), bool)
+    length, peaks = 0.0, []
+    for p in kept:
+        step = np.hypot(*np.diff(p, axis=0).T)
+        s = np.concatenate([[0.0], np.cumsum(step)])
+        inn = (s > trim) & (s < s[-1] - trim)
+        rc = np.clip(np.round(p[:, ::-1]).astype(int), 0, [h - 1, w - 1])
+        seed[rc[:, 0], rc[:, 1]] = True
+        interior[rc[inn, 0], rc[inn, 1]] = True
+        if np.any(inn):
+            length += float(s[inn][-1] - s[inn][0])
+            peaks.append(d[rc[inn, 0], rc[inn, 1]])
+    if length <= 0 or not peaks:
+        return sc.width
+    dist, (iy, ix) = ndi.distance_transform_edt(~seed, return_indices=True)
+    band = (dist <= r + 2.0) & interior[iy, ix]
+    peak = float(np.median(np.concatenate(peaks)))
+    if peak <= 0:
+        return sc.width
+    return float(np.sum(np.clip(d[band], 0.0, None))) / (peak * length)
+
+
+# ---------------------------------------------------------------------------------------------
+
+def _parse_box(roi, shape):
+    h, w = shape
+    x0, y0, x1, y1 = (int(round(float(v))) for v in roi)
+    if not (0 <= x0 < x1 <= w and 0 <= y0 < y1 <= h):
+        raise ValueError(f"--roi {x0},{y0},{x1},{y1} is not a box inside the {w} x {h} px photo "
+                         "(X0 < X1 <= width, Y0 < Y1 <= height)")
+    if (x1 - x0) < 16 or (y1 - y0) < 16:
+        raise ValueError(f"--roi {x0},{y0},{x1},{y1} is too small (at least 16 x 16 px)")
+    return x0, y0, x1, y1
+
+
+def extract_centreline(image, *, params: ImageParams | None = None, filament: str = "auto",
+                       clamp=None, roi=None) -> ExtractedCentreline:
+    """The filament's centreline in a photo: ``image`` (H, W[, C]) uint8/uint16/float (C = 1,
+    3, or 4 with opacity; :func:`drod.fit.photo.read_photo`'s output). ``filament``: "auto",
+    "dark" or "light" (than its background). ``clamp`` (x, y) full-resolution px: the clamp's
+    pixel (the centreline starts at the end nearest it). ``roi`` (x0, y0, x1, y1): only this box
+    is searched. Returns an :class:`ExtractedCentreline` (``success`` False with a status for a
+    blank photo or one without a filament); ValueError only for bad arguments."""
+    _CONTRAST_CACHE.clear()
+    try:
+        return _extract(image, params=params, filament=filament, clamp=clamp, roi=roi)
+    finally:
+        _CONTRAST_CACHE.clear()
+
+
+def _extract(image, *, params, filament, clamp, roi):
+    prm = params if params is not None else ImageParams()
+    if filament not in FILAMENT_CHOICES:
+        raise ValueError(f"--filament must be one of {', '.join(FILAMENT_CHOICES)}, got {filament!r}")
+    a = np.asarray(image)
+    H, W = a.shape[:2]
+    if a.ndim not in (2, 3) or min(H, W) < 8:
+        raise ValueError(f"the photo is too small or not an image (shape {a.shape})")
+    box = _parse_box(roi, (H, W)) if roi is not None else (0, 0, W, H)
+    if clamp is not None:
+        cx, cy = float(clamp[0]), float(clamp[1])
+        if not (box[0] <= cx < box[2] and box[1] <= cy < box[3]):
+            raise ValueError(f"--clamp {cx:g},{cy:g} lies outside the {'--roi box' if roi is not None else 'photo'} "
+                             f"({box[0]}..{box[2]} x {box[1]}..{box[3]} px)")
+        clamp = (cx, cy)
+    bw, bh = box[2] - box[0], box[3] - box[1]
+    f0 = factor_for((bh, bw), prm.preview_pixels)
+    fail = lambda status, msg, **kw: ExtractedCentreline(False, status, msg, **{"shape": (H, W), **kw})  # noqa: E731
+
+    rgb, opacity = to_float(a, factor=f0, box=box)
+    lum = rgb.mean(axis=2) if opacity is None else rgb.mean(axis=2)[opacity > 0.5]
+    if lum.size == 0:
+        return fail("blank", "the photo is blank: it is transparent everywhere")
+    lo, hi = np.percentile(lum, [0.1, 99.9])
+    if hi - lo < prm.blank_range:
+        return fail("blank", f"the photo is blank: its grey levels span only {hi - lo:.3f} of full scale "
+                             f"(< {prm.blank_range:g}); no filament to fit")
+
+    def to_work(pt, f, origin):
+        return ((pt[0] - origin[0] + 0.5) / f - 0.5, (pt[1] - origin[1] + 0.5) / f - 0.5)
+
+    # pass 1: the preview, each polarity asked for
+    pols = ("dark", "light") if filament == "auto" else (filament,)
+    best = None
+    for pol in pols:
+        res = _one_scale(rgb, opacity, prm, pol, clamp_w=None if clamp is None else to_work(clamp, f0, box[:2]),
+                         rough=True)
+        if isinstance(res, tuple):
+            if best is None:
+                best = (pol, res)
+            continue
+        if best is None or isinstance(best[1], tuple) or res.score > best[1].score:
+            best = (pol, res)
+    pol, sc = best
+    if isinstance(sc, tuple):
+        return fail(sc[0], sc[1] + (" (try --filament dark or light, or --roi)" if filament == "auto" else ""))
+    # pass 2: the scale where the filament is target_width_px wide, over the box around what
+    # pass 1 kept (plus the sleeve and a margin), at most work_pixels
+    width_full = sc.width * f0
+    f = max(1, int(round(width_full / prm.target_width_px)))
+    f = min(f, f0) if f0 > 1 else 1
+    kept1, _, _, clamp1, _ = _select(sc, prm, rgb.shape[:2], None if clamp is None else to_work(clamp, f0, box[:2]), f0)
+    origin = box[:2]
+    work_box = box
+    if kept1:
+        allp = np.vstack(kept1)
+        if sc.sleeve_blob is not None:
+            ys, xs = np.nonzero(sc.sleeve_blob)
+            allp = np.vstack([allp, np.stack([xs, ys], axis=1)])
+        margin = (prm.background_widths + 4.0) * sc.width
+        x0 = max(int((allp[:, 0].min() - margin + 0.5) * f0 - 0.5) + box[0], box[0])
+        y0 = max(int((allp[:, 1].min() - margin + 0.5) * f0 - 0.5) + box[1], box[1])
+        x1 = min(int((allp[:, 0].max() + margin + 0.5) * f0 + 0.5) + box[0], box[2])
+        y1 = min(int((allp[:, 1].max() + margin + 0.5) * f0 + 0.5) + box[1], box[3])
+        work_box = (x0, y0, x1, y1)
+    f = max(f, factor_for((work_box[3] - work_box[1], work_box[2] - work_box[0]), prm.work_pixels))
+    if f != f0 or work_box != box:
+        rgb2, op2 = to_float(a, factor=f, box=work_box)
+        origin = work_box[:2]
+        res = _one_scale(rgb2, op2, prm, pol, width_hint=width_full / f, u=sc.u,
+                         clamp_w=None if clamp is None else to_work(clamp, f, origin))
+        if not isinstance(res, tuple) and res.pieces:
+            sc, rgb = res, rgb2
+        else:
+            f, origin = f0, box[:2]
+            sc = _one_scale(rgb, opacity, prm, pol, width_hint=sc.width, u=sc.u,
+                            clamp_w=None if clamp is None else to_work(clamp, f, origin))
+    else:
+        res = _one_scale(rgb, opacity, prm, pol, width_hint=sc.width, u=sc.u,
+                         clamp_w=None if clamp is None else to_work(clamp, f, origin))
+        if not isinstance(res, tuple):
+            sc = res
+    if isinstance(sc, tuple):
+        return fail(sc[0], sc[1])
+    shape_w = rgb.shape[:2]
+    kept, meta, rej, clamp_pt, source = _select(sc, prm, shape_w, None if clamp is None else to_work(clamp, f, origin), f)
+
+    def full(p):
+        p = np.asarray(p, float)
+        return np.stack([origin[0] + (p[..., 0] + 0.5) * f - 0.5, origin[1] + (p[..., 1] + 0.5) * f - 0.5], axis=-1)
+
+    kept_p = [Piece(full(p), wd * f, cc) for p, (wd, cc) in zip(kept, meta)]
+    rej_p = [Piece(full(p), wd * f, cc, reason) for p, wd, cc, reason in rej]
+    sleeve_px = None
+    if sc.sleeve_blob is not None:
+        ys, xs = np.nonzero(sc.sleeve_blob)
+        lo_ = full(np.array([xs.min() - 0.5, ys.min() - 0.5]))
+        hi_ = full(np.array([xs.max() + 0.5, ys.max() + 0.5]))
+        sleeve_px = [int(math.floor(lo_[0])), int(math.floor(lo_[1])), int(math.ceil(hi_[0])), int(math.ceil(hi_[1]))]
+    diameter = _equivalent_width(sc, kept, pol) * f if kept else sc.width * f
+    common = dict(diameter_px=diameter, sleeve_px=sleeve_px, kept=kept_p, rejected=rej_p, polarity=pol,
+                  factor=int(f), origin=(int(origin[0]), int(origin[1])), mask=sc.mask, skeleton=sc.skeleton,
+                  shape=(H, W))
+    if clamp_pt is not None:
+        common["clamp_px"] = tuple(float(v) for v in full(np.array(clamp_pt)))
+        common["clamp_source"] = source
+    total = sum(float(np.hypot(*np.diff(p.points, axis=0).T).sum()) for p in kept_p)
+    if not kept_p:
+        return fail("no_filament", f"no filament found: no {pol} line of one width and contrast", **common)
+    if total < prm.min_length_widths * diameter:
+        return fail("too_short", f"too little filament found: {total:.0f} px of {pol} line "
+                                 f"({total / diameter:.0f} filament widths; at least "
+                                 f"{prm.min_length_widths:g} needed)", **common)
+    pts = np.vstack([p.points for p in kept_p])
+    seg = np.concatenate([np.full(len(p.points), i) for i, p in enumerate(kept_p)])
+    cl = Centreline(pts, seg, diameter)
+    return ExtractedCentreline(True, "ok", f"{len(pts)} centreline points in {len(kept_p)} stretches, "
+                               f"{pol} filament {diameter:.2f} px wide", centreline=cl, **common)
