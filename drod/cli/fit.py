@@ -256,6 +256,10 @@ def _extract_photo(src: Path, out: Path, *, filament, clamp, roi, say):
     (image, ExtractedCentreline); ValueError (one line naming extraction.png) on failure, or
     naming the extra to install when an image library is missing."""
     try:
+        # the extra's libraries up front: a missing one is said before any work, whatever the photo
+        import PIL  # noqa: F401
+        import skimage  # noqa: F401
+
         from drod.fit.image import extract_centreline
         from drod.fit.photo import read_photo
 

@@ -62,10 +62,10 @@ FILAMENT_CHOICES = ("auto", "dark", "light")
 class ImageParams:
     """Controls of :func:`extract_centreline`; lengths in filament widths w unless noted."""
 
-    # scale: the first pass sees at most preview_pixels (a 4 Mpx photo at 1/2: a few hundred ms
-    # per filter), the second refines where the filament is to target_width_px, at most
+    # scale: the first pass sees at most preview_pixels (a 4 Mpx photo at 1/3: ~100 ms per
+    # filter), the second refines where the filament is to target_width_px, at most
     # work_pixels (a 50 Mpx photo's filament box at full scale would be ~15 Mpx: too slow)
-    preview_pixels: float = 1.6e6
+    preview_pixels: float = 0.8e6
     work_pixels: float = 5.0e6
     target_width_px: float = 7.0
     # blank: the 0.1-99.9 % luminance range below this (in [0, 1]); a photo of a filament spans
@@ -409,7 +409,7 @@ def _first_mask(f, prm):
 
 
 def _one_scale(rgb, opacity, prm: ImageParams, polarity: str, *, width_hint=None, u=None,
-               clamp_w=None, rough=False):
+               clamp_w=None, rough=False, sleeve=False):
     """Extraction at one working scale. Returns _Scale or a (status, message) tuple."""
     from scipy import ndimage as ndi
     from skimage.filters import apply_hysteresis_threshold, sato
@@ -476,22 +476,10 @@ def _one_scale(rgb, opacity, prm: ImageParams, polarity: str, *, width_hint=None
     dt = ndi.distance_transform_edt(mask)
     wid2 = _width_of(mask, skel, dt)
     r = max(0.5 * (wid2 + 1.0), 1.0)  # EDT at the skeleton of a filament of width wid2
-    # sleeve: strong contrast of any colour over a wide background window, thicker than
-    # sleeve_widths: an opening by a disk done with two distance transforms
-    vs = _contrast(rgb, max(prm.sleeve_background_widths * wid2, min(h, w) / 4.0, 16.0), prm)
-    if transparent is not None:
-        vs[transparent] = 0.0
-    strong = np.sqrt(np.sum(vs * vs, axis=2)) > prm.sleeve_contrast * c
-    rad = max(1.0, 0.5 * prm.sleeve_widths * wid2)
-    core = ndi.distance_transform_edt(strong) > rad
-    sleeve_blob = None
-    if np.any(core):
-        opened = ndi.distance_transform_edt(~core) <= rad
-        opened &= strong
-        lab = label(opened)
-        sizes = np.bincount(lab.ravel())
-        sizes[0] = 0
-        sleeve_blob = _pick_sleeve(lab, sizes, skel, wid2, prm, clamp_w)
+    if sleeve is False:
+        sleeve_blob = _find_sleeve(rgb, transparent, c, wid2, skel, prm, clamp_w)
+    else:
+        sleeve_blob = sleeve  # found at the preview (None: there is none)
     if sleeve_blob is not None:
         # nothing within a width of the sleeve is filament (its edge's contrast ramp)
         skel = skel & ~ndi.binary_dilation(sleeve_blob, iterations=int(math.ceil(wid2)) + 1)
@@ -526,6 +514,30 @@ def _one_scale(rgb, opacity, prm: ImageParams, polarity: str, *, width_hint=None
     score = float(sum(np.hypot(*np.diff(p, axis=0).T).sum() * cc for p, cc in zip(pieces, contrasts)))
     return _Scale(feature=f, mask=mask, skeleton=skel, width=wid2, contrast=c, pieces=pieces, widths=widths,
                   contrasts=contrasts, sleeve_blob=sleeve_blob, u=u, score=score)
+
+
+def _find_sleeve(rgb, transparent, c, wid, skel, prm, clamp_w):
+    """The sleeve: strong contrast of any colour over a wide background window, thicker than
+    sleeve_widths (an opening by a disk done with two distance transforms), next to the
+    filament's skeleton. (h, w) bool or None."""
+    from scipy import ndimage as ndi
+    from skimage.measure import label
+
+    h, w = rgb.shape[:2]
+    vs = _contrast(rgb, max(prm.sleeve_background_widths * wid, min(h, w) / 4.0, 16.0), prm)
+    if transparent is not None:
+        vs[transparent] = 0.0
+    strong = np.sqrt(np.sum(vs * vs, axis=2)) > prm.sleeve_contrast * c
+    rad = max(1.0, 0.5 * prm.sleeve_widths * wid)
+    core = ndi.distance_transform_edt(strong) > rad
+    if not np.any(core):
+        return None
+    opened = ndi.distance_transform_edt(~core) <= rad
+    opened &= strong
+    lab = label(opened)
+    sizes = np.bincount(lab.ravel())
+    sizes[0] = 0
+    return _pick_sleeve(lab, sizes, skel, wid, prm, clamp_w)
 
 
 def _pick_sleeve(lab, sizes, skel, wid, prm, clamp_w):
@@ -780,7 +792,6 @@ def _extract(image, *, params, filament, clamp, roi):
     # pass 1 kept (plus the sleeve and a margin), at most work_pixels
     width_full = sc.width * f0
     f = max(1, int(round(width_full / prm.target_width_px)))
-    f = min(f, f0) if f0 > 1 else 1
     kept1, _, _, clamp1, _ = _select(sc, prm, rgb.shape[:2], None if clamp is None else to_work(clamp, f0, box[:2]), f0)
     origin = box[:2]
     work_box = box
@@ -796,20 +807,33 @@ def _extract(image, *, params, filament, clamp, roi):
         y1 = min(int((allp[:, 1].max() + margin + 0.5) * f0 + 0.5) + box[1], box[3])
         work_box = (x0, y0, x1, y1)
     f = max(f, factor_for((work_box[3] - work_box[1], work_box[2] - work_box[0]), prm.work_pixels))
+    def sleeve_at(f2, origin2, shape2):
+        """pass 1's sleeve blob sampled at the pixels of a pass at factor f2 from origin2."""
+        if sc1.sleeve_blob is None:
+            return None
+        hh, ww = sc1.sleeve_blob.shape
+        iy = np.floor((origin2[1] + (np.arange(shape2[0]) + 0.5) * f2 - 0.5 - box[1] + 0.5) / f0).astype(int)
+        ix = np.floor((origin2[0] + (np.arange(shape2[1]) + 0.5) * f2 - 0.5 - box[0] + 0.5) / f0).astype(int)
+        blob = sc1.sleeve_blob[np.clip(iy, 0, hh - 1)[:, None], np.clip(ix, 0, ww - 1)[None, :]]
+        blob &= ((iy >= 0) & (iy < hh))[:, None] & ((ix >= 0) & (ix < ww))[None, :]
+        return blob if np.any(blob) else None
+
+    sc1 = sc
     if f != f0 or work_box != box:
         rgb2, op2 = to_float(a, factor=f, box=work_box)
         origin = work_box[:2]
         res = _one_scale(rgb2, op2, prm, pol, width_hint=width_full / f, u=sc.u,
-                         clamp_w=None if clamp is None else to_work(clamp, f, origin))
+                         clamp_w=None if clamp is None else to_work(clamp, f, origin),
+                         sleeve=sleeve_at(f, origin, rgb2.shape[:2]))
         if not isinstance(res, tuple) and res.pieces:
             sc, rgb = res, rgb2
         else:
             f, origin = f0, box[:2]
             sc = _one_scale(rgb, opacity, prm, pol, width_hint=sc.width, u=sc.u,
-                            clamp_w=None if clamp is None else to_work(clamp, f, origin))
+                            clamp_w=None if clamp is None else to_work(clamp, f, origin), sleeve=sc1.sleeve_blob)
     else:
         res = _one_scale(rgb, opacity, prm, pol, width_hint=sc.width, u=sc.u,
-                         clamp_w=None if clamp is None else to_work(clamp, f, origin))
+                         clamp_w=None if clamp is None else to_work(clamp, f, origin), sleeve=sc1.sleeve_blob)
         if not isinstance(res, tuple):
             sc = res
     if isinstance(sc, tuple):

@@ -1,0 +1,240 @@
+"""drod fit's photo front end: formats (EXIF rotation, 16 bit, RGBA, light on dark) give the same
+centreline and alpha as the plain photo; --clamp, --roi, --filament and --centreline-out work and
+refuse bad values in one line; extraction.png is written on success and on failure; a missing
+image library names the extra to install.
+
+The photos are drod's synthetic ones (drod.fit.synthetic.render_photo), perturbed here: these are
+format and robustness tests, not accuracy tests on independent data (that is the hard benchmark's
+job, issue 18 item 6). Accuracy is measured against the rendered truth, not against the extractor's
+own output, wherever a tolerance is about accuracy.
+"""
+
+from __future__ import annotations
+
+import builtins
+import io
+import json
+
+import numpy as np
+import pytest
+
+pytest.importorskip("skimage")
+PIL = pytest.importorskip("PIL")
+
+from PIL import Image  # noqa: E402
+from scipy.spatial import cKDTree  # noqa: E402
+
+from drod.cli.main import main  # noqa: E402
+from drod.fit import fit_centreline, read_centreline_csv  # noqa: E402
+from drod.fit.image import extract_centreline  # noqa: E402
+from drod.fit.photo import read_photo  # noqa: E402
+from drod.fit.synthetic import SyntheticFilament, model_solution, render_photo  # noqa: E402
+from drod.reference import compute_branch, default_alpha_max  # noqa: E402
+
+# the seed's case (n = 2, alpha = 15.3, 1.75 mm at 4 px/mm: a 7 px filament, the sleeve, 3 deg
+# tilt, crossings), rendered once for the module
+SPEC = SyntheticFilament(n=2.0, alpha=15.3)
+# the plain photo's extraction lies a median 0.10 px from the rendered truth (measured: 0.103);
+# a twin must be as good, to twice that
+MEDIAN_TRUTH_PX = 0.2
+# ... and no point of it further than a third of the filament's width (7 px) from the truth:
+# beyond that a point would be off the filament
+MAX_TRUTH_PX = 7.0 / 3.0
+
+
+@pytest.fixture(scope="module")
+def seed_photo():
+    branch = compute_branch(2.0, alpha_max=max(500.0, 1.25 * default_alpha_max(2.0)))
+    img, placed = render_photo(SPEC, model_solution(SPEC, branch=branch), seed=0)
+    return img, placed, branch
+
+
+def _truth_distance(points, placed):
+    d, _ = cKDTree(placed.points).query(points)
+    return d
+
+
+def _save(arr, path, **kw):
+    Image.fromarray(arr).save(path, **kw)
+    return path
+
+
+def _exif_rotated(img, path):
+    """The photo stored as a phone stores a portrait: the pixels turned 90 degrees clockwise, with
+    the EXIF orientation tag 8 (the viewer turns them 90 degrees counter-clockwise: upright)."""
+    im = Image.fromarray(img).transpose(Image.Transpose.ROTATE_270)  # PIL's ROTATE_270: 90 deg clockwise
+    exif = Image.Exif()
+    exif[0x0112] = 8
+    im.save(path, exif=exif, quality=98)
+    return path
+
+
+def test_exif_rotated_photo_reads_upright(seed_photo, tmp_path):
+    img, _, _ = seed_photo
+    plain = read_photo(_save(img, tmp_path / "plain.png"))
+    rotated = read_photo(_exif_rotated(img, tmp_path / "rot.jpg"))
+    assert rotated.shape == plain.shape  # upright again, not a portrait
+    # JPEG at quality 98 of the same pixels: within a few grey levels (re-compression only)
+    assert np.mean(np.abs(rotated.astype(float) - plain.astype(float))) < 2.0
+
+
+@pytest.mark.slow
+def test_twins_extract_and_fit_like_the_plain_photo(seed_photo, tmp_path):
+    """EXIF-rotated, 16-bit grey, RGBA (transparent wall) and light-on-dark (inverted) twins of one
+    photo: each centreline as close to the truth as the plain one's, and the same alpha to within
+    half the plain fit's 95 % interval."""
+    img, placed, branch = seed_photo
+    plain_path = _save(img, tmp_path / "plain.png")
+    grey8 = np.round(img.astype(float) @ [0.2125, 0.7154, 0.0721]).astype(np.uint8)  # skimage's rgb2gray weights
+    grey16 = (grey8.astype(np.uint16) * 257)  # 8 -> 16 bit exactly (255 * 257 = 65535)
+    # RGBA: the wall transparent (pixels more than 40 % brighter than the filament's mean grey
+    # and far from it), its colour replaced by garbage: transparent = background
+    rgba = np.dstack([img, np.full(img.shape[:2], 255, np.uint8)])
+    d_truth = cKDTree(placed.points).query(np.argwhere(np.ones(img.shape[:2], bool))[:, ::-1])[0].reshape(img.shape[:2])
+    from skimage.draw import polygon
+
+    sleeve = np.zeros(img.shape[:2], bool)
+    rr, cc = polygon(placed.sleeve[:, 1], placed.sleeve[:, 0], shape=img.shape[:2])
+    sleeve[rr, cc] = True
+    wall = (d_truth > 0.5 * SPEC.diameter_px + 3) & ~sleeve
+    rgba[wall, 3] = 0
+    rgba[wall, :3] = np.random.default_rng(1).integers(0, 256, size=(int(wall.sum()), 3))
+    twins = {
+        "exif": _exif_rotated(img, tmp_path / "rot.jpg"),
+        "grey16": _save(grey16, tmp_path / "g16.png"),
+        "rgba": _save(rgba, tmp_path / "rgba.png"),
+        "light_on_dark": _save(255 - img, tmp_path / "inv.png"),
+    }
+    assert read_photo(twins["grey16"]).dtype == np.uint16
+
+    def fitted(path):
+        ex = extract_centreline(read_photo(path))
+        assert ex.success, (path.name, ex.message)
+        d = _truth_distance(ex.centreline.points, placed)
+        assert np.median(d) < MEDIAN_TRUTH_PX and d.max() < MAX_TRUTH_PX, (path.name, np.median(d), d.max())
+        return ex, fit_centreline(ex.centreline, 2.0, branch=branch)
+
+    ex0, res0 = fitted(plain_path)
+    half = 0.5 * (res0.alpha_interval[1] - res0.alpha_interval[0])
+    for name, path in twins.items():
+        ex, res = fitted(path)
+        assert ex.polarity == ("light" if name == "light_on_dark" else "dark"), name
+        assert res.piece == res0.piece, name
+        assert abs(res.alpha - res0.alpha) < half, (name, res.alpha, res0.alpha, half)
+
+
+def _cli(capsys, argv):
+    rc = main(argv)
+    cap = capsys.readouterr()
+    return rc, cap.err.strip().splitlines(), cap.out
+
+
+def test_clamp_roi_filament_flags(seed_photo, tmp_path, capsys):
+    img, placed, _ = seed_photo
+    # a distractor far from the filament: a dark bar the width of a filament, 200 px long, in an
+    # extra wall strip below the scene; --roi cuts it away
+    h, w = img.shape[:2]
+    # 160 more rows of wall: the photo's bottom 80 rows (wall: the margin is 20 mm = 80 px) twice
+    a = np.concatenate([img, img[-80:][::-1], img[-80:]], axis=0)
+    a[h + 50:h + 57, 100:300] = (40, 40, 40)
+    ex_all = extract_centreline(a)
+    roi = (0, 0, w, h)
+    ex = extract_centreline(a, roi=roi)
+    assert ex.success
+    pts = ex.centreline.points
+    assert pts[:, 1].max() < h and pts[:, 0].min() >= 0
+    assert np.median(_truth_distance(pts, placed)) < MEDIAN_TRUTH_PX
+    # the bar was seen without the roi (kept or rejected), not with it
+    def touches_bar(e):
+        return any(np.any((p.points[:, 1] > h + 40) & (p.points[:, 1] < h + 67)) for p in e.kept + e.rejected)
+    assert touches_bar(ex_all) and not touches_bar(ex)
+    # --clamp at the tip: the centreline now starts there (the fit is told which end is clamped)
+    tip = placed.points[-1]
+    ex_tip = extract_centreline(img, clamp=tuple(tip))
+    assert ex_tip.clamp_source == "given"
+    # the first point is the end nearest the given pixel: within a filament width of the tip
+    # (the tip is a true end, not cut)
+    assert np.hypot(*(ex_tip.centreline.points[0] - tip)) < SPEC.diameter_px
+    ex_clamp = extract_centreline(img, clamp=tuple(placed.clamp))
+    # ... and at the clamp: within 4 widths (the sleeve's edge ramp is cleared over ~1.5 widths,
+    # measured 10 px)
+    assert np.hypot(*(ex_clamp.centreline.points[0] - placed.clamp)) < 4 * SPEC.diameter_px
+    # --filament: forcing the right polarity changes nothing; the wrong one finds no filament
+    ex_dark = extract_centreline(img, filament="dark")
+    auto = extract_centreline(img)
+    assert np.array_equal(ex_dark.centreline.points, auto.centreline.points)
+    ex_light = extract_centreline(img, filament="light")
+    assert not ex_light.success or len(ex_light.centreline.points) < 0.5 * len(auto.centreline.points)
+
+    path = _save(img, tmp_path / "p.png")
+    base = ["fit", str(path), "--n", "2", "--out", str(tmp_path / "o"), "--quiet"]
+    for flag, bad in (("--clamp", "1,2,3"), ("--clamp", "x,y"), ("--clamp", "5000,5"), ("--roi", "10,10,5,5"),
+                      ("--roi", "0,0,99999,100"), ("--roi", "1,2,3"), ("--filament", "blue"),
+                      ("--centreline-out", str(tmp_path / "c.txt"))):
+        rc, err, _ = _cli(capsys, base + [flag, bad])
+        assert rc == 2 and len(err) == 1 and err[0].startswith("drod: error:") and flag in err[0], (flag, bad, err)
+
+
+@pytest.mark.slow
+def test_centreline_out_refits_to_the_same_alpha(seed_photo, tmp_path, capsys):
+    img, _, _ = seed_photo
+    path = _save(img, tmp_path / "p.png")
+    csv = tmp_path / "cl.csv"
+    rc, err, _ = _cli(capsys, ["fit", str(path), "--n", "2", "--out", str(tmp_path / "a"), "--quiet",
+                               "--centreline-out", str(csv)])
+    assert rc == 0, err
+    assert (tmp_path / "a" / "extraction.png").stat().st_size > 10_000
+    a1 = json.loads((tmp_path / "a" / "fit.json").read_text())["alpha"]
+    cl = read_centreline_csv(csv)
+    assert len(cl.points) > 500
+    rc, err, _ = _cli(capsys, ["fit", str(csv), "--n", "2", "--out", str(tmp_path / "b"), "--quiet"])
+    assert rc == 0, err
+    a2 = json.loads((tmp_path / "b" / "fit.json").read_text())["alpha"]
+    assert abs(a2 - a1) <= 1e-3 * a1  # the issue's 0.1 %
+
+
+def test_extraction_png_written_on_failure(tmp_path, capsys):
+    rng = np.random.default_rng(0)
+    wall = np.clip(200 + rng.normal(0, 3, size=(300, 400, 3)), 0, 255).astype(np.uint8)
+    wall[100:180, 120:240] = 70  # a sleeve, no filament
+    path = _save(wall, tmp_path / "nofil.png")
+    out = tmp_path / "o"
+    rc, err, _ = _cli(capsys, ["fit", str(path), "--n", "2", "--out", str(out)])
+    assert rc == 2 and len(err) == 1 and "no filament" in err[0]
+    assert str(out / "extraction.png") in err[0]
+    assert (out / "extraction.png").stat().st_size > 5_000
+    assert not (out / "fit.json").exists()
+
+
+@pytest.mark.parametrize("missing", ["skimage", "PIL"])
+def test_missing_image_library_names_the_extra(tmp_path, capsys, monkeypatch, missing):
+    path = _save(np.full((60, 80, 3), 200, np.uint8), tmp_path / "p.png")
+    real = builtins.__import__
+
+    def fake(name, *args, **kw):
+        if name == missing or name.startswith(missing + "."):
+            raise ModuleNotFoundError(f"No module named {missing!r}", name=missing)
+        return real(name, *args, **kw)
+
+    monkeypatch.setattr(builtins, "__import__", fake)
+    rc, err, _ = _cli(capsys, ["fit", str(path), "--n", "2", "--out", str(tmp_path / "o")])
+    assert rc == 2 and len(err) == 1
+    assert missing in err[0] and "pip install 'drod[fit]'" in err[0] and "internal error" not in err[0]
+
+
+def test_formats_read(tmp_path):
+    """16-bit grey, grey+alpha, palette and RGBA files read in their own depth and channels."""
+    g16 = (np.arange(64 * 48, dtype=np.uint16).reshape(48, 64) * 21)
+    Image.fromarray(g16).save(tmp_path / "g16.png")
+    a = read_photo(tmp_path / "g16.png")
+    assert a.dtype == np.uint16 and a.shape == (48, 64, 1) and np.array_equal(a[..., 0], g16)
+    la = Image.fromarray(np.full((20, 30), 90, np.uint8)).convert("LA")
+    la.save(tmp_path / "la.png")
+    assert read_photo(tmp_path / "la.png").shape == (20, 30, 2)
+    rgba = np.zeros((20, 30, 4), np.uint8)
+    rgba[..., 3] = 255
+    Image.fromarray(rgba).save(tmp_path / "rgba.png")
+    assert read_photo(tmp_path / "rgba.png").shape == (20, 30, 4)
+    buf = io.BytesIO(b"not an image")
+    with pytest.raises(ValueError, match="cannot read"):
+        read_photo(buf)
