@@ -88,8 +88,11 @@ class ImageParams:
     ridge_sigma_widths: float = 0.3
     ridge_fraction: float = 0.25
     # sleeve: blob thicker than sleeve_widths w (20 mm / 1.75 mm ~ 11 w), strong contrast
-    # (> sleeve_contrast x the filament's), within sleeve_reach w of a piece's end
+    # (> sleeve_contrast x the filament's), within sleeve_reach w of the filament, filled
+    # (solidity >= sleeve_solidity: a box seen at any angle is ~1, measured 0.9-0.95 on the
+    # synthetic sleeves; a lighting blotch or a blob merged with strands <= 0.6-0.8)
     sleeve_widths: float = 4.0
+    sleeve_solidity: float = 0.85
     sleeve_contrast: float = 0.5
     sleeve_reach: float = 6.0
     # skeleton cut where the mask's half-width exceeds thick_factor x the filament's (a
@@ -366,6 +369,12 @@ class _Scale:
     score: float
 
 
+def _linear(f, polarity):
+    """Coverage-linear contrast from the log contrast f >= 0: 1 - exp(-f) for a dark filament
+    (its darkness as a fraction of the background), exp(f) - 1 for a light one."""
+    return (-np.expm1(-f)) if polarity == "dark" else np.expm1(np.minimum(f, 5.0))
+
+
 def _robust_sigma(x):
     med = np.median(x)
     return 1.4826 * float(np.median(np.abs(x - med))) + 1e-6
@@ -477,7 +486,7 @@ def _one_scale(rgb, opacity, prm: ImageParams, polarity: str, *, width_hint=None
     wid2 = _width_of(mask, skel, dt)
     r = max(0.5 * (wid2 + 1.0), 1.0)  # EDT at the skeleton of a filament of width wid2
     if sleeve is False:
-        sleeve_blob = _find_sleeve(rgb, transparent, c, wid2, skel, prm, clamp_w)
+        sleeve_blob = _find_sleeve(rgb, transparent, c, wid2, skel, prm, clamp_w, v)
     else:
         sleeve_blob = sleeve  # found at the preview (None: there is none)
     if sleeve_blob is not None:
@@ -487,6 +496,10 @@ def _one_scale(rgb, opacity, prm: ImageParams, polarity: str, *, width_hint=None
     cut = (skel & (_crossing_number(skel) >= 3)) | (skel & (dt > prm.thick_factor * r))
     if np.any(cut):
         skel = skel & ~(ndi.distance_transform_edt(~cut) <= prm.clear_widths * wid2)
+    # the refinement's weights: coverage-linear contrast (a pixel half covered by the filament
+    # weighs half, whichever the polarity; the log contrast would weigh a light filament's
+    # partial pixels more than a dark one's)
+    lin = _linear(f, polarity) if not rough else None
     lab = label(skel, connectivity=2)
     pieces, widths, contrasts = [], [], []
     objs = ndi.find_objects(lab)
@@ -506,8 +519,8 @@ def _one_scale(rgb, opacity, prm: ImageParams, polarity: str, *, width_hint=None
         if rough:
             sub_rc = path.astype(float)
         else:
-            level = 0.5 * f[path[:, 0], path[:, 1]]
-            sub_rc = _refine(path, f, r + 1.0, level)
+            level = 0.5 * lin[path[:, 0], path[:, 1]]
+            sub_rc = _refine(path, lin, r + 1.0, level)
         pieces.append(np.stack([sub_rc[:, 1], sub_rc[:, 0]], axis=1))
         widths.append(pw)
         contrasts.append(pc)
@@ -516,7 +529,7 @@ def _one_scale(rgb, opacity, prm: ImageParams, polarity: str, *, width_hint=None
                   contrasts=contrasts, sleeve_blob=sleeve_blob, u=u, score=score)
 
 
-def _find_sleeve(rgb, transparent, c, wid, skel, prm, clamp_w):
+def _find_sleeve(rgb, transparent, c, wid, skel, prm, clamp_w, v_narrow):
     """The sleeve: strong contrast of any colour over a wide background window, thicker than
     sleeve_widths (an opening by a disk done with two distance transforms), next to the
     filament's skeleton. (h, w) bool or None."""
@@ -537,16 +550,21 @@ def _find_sleeve(rgb, transparent, c, wid, skel, prm, clamp_w):
     lab = label(opened)
     sizes = np.bincount(lab.ravel())
     sizes[0] = 0
-    return _pick_sleeve(lab, sizes, skel, wid, prm, clamp_w)
+    return _pick_sleeve(lab, sizes, skel, wid, prm, clamp_w, vs, v_narrow)
 
 
-def _pick_sleeve(lab, sizes, skel, wid, prm, clamp_w):
-    """The sleeve: the largest thick blob that has filament skeleton within sleeve_reach widths
-    of it (or, with a given clamp, the thick blob nearest the clamp within that reach)."""
+def _pick_sleeve(lab, sizes, skel, wid, prm, clamp_w, vs, v_narrow):
+    """The sleeve among the thick blobs (the largest few): one that has filament skeleton within
+    sleeve_reach widths of it (with a given clamp: that has the clamp within that reach), is
+    filled (solidity, area over convex hull, >= sleeve_solidity: a printed sleeve is a solid
+    box, a lighting blotch or a blob merged with strands of filament is not), and of the
+    strongest contrast among those (an object, not a shade of the wall)."""
     from scipy import ndimage as ndi
+    from skimage.morphology import convex_hull_image
 
     order = np.argsort(sizes)[::-1]
     reach = prm.sleeve_reach * wid
+    best, best_level = None, -1.0
     for k in order[:8]:
         if sizes[k] == 0:
             break
@@ -554,16 +572,21 @@ def _pick_sleeve(lab, sizes, skel, wid, prm, clamp_w):
         objs = ndi.find_objects(blob.astype(np.int8))[0]
         pad = int(math.ceil(reach)) + 1
         sl = tuple(slice(max(s.start - pad, 0), s.stop + pad) for s in objs)
-        dist = ndi.distance_transform_edt(~blob[sl])
+        inside = blob[sl]
+        solidity = float(inside.sum()) / max(float(convex_hull_image(inside).sum()), 1.0)
+        if solidity < prm.sleeve_solidity:
+            continue
+        dist = ndi.distance_transform_edt(~inside)
         if clamp_w is not None:
             cy, cx = int(round(clamp_w[1])) - sl[0].start, int(round(clamp_w[0])) - sl[1].start
-            if 0 <= cy < dist.shape[0] and 0 <= cx < dist.shape[1] and dist[cy, cx] <= reach:
-                return blob
+            if not (0 <= cy < dist.shape[0] and 0 <= cx < dist.shape[1] and dist[cy, cx] <= reach):
+                continue
+        elif not np.any((dist > 0) & (dist <= reach) & skel[sl]):
             continue
-        ring = (dist > 0) & (dist <= reach) & skel[sl]
-        if np.any(ring):
-            return blob
-    return None
+        level = float(np.median(np.sqrt(np.sum(vs[sl][inside] ** 2, axis=1))))
+        if level > best_level:
+            best, best_level = blob, level
+    return best
 
 
 # ---------------------------------------------------------------------------------------------
@@ -637,6 +660,11 @@ def _select(sc: _Scale, prm: ImageParams, shape, clamp_w, factor):
         source = "highest end"
     long_enough = sub_len >= min(0.25 * prm.min_length_widths * sc.width, sub_len.max())
     cands = [e for e in ends if long_enough[e[0] // 2]] if clamp_w is None else ends
+    if source == "sleeve":
+        # any piece that starts at the sleeve's mouth (a short one too: the filament may be
+        # broken up by a textured background right after it)
+        at_mouth = [e for e in ends if key(e[1]) <= prm.sleeve_reach * sc.width]
+        cands = at_mouth or cands
     term, clamp_pt = min(cands, key=lambda e: key(e[1]))
     chains = _chain(sub, sc.width, prm, terminal=term)
     ci = next(k for k, ch in enumerate(chains) if any(i == term // 2 for i, _ in ch))
@@ -686,8 +714,8 @@ def _equivalent_width(sc: _Scale, kept, polarity):
     counts (a piece ends at a crossing, where the filament goes on)."""
     from scipy import ndimage as ndi
 
+    d = _linear(sc.feature, polarity)
     f = sc.feature
-    d = (1.0 - np.exp(-f)) if polarity == "dark" else np.expm1(np.minimum(f, 5.0))
     h, w = f.shape
     r = 0.5 * sc.width
     trim = r + 2.0
