@@ -547,7 +547,7 @@ def profile_figure(result, path=None) -> Figure:
 
 # a photo is shown at most this many pixels (every k-th row and column): the figure is ~900 px
 # wide, and a 50 Mpx photo drawn whole would cost matplotlib a float copy of ~1 GB
-_SHOW_PIXELS = 1.0e6
+_SHOW_PIXELS = 0.6e6
 
 
 def _show_photo(ax, image) -> None:

@@ -81,8 +81,7 @@ def test_exif_rotated_photo_reads_upright(seed_photo, tmp_path):
 @pytest.mark.slow
 def test_twins_extract_and_fit_like_the_plain_photo(seed_photo, tmp_path):
     """EXIF-rotated, 16-bit grey, RGBA (transparent wall) and light-on-dark (inverted) twins of one
-    photo: each centreline as close to the truth as the plain one's, and the same alpha to within
-    half the plain fit's 95 % interval."""
+    photo: each centreline as close to the truth as the plain one's, and the same alpha."""
     img, placed, branch = seed_photo
     plain_path = _save(img, tmp_path / "plain.png")
     grey8 = np.round(img.astype(float) @ [0.2125, 0.7154, 0.0721]).astype(np.uint8)  # skimage's rgb2gray weights
@@ -115,12 +114,17 @@ def test_twins_extract_and_fit_like_the_plain_photo(seed_photo, tmp_path):
         return ex, fit_centreline(ex.centreline, 2.0, branch=branch)
 
     ex0, res0 = fitted(plain_path)
-    half = 0.5 * (res0.alpha_interval[1] - res0.alpha_interval[0])
+    half0 = 0.5 * (res0.alpha_interval[1] - res0.alpha_interval[0])
     for name, path in twins.items():
         ex, res = fitted(path)
         assert ex.polarity == ("light" if name == "light_on_dark" else "dark"), name
         assert res.piece == res0.piece, name
-        assert abs(res.alpha - res0.alpha) < half, (name, res.alpha, res0.alpha, half)
+        # two estimates of one truth: their difference within the two 95 % half-widths combined
+        # in quadrature (the inverted twin's centreline is noisier: its interval is wider)
+        half = 0.5 * (res.alpha_interval[1] - res.alpha_interval[0])
+        assert abs(res.alpha - res0.alpha) < np.hypot(half0, half), (name, res.alpha, res0.alpha, half0, half)
+        # ... and each within the issue's 1 % of the truth
+        assert abs(res.alpha - SPEC.alpha) < 0.01 * SPEC.alpha, (name, res.alpha)
 
 
 def _cli(capsys, argv):

@@ -357,6 +357,7 @@ class _Scale:
     """Working-scale state of one extraction (internal)."""
 
     feature: np.ndarray
+    linear: np.ndarray
     mask: np.ndarray
     skeleton: np.ndarray
     width: float
@@ -369,10 +370,15 @@ class _Scale:
     score: float
 
 
-def _linear(f, polarity):
-    """Coverage-linear contrast from the log contrast f >= 0: 1 - exp(-f) for a dark filament
-    (its darkness as a fraction of the background), exp(f) - 1 for a light one."""
-    return (-np.expm1(-f)) if polarity == "dark" else np.expm1(np.minimum(f, 5.0))
+def _linear(v, polarity):
+    """Coverage-linear contrast (h, w) >= 0 from the log contrast v (h, w, 3): with m the mean
+    log ratio over the channels (the log ratio of the geometric mean), 1 - exp(m) for a dark
+    filament (its darkness as a fraction of the background), exp(m) - 1 for a light one. A
+    pixel half covered by the filament gets half the value of a covered one, whichever the
+    polarity (the log contrast itself would weigh a light filament's partial pixels more)."""
+    m = v.mean(axis=2)
+    out = -np.expm1(m) if polarity == "dark" else np.expm1(np.minimum(m, 5.0))
+    return np.maximum(out, 0.0).astype(np.float32)
 
 
 def _robust_sigma(x):
@@ -468,9 +474,12 @@ def _one_scale(rgb, opacity, prm: ImageParams, polarity: str, *, width_hint=None
     # the filament's contrast: median of f over the skeleton of the pixels at least half as
     # contrasted as the provisional mask's median (thin lines of the right polarity)
     c = c0
-    low = max(prm.mask_low * c, floor)
-    high = max(prm.mask_high * c, floor * 1.5)
-    mask = apply_hysteresis_threshold(f, low, high)
+    # the hysteresis runs on the coverage-linear contrast (so a light and a dark filament get
+    # the same mask: in log contrast a third of a light filament's height is a sixth of its
+    # coverage), above the log feature's noise floor
+    lin = _linear(v, polarity)
+    c_lin = float(np.median(lin[sk0]))
+    mask = apply_hysteresis_threshold(lin, prm.mask_low * c_lin, prm.mask_high * c_lin) & (f > floor)
     # ridge test at the filament's scale (Sato): thin lines stay, blob interiors and soft
     # wide shadows go
     sig_r = max(prm.ridge_sigma_widths * wid, 0.7)
@@ -496,10 +505,8 @@ def _one_scale(rgb, opacity, prm: ImageParams, polarity: str, *, width_hint=None
     cut = (skel & (_crossing_number(skel) >= 3)) | (skel & (dt > prm.thick_factor * r))
     if np.any(cut):
         skel = skel & ~(ndi.distance_transform_edt(~cut) <= prm.clear_widths * wid2)
-    # the refinement's weights: coverage-linear contrast (a pixel half covered by the filament
-    # weighs half, whichever the polarity; the log contrast would weigh a light filament's
-    # partial pixels more than a dark one's)
-    lin = _linear(f, polarity) if not rough else None
+    # the refinement's weights: the coverage-linear contrast (a pixel half covered by the
+    # filament weighs half, whichever the polarity)
     lab = label(skel, connectivity=2)
     pieces, widths, contrasts = [], [], []
     objs = ndi.find_objects(lab)
@@ -521,11 +528,14 @@ def _one_scale(rgb, opacity, prm: ImageParams, polarity: str, *, width_hint=None
         else:
             level = 0.5 * lin[path[:, 0], path[:, 1]]
             sub_rc = _refine(path, lin, r + 1.0, level)
+            # once more from the refined pixel: a skeleton pixel off the centre by one leaves
+            # the far edge outside the window
+            sub_rc = _refine(np.round(sub_rc).astype(int), lin, r + 1.0, level)
         pieces.append(np.stack([sub_rc[:, 1], sub_rc[:, 0]], axis=1))
         widths.append(pw)
         contrasts.append(pc)
     score = float(sum(np.hypot(*np.diff(p, axis=0).T).sum() * cc for p, cc in zip(pieces, contrasts)))
-    return _Scale(feature=f, mask=mask, skeleton=skel, width=wid2, contrast=c, pieces=pieces, widths=widths,
+    return _Scale(feature=f, linear=lin, mask=mask, skeleton=skel, width=wid2, contrast=c, pieces=pieces, widths=widths,
                   contrasts=contrasts, sleeve_blob=sleeve_blob, u=u, score=score)
 
 
@@ -714,7 +724,7 @@ def _equivalent_width(sc: _Scale, kept, polarity):
     counts (a piece ends at a crossing, where the filament goes on)."""
     from scipy import ndimage as ndi
 
-    d = _linear(sc.feature, polarity)
+    d = sc.linear
     f = sc.feature
     h, w = f.shape
     r = 0.5 * sc.width
