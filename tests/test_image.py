@@ -242,3 +242,96 @@ def test_formats_read(tmp_path):
     buf = io.BytesIO(b"not an image")
     with pytest.raises(ValueError, match="cannot read"):
         read_photo(buf)
+
+
+# ---------------------------------------------------------------------------------------------
+# robustness: the plain synthetic photo perturbed by simple image operations, independent of the
+# extractor (a lighting gradient multiplied in, blur, a soft offset shadow, a ruler and a label,
+# a dark wood-grain board under a light filament)
+
+def _gradient(img, amp=0.45):
+    # 45 % darker at the right edge than at the left: the issue's >= 40 % across the frame
+    w = img.shape[1]
+    g = 1.0 - amp * (np.arange(w) / w)
+    return np.clip(img * g[None, :, None], 0, 255).astype(np.uint8)
+
+
+def _blur(img, sigma=2.0):
+    from scipy.ndimage import gaussian_filter
+
+    return np.clip(gaussian_filter(img.astype(float), (sigma, sigma, 0)), 0, 255).astype(np.uint8)
+
+
+def _shadow(img, placed, offset=(12, 10), darken=0.75, soft=3.0):
+    """A soft cast shadow: the filament's footprint offset by ~3 mm, wider (1.6 x), blurred,
+    multiplied into the wall (not over the filament itself)."""
+    from scipy import ndimage as ndi
+
+    h, w = img.shape[:2]
+    m = np.zeros((h, w), bool)
+    q = np.round(placed.points + np.array(offset)).astype(int)
+    ok = (q[:, 0] >= 0) & (q[:, 0] < w) & (q[:, 1] >= 0) & (q[:, 1] < h)
+    m[q[ok, 1], q[ok, 0]] = True
+    m = ndi.gaussian_filter(ndi.binary_dilation(m, iterations=int(0.8 * SPEC.diameter_px)).astype(float), soft)
+    f = np.where(img.mean(axis=2) > 150, 1.0 - (1.0 - darken) * m, 1.0)
+    return np.clip(img * f[..., None], 0, 255).astype(np.uint8)
+
+
+def _clutter(img, d=7):
+    """A ruler (yellow strip with 1 mm ticks) at the bottom right, a white label with pen strokes
+    at the top right."""
+    o = img.astype(float).copy()
+    h, w = o.shape[:2]
+    y0, x0 = h - int(12 * d), int(0.55 * w)
+    o[y0:y0 + int(5 * d), x0:w - 5] = (235, 220, 150)
+    for x in range(x0 + 3, w - 8, 4):
+        o[y0:y0 + (2 * d if (x - x0) % 40 < 4 else d), x:x + 1] = (30, 30, 30)
+    ly, lx = int(0.05 * h), int(0.75 * w)
+    o[ly:ly + 6 * d, lx:lx + 12 * d] = (250, 250, 250)
+    t = np.linspace(0, 1, 200)
+    for k in range(6):
+        xs = (lx + 2 * d + k * int(1.5 * d) + 0.6 * d * np.sin(7 * t + k)).astype(int)
+        ys = (ly + 3 * d + 1.5 * d * (t - 0.5)).astype(int)
+        o[ys, xs] = (20, 20, 60)
+    return np.clip(o, 0, 255).astype(np.uint8)
+
+
+def _wood(img, seed=0):
+    """A brown wood-grain board; what was darker than the wall (filament, sleeve) becomes a light
+    off-white: a light filament on a dark textured background."""
+    from scipy import ndimage as ndi
+
+    rng = np.random.default_rng(seed)
+    h, w = img.shape[:2]
+    xx = np.arange(w)[None, :]
+    grain = np.sin(xx / 7.0 + 60.0 * ndi.gaussian_filter(rng.normal(size=(h, w)), 20)) * 0.5 + 0.5
+    base = np.stack([90 + 30 * grain, 55 + 20 * grain, 30 + 10 * grain], axis=-1)
+    dark = np.clip((0.85 - img.mean(axis=2, keepdims=True) / 255.0) / 0.6, 0, 1)
+    return np.clip(base * (1 - dark) + np.array([235, 232, 225]) * dark, 0, 255).astype(np.uint8)
+
+
+@pytest.mark.parametrize("case", ["gradient", "blur", "shadow", "clutter", "wood", "all"])
+def test_perturbed_photos_extract_near_the_truth(seed_photo, case):
+    img, placed, _ = seed_photo
+    made = {
+        "gradient": lambda: _gradient(img),
+        "blur": lambda: _blur(img),
+        "shadow": lambda: _shadow(img, placed),
+        "clutter": lambda: _clutter(img),
+        "wood": lambda: _wood(img),
+        "all": lambda: _blur(_shadow(_gradient(_clutter(img)), placed), 1.5),
+    }[case]()
+    ex = extract_centreline(made)
+    assert ex.success, ex.message
+    d = _truth_distance(ex.centreline.points, placed)
+    # the wood case's centreline is noisier (grain under a light filament: measured median 0.12,
+    # 95th percentile 0.4 px): the twins' bounds hold for it too
+    assert np.median(d) < MEDIAN_TRUTH_PX and d.max() < MAX_TRUTH_PX, (case, np.median(d), d.max())
+    # most of the filament is found: points (the skeleton gives ~1 per px) for at least 55 % of
+    # its 2400 px (crossings and the sleeve's edge are cut: measured 63-70 %)
+    assert len(ex.centreline.points) > 0.55 * SPEC.px_per_length
+    assert ex.polarity == ("light" if case == "wood" else "dark")
+    assert ex.sleeve_px is not None and ex.clamp_source == "sleeve"
+    # the clamp end: within 4 filament widths of the true clamp (the sleeve's edge ramp is
+    # cleared over ~1.5 widths: measured 10-12 px)
+    assert np.hypot(*(np.array(ex.clamp_px) - placed.clamp)) < 4 * SPEC.diameter_px
