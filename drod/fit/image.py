@@ -66,10 +66,13 @@ class ImageParams:
     # filter), the second refines where the filament is to target_width_px, at most
     # work_pixels (a 50 Mpx photo's filament box at full scale would be ~15 Mpx: too slow)
     preview_pixels: float = 0.8e6
+    # ... and looks again at work_pixels when the filament is narrower than this at the preview
+    # (or not found): below ~2 px a line's contrast is averaged away with the wall's
+    preview_min_width_px: float = 2.0
     work_pixels: float = 5.0e6
     target_width_px: float = 7.0
-    # blank: the 0.1-99.9 % luminance range below this (in [0, 1]); a photo of a filament spans
-    # > 0.2, sensor noise alone ~0.05
+    # blank: the 0.01-99.99 % range of the luminance (in [0, 1], smoothed over 1 px) below
+    # this; a photo of a filament spans > 0.2, sensor noise of 3 grey levels alone ~0.03
     blank_range: float = 0.06
     # local background: median over a window this many w wide (> a coil's local filament
     # density allows the median to ignore: turns of an n = 2 coil are >= ~5 w apart); the
@@ -800,10 +803,16 @@ def _extract(image, *, params, filament, clamp, roi):
     fail = lambda status, msg, **kw: ExtractedCentreline(False, status, msg, **{"shape": (H, W), **kw})  # noqa: E731
 
     rgb, opacity = to_float(a, factor=f0, box=box)
-    lum = rgb.mean(axis=2) if opacity is None else rgb.mean(axis=2)[opacity > 0.5]
+    from scipy.ndimage import gaussian_filter
+
+    # blank: the range of the luminance smoothed over ~1 px (sensor noise averages down, a
+    # filament does not), from the 0.01 to the 99.99 percentile (a small scene in a large
+    # frame is a few 0.01 % of its pixels)
+    lum = gaussian_filter(rgb.mean(axis=2), 1.0)
+    lum = lum if opacity is None else lum[opacity > 0.5]
     if lum.size == 0:
         return fail("blank", "the photo is blank: it is transparent everywhere")
-    lo, hi = np.percentile(lum, [0.1, 99.9])
+    lo, hi = np.percentile(lum, [0.01, 99.99])
     if hi - lo < prm.blank_range:
         return fail("blank", f"the photo is blank: its grey levels span only {hi - lo:.3f} of full scale "
                              f"(< {prm.blank_range:g}); no filament to fit")
@@ -813,17 +822,29 @@ def _extract(image, *, params, filament, clamp, roi):
 
     # pass 1: the preview, each polarity asked for
     pols = ("dark", "light") if filament == "auto" else (filament,)
-    best = None
-    for pol in pols:
-        res = _one_scale(rgb, opacity, prm, pol, clamp_w=None if clamp is None else to_work(clamp, f0, box[:2]),
-                         rough=True)
-        if isinstance(res, tuple):
-            if best is None:
+
+    def first_pass(rgb, opacity, f0):
+        best = None
+        for pol in pols:
+            res = _one_scale(rgb, opacity, prm, pol, clamp_w=None if clamp is None else to_work(clamp, f0, box[:2]),
+                             rough=True)
+            if isinstance(res, tuple):
+                if best is None:
+                    best = (pol, res)
+                continue
+            if best is None or isinstance(best[1], tuple) or res.score > best[1].score:
                 best = (pol, res)
-            continue
-        if best is None or isinstance(best[1], tuple) or res.score > best[1].score:
-            best = (pol, res)
-    pol, sc = best
+        return best
+
+    pol, sc = first_pass(rgb, opacity, f0)
+    f_fine = factor_for((bh, bw), prm.work_pixels)
+    if f_fine < f0 and (isinstance(sc, tuple) or sc.width < prm.preview_min_width_px):
+        # a thin filament in a large photo may vanish at the preview's scale: look once more at
+        # the largest scale the work budget allows
+        f0 = f_fine
+        _CONTRAST_CACHE.clear()
+        rgb, opacity = to_float(a, factor=f0, box=box)
+        pol, sc = first_pass(rgb, opacity, f0)
     if isinstance(sc, tuple):
         return fail(sc[0], sc[1] + (" (try --filament dark or light, or --roi)" if filament == "auto" else ""))
     # pass 2: the scale where the filament is target_width_px wide, over the box around what

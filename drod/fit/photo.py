@@ -42,8 +42,10 @@ def read_photo(path) -> np.ndarray:
                 raise ValueError(f"the photo {path} has {w} x {h} = {w * h / 1e6:.0f} Mpx, more than "
                                  f"{MAX_PIXELS / 1e6:.0f} Mpx: shrink it first")
             im.load()
-            im = ImageOps.exif_transpose(im)
-            return _pixels(im)
+            up = ImageOps.exif_transpose(im)
+            if up is not im:
+                im.close()  # a 50 Mpx photo decoded twice would hold 300 MB for nothing
+            return _pixels(up)
     except (UnidentifiedImageError, OSError, SyntaxError) as exc:  # SyntaxError: Pillow's broken-PNG error
         raise ValueError(f"cannot read the photo {path}: {exc}") from None
     finally:
@@ -57,11 +59,11 @@ def _pixels(im) -> np.ndarray:
             a = np.asarray(im.convert("L"))[..., None]
         elif mode in ("LA", "La", "PA"):
             a = np.asarray(im.convert("LA"))
-        elif mode == "RGBA" or mode == "RGBa" or (mode == "P" and "transparency" in im.info):
-            a = np.asarray(im.convert("RGBA"))
+        elif mode == "RGBA" or (mode == "P" and "transparency" in im.info):
+            a = np.asarray(im if mode == "RGBA" else im.convert("RGBA"))
         else:
-            a = np.asarray(im.convert("RGB"))
-        return np.ascontiguousarray(a)
+            a = np.asarray(im if mode == "RGB" else im.convert("RGB"))  # no copy of an RGB photo
+        return a
     if mode.startswith("I;16"):
         a = np.asarray(im, dtype=np.uint16)
         return np.ascontiguousarray(a.reshape(im.size[1], im.size[0], 1))
