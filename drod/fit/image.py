@@ -103,6 +103,13 @@ class ImageParams:
     # clear_widths w of a junction or a thick point
     thick_factor: float = 1.3
     clear_widths: float = 1.5
+    # refinement: centroid of the coverage-linear contrast above this fraction of its value at
+    # the skeleton pixel. A dark filament's soft shadow has its polarity and would pull a plain
+    # centroid: half height; a light filament's shadow is dark (clipped to 0 already) and its
+    # shaded, peaked profile is noisier above half height: the whole profile (measured on the
+    # synthetic photos: 95th percentile of the error 0.17 px dark; light 0.35 -> 0.25 px)
+    refine_level_dark: float = 0.5
+    refine_level_light: float = 1e-9
     # pieces shorter than this many w are dropped (spurs, crossing debris, pen strokes)
     min_piece_widths: float = 3.0
     # a filament is at least this many full-resolution px wide (the thinnest is 4 px;
@@ -529,7 +536,8 @@ def _one_scale(rgb, opacity, prm: ImageParams, polarity: str, *, width_hint=None
         if rough:
             sub_rc = path.astype(float)
         else:
-            level = 0.5 * lin[path[:, 0], path[:, 1]]
+            level = (prm.refine_level_dark if polarity == "dark" else prm.refine_level_light) \
+                * lin[path[:, 0], path[:, 1]]
             sub_rc = _refine(path, lin, r + 1.0, level)
             # once more from the refined pixel: a skeleton pixel off the centre by one leaves
             # the far edge outside the window
