@@ -110,6 +110,10 @@ class ImageParams:
     # synthetic photos: 95th percentile of the error 0.17 px dark; light 0.35 -> 0.25 px)
     refine_level_dark: float = 0.5
     refine_level_light: float = 1e-9
+    # a shiny filament's specular highlight (a light stripe along a dark filament) is filled by
+    # a grey closing this many w wide (at least 3 px): wider than a highlight (~0.1-0.3 w),
+    # narrower than the wall between neighbouring strands of a coil
+    highlight_widths: float = 0.4
     # pieces shorter than this many w are dropped (spurs, crossing debris, pen strokes)
     min_piece_widths: float = 3.0
     # a filament is at least this many full-resolution px wide (the issue's thinnest is 4 px;
@@ -388,7 +392,7 @@ def _linear(v, polarity):
     polarity (the log contrast itself would weigh a light filament's partial pixels more)."""
     m = v.mean(axis=2)
     out = -np.expm1(m) if polarity == "dark" else np.expm1(np.minimum(m, 5.0))
-    return np.maximum(out, 0.0).astype(np.float32)
+    return _fill_highlight(np.maximum(out, 0.0).astype(np.float32))
 
 
 def _robust_sigma(x):
@@ -408,8 +412,22 @@ def _width_of(mask, skel, dt=None):
     return max(2.0 * float(np.median(vals)) - 1.0, 1.0)
 
 
+_CLOSE = {"size": 3}
+
+
+def _fill_highlight(x):
+    """Grey closing across ~``_CLOSE['size']`` px: a specular highlight along a shiny filament
+    (a narrow dip of its contrast, 1-3 px wide at 7 px) is filled, so the filament is one line
+    and not two thin ones; strands further apart than that stay apart."""
+    from scipy import ndimage as ndi
+
+    k = int(_CLOSE["size"])
+    return ndi.grey_closing(x, size=(k, k)) if k >= 2 else x
+
+
 def _feature(v, u):
-    return np.maximum(np.tensordot(v, u.astype(np.float32), axes=([2], [0])), 0.0).astype(np.float32)
+    f = np.maximum(np.tensordot(v, u.astype(np.float32), axes=([2], [0])), 0.0).astype(np.float32)
+    return _fill_highlight(f)
 
 
 def _first_mask(f, prm):
@@ -442,6 +460,8 @@ def _one_scale(rgb, opacity, prm: ImageParams, polarity: str, *, width_hint=None
     from skimage.morphology import remove_small_objects, skeletonize
 
     h, w = rgb.shape[:2]
+    # the highlight filter's width: 3 px at the first look, then ~0.4 filament widths (odd)
+    _CLOSE["size"] = 3 if width_hint is None else max(3, 2 * int(round(prm.highlight_widths * width_hint / 2)) + 1)
     if width_hint is None:
         # first look: a generic background window (1/25 of the frame) for a width estimate
         window = max(min(h, w) / 25.0, 8.0)
@@ -517,6 +537,7 @@ def _one_scale(rgb, opacity, prm: ImageParams, polarity: str, *, width_hint=None
         skel = skel & ~(ndi.distance_transform_edt(~cut) <= prm.clear_widths * wid2)
     # the refinement's weights: the coverage-linear contrast (a pixel half covered by the
     # filament weighs half, whichever the polarity)
+    lin_peak = ndi.maximum_filter(lin, size=2 * int(math.ceil(r + 1.0)) + 1) if not rough else None
     lab = label(skel, connectivity=2)
     pieces, widths, contrasts = [], [], []
     objs = ndi.find_objects(lab)
@@ -536,8 +557,10 @@ def _one_scale(rgb, opacity, prm: ImageParams, polarity: str, *, width_hint=None
         if rough:
             sub_rc = path.astype(float)
         else:
-            level = (prm.refine_level_dark if polarity == "dark" else prm.refine_level_light) \
-                * lin[path[:, 0], path[:, 1]]
+            # the level: a fraction of the profile's maximum near the point (the skeleton may
+            # sit between a filament and a touching shadow, where the contrast is lower)
+            peak = lin_peak[path[:, 0], path[:, 1]]
+            level = (prm.refine_level_dark if polarity == "dark" else prm.refine_level_light) * peak
             sub_rc = _refine(path, lin, r + 1.0, level)
             # once more from the refined pixel: a skeleton pixel off the centre by one leaves
             # the far edge outside the window
