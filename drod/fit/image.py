@@ -38,7 +38,8 @@ the factor). Steps (scipy.ndimage and scikit-image throughout):
    connected to the clamp's chain within ``max_gap_widths`` are rejected.
 
 The result is an :class:`ExtractedCentreline`, never an exception for a photo that simply shows
-no filament: ``success``, ``status`` (``"ok"``, ``"blank"``, ``"no_filament"``, ``"too_short"``)
+no filament: ``success``, ``status`` (``"ok"``, ``"blank"``, ``"no_filament"``, ``"too_short"``,
+``"cluttered"``)
 and ``message``, with what was kept and rejected for the diagnostic figure.
 """
 
@@ -133,6 +134,9 @@ class ImageParams:
     max_gap_widths: float = 40.0
     min_alignment: float = 0.5
     end_widths: float = 2.0
+    # a busy background (wood grain, fabric) gives many stretches of line: more than this is
+    # refused, not fitted (the seed's n = 2 coil gives 7, an n = 4 coil's crossings ~20)
+    max_stretches: int = 60
     # no filament: less than this many w of centreline in all
     min_length_widths: float = 30.0
 
@@ -161,7 +165,7 @@ class Piece:
 class ExtractedCentreline:
     """What :func:`extract_centreline` found.
 
-    ``success``, ``status`` ("ok", "blank", "no_filament", "too_short") and ``message`` (one
+    ``success``, ``status`` ("ok", "blank", "no_filament", "too_short", "cluttered") and ``message`` (one
     sentence); ``centreline`` (drod.fit.Centreline, full-resolution pixels, ordered from the
     clamp; None on failure); ``diameter_px`` (the filament's width, full-resolution px);
     ``sleeve_px`` [x0, y0, x1, y1] (None if none was found); ``clamp_px`` (x, y) and
@@ -750,6 +754,17 @@ def _select(sc: _Scale, prm: ImageParams, shape, clamp_w, factor):
     return kept, meta, rejected, tuple(float(v) for v in clamp_pt), source
 
 
+def _chain_score(sc: _Scale, prm: ImageParams) -> float:
+    """Length x contrast of the best chain of pieces (0 without pieces)."""
+    if not sc.pieces:
+        return 0.0
+    lengths = [float(np.hypot(*np.diff(p, axis=0).T).sum()) for p in sc.pieces]
+    best = 0.0
+    for ch in _chain(sc.pieces, sc.width, prm):
+        best = max(best, sum(lengths[i] * sc.contrasts[i] for i, _ in ch))
+    return best
+
+
 def _equivalent_width(sc: _Scale, kept, polarity):
     """The filament's width (working px) as the integral of its linear contrast across it over
     its peak: w = sum of d over the band around the centreline / (peak d x length), with d the
@@ -863,6 +878,10 @@ def _extract(image, *, params, filament, clamp, roi):
                 if best is None:
                     best = (pol, res)
                 continue
+            # the polarity whose longest chain (pieces joined straight through their gaps)
+            # carries the most length x contrast: one filament, not many short parallel lines
+            # (wood grain, a ruler's ticks)
+            res.score = _chain_score(res, prm)
             if best is None or isinstance(best[1], tuple) or res.score > best[1].score:
                 best = (pol, res)
         return best
@@ -957,6 +976,10 @@ def _extract(image, *, params, filament, clamp, roi):
         return fail("too_short", f"too little filament found: {total:.0f} px of {pol} line "
                                  f"({total / diameter:.0f} filament widths; at least "
                                  f"{prm.min_length_widths:g} needed)", **common)
+    if len(kept_p) > prm.max_stretches:
+        return fail("cluttered", f"{len(kept_p)} stretches of {pol} line found (more than {prm.max_stretches}): "
+                                 "the background is too busy to tell the filament; try --filament "
+                                 f"{'light' if pol == 'dark' else 'dark'}, --roi or --clamp", **common)
     pts = np.vstack([p.points for p in kept_p])
     seg = np.concatenate([np.full(len(p.points), i) for i, p in enumerate(kept_p)])
     cl = Centreline(pts, seg, diameter)
