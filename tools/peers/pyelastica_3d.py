@@ -50,6 +50,18 @@ def run_pe(alpha: float, N: int, start, *, min_time: float, max_time: float) -> 
                                    damping=2.0 * np.sqrt(max(start.min_eigenvalue, 1e-2)), max_time=max_time)
     S.warm_up()
     dt = settings.dt_safety * S.stability_limit_dt(2, alpha, N, settings=settings)["dt_limit"]
+    # the limit is measured from the planar rest shape; from the 3D start a run may still
+    # diverge: retry with dt * dt_retry_factor, as pyelastica_scene.run_pyelastica does
+    for attempt in range(settings.dt_retries + 1):
+        out = _relax_from(alpha, N, start, settings, dt, min_time)
+        if out["status"] != "diverged":
+            break
+        dt *= settings.dt_retry_factor
+    out["dt_retries"] = attempt
+    return out
+
+
+def _relax_from(alpha, N, start, settings, dt, min_time) -> dict:
     t0, c0 = time.perf_counter(), time.process_time()
     sim, rod, stepper, mat = S.build_scene(2, alpha, N, dt=dt, settings=settings, ramp_time=0.0)
     h, _, _, s_node = S.rest_geometry(2, N, settings)
