@@ -217,10 +217,11 @@ def test_cli_bad_photos(tmp_path, capsys):
     wall[100:180, 120:240] = 70
     wall[40:43, 300:303] = 40
     Image.fromarray(wall).save(tmp_path / "sleeve.jpg")
-    rc, err = _cli_error(capsys, ["fit", str(tmp_path / "sleeve.jpg"), "--n", "2", "--out", str(tmp_path / "o")])
+    # each photo its own --out: the output-directory guard refuses one run's directory to another
+    rc, err = _cli_error(capsys, ["fit", str(tmp_path / "sleeve.jpg"), "--n", "2", "--out", str(tmp_path / "o2")])
     assert rc == 2 and len(err) == 1 and "no filament" in err[0]
     (tmp_path / "junk.png").write_bytes(b"not an image")
-    rc, err = _cli_error(capsys, ["fit", str(tmp_path / "junk.png"), "--n", "2", "--out", str(tmp_path / "o")])
+    rc, err = _cli_error(capsys, ["fit", str(tmp_path / "junk.png"), "--n", "2", "--out", str(tmp_path / "o3")])
     assert rc == 2 and len(err) == 1 and "cannot read" in err[0]
 
 
