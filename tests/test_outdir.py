@@ -275,6 +275,17 @@ def test_what_cannot_finish_is_refused_before_any_work(argv, words, tmp_path, mo
     assert work.calls == 0 and not out.exists()
 
 
+def test_fit_reference_beyond_the_cap_names_a_flag_not_the_python_api(tmp_path, monkeypatch, capsys):
+    """Before: drod fit --n 20 ran, then refused with the Python API's advice
+    'set ReferenceParams(n_nodes=...)', which a command-line user cannot reach."""
+    argv, work = _command("fit", tmp_path, monkeypatch)
+    argv[argv.index("--n") + 1] = "20"
+    assert main(argv + ["--out", str(tmp_path / "o")]) == 2
+    err = _one_error_line(capsys.readouterr().err)
+    assert "lower --n" in err and "ReferenceParams(n_nodes=...) explicitly" not in err
+    assert work.calls == 0
+
+
 def test_ramp_reference_beyond_the_cap_names_the_scenario_keys(tmp_path, monkeypatch, capsys):
     import drod.ramp.check as check
 

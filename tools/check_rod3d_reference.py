@@ -26,9 +26,10 @@ def reference_onset(n: float, nu: float) -> float:
     from drod.reference import compute_branch, out_of_plane_onsets  # issue 22's public names
 
     branch = compute_branch(n, alpha_max=250.0 if n <= 2 else 350.0)
-    onsets = out_of_plane_onsets(branch, poisson=nu)
-    first = onsets[0]
-    return float(getattr(first, "alpha", first))
+    res = out_of_plane_onsets(branch, poisson=nu)
+    if not res.success:
+        raise RuntimeError(f"reference onsets for n = {n:g}, nu = {nu:g}: {res.message}")
+    return float(next(o.alpha for o in res.onsets if o.kind == "loss"))
 
 
 def compare(n: float, Ns, nu: float) -> dict:

@@ -127,6 +127,17 @@ def run(args) -> int:
 
     claim(out, command="fit", arguments={**run_arguments(args), "input": str(src.resolve())}, force=args.force,
           owned=("fit.json", "centreline.csv", "fit.png", "curvature.png", "profile.png", "extraction.png"))
+    # the reference branch the fit searches first must be computable: refused now, with what a
+    # command-line user can change (not the Python API's ReferenceParams)
+    from drod.cli.limits import check_reference, largest_n
+    from drod.fit import FitParams
+    from drod.reference import default_alpha_max
+
+    def first_window(m):  # the fit's first search window (drod.fit.fit._search)
+        return max(FitParams().alpha_floor, 1.25 * default_alpha_max(m))
+
+    check_reference(n, first_window(n), what="the fit's reference branch",
+                    fix=f"lower --n (at most {largest_n(first_window):g})")
     say = (lambda msg: None) if args.quiet else (lambda msg: print(msg, flush=True))
 
     from drod.fit import fit_centreline, read_centreline_csv, young_modulus
