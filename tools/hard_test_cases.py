@@ -1,0 +1,54 @@
+"""Ready-to-enable slow test of `drod fit` on four photos of the hard benchmark (issue 18).
+
+NOT collected today (it lives in tools/, and pytest's testpaths is tests/): it fails on the
+front end of today's main (results/fit/hard.md: "before" figures). When the new front end lands,
+enable it by moving it to ``tests/test_fit_hard.py`` (no edits needed: ``photoreal`` is found
+on tests/'s sys.path; the import below also works from here).
+
+Per photo it asserts the Done-when properties of issue 18: either a success with alpha within
+1 % of the truth (2 % with camera pitch), the right stable piece and a 95 % interval covering
+the truth; or a clean refusal: exit 2, one line, naming extraction.png, which exists.
+"""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+
+from photoreal.cases import hard_set  # noqa: E402
+from photoreal.photo import render_photo  # noqa: E402
+
+# four conditions of the issue's six failures: a side lamp with a cast shadow, clutter (ruler,
+# label, cable, frame edge), a pitched camera, a white filament on a dark board with vignette
+CASES = ["hard01-n1.5-a12-p0-shadow", "hard10-n2-a168-p0-clutter", "hard11-n2-a168-p1-pitch",
+         "hard07-n2-a20-p0-board-light"]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", CASES)
+def test_fit_hard_photo(name, tmp_path):
+    spec = next(s for s in hard_set() if s.name == name)
+    _, meta = render_photo(spec, tmp_path / name)
+    out = tmp_path / "fit"
+    proc = subprocess.run(
+        [sys.executable, "-m", "drod", "fit", str(tmp_path / meta["photo"]), *meta["flags"],
+         "--out", str(out), "--quiet"], capture_output=True, text=True)
+    if proc.returncode == 0:
+        fit = json.loads((out / "fit.json").read_text())
+        truth = meta["alpha"]
+        # issue 18's Done-when: 1 % in alpha, 2 % with camera pitch
+        tol = 0.02 if meta["pitch"] else 0.01
+        assert abs(fit["alpha"] - truth) <= tol * truth, (fit["alpha"], truth)
+        assert fit["stable_piece"] == meta["stable_piece"]
+        lo, hi = fit["alpha_interval"]
+        assert lo <= truth <= hi
+    else:
+        # a clean refusal: exit 2, one line naming the diagnostics file, which was written
+        assert proc.returncode == 2, proc.stderr[-2000:]
+        lines = (proc.stdout + proc.stderr).strip().splitlines()
+        assert len(lines) == 1 and "extraction.png" in lines[0], lines
+        assert (out / "extraction.png").exists()
