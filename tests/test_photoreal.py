@@ -159,7 +159,7 @@ def twin():
 
 
 def test_variant_exif(tmp_path, twin):
-    name = write_variant(twin, tmp_path / "p.jpg", "exif")
+    name = write_variant(twin, tmp_path / "p", "exif")
     im = Image.open(tmp_path / name)
     assert im.getexif()[0x0112] == 6 and im.size == (twin.shape[0], twin.shape[1])
     back = np.asarray(ImageOps.exif_transpose(im).convert("RGB")).astype(int)
@@ -170,7 +170,7 @@ def test_variant_exif(tmp_path, twin):
 
 
 def test_variant_png16(tmp_path, twin):
-    name = write_variant(twin, tmp_path / "p.png", "png16")
+    name = write_variant(twin, tmp_path / "p", "png16")
     raw = (tmp_path / name).read_bytes()
     assert raw[24] == 16 and raw[25] == 2  # IHDR: bit depth 16, colour type RGB
     back = np.asarray(Image.open(tmp_path / name).convert("RGB"))
@@ -179,7 +179,7 @@ def test_variant_png16(tmp_path, twin):
 
 
 def test_variant_rgba(tmp_path, twin):
-    name = write_variant(twin, tmp_path / "p.png", "rgba")
+    name = write_variant(twin, tmp_path / "p", "rgba")
     im = Image.open(tmp_path / name)
     assert im.mode == "RGBA"
     a = np.asarray(im)
@@ -193,6 +193,6 @@ def test_variant_rgba(tmp_path, twin):
 
 
 def test_variant_inverted(tmp_path, twin):
-    name = write_variant(twin, tmp_path / "p.png", "inverted")
+    name = write_variant(twin, tmp_path / "p", "inverted")
     back = np.asarray(Image.open(tmp_path / name).convert("RGB"))
     assert np.array_equal(back, 255 - twin)

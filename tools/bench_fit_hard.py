@@ -68,10 +68,19 @@ def _rss_kb(pid):
     return 0
 
 
-def run_fit(photo: Path, flags, out_dir: Path, *, timeout, rss_cap_kb):
+def _cpu_s(pid):
+    try:
+        f = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return (int(f[11]) + int(f[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return 0.0
+
+
+def run_fit(photo: Path, flags, out_dir: Path, *, timeout, rss_cap_kb, cpu_cap=None):
     """Run `python -m drod fit` once; returns a dict of exit code, times, RSS, last line."""
-    cmd = [sys.executable, "-m", "drod", "fit", str(photo), *flags, "--out", str(out_dir),
-           "--quiet"]
+    # the console script a user runs (drod has no __main__), from this interpreter's venv
+    cmd = [str(Path(sys.executable).parent / "drod"), "fit", str(photo), *flags, "--out",
+           str(out_dir), "--quiet"]
     t0 = time.perf_counter()
     p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                          start_new_session=True)
@@ -95,6 +104,9 @@ def run_fit(photo: Path, flags, out_dir: Path, *, timeout, rss_cap_kb):
         el = time.perf_counter() - t0
         if el > timeout and killed is None:
             killed = f"timeout > {timeout:g} s"
+            os.killpg(p.pid, signal.SIGKILL)
+        elif cpu_cap is not None and killed is None and _cpu_s(p.pid) > cpu_cap:
+            killed = f"CPU > {cpu_cap:g} s"
             os.killpg(p.pid, signal.SIGKILL)
         elif peak > rss_cap_kb and killed is None:
             killed = f"RSS > {rss_cap_kb / 1e6:.1f} GB"
@@ -252,6 +264,27 @@ def summarise(rows, *, label, load):
     return "\n".join(lines) + "\n"
 
 
+def fit_entry(name, photo, meta, variant, spec, fits: Path, args):
+    """Fit one photo (or variant) into its own output directory and judge it."""
+    out_dir = fits / name.replace(":", "-")
+    if out_dir.exists():
+        for f in out_dir.iterdir():
+            if f.is_file():
+                f.unlink()
+    big = "24mpx" in spec.tags
+    res = run_fit(photo, meta["flags"], out_dir,
+                  timeout=args.timeout_24mpx if big else args.timeout,
+                  rss_cap_kb=args.rss_cap_gb * 1e6,
+                  cpu_cap=args.cpu_cap_24mpx if big else args.cpu_cap)
+    r = judge(meta, res, out_dir)
+    tags = list(spec.tags) + ([variant] if variant else [])
+    if meta.get("pitch"):
+        tags.append("pitch")
+    r.update(name=name, twin=spec.name, variant=variant, photo=photo.name, n=meta["n"],
+             tags=sorted(set(tags)), image_size=meta["image_size"], width_px=meta["width_px"])
+    return r
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--photos", type=Path, default=Path("/work/wt/photos-hard"))
@@ -265,45 +298,48 @@ def main(argv=None):
     ap.add_argument("--label", default="today's main (PYTHONPATH)")
     ap.add_argument("--only", nargs="*", help="entry names (prefixes) to run")
     ap.add_argument("--render-only", action="store_true")
+    ap.add_argument("--resume", action="store_true",
+                    help="keep the fits already in hard.jsonl and run the others")
+    ap.add_argument("--cpu-cap", type=float, default=None,
+                    help="kill a fit past this many CPU seconds (on a loaded machine the wall "
+                         "cap alone would kill fits that are fast on an idle one)")
+    ap.add_argument("--cpu-cap-24mpx", type=float, default=None)
+    ap.add_argument("--summarise-only", action="store_true",
+                    help="write hard.md from hard.jsonl (e.g. after an interrupted run)")
     args = ap.parse_args(argv)
-    specs = hard_set()
-    render_all(args.photos, specs)
-    if args.render_only:
+    if args.summarise_only:
+        jl = args.results / "hard.jsonl"
+        rows = [json.loads(x) for x in jl.read_text().splitlines() if x.strip()]
+        la = os.getloadavg()[0]
+        (args.results / "hard.md").write_text(summarise(rows, label=args.label, load=(la, la)))
         return 0
-    ents = entries(args.photos, specs)
+    specs = hard_set()
     if args.only:
-        ents = [e for e in ents if any(e[0].startswith(o) for o in args.only)]
+        specs = [s for s in specs if any(s.name.startswith(o.split(":")[0]) for o in args.only)]
+    if args.render_only:
+        render_all(args.photos, specs)
+        return 0
     fits = args.photos / "fits"
     args.results.mkdir(parents=True, exist_ok=True)
     jl = args.results / "hard.jsonl"
     load0 = os.getloadavg()
     rows = []
-    spec_by = {s.name: s for s in specs}
-    with jl.open("w") as fh:
-        for name, photo, meta, variant in ents:
-            twin = name.split(":")[0]
-            out_dir = fits / name.replace(":", "-")
-            if out_dir.exists():
-                for f in out_dir.iterdir():
-                    if f.is_file():
-                        f.unlink()
-            big = "24mpx" in spec_by[twin].tags
-            res = run_fit(photo, meta["flags"], out_dir,
-                          timeout=args.timeout_24mpx if big else args.timeout,
-                          rss_cap_kb=args.rss_cap_gb * 1e6)
-            r = judge(meta, res, out_dir)
-            tags = list(spec_by[twin].tags) + ([variant] if variant else [])
-            if meta.get("pitch"):
-                tags.append("pitch")
-            r.update(name=name, twin=twin, variant=variant, photo=photo.name, n=meta["n"],
-                     tags=sorted(set(tags)), image_size=meta["image_size"],
-                     width_px=meta["width_px"])
-            rows.append(r)
-            fh.write(json.dumps(r) + "\n")
-            fh.flush()
-            print(f"{name}: exit {r['exit']} {'good' if r['good'] else 'bad'} "
-                  f"{r.get('alpha_fit', '-')} vs {r['alpha_true']} wall {r['wall_s']} s "
-                  f"{r['killed'] or ''} {r['last_line'][:80]}", flush=True)
+    if args.resume and jl.exists():
+        rows = [json.loads(x) for x in jl.read_text().splitlines() if x.strip()]
+    done = {r["name"] for r in rows}
+    with jl.open("a" if args.resume else "w") as fh:
+        for sp in specs:
+            render_all(args.photos, [sp])  # each photo rendered just before its fit
+            for name, photo, meta, variant in entries(args.photos, [sp]):
+                if name in done:
+                    continue
+                r = fit_entry(name, photo, meta, variant, sp, fits, args)
+                rows.append(r)
+                fh.write(json.dumps(r) + "\n")
+                fh.flush()
+                print(f"{name}: exit {r['exit']} {'good' if r['good'] else 'bad'} "
+                      f"{r.get('alpha_fit', '-')} vs {r['alpha_true']} wall {r['wall_s']} s "
+                      f"{r['killed'] or ''} {r['last_line'][:80]}", flush=True)
     md = summarise(rows, label=args.label, load=(load0[0], os.getloadavg()[0]))
     (args.results / "hard.md").write_text(md)
     print(md.split("## Per condition")[0])

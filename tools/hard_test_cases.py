@@ -35,8 +35,8 @@ def test_fit_hard_photo(name, tmp_path):
     _, meta = render_photo(spec, tmp_path / name)
     out = tmp_path / "fit"
     proc = subprocess.run(
-        [sys.executable, "-m", "drod", "fit", str(tmp_path / meta["photo"]), *meta["flags"],
-         "--out", str(out), "--quiet"], capture_output=True, text=True)
+        [str(Path(sys.executable).parent / "drod"), "fit", str(tmp_path / meta["photo"]),
+         *meta["flags"], "--out", str(out), "--quiet"], capture_output=True, text=True)
     if proc.returncode == 0:
         fit = json.loads((out / "fit.json").read_text())
         truth = meta["alpha"]

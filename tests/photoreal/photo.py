@@ -1,6 +1,6 @@
 """One photo from one specification: placement, layers, camera, sensor, file formats, metadata.
 
-``render_photo(spec, path)`` writes the photo (and its format variants) and ``<stem>.json``
+``render_photo(spec, path)`` writes the photo (and its format variants) and ``<path>.json``
 beside it; see :class:`PhotoSpec` for the knobs. The true centreline in the JSON is the
 solve_bvp state of :mod:`photoreal.shape`, placed and mapped through the same homography as the
 pixels.
@@ -139,8 +139,9 @@ def _frame(bbox_w, bbox_h, rng, max_px):
 
 
 def render_photo(spec: PhotoSpec, path: str | Path, *, write=True):
-    """Render ``spec`` to ``path`` (.jpg or .png chosen by ``spec.jpeg``), variants beside it,
-    and ``<stem>.json``. Returns (pixels uint8 (H, W, 3), metadata dict)."""
+    """Render ``spec`` to ``<path>.jpg`` (or ``.png`` when ``spec.jpeg`` is None; ``path``
+    without suffix), variants beside it, and ``<path>.json``. Returns (pixels uint8 (H, W, 3),
+    metadata dict)."""
     rng = np.random.default_rng(spec.seed)
     s, xy, th = true_state(spec.n, spec.alpha, spec.piece)
     # --- the shape in wall mm (x right, y down), tilted / mirrored, clamp at the origin
@@ -294,7 +295,7 @@ def render_photo(spec: PhotoSpec, path: str | Path, *, write=True):
     clamp_img = cl_px[0]
     sx = sc.local_x_scale(Hm, clamp_px)
     mm_per_px = 1.0 / (ppm * sx)
-    path = Path(path)
+    base = Path(path)  # no suffix: names like "n1.5" hold dots
     meta = {
         "name": spec.name, "seed": spec.seed,
         "n": spec.n, "alpha": spec.alpha, "stable_piece": spec.piece,
@@ -319,26 +320,30 @@ def render_photo(spec: PhotoSpec, path: str | Path, *, write=True):
         "files": {},
     }
     if write:
-        path.parent.mkdir(parents=True, exist_ok=True)
+        base.parent.mkdir(parents=True, exist_ok=True)
         if spec.jpeg:
-            main = path.with_suffix(".jpg")
+            main = _with(base, ".jpg")
             Image.fromarray(pix).save(main, quality=int(spec.jpeg))
             # what the decoder gives (JPEG artefacts included): the twin of the variants
             pix = np.asarray(Image.open(main).convert("RGB"))
         else:
-            main = path.with_suffix(".png")
+            main = _with(base, ".png")
             Image.fromarray(pix).save(main)
         meta["photo"] = main.name
         for v in spec.variants:
-            meta["files"][v] = write_variant(pix, path, v)
-        path.with_suffix(".json").write_text(json.dumps(meta, indent=1))
+            meta["files"][v] = write_variant(pix, base, v)
+        _with(base, ".json").write_text(json.dumps(meta, indent=1))
     return pix, meta
 
 
 # ----------------------------------------------------------------------------------------------
 # format variants of a decoded photo (uint8 RGB (H, W, 3))
-def write_variant(pix, path: Path, kind: str) -> str:
-    """Write one variant of ``pix`` beside ``path``; returns its file name.
+def _with(base: Path, tail: str) -> Path:
+    return base.parent / (base.name + tail)
+
+
+def write_variant(pix, base: Path, kind: str) -> str:
+    """Write one variant of ``pix`` as ``<base><tail>``; returns its file name.
 
     - "exif": stored rotated 90 degrees counter-clockwise (a portrait phone photo), EXIF
       orientation 6 (display = rotate 90 clockwise), JPEG quality 100, 4:4:4;
@@ -346,7 +351,7 @@ def write_variant(pix, path: Path, kind: str) -> str:
     - "rgba": RGBA PNG, the background transparent and black (alpha from :func:`foreground`);
     - "inverted": 255 - pixels (the same scene light-on-dark / dark-on-light), PNG.
     """
-    stem = path.with_suffix("")
+    stem = str(base)
     if kind == "exif":
         out = Path(f"{stem}-exif.jpg")
         im = Image.fromarray(pix).transpose(Image.Transpose.ROTATE_90)
