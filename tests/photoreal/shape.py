@@ -41,6 +41,9 @@ class ShapeParams:
     # when the tol_final polish exceeds max_nodes (large alpha), keep the tol_branch state
     # (its centreline error is ~1e-6 L, below a tenth of a pixel at <= 6000 px per L)
     require_final: bool = False
+    # the polish gives up past this many nodes: a solve_bvp iteration on 1e5 nodes takes
+    # minutes on a loaded machine (n = 4, alpha = 459), 3e4 is ~10x what alpha <= 300 needs
+    polish_max_nodes: int = 30000
     # steps in the scaled plane (alpha / alpha_scale, th(1)): alpha_scale = 40 because th(1)
     # moves by ~1 rad while alpha moves by ~40 on the branch's monotone stretches (n = 2, 3).
     # h_max = 0.5 (alpha steps <= 20, tip steps <= 0.5 rad) keeps solve_bvp's start close;
@@ -321,7 +324,7 @@ def solve_state(branch: ShapeBranch, piece: int, alpha: float, *,
         # polish from the converged state: solve_bvp reaches tol_final from there with far
         # fewer nodes than from the interpolated guess
         res2 = _solve_fixed(branch.n, alpha, res.x, res.y, tol=p.tol_final,
-                            max_nodes=p.max_nodes)
+                            max_nodes=p.polish_max_nodes)
         if res2.success:
             res = res2
         elif p.require_final:
