@@ -187,7 +187,10 @@ def summarise(rows, *, label, load):
         "",
         "A fit counts as **good** when it exits 0 with alpha within 1 % of the truth (2 % for "
         "photos with camera pitch) and the right stable piece. A **clean refusal** is exit 2 "
-        "with one line naming `extraction.png`. Killed: past the wall-time cap of the run.",
+        "with one line naming `extraction.png`. Killed: past one of the run's caps (this run: "
+        "20 s CPU, the Done-when's 20 s wall on an idle machine, 40 s at 24 Mpx; 150 s wall; "
+        "6 GB RSS, the machine being shared); a killed fit fails every target. Wall times "
+        "are inflated by the load (CPU is the better guide to an idle machine).",
         "",
     ]
     n = len(rows)
