@@ -5,6 +5,7 @@ continuation from the rest shape, with its folds and linear stability.
     bvp.py           the rod problem: residual, Jacobian, dF/dalpha, dF/dn; Branch, Solution
     foldmap.py       the folds followed over the winding number n (two-parameter continuation), cusps
     out_of_plane.py  the bend-twist (out-of-plane) stability of a planar state and its onsets on a branch
+    eigen.py         the lowest eigenpair near a known one (certified shifted inverse iteration), for both
 """
 
 from drod.reference.bvp import (

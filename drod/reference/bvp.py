@@ -66,12 +66,11 @@ from threadpoolctl import threadpool_limits
 from drod.quantities import check_alpha, check_int, check_n, check_real
 from drod.status import NumericalFailure, check_status
 from drod.reference.continuation import ContinuationParams, continue_branch, newton_fixed_p
+from drod.reference.eigen import shifted_inverse_iteration
 
 # LAPACK's selected-eigenvalue symmetric solver (syevx) and Cholesky (potrf / potrs), called
 # directly (no wrapper cost): numpy has only all eigenvalues and no reusable factorisation
 from scipy.linalg import eigh as _eigh
-from scipy.linalg.lapack import dpotrf as _potrf
-from scipy.linalg.lapack import dpotrs as _potrs
 
 __all__ = [
     "ReferenceParams",
@@ -315,41 +314,14 @@ class ChebyshevGrid:
 
     def _inverse_iteration(self, q, hint):
         lam_h, v = hint
-        c = self.stability_matrix(q)
-        idx = np.diag_indices(self.m)
-        delta = 0.05 * abs(lam_h) + 0.5  # margin below the previous eigenvalue, 1/L^2
-        cf = None
-        for _ in range(4):  # widen the margin x4 until the shift is below the spectrum
-            c_s = c.copy()
-            c_s[idx] -= lam_h - delta
-            u, info = _potrf(c_s, lower=0, clean=0, overwrite_a=1)
-            if info == 0:
-                cf = u
-                break
-            delta *= 4.0
-        if cf is None:
-            return None
-        x = v / np.linalg.norm(v)
         qi = q[1:]
-        for _ in range(12):
-            x, info = _potrs(cf, x, lower=0)
-            if info != 0:
-                return None
-            nx = np.linalg.norm(x)
-            if not (nx > 0 and math.isfinite(nx)):
-                return None
-            x /= nx
+
+        def quotient(x):
             bx = self.B @ x
             rho = float(bx @ bx - np.dot(qi * x, x))
-            r = float(np.linalg.norm(self.B.T @ bx - qi * x - rho * x))
-            if r <= 1e-8 * (1.0 + abs(rho)):
-                c_s = c.copy()
-                c_s[idx] -= rho - 2.0 * r - 1e-12 * (1.0 + abs(rho))
-                # certificate: C - (rho - 2 r) I positive definite, nothing below, rho is lambda_0
-                if _potrf(c_s, lower=0, clean=0, overwrite_a=1)[1] != 0:
-                    return None
-                return rho, x
-        return None
+            return rho, float(np.linalg.norm(self.B.T @ bx - qi * x - rho * x))
+
+        return shifted_inverse_iteration(self.stability_matrix(q), lam_h, v, quotient, max_iterations=12)
 
     def lowest_eigenvalue(self, q: np.ndarray) -> float:
         """Lowest eigenvalue of (4) for the potential q (M+1,) at the nodes (1/L^2).

@@ -45,9 +45,9 @@ import math
 
 import numpy as np
 from scipy.linalg import eigh as _eigh
-from scipy.linalg.lapack import dpotrf as _potrf
-from scipy.linalg.lapack import dpotrs as _potrs
 from threadpoolctl import threadpool_limits
+
+from drod.reference.eigen import shifted_inverse_iteration
 
 __all__ = ["DEFAULT_POISSON", "check_poisson", "OutOfPlaneOperator", "OutOfPlaneMode", "out_of_plane_operator",
            "out_of_plane_eigenvalue", "out_of_plane_mode", "Onset", "OnsetParams", "OutOfPlaneOnsets",
@@ -184,15 +184,13 @@ def _assemble(solution, nu) -> OutOfPlaneOperator:
 
 def _lowest(op: OutOfPlaneOperator, hint=None) -> tuple[float, np.ndarray]:
     """(lambda_0, x) of the pencil, x W-normalised. With ``hint`` = (lambda, y) of a nearby state
-    of the same grid: shifted inverse iteration certified by Cholesky (as ChebyshevGrid's
-    lowest_eigenpair: a shift below the spectrum, then a second factorisation at rho - 2 r that
-    proves nothing lies below); otherwise (or if that fails) LAPACK's selected-eigenvalue solver."""
+    of the same grid: shifted inverse iteration certified by Cholesky
+    (:func:`drod.reference.eigen.shifted_inverse_iteration`, as the planar operator's); otherwise
+    (or if that fails) LAPACK's selected-eigenvalue solver."""
     r = 1.0 / np.sqrt(op.mass)
     cmat = r[:, None] * op.stiffness * r[None, :]  # W^-1/2 A W^-1/2
-    n2 = cmat.shape[0]
-    idx = np.diag_indices(n2)
     if hint is not None:
-        out = _inverse_iteration(op, cmat, r, idx, hint)
+        out = _inverse_iteration(op, cmat, r, hint)
         if out is not None:
             return out
     y = _eigh(cmat, subset_by_index=[0, 0], driver="evx", check_finite=False)[1][:, 0]
@@ -200,43 +198,21 @@ def _lowest(op: OutOfPlaneOperator, hint=None) -> tuple[float, np.ndarray]:
     return op.rayleigh(x), x / math.sqrt(x @ (op.mass * x))
 
 
-def _inverse_iteration(op, cmat, r, idx, hint):
+def _inverse_iteration(op, cmat, r, hint):
     lam_h, xh = hint
     if xh.shape[0] != cmat.shape[0]:
         return None
-    delta = 0.05 * abs(lam_h) + 0.5  # margin below the previous eigenvalue, K / L^2
-    cf = None
-    for _ in range(4):
-        cs = cmat.copy()
-        cs[idx] -= lam_h - delta
-        u, info = _potrf(cs, lower=0, clean=0, overwrite_a=1)
-        if info == 0:
-            cf = u
-            break
-        delta *= 4.0
-    if cf is None:
+
+    def quotient(y):  # y = W^1/2 x
+        rho = op.rayleigh(r * y)
+        return rho, float(np.linalg.norm(cmat @ y - rho * y))
+
+    out = shifted_inverse_iteration(cmat, lam_h, xh / r, quotient, max_iterations=16)
+    if out is None:
         return None
-    y = xh / r  # W^1/2 x
-    y /= np.linalg.norm(y)
-    for _ in range(16):
-        y, info = _potrs(cf, y, lower=0)
-        if info != 0:
-            return None
-        ny = np.linalg.norm(y)
-        if not (ny > 0 and math.isfinite(ny)):
-            return None
-        y /= ny
-        x = r * y
-        rho = op.rayleigh(x)
-        res = float(np.linalg.norm(cmat @ y - rho * y))
-        # residual test as ChebyshevGrid._inverse_iteration: rho then exact to ~res^2 / gap
-        if res <= 1e-8 * (1.0 + abs(rho)):
-            cs = cmat.copy()
-            cs[idx] -= rho - 2.0 * res - 1e-12 * (1.0 + abs(rho))
-            if _potrf(cs, lower=0, clean=0, overwrite_a=1)[1] != 0:
-                return None  # something lies below rho: not the lowest
-            return rho, x / math.sqrt(x @ (op.mass * x))
-    return None
+    rho, y = out
+    x = r * y
+    return rho, x / math.sqrt(x @ (op.mass * x))
 
 
 def _eigenpair(solution, poisson, hint=None):
