@@ -5,8 +5,8 @@ import numpy as np
 import warp as wp
 
 from drod.der import launch
-from drod.der.kernels import (DEVICE, clamp_moment, load_weight, moment_at, node_moment, rod_branch_derivatives,
-                              rod_energy, rod_gradient, rod_hessian, rod_kinetic, rod_residual)
+from drod.der.kernels import (DEVICE, clamp_moment, drag_factors, leapfrog_step, load_weight, moment_at, node_moment,
+                              rod_branch_derivatives, rod_energy, rod_gradient, rod_hessian, rod_kinetic, rod_residual)
 
 f64 = wp.float64
 wp.set_module_options({"enable_backward": False})
@@ -90,3 +90,23 @@ def probe_branch_derivatives(alpha: float, phi) -> tuple[np.ndarray, np.ndarray]
     wp.launch(_probe_branch_kernel, dim=1, inputs=[N, float(alpha), wp.array(phi, dtype=wp.float64, device=DEVICE),
                                                     hd, he, cp, rhs, t1, t2, s3, out], device=DEVICE)
     return (t1.numpy(), t2.numpy()) if out.numpy()[0] == 1 else None
+
+
+@wp.kernel
+def _probe_leapfrog_kernel(n_edges: int, damping: f64, dt: f64, phi: wp.array(dtype=f64), vel: wp.array(dtype=f64),
+                           grad: wp.array(dtype=f64), inv_mass: wp.array(dtype=f64), factors: wp.array(dtype=f64)):
+    f = drag_factors(damping, dt)
+    factors[0] = f[0]
+    factors[1] = f[1]
+    leapfrog_step(phi, vel, grad, inv_mass, 0, n_edges, f[0], f[1], dt)
+
+
+def probe_leapfrog(phi, vel, grad, inv_mass, *, damping: float, dt: float):
+    """((keep, kick), phi_new, vel_new): the kernels' drag_factors and one leapfrog_step through the
+    Warp functions, with the gradient ``grad`` given."""
+    launch.init()
+    arr = lambda x: wp.array(np.ascontiguousarray(x, dtype=np.float64), dtype=wp.float64, device=DEVICE)  # noqa: E731
+    p, v, f = arr(phi), arr(vel), wp.zeros(2, dtype=wp.float64, device=DEVICE)
+    wp.launch(_probe_leapfrog_kernel, dim=1, inputs=[int(np.size(phi)), float(damping), float(dt), p, v, arr(grad),
+                                                      arr(inv_mass), f], device=DEVICE)
+    return tuple(float(x) for x in f.numpy()), p.numpy(), v.numpy()

@@ -56,3 +56,22 @@ def test_leapfrog_step_is_the_kick_drift_update():
     v_want = keep * v - kick * dm.gradient(m, phi, alpha) / mass
     np.testing.assert_allclose(v1, v_want, rtol=1e-14, atol=1e-16)  # x / m against x * (1 / m): an ulp
     np.testing.assert_allclose(p1, phi + 1.8 * v1, rtol=0, atol=1e-15)
+
+
+def test_the_kernels_leapfrog_is_the_compiled_twin():
+    """relax_kernel's viscous step (drod.der.kernels.drag_factors, leapfrog_step) and
+    drod.der.dynamics' numpy one: one definition, two languages, the same numbers."""
+    from kernel_probes import probe_leapfrog
+
+    m, phi, alpha = _state()
+    mass = m.gershgorin(alpha)
+    v = 0.01 * np.cos(np.linspace(0.0, 2.0, phi.size))
+    for damping, dt in ((0.0, 1.8), (0.3, 1.5), (2.0, 1.0)):
+        (keep, kick), p1, v1 = probe_leapfrog(phi, v, dm.gradient(m, phi, alpha), 1.0 / mass, damping=damping, dt=dt)
+        want_keep, want_kick = dynamics.drag_factors(damping, dt)
+        # the same IEEE operations in the same order: equal to the last bit, an ulp allowed for a
+        # compiler that fuses a multiply-add
+        assert keep == pytest.approx(want_keep, rel=2.3e-16, abs=0) and kick == pytest.approx(want_kick, rel=2.3e-16, abs=0)
+        p_want, v_want = dynamics.leapfrog_step(m, phi, v, alpha, 1.0 / mass, want_keep, want_kick, dt)
+        np.testing.assert_allclose(v1, v_want, rtol=4.5e-16, atol=1e-18)
+        np.testing.assert_allclose(p1, p_want, rtol=4.5e-16, atol=1e-18)

@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import warp as wp
 
-__all__ = ["METHOD_NAMES", "TRIDIAGONAL_METHODS", "STATUS_NAMES", "FOLLOW_NAMES", "DEVICE", "RelaxSettings", "PathSettings",
+__all__ = ["METHOD_NAMES", "TRIDIAGONAL_METHODS", "STATUS_NAMES", "FOLLOW_NAMES", "DEVICE", "RelaxSettings", "PathSettings", "RodArrays", "RelaxOut", "FollowOut",
            "relax_kernel", "newton_relax_kernel", "follow_kernel", "tri_solve_kernel", "tri_eig_kernel"]
 
 DEVICE = "cpu"
@@ -100,6 +100,71 @@ class PathSettings:
     growth: f64
     max_newton: int
     contraction: f64
+
+
+@wp.struct
+class RodArrays:
+    """A batch of B rods stored ragged (see the module docstring): the per-rod arrays (B,)
+    ``kappa0`` [1/L], ``alpha``, the explicit methods' ``dt``, ``damping``, ``lam`` (lowest
+    eigenvalue of M^-1 H) and the ``observe`` flag; the per-edge arrays (sum of the rods' N)
+    ``mass`` (fictitious, M) and ``inv_mass``, ``phi`` [rad], ``vel``, ``grad``, the tridiagonal
+    solves' scratch ``hd``, ``he``, ``cp``, ``dp``, ``trial`` and follow_kernel's path scratch
+    ``acc``, ``t_acc``, ``t2_acc``, ``t_new``, ``t2_new``. Filled once per batch layout by
+    drod.der.launch, so no launch lists these arrays by hand."""
+
+    offsets: wp.array(dtype=wp.int32)
+    kappa0: wp.array(dtype=f64)
+    alpha: wp.array(dtype=f64)
+    dt: wp.array(dtype=f64)
+    damping: wp.array(dtype=f64)
+    lam: wp.array(dtype=f64)
+    observe: wp.array(dtype=wp.int32)
+    mass: wp.array(dtype=f64)
+    inv_mass: wp.array(dtype=f64)
+    phi: wp.array(dtype=f64)
+    vel: wp.array(dtype=f64)
+    grad: wp.array(dtype=f64)
+    hd: wp.array(dtype=f64)
+    he: wp.array(dtype=f64)
+    cp: wp.array(dtype=f64)
+    dp: wp.array(dtype=f64)
+    trial: wp.array(dtype=f64)
+    acc: wp.array(dtype=f64)
+    t_acc: wp.array(dtype=f64)
+    t2_acc: wp.array(dtype=f64)
+    t_new: wp.array(dtype=f64)
+    t2_new: wp.array(dtype=f64)
+
+
+@wp.struct
+class RelaxOut:
+    """What a relaxation kernel writes per rod (B,): ``status`` (STATUS_NAMES), ``iterations``,
+    ``residual`` [rad], ``energy``, ``kinetic``, ``inertia`` (eigenvalues of H <= 0), ``min_eig``
+    (lowest eigenvalue of H), per edge ``tangent`` (dphi/dalpha), and ``trace`` (B x trace_len
+    energies of the first steps, tridiagonal methods)."""
+
+    status: wp.array(dtype=wp.int32)
+    iterations: wp.array(dtype=wp.int32)
+    residual: wp.array(dtype=f64)
+    energy: wp.array(dtype=f64)
+    kinetic: wp.array(dtype=f64)
+    inertia: wp.array(dtype=wp.int32)
+    min_eig: wp.array(dtype=f64)
+    tangent: wp.array(dtype=f64)
+    trace: wp.array(dtype=f64)
+
+
+@wp.struct
+class FollowOut:
+    """What follow_kernel writes per rod (B,) about its path: ``status`` (FOLLOW_NAMES), the last
+    accepted load ``alpha``, the accepted ``steps`` and ``rejected`` load steps, and the path's
+    ``newton`` steps."""
+
+    status: wp.array(dtype=wp.int32)
+    alpha: wp.array(dtype=f64)
+    steps: wp.array(dtype=wp.int32)
+    rejected: wp.array(dtype=wp.int32)
+    newton: wp.array(dtype=wp.int32)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -374,48 +439,58 @@ def rod_residual(
 
 
 @wp.func
+def drag_factors(c: f64, step: f64) -> wp.vec2d:
+    """(keep, kick) of the semi-implicit drag, v <- keep v - kick M^-1 g with keep = (1 - c dt/2) /
+    (1 + c dt/2), kick = dt / (1 + c dt/2): the compiled twin of drod.der.dynamics.drag_factors."""
+    den = f64(1.0) + f64(0.5) * c * step
+    return wp.vec2d((f64(1.0) - f64(0.5) * c * step) / den, step / den)
+
+
+@wp.func
+def leapfrog_step(phi: wp.array(dtype=f64), vel: wp.array(dtype=f64), grad: wp.array(dtype=f64),
+                  inv_mass: wp.array(dtype=f64), start: int, n_edges: int, keep: f64, kick: f64, step: f64):
+    """One kick-drift step of the damped pseudo-dynamics, in place: v <- keep v - kick M^-1 g
+    (``grad`` holds g = grad E(phi)), phi <- phi + dt v. The compiled twin of
+    drod.der.dynamics.leapfrog_step (tests/test_dynamics.py holds them equal)."""
+    for j in range(n_edges):
+        i = start + j
+        v = keep * vel[i] - kick * grad[i] * inv_mass[i]
+        vel[i] = v
+        phi[i] = phi[i] + step * v
+
+
+@wp.func
 def rod_finish(
     b: int, phi: wp.array(dtype=f64), vel: wp.array(dtype=f64), mass: wp.array(dtype=f64), start: int,
     n_edges: int, kappa0: f64, alpha: f64, observe: int,
     hd: wp.array(dtype=f64), he: wp.array(dtype=f64), cp: wp.array(dtype=f64), rhs: wp.array(dtype=f64),
-    out_energy: wp.array(dtype=f64), out_kinetic: wp.array(dtype=f64), out_inertia: wp.array(dtype=wp.int32),
-    out_min_eig: wp.array(dtype=f64), out_tangent: wp.array(dtype=f64),
+    out: RelaxOut,
 ):
     """The end state's energy, kinetic energy and Hessian inertia (pivots <= 0; 0 iff stable); with
     ``observe`` >= 1 also the branch tangent dphi/dalpha = -H^-1 dg/dalpha (NaN where H is singular,
     one Thomas sweep), with ``observe`` = 2 also the lowest eigenvalue of H/h (per unit length,
     converging to the continuum's; a Sturm bisection, about as costly as a relaxation's steps)."""
-    out_energy[b] = rod_energy(phi, start, n_edges, kappa0, alpha)
-    out_kinetic[b] = rod_kinetic(vel, mass, start, n_edges)
+    out.energy[b] = rod_energy(phi, start, n_edges, kappa0, alpha)
+    out.kinetic[b] = rod_kinetic(vel, mass, start, n_edges)
     rod_hessian(phi, start, n_edges, alpha, hd, he)
-    out_inertia[b] = wp.int32(tri_count_below(hd, he, start, n_edges, f64(0.0), 0))
+    out.inertia[b] = wp.int32(tri_count_below(hd, he, start, n_edges, f64(0.0), 0))
     if observe != 0:
         h = f64(1.0) / f64(n_edges)
         if observe == 2:
-            out_min_eig[b] = tri_min_eigenvalue(hd, he, start, n_edges, f64(0.0)) / h
+            out.min_eig[b] = tri_min_eigenvalue(hd, he, start, n_edges, f64(0.0)) / h
         for j in range(n_edges):
             rhs[start + j] = -load_gradient_alpha(j, h, phi[start + j])
-        r = tri_ldl_solve(hd, he, rhs, start, n_edges, LDL_PLAIN, f64(0.0), cp, out_tangent)[0]
+        r = tri_ldl_solve(hd, he, rhs, start, n_edges, LDL_PLAIN, f64(0.0), cp, out.tangent)[0]
         if r < f64(0.0):
             for j in range(n_edges):
-                out_tangent[start + j] = f64(wp.nan)
+                out.tangent[start + j] = f64(wp.nan)
 
 
 # ---------------------------------------------------------------------------------------------
 # The relaxation kernels
 # ---------------------------------------------------------------------------------------------
 @wp.kernel
-def relax_kernel(
-    offsets: wp.array(dtype=wp.int32), kappa0: wp.array(dtype=f64), alpha: wp.array(dtype=f64),
-    dt: wp.array(dtype=f64), damping: wp.array(dtype=f64), lam: wp.array(dtype=f64),
-    mass: wp.array(dtype=f64), inv_mass: wp.array(dtype=f64), phi: wp.array(dtype=f64),
-    vel: wp.array(dtype=f64), grad: wp.array(dtype=f64), hd: wp.array(dtype=f64), he: wp.array(dtype=f64),
-    cp: wp.array(dtype=f64), dp: wp.array(dtype=f64),
-    settings: RelaxSettings, observe: wp.array(dtype=wp.int32),
-    out_status: wp.array(dtype=wp.int32), out_iterations: wp.array(dtype=wp.int32), out_residual: wp.array(dtype=f64),
-    out_energy: wp.array(dtype=f64), out_kinetic: wp.array(dtype=f64), out_inertia: wp.array(dtype=wp.int32),
-    out_min_eig: wp.array(dtype=f64), out_tangent: wp.array(dtype=f64),
-):
+def relax_kernel(rods: RodArrays, settings: RelaxSettings, out: RelaxOut):
     """Damped explicit pseudo-dynamics M phi'' = -grad E - c M phi' of one rod per thread.
 
     Leapfrog (kick-drift) with fictitious masses M_j (Gershgorin rows of H, so every eigenvalue of
@@ -426,6 +501,9 @@ def relax_kernel(
     Every check_interval steps: energy divergence test and the residual (see rod_residual).
     """
     b = wp.tid()
+    offsets, kappa0, alpha, dt, damping, lam = rods.offsets, rods.kappa0, rods.alpha, rods.dt, rods.damping, rods.lam
+    mass, inv_mass, phi, vel, grad = rods.mass, rods.inv_mass, rods.phi, rods.vel, rods.grad
+    hd, he, cp, dp = rods.hd, rods.he, rods.cp, rods.dp
     method = settings.method
     tol = settings.tol
     max_iterations = settings.max_iterations
@@ -439,8 +517,9 @@ def relax_kernel(
     c = damping[b]
     lam_b = lam[b]
     # semi-implicit drag: v <- ((1 - c dt/2) v - dt M^-1 g) / (1 + c dt/2), factored
-    drag_keep = (f64(1.0) - f64(0.5) * c * step) / (f64(1.0) + f64(0.5) * c * step)
-    drag_kick = step / (f64(1.0) + f64(0.5) * c * step)
+    drag = drag_factors(c, step)
+    drag_keep = drag[0]
+    drag_kick = drag[1]
 
     rod_gradient(phi, start, n_edges, k0, a, grad)
     e0 = rod_energy(phi, start, n_edges, k0, a) + rod_kinetic(vel, mass, start, n_edges)
@@ -457,11 +536,7 @@ def relax_kernel(
 
     while status == STATUS_RUNNING and it < max_iterations:
         if method == METHOD_VISCOUS:
-            for j in range(n_edges):
-                i = start + j
-                v = drag_keep * vel[i] - drag_kick * grad[i] * inv_mass[i]
-                vel[i] = v
-                phi[i] = phi[i] + step * v
+            leapfrog_step(phi, vel, grad, inv_mass, start, n_edges, drag_keep, drag_kick, step)
         else:
             # kinetic damping: kinetic energy of the kicked velocities, without committing them
             ke = f64(0.0)
@@ -503,11 +578,10 @@ def relax_kernel(
 
     if status == STATUS_RUNNING:
         status = STATUS_MAX_ITERATIONS
-    out_status[b] = wp.int32(status)
-    out_iterations[b] = wp.int32(it)
-    out_residual[b] = res
-    rod_finish(b, phi, vel, mass, start, n_edges, k0, a, int(observe[b]), hd, he, cp, dp,
-               out_energy, out_kinetic, out_inertia, out_min_eig, out_tangent)
+    out.status[b] = wp.int32(status)
+    out.iterations[b] = wp.int32(it)
+    out.residual[b] = res
+    rod_finish(b, phi, vel, mass, start, n_edges, k0, a, int(rods.observe[b]), hd, he, cp, dp, out)
 
 
 @wp.func
@@ -633,29 +707,20 @@ def tri_relax(
 
 
 @wp.kernel
-def newton_relax_kernel(
-    offsets: wp.array(dtype=wp.int32), kappa0: wp.array(dtype=f64), alpha: wp.array(dtype=f64),
-    mass: wp.array(dtype=f64), phi: wp.array(dtype=f64), vel: wp.array(dtype=f64), grad: wp.array(dtype=f64),
-    hd: wp.array(dtype=f64), he: wp.array(dtype=f64), cp: wp.array(dtype=f64), dp: wp.array(dtype=f64),
-    trial: wp.array(dtype=f64), settings: RelaxSettings, observe: wp.array(dtype=wp.int32),
-    out_status: wp.array(dtype=wp.int32), out_iterations: wp.array(dtype=wp.int32), out_residual: wp.array(dtype=f64),
-    out_energy: wp.array(dtype=f64), out_kinetic: wp.array(dtype=f64), out_inertia: wp.array(dtype=wp.int32),
-    out_min_eig: wp.array(dtype=f64), out_tangent: wp.array(dtype=f64),
-    out_trace: wp.array(dtype=f64), trace_len: int,
-):
+def newton_relax_kernel(rods: RodArrays, settings: RelaxSettings, out: RelaxOut, trace_len: int):
     """The tridiagonally preconditioned relaxation (tri_relax) of one rod per thread, then the end
     state's observables (rod_finish)."""
     b = wp.tid()
-    start = int(offsets[b])
-    n_edges = int(offsets[b + 1]) - start
-    k0 = kappa0[b]
-    a = alpha[b]
-    r = tri_relax(b, phi, vel, grad, hd, he, cp, dp, trial, start, n_edges, k0, a, settings, out_trace, trace_len)
-    out_status[b] = wp.int32(int(r[0]))
-    out_iterations[b] = wp.int32(int(r[1]))
-    out_residual[b] = r[2]
-    rod_finish(b, phi, vel, mass, start, n_edges, k0, a, int(observe[b]), hd, he, cp, trial,
-               out_energy, out_kinetic, out_inertia, out_min_eig, out_tangent)
+    phi, vel, grad, hd, he, cp, dp, trial = rods.phi, rods.vel, rods.grad, rods.hd, rods.he, rods.cp, rods.dp, rods.trial
+    start = int(rods.offsets[b])
+    n_edges = int(rods.offsets[b + 1]) - start
+    k0 = rods.kappa0[b]
+    a = rods.alpha[b]
+    r = tri_relax(b, phi, vel, grad, hd, he, cp, dp, trial, start, n_edges, k0, a, settings, out.trace, trace_len)
+    out.status[b] = wp.int32(int(r[0]))
+    out.iterations[b] = wp.int32(int(r[1]))
+    out.residual[b] = r[2]
+    rod_finish(b, phi, vel, rods.mass, start, n_edges, k0, a, int(rods.observe[b]), hd, he, cp, trial, out)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -713,19 +778,7 @@ def curvature_norm(v: wp.array(dtype=f64), start: int, n_edges: int) -> f64:
 
 
 @wp.kernel
-def follow_kernel(
-    offsets: wp.array(dtype=wp.int32), kappa0: wp.array(dtype=f64), alpha: wp.array(dtype=f64),
-    mass: wp.array(dtype=f64), phi: wp.array(dtype=f64), vel: wp.array(dtype=f64), grad: wp.array(dtype=f64),
-    hd: wp.array(dtype=f64), he: wp.array(dtype=f64), cp: wp.array(dtype=f64), dp: wp.array(dtype=f64),
-    trial: wp.array(dtype=f64), acc: wp.array(dtype=f64), t_acc: wp.array(dtype=f64), t2_acc: wp.array(dtype=f64),
-    t_new: wp.array(dtype=f64), t2_new: wp.array(dtype=f64),
-    settings: RelaxSettings, path: PathSettings, observe: wp.array(dtype=wp.int32),
-    out_status: wp.array(dtype=wp.int32), out_iterations: wp.array(dtype=wp.int32), out_residual: wp.array(dtype=f64),
-    out_energy: wp.array(dtype=f64), out_kinetic: wp.array(dtype=f64), out_inertia: wp.array(dtype=wp.int32),
-    out_min_eig: wp.array(dtype=f64), out_tangent: wp.array(dtype=f64), out_trace: wp.array(dtype=f64),
-    out_follow: wp.array(dtype=wp.int32), out_alpha: wp.array(dtype=f64), out_steps: wp.array(dtype=wp.int32),
-    out_rejected: wp.array(dtype=wp.int32), out_newton: wp.array(dtype=wp.int32),
-):
+def follow_kernel(rods: RodArrays, settings: RelaxSettings, path: PathSettings, out: RelaxOut, fout: FollowOut):
     """The stable branch from the rest shape (phi holds it: the equilibrium at alpha = 0) followed to
     the load alpha[b], one rod per thread, then relaxed there by tri_relax (method 2 or 3).
 
@@ -750,6 +803,9 @@ def follow_kernel(
     too), and observed (rod_finish).
     """
     b = wp.tid()
+    offsets, kappa0, alpha, mass, phi, vel, grad = rods.offsets, rods.kappa0, rods.alpha, rods.mass, rods.phi, rods.vel, rods.grad
+    hd, he, cp, dp, trial = rods.hd, rods.he, rods.cp, rods.dp, rods.trial
+    acc, t_acc, t2_acc, t_new, t2_new = rods.acc, rods.t_acc, rods.t2_acc, rods.t_new, rods.t2_new
     max_step = settings.max_step
     continuity_tol = path.continuity_tol
     first_step = path.first_step
@@ -846,26 +902,25 @@ def follow_kernel(
             d_next = d * wp.max(f64(0.25), wp.min(f64(0.5), fac))
             if d_next < min_step * target:
                 fstatus = FOLLOW_UNDERFLOW
-    out_follow[b] = wp.int32(fstatus)
-    out_alpha[b] = a_cur
-    out_steps[b] = wp.int32(steps)
-    out_rejected[b] = wp.int32(rejected)
-    out_newton[b] = wp.int32(newton)
+    fout.status[b] = wp.int32(fstatus)
+    fout.alpha[b] = a_cur
+    fout.steps[b] = wp.int32(steps)
+    fout.rejected[b] = wp.int32(rejected)
+    fout.newton[b] = wp.int32(newton)
     for j in range(n_edges):
         i = start + j
         phi[i] = acc[i]
         vel[i] = f64(0.0)
     if fstatus == FOLLOW_REACHED:
-        res = tri_relax(b, phi, vel, grad, hd, he, cp, dp, trial, start, n_edges, k0, target, settings, out_trace, 0)
-        out_status[b] = wp.int32(int(res[0]))
-        out_iterations[b] = wp.int32(int(res[1]) + newton)
-        out_residual[b] = res[2]
-        rod_finish(b, phi, vel, mass, start, n_edges, k0, target, int(observe[b]), hd, he, cp, trial,
-                   out_energy, out_kinetic, out_inertia, out_min_eig, out_tangent)
+        res = tri_relax(b, phi, vel, grad, hd, he, cp, dp, trial, start, n_edges, k0, target, settings, out.trace, 0)
+        out.status[b] = wp.int32(int(res[0]))
+        out.iterations[b] = wp.int32(int(res[1]) + newton)
+        out.residual[b] = res[2]
+        rod_finish(b, phi, vel, mass, start, n_edges, k0, target, int(rods.observe[b]), hd, he, cp, trial, out)
     else:
-        out_status[b] = wp.int32(STATUS_RUNNING)
-        out_iterations[b] = wp.int32(newton)
-        out_residual[b] = f64(wp.nan)
+        out.status[b] = wp.int32(STATUS_RUNNING)
+        out.iterations[b] = wp.int32(newton)
+        out.residual[b] = f64(wp.nan)
 
 
 # ---------------------------------------------------------------------------------------------

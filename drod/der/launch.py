@@ -178,7 +178,30 @@ class _Workspace:
         self.np_status, self.np_iters, self.np_inertia = self.status.numpy(), self.iters.numpy(), self.inertia.numpy()
         self.np_observe = self.observe.numpy()
         self.np_ints = {k: a.numpy() for k, a in self.ints.items()}
+        # the kernels' argument structs, filled once: a launch passes these, never arrays by position
+        self.rods = K.RodArrays()
+        for name in ("kappa0", "alpha", "dt", "damping", "lam"):
+            setattr(self.rods, name, self.rod[name])
+        for name in ("mass", "inv_mass", "phi", "vel", "grad", "hd", "he", "cp", "dp", "trial", "acc", "t_acc",
+                     "t2_acc", "t_new", "t2_new"):
+            setattr(self.rods, name, self.edge[name])
+        self.rods.offsets, self.rods.observe = self.offsets, self.observe
+        self.out = self.relax_out(self.trace)
+        self.follow_out = K.FollowOut()
+        self.follow_out.alpha = self.rod["f_alpha"]
+        for field_ in ("status", "steps", "rejected", "newton"):
+            setattr(self.follow_out, field_, self.ints["f_" + field_])
         self.commands = {}  # recorded launches, keyed by their scalar arguments
+
+
+    def relax_out(self, trace) -> "K.RelaxOut":
+        """The RelaxOut struct of this workspace's output arrays, with ``trace`` as its trace."""
+        out = K.RelaxOut()
+        out.status, out.iterations, out.inertia = self.status, self.iters, self.inertia
+        for field_, name in (("residual", "res"), ("energy", "e"), ("kinetic", "ke"), ("min_eig", "min_eig")):
+            setattr(out, field_, self.rod[name])
+        out.tangent, out.trace = self.edge["tangent"], trace
+        return out
 
 
 _local = threading.local()
@@ -270,17 +293,17 @@ def _path_settings(follow: "FollowSettings") -> "K.PathSettings":
     return st
 
 
-def _run(ws: "_Workspace", kernel, B: int, inputs: list, outputs: list, *, settings: tuple,
-         record: bool = True) -> float:
+def _run(ws: "_Workspace", kernel, B: int, inputs: list, *, settings: tuple, record: bool = True) -> float:
     """Launch ``kernel`` over the batch; returns the launch's wall time.
 
-    A recorded launch replays without re-packing ~25 arguments (a third of the Python cost of a
-    warm-started relax at N = 100); the arrays are the workspace's, so only the settings (the host
-    dataclasses behind the structs) and the remaining scalars key it."""
-    key = (kernel.key, B) + settings + tuple(x for x in inputs + outputs if isinstance(x, (int, float)))
+    ``inputs`` are the workspace's structs (ws.rods, ws.out, ...), the settings structs and any
+    remaining scalars. A recorded launch replays without re-packing the arguments (a third of the
+    Python cost of a warm-started relax at N = 100); the structs hold the workspace's arrays, so
+    only the settings (the host dataclasses behind their structs) and the scalars key it."""
+    key = (kernel.key, B) + settings + tuple(x for x in inputs if isinstance(x, (int, float)))
     cmd = ws.commands.get(key) if record else None
     if cmd is None:
-        cmd = wp.launch(kernel, dim=B, inputs=inputs, outputs=outputs, device=DEVICE, record_cmd=True)
+        cmd = wp.launch(kernel, dim=B, inputs=inputs, device=DEVICE, record_cmd=True)
         if record:
             ws.commands[key] = cmd
     t0 = time.perf_counter()
@@ -289,14 +312,15 @@ def _run(ws: "_Workspace", kernel, B: int, inputs: list, outputs: list, *, setti
     return time.perf_counter() - t0
 
 
-def _relax_output(ws: "_Workspace", B: int, wall: float, trace_len: int = 0, names: dict = STATUS_NAMES) -> RelaxOutput:
+def _relax_output(ws: "_Workspace", B: int, wall: float, trace_len: int = 0, names: dict = STATUS_NAMES,
+                  trace=None) -> RelaxOutput:
     pe, pr = ws.np_edge, ws.np_rod
     return RelaxOutput(
         status=[status_name(names, s, "relaxation") for s in ws.np_status],
         iterations=ws.np_iters.copy(), residual=pr["res"].copy(), energy=pr["e"].copy(),
         kinetic=pr["ke"].copy(), inertia=ws.np_inertia.copy(), min_eigenvalue=pr["min_eig"].copy(),
         phi=pe["phi"].copy(), tangent=pe["tangent"].copy(), offsets=ws.offsets_np.copy(),
-        trace=ws.trace.numpy().reshape(B, trace_len).copy() if trace_len else None, wall_s=wall,
+        trace=trace.numpy().reshape(B, trace_len).copy() if trace_len else None, wall_s=wall,
     )
 
 
@@ -307,26 +331,23 @@ def relax_rods(batch: RodBatch, settings: KernelSettings, *, trace_len: int = 0)
     B = len(batch.sizes)
     pe, pr = ws.np_edge, ws.np_rod
     tridiagonal = settings.method in TRIDIAGONAL_METHODS
+    out, trace = ws.out, None
     if trace_len:
-        ws.trace = wp.full(B * trace_len, math.nan, dtype=wp.float64, device=DEVICE)
-    w, r = ws.edge, ws.rod
-    outputs = [ws.status, ws.iters, r["res"], r["e"], r["ke"], ws.inertia, r["min_eig"], w["tangent"]]
+        # a traced launch (never recorded) writes its own trace array, through its own struct
+        trace = wp.full(B * trace_len, math.nan, dtype=wp.float64, device=DEVICE)
+        out = ws.relax_out(trace)
     if tridiagonal:
         kernel = K.newton_relax_kernel
-        inputs = [ws.offsets, r["kappa0"], r["alpha"], w["mass"], w["phi"], w["vel"], w["grad"], w["hd"], w["he"],
-                  w["cp"], w["dp"], w["trial"], _relax_settings(settings), ws.observe]
-        outputs = outputs + [ws.trace, int(trace_len)]
+        inputs = [ws.rods, _relax_settings(settings), out, int(trace_len)]
     else:
         kernel = K.relax_kernel
         pr["dt"][:] = batch.dt
         pr["damping"][:] = batch.damping
         pr["lam"][:] = batch.lam
         pe["inv_mass"][:] = 1.0 / batch.mass
-        inputs = [ws.offsets, r["kappa0"], r["alpha"], r["dt"], r["damping"], r["lam"], w["mass"], w["inv_mass"],
-                  w["phi"], w["vel"], w["grad"], w["hd"], w["he"], w["cp"], w["dp"], _relax_settings(settings),
-                  ws.observe]
-    wall = _run(ws, kernel, B, inputs, outputs, settings=(settings,), record=not trace_len)
-    return _relax_output(ws, B, wall, trace_len)
+        inputs = [ws.rods, _relax_settings(settings), out]
+    wall = _run(ws, kernel, B, inputs, settings=(settings,), record=not trace_len)
+    return _relax_output(ws, B, wall, trace_len, trace=trace)
 
 
 @dataclass(frozen=True)
@@ -366,13 +387,8 @@ def follow_rods(batch: RodBatch, settings: KernelSettings, follow: FollowSetting
         raise ValueError(f"follow_rods relaxes with the tridiagonal methods {TRIDIAGONAL_METHODS}, not {settings.method!r}")
     ws = _load_batch(batch)
     B = len(batch.sizes)
-    w, r, ints = ws.edge, ws.rod, ws.ints
-    inputs = ([ws.offsets, r["kappa0"], r["alpha"], w["mass"], w["phi"], w["vel"], w["grad"], w["hd"], w["he"],
-               w["cp"], w["dp"], w["trial"], w["acc"], w["t_acc"], w["t2_acc"], w["t_new"], w["t2_new"]]
-              + [_relax_settings(settings), _path_settings(follow), ws.observe])
-    outputs = [ws.status, ws.iters, r["res"], r["e"], r["ke"], ws.inertia, r["min_eig"], w["tangent"], ws.trace,
-               ints["f_status"], r["f_alpha"], ints["f_steps"], ints["f_rejected"], ints["f_newton"]]
-    wall = _run(ws, K.follow_kernel, B, inputs, outputs, settings=(settings, follow))
+    inputs = [ws.rods, _relax_settings(settings), _path_settings(follow), ws.out, ws.follow_out]
+    wall = _run(ws, K.follow_kernel, B, inputs, settings=(settings, follow))
     ni = ws.np_ints
     # a rod whose path did not reach its target is not relaxed there: its status stays "running"
     relaxed = {**STATUS_NAMES, K.STATUS_RUNNING: "not_relaxed"}

@@ -24,7 +24,7 @@ from pathlib import Path
 
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # tools/: the benchmark's shared helpers
-from bench_pareto import N_LIST, N_WINDINGS, REF_NODES, machine, shape_error, timed  # noqa: E402
+from bench_pareto import N_LIST, N_WINDINGS, REF_NODES, timed  # noqa: E402
 
 from drod import ReferenceParams, RelaxParams, equilibrium, relax, relax_from_rest  # noqa: E402
 
