@@ -23,6 +23,17 @@ def test_cli_without_command_prints_help(capsys):
     assert "continue" in capsys.readouterr().out
 
 
+def test_python_m_drod_is_the_console_script():
+    import subprocess
+    import sys
+
+    p = subprocess.run([sys.executable, "-m", "drod", "relax", "--n", "0", "--alpha", "1", "--segments", "50"], capture_output=True,
+                       text=True)
+    # bad input through `python -m drod`: the CLI's one line and exit 2, as through `drod`
+    assert p.returncode == 2, p.stderr
+    assert p.stderr.startswith("drod: error:") and "n" in p.stderr and len(p.stderr.strip().splitlines()) == 1, p.stderr
+
+
 def test_cli_unknown_option_is_one_line(capsys):
     try:
         main(["relax", "--bogus"])
