@@ -16,6 +16,8 @@ of drod at import time (it sits at the bottom of the layers, beside quantities.p
 
 from __future__ import annotations
 
+import functools
+
 __all__ = ["RELAX", "FOLLOW", "FROM_REST", "RAMP", "CONTINUATION", "BRANCH", "FOLD_CURVE", "CUSP", "FOLD_MAP",
            "RICHARDSON", "REFERENCE_CHECK", "SETS", "SUCCESS", "NumericalFailure", "check_status", "code_versions"]
 
@@ -87,10 +89,11 @@ class NumericalFailure(RuntimeError, ValueError):
 
 
 def code_versions() -> dict:
-    """drod's and Warp's versions, ``{"drod": ..., "warp": ...}``: Warp's from its distribution
-    metadata (warp is not imported; only the kernel and launch modules do), "unknown" in an unusual
-    install rather than a guess. A checkpoint and a fold map's store record them; --resume refuses
-    results of other code."""
+    """drod's and Warp's versions, ``{"drod": ..., "warp": ..., "source": ...}``: Warp's from its
+    distribution metadata (warp is not imported; only the kernel and launch modules do), "unknown"
+    in an unusual install rather than a guess; ``source`` a digest of drod's own Python source
+    (:func:`source_digest`), since drod's version number does not change with every change of its
+    code. A checkpoint and a fold map's store record them; --resume refuses results of other code."""
     from importlib.metadata import PackageNotFoundError, version
 
     import drod
@@ -99,4 +102,30 @@ def code_versions() -> dict:
         warp = version("warp-lang")
     except PackageNotFoundError:
         warp = "unknown"
-    return {"drod": drod.__version__, "warp": warp}
+    return {"drod": drod.__version__, "warp": warp, "source": source_digest()}
+
+
+@functools.lru_cache(maxsize=1)
+def source_digest() -> str:
+    """The first 12 hex digits of the SHA-256 of every ``*.py`` file of the installed drod package
+    (relative path and contents, in sorted order): two runs with the same digest ran the same code."""
+    from pathlib import Path
+
+    import drod
+
+    return tree_digest(Path(drod.__file__).resolve().parent)
+
+
+def tree_digest(root) -> str:
+    """:func:`source_digest` of the package tree at ``root`` (a directory)."""
+    import hashlib
+    from pathlib import Path
+
+    root = Path(root)
+    h = hashlib.sha256()
+    for path in sorted(root.rglob("*.py")):
+        h.update(path.relative_to(root).as_posix().encode())
+        h.update(b"\0")
+        h.update(path.read_bytes())
+        h.update(b"\0")
+    return h.hexdigest()[:12]

@@ -446,6 +446,23 @@ def test_resume_refuses_a_checkpoint_of_other_code(tmp_path, monkeypatch, capsys
     assert main(["ramp", str(scen), "--out", str(out), "--quiet", "--resume"]) == 0
 
 
+def test_the_source_digest_changes_with_the_code(tmp_path):
+    """drod's version number is fixed between releases: the checkpoints' provenance also carries a
+    digest of the source, which any edit of a module changes."""
+    import shutil
+    from pathlib import Path
+
+    import drod
+    from drod.status import code_versions, source_digest, tree_digest
+
+    copy = tmp_path / "drod"
+    shutil.copytree(Path(drod.__file__).resolve().parent, copy, ignore=shutil.ignore_patterns("__pycache__"))
+    assert tree_digest(copy) == source_digest() == code_versions()["source"]
+    mod = copy / "der" / "relax.py"
+    mod.write_text(mod.read_text() + "\n# an edit\n")
+    assert tree_digest(copy) != source_digest()
+
+
 @pytest.mark.parametrize("versions", [None, {"drod": "0.0.1", "warp": "1.0.0"}])
 def test_fold_map_store_of_other_code_is_refused(tmp_path, versions):
     from drod.reference.foldmap import FoldMapParams, compute_fold_map

@@ -12,7 +12,8 @@ Files (all in DIR):
 The directory itself (a file, read-only, in use by another run, holding another run's results) is
 the caller's to guard before any work: ``drod ramp`` claims it with :func:`drod.cli.outdir.claim`
 (``.drod.lock``, ``.drod-run.json``) before it constructs the RunDirectory.
-The checkpoint also records the drod and Warp versions that wrote it (``versions``): a checkpoint
+The checkpoint also records the drod and Warp versions and drod's source digest that wrote it
+(``versions``, drod.status.code_versions): a checkpoint
 of other code is refused (one line), never resumed: its numbers need not be the ones this code
 would compute, and a run restarted afresh always is.
 Order of writes per equilibrium: the CSV row, then the checkpoint. A run interrupted between the
@@ -97,7 +98,7 @@ class RunDirectory:
 
     With ``resume``, nothing is created or removed before the checkpoint has been read and
     matched; ValueError (one line) if it is missing, corrupt, of another run, or written by other
-    code (``versions``, e.g. ``{"drod": "0.1.0", "warp": "1.20.1"}``, differ from the
+    code (``versions``, e.g. ``{"drod": "0.1.0", "warp": "1.20.1", "source": "34655c594756"}``, differ from the
     checkpoint's). ``totals``: the counts of the run up to the last checkpoint, carried across
     resumes. The caller guards the directory (locks it) before: see the module docstring."""
 
