@@ -47,6 +47,7 @@ import numpy as np
 from scipy.linalg import eigh as _eigh
 from threadpoolctl import threadpool_limits
 
+from drod.quantities import check_int, check_real
 from drod.reference.eigen import shifted_inverse_iteration
 
 __all__ = ["DEFAULT_POISSON", "check_poisson", "OutOfPlaneOperator", "OutOfPlaneMode", "out_of_plane_operator",
@@ -264,10 +265,8 @@ class OnsetParams:
     max_iter: int = 200
 
     def __post_init__(self):
-        if isinstance(self.alpha_tol, bool) or not isinstance(self.alpha_tol, (int, float)) or not 0 < self.alpha_tol < 1:
-            raise ValueError(f"alpha_tol must be a number in (0, 1), got {self.alpha_tol!r}")
-        if isinstance(self.max_iter, bool) or not isinstance(self.max_iter, int) or self.max_iter < 1:
-            raise ValueError(f"max_iter must be a positive integer, got {self.max_iter!r}")
+        check_real("alpha_tol", self.alpha_tol, low=0.0, high=1.0)
+        check_int("max_iter", self.max_iter)
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
