@@ -455,12 +455,14 @@ def test_the_source_digest_changes_with_the_code(tmp_path):
     import drod
     from drod.status import code_versions, source_digest, tree_digest
 
+    root = Path(drod.__file__).resolve().parent
     copy = tmp_path / "drod"
-    shutil.copytree(Path(drod.__file__).resolve().parent, copy, ignore=shutil.ignore_patterns("__pycache__"))
-    assert tree_digest(copy) == source_digest() == code_versions()["source"]
+    shutil.copytree(root, copy, ignore=shutil.ignore_patterns("__pycache__"))
+    assert source_digest() == code_versions()["source"]  # cached once per process: the code it imported
+    assert tree_digest(copy) == tree_digest(root)
     mod = copy / "der" / "relax.py"
     mod.write_text(mod.read_text() + "\n# an edit\n")
-    assert tree_digest(copy) != source_digest()
+    assert tree_digest(copy) != tree_digest(root)
 
 
 @pytest.mark.parametrize("versions", [None, {"drod": "0.0.1", "warp": "1.0.0"}])
