@@ -239,7 +239,12 @@ def apply_step(model: Rod3DModel, quats, dq) -> np.ndarray:
     """(N, 4) the frames moved by the local coordinates ``dq`` (N, 3) = (rho1, rho2, theta) per edge:
     q <- q exp((rho1, rho2, 0)/2) exp((0, 0, theta)/2) (body frame), renormalised. The result is the
     new centre of the chart (time-parallel transport)."""
-    q = _check_quats(model, quats)
+    return _apply_step(model, _check_quats(model, quats), dq)
+
+
+def _apply_step(model: Rod3DModel, q: np.ndarray, dq) -> np.ndarray:
+    """:func:`apply_step` on frames already checked (unit quaternions (N, 4): the relaxation's own
+    iterates, each the normalised output of this function)."""
     dq = np.asarray(dq, dtype=np.float64).reshape(model.segments, 3)
     r = np.hypot(dq[:, 0], dq[:, 1])
     qr = np.zeros((model.segments, 4))
@@ -351,8 +356,22 @@ def node_terms(model: Rod3DModel, quats, alpha: float) -> dict:
 
 
 def twist(model: Rod3DModel, quats) -> np.ndarray:
-    """(N,) material twist m_i [rad] between edge i-1 (the clamp for i = 0) and edge i."""
-    return node_terms(model, quats, 0.0)["m"]
+    """(N,) material twist m_i [rad] between edge i-1 (the clamp for i = 0) and edge i.
+
+    Plain numpy, without jets: the same operations as :func:`_node_jets`' values at the chart's
+    centre (there the local quaternions equal the frames exactly, and z/w is z * (1/w) as the jets
+    divide), so it equals ``node_terms(...)["m"]`` bit for bit at a twentieth of the cost (the
+    ramps call it twice per load step)."""
+    q = _check_quats(model, quats)
+    qa = np.vstack([CLAMP_QUATERNION[None, :], q[:-1]])
+    aw, ax, ay, az = qa.T
+    bw, bx, by, bz = q.T
+    # Q = conj(q_A) (x) q_B, w >= 0 (eq. (3))
+    w = aw * bw + ax * bx + ay * by + az * bz
+    z = aw * bz - ax * by + ay * bx - az * bw
+    sign = np.where(w < 0.0, -1.0, 1.0)
+    w, z = w * sign, z * sign
+    return np.arctan(z * (1.0 / w)) * 2.0
 
 
 def turning_angles(model: Rod3DModel, quats) -> np.ndarray:
@@ -393,15 +412,32 @@ def assemble_banded(model: Rod3DModel, local_h: np.ndarray) -> np.ndarray:
     solveh_banded / eigvals_banded layout)."""
     N = model.segments
     u = BANDWIDTH
-    ab = np.zeros((u + 1, 3 * N))
-    base = 3 * (np.arange(N) - 1)  # global index of the stencil's local coordinate 0
-    for a in range(6):
-        for b in range(a, 6):
-            # node 0: the clamp's coordinates (a < 3) are not unknowns
-            k0 = 1 if a < 3 else 0
-            # for one (a, b) the columns base + b of different stencils are distinct: plain +=
-            ab[u + a - b, base[k0:] + b] += local_h[k0:, a, b]
-    return ab
+    src, dst = _banded_scatter(N)
+    # one scatter-add of the upper triangles of all stencils (np.bincount sums in index order)
+    ab = np.bincount(dst, weights=np.asarray(local_h).reshape(-1)[src], minlength=(u + 1) * 3 * N)
+    return ab.reshape(u + 1, 3 * N)
+
+
+_SCATTER: dict = {}
+
+
+def _banded_scatter(N: int):
+    """(src, dst): flat indices into local Hessians (N, 6, 6) and into the banded (6, 3N) array of
+    every upper-triangle entry (a <= b) of every stencil, node 0's clamp rows (a < 3) left out."""
+    out = _SCATTER.get(N)
+    if out is None:
+        u = BANDWIDTH
+        src, dst = [], []
+        base = 3 * (np.arange(N) - 1)  # global index of the stencil's local coordinate 0
+        for a in range(6):
+            for b in range(a, 6):
+                k = np.arange(1 if a < 3 else 0, N)  # node 0: the clamp's coordinates are not unknowns
+                src.append(k * 36 + a * 6 + b)
+                dst.append((u + a - b) * 3 * N + base[k] + b)
+        out = _SCATTER[N] = (np.concatenate(src), np.concatenate(dst))
+        if len(_SCATTER) > 16:
+            _SCATTER.pop(next(iter(_SCATTER)))
+    return out
 
 
 def gradient(model: Rod3DModel, quats, alpha: float, dq=None) -> np.ndarray:

@@ -187,12 +187,15 @@ def _evaluator(model, backend) -> Evaluator:
     return backend if isinstance(backend, Evaluator) else Evaluator(model, backend)
 
 
-def banded_stability(ab: np.ndarray, h: float) -> tuple[int, float]:
+def banded_stability(ab: np.ndarray, h: float, *, factor: np.ndarray | None = None) -> tuple[int, float]:
     """(number of eigenvalues <= 0, lowest eigenvalue / h) of an upper banded symmetric matrix.
     The index is 0 iff the Cholesky factorisation succeeds (positive definite: drod's one
     definition of stable, as the planar DER's LDL^T pivots); otherwise it is counted from the
-    eigenvalues <= 0."""
+    eigenvalues <= 0. ``factor``: the Cholesky factor of ``ab`` if the caller has it (then ab is
+    positive definite and is not factorised again)."""
     lam = float(linalg.eigvals_banded(ab, lower=False, select="i", select_range=(0, 0))[0] / h)
+    if factor is not None:
+        return 0, lam
     try:
         linalg.cholesky_banded(ab, lower=False)
         return 0, lam
@@ -240,17 +243,19 @@ def tip_dz(model: M.Rod3DModel, quats, v) -> float:
 
 
 def _shifted_step(ab, g, params):
-    """(step, unshifted) of the Levenberg-modified Newton iteration, or (None, False)."""
+    """(step, factor) of the Levenberg-modified Newton iteration: ``factor`` the Cholesky factor of
+    the unshifted H where it is positive definite (None where a shift was needed); (None, None)
+    where no shift helped."""
     scale = float(np.max(ab[-1]))
     tau = 0.0
     for _ in range(40):  # 40 tenfold raises from 1e-10 x scale: far beyond any negative eigenvalue
         a = ab if tau == 0.0 else ab + np.pad(np.full((1, ab.shape[1]), tau), ((ab.shape[0] - 1, 0), (0, 0)))
         try:
-            c = linalg.cholesky_banded(a, lower=False)
-            return -linalg.cho_solve_banded((c, False), g), tau == 0.0
+            c = linalg.cholesky_banded(a, lower=False, check_finite=False)
+            return -linalg.cho_solve_banded((c, False), g, check_finite=False), (c if tau == 0.0 else None)
         except linalg.LinAlgError:
             tau = params.shift_start * scale if tau == 0.0 else 10.0 * tau
-    return None, False
+    return None, None
 
 
 def _plain_newton_step(ab, g):
@@ -278,33 +283,36 @@ def _descend(ev: Evaluator, q, alpha, params, budget: int):
     """Modified Newton from q until converged (at a minimum or a gradient-free saddle), stalled,
     diverged or ``budget`` iterations. Each trial point is evaluated once (energy, gradient and
     Hessian together); an accepted trial's derivatives serve the next iteration. Returns
-    (status, message, q, E, ab, residual, iterations), ab the Hessian at the returned q."""
+    (status, message, q, E, ab, residual, iterations, factor), ab the Hessian at the returned q,
+    factor its Cholesky factor when the end state is a minimum (None otherwise)."""
     E, g, ab = ev.evaluate(q, alpha)
     residual = math.inf
+    factor = None
     for it in range(1, budget + 1):
         if not (np.all(np.isfinite(g)) and np.all(np.isfinite(ab)) and math.isfinite(E)):
-            return "diverged", f"non-finite energy, gradient or Hessian at iteration {it}", q, E, ab, residual, it
-        step, unshifted = _shifted_step(ab, g, params)
+            return "diverged", f"non-finite energy, gradient or Hessian at iteration {it}", q, E, ab, residual, it, None
+        step, factor = _shifted_step(ab, g, params)
         if step is None:
-            return "diverged", f"no positive definite shift of the Hessian at iteration {it}", q, E, ab, residual, it
+            return ("diverged", f"no positive definite shift of the Hessian at iteration {it}", q, E, ab, residual,
+                    it, None)
         residual = float(np.max(np.abs(step)))
         if residual < params.tol:
-            if unshifted:
-                return "converged", "", q, E, ab, residual, it
+            if factor is not None:
+                return "converged", "", q, E, ab, residual, it, factor
             # Near a saddle whose gradient has no component along its negative directions (a
             # planar state past its out-of-plane onset) the shift damps every component of the
             # step: finish with plain Newton steps, which converge there quadratically.
             plain = _plain_newton_step(ab, g)
             if plain is None:
-                return "stalled", "singular Hessian at a saddle", q, E, ab, residual, it
+                return "stalled", "singular Hessian at a saddle", q, E, ab, residual, it, None
             residual = float(np.max(np.abs(plain)))
             if residual < params.tol:
-                return "converged", "", q, E, ab, residual, it
+                return "converged", "", q, E, ab, residual, it, None
             step = plain
         if residual > params.max_step:
             step = step * (params.max_step / residual)
         for _ in range(params.max_halvings):
-            qn = M.apply_step(ev.model, q, step)
+            qn = M._apply_step(ev.model, q, step)
             En, gn, abn = ev.evaluate(qn, alpha)
             if math.isfinite(En) and En <= E + params.energy_floor * (abs(E) + 1.0):
                 break
@@ -312,12 +320,12 @@ def _descend(ev: Evaluator, q, alpha, params, budget: int):
         else:
             residual = _plain_newton_residual(ab, g)
             if residual < params.tol:
-                return "converged", "", q, E, ab, residual, it
+                return "converged", "", q, E, ab, residual, it, factor
             return ("stalled", f"no energy-decreasing step at iteration {it} (Newton step {residual:.3g} rad)",
-                    q, E, ab, residual, it)
+                    q, E, ab, residual, it, None)
         q, E, g, ab = qn, En, gn, abn
     return ("max_iterations", f"no convergence in {params.max_iterations} Newton iterations (last step "
-            f"{residual:.3g} rad)", q, E, ab, residual, budget)
+            f"{residual:.3g} rad)", q, E, ab, residual, budget, None)
 
 
 def relax3d(model: M.Rod3DModel, alpha: float, quats0, *, params: Relax3DParams | None = None) -> Relax3DResult:
@@ -330,15 +338,15 @@ def relax3d(model: M.Rod3DModel, alpha: float, quats0, *, params: Relax3DParams 
     q = M._check_quats(model, quats0).copy()
     used, escapes, signs = 0, 0, []
     while True:
-        status, message, q, E, ab, residual, it = _descend(ev, q, alpha, params, params.max_iterations - used)
+        status, message, q, E, ab, residual, it, factor = _descend(ev, q, alpha, params, params.max_iterations - used)
         used += it
-        index, lam = (banded_stability(ab, model.h) if status == "converged" else (-1, math.nan))
+        index, lam = (banded_stability(ab, model.h, factor=factor) if status == "converged" else (-1, math.nan))
         if not (status == "converged" and index > 0 and params.escape and escapes < params.max_escapes
                 and used < params.max_iterations):
             break
         # leave the saddle along its lowest mode (+z image), then descend again
         _, v = lowest_mode(model, q, alpha, backend=ev)
-        q = M.apply_step(model, q, v * (params.escape_step / float(np.max(np.abs(v)))))
+        q = M._apply_step(model, q, v * (params.escape_step / float(np.max(np.abs(v)))))
         escapes += 1
         signs.append(1)
     if status == "converged":
@@ -347,7 +355,9 @@ def relax3d(model: M.Rod3DModel, alpha: float, quats0, *, params: Relax3DParams 
     tangent = None
     if status == "converged" and index == 0:
         # the branch tangent dq/dalpha = -H^-1 dg/dalpha at the end state (a ramp's predictor)
-        tangent = linalg.cho_solve_banded((linalg.cholesky_banded(ab, lower=False), False), -ev.load_gradient(q))
+        if factor is None:  # converged at a minimum through the plain-Newton path: factorise here
+            factor = linalg.cholesky_banded(ab, lower=False)
+        tangent = linalg.cho_solve_banded((factor, False), -ev.load_gradient(q))
     res = _result(model, q, alpha, status, message, E, residual, used, index, lam, escapes, tuple(signs),
                   time.perf_counter() - t0)
     res.tangent = tangent
