@@ -72,5 +72,13 @@ def min_distance(nodes, *, diameter: float = DEFAULT_DIAMETER) -> float:
     i, j = np.triu_indices(N, k=max(gap, 2))
     if i.size == 0:
         return math.inf
+    # Only pairs that can hold the minimum get the exact segment distance: every point of an edge
+    # lies within |e|/2 <= emax/2 of its midpoint, so d_seg >= d_mid - emax, and d_seg <= d_mid; a
+    # pair with d_mid - emax above the smallest d_mid cannot be the closest: the minimum is unchanged.
+    mid = 0.5 * (x[:-1] + x[1:])
+    emax = float(np.max(np.linalg.norm(e, axis=1)))
+    dm = np.sqrt(np.sum((mid[i] - mid[j]) ** 2, axis=1))
+    keep = dm - emax <= float(np.min(dm))
+    i, j = i[keep], j[keep]
     d = segment_distances(x[i], x[i + 1], x[j], x[j + 1])
     return float(np.min(d) / diameter)

@@ -35,6 +35,25 @@ class JQuat:
     z: Jet
 
 
+# A jet in the three coordinates of one edge. Each edge's local quaternion depends on its own
+# (rho1, rho2, theta) only, so its six-variable jets are zero outside one 3 x 3 block: computed on
+# three-variable jets (12 numbers instead of 43) and lifted, every nonzero entry comes from the
+# same operations in the same order, at about a quarter of the cost.
+@wp.struct
+class Jet3:
+    v: wp.float64
+    g: wp.vec3d
+    h: wp.mat33d
+
+
+@wp.struct
+class JQuat3:
+    w: Jet3
+    x: Jet3
+    y: Jet3
+    z: Jet3
+
+
 @wp.func
 def jconst(x: wp.float64):
     r = Jet()
@@ -164,30 +183,141 @@ def jseries(x: Jet, c: wp.array(dtype=wp.float64), n: int):
 
 
 @wp.func
-def local_quaternion(qa: wp.vec4d, r1: Jet, r2: Jet, th: Jet, cos_half: wp.array(dtype=wp.float64),
-                     sinc_half: wp.array(dtype=wp.float64), terms: int):
-    """q_a (x) exp((r1, r2, 0)/2) (x) exp((0, 0, th)/2) on jets (model._local_quaternion), the
-    exponential's series in r^2 truncated to ``terms`` terms."""
-    rr = jadd(jmul(r1, r1), jmul(r2, r2))
-    C = jseries(rr, cos_half, terms)
-    S = jseries(rr, sinc_half, terms)
-    half = jscale(th, wp.float64(0.5))
-    ct = jcos(half)
-    st = jsin(half)
-    pw = jmul(C, ct)
-    px = jmul(S, jadd(jmul(r1, ct), jmul(r2, st)))
-    py = jmul(S, jsub(jmul(r2, ct), jmul(r1, st)))
-    pz = jmul(C, st)
+def j3var(x: wp.float64, k: int):
+    r = Jet3()
+    r.v = x
+    r.g = wp.vec3d()
+    r.g[k] = wp.float64(1.0)
+    r.h = wp.mat33d()
+    return r
+
+
+@wp.func
+def j3const(x: wp.float64):
+    r = Jet3()
+    r.v = x
+    r.g = wp.vec3d()
+    r.h = wp.mat33d()
+    return r
+
+
+@wp.func
+def j3add(a: Jet3, b: Jet3):
+    r = Jet3()
+    r.v = a.v + b.v
+    r.g = a.g + b.g
+    r.h = a.h + b.h
+    return r
+
+
+@wp.func
+def j3sub(a: Jet3, b: Jet3):
+    r = Jet3()
+    r.v = a.v - b.v
+    r.g = a.g - b.g
+    r.h = a.h - b.h
+    return r
+
+
+@wp.func
+def j3addc(a: Jet3, c: wp.float64):
+    r = Jet3()
+    r.v = a.v + c
+    r.g = a.g
+    r.h = a.h
+    return r
+
+
+@wp.func
+def j3scale(a: Jet3, s: wp.float64):
+    r = Jet3()
+    r.v = a.v * s
+    r.g = a.g * s
+    r.h = a.h * s
+    return r
+
+
+@wp.func
+def j3mul(a: Jet3, b: Jet3):
+    r = Jet3()
+    r.v = a.v * b.v
+    r.g = a.v * b.g + b.v * a.g
+    o = wp.outer(a.g, b.g)
+    r.h = a.v * b.h + b.v * a.h + o + wp.transpose(o)
+    return r
+
+
+@wp.func
+def j3apply(a: Jet3, f0: wp.float64, f1: wp.float64, f2: wp.float64):
+    r = Jet3()
+    r.v = f0
+    r.g = f1 * a.g
+    r.h = f1 * a.h + f2 * wp.outer(a.g, a.g)
+    return r
+
+
+@wp.func
+def j3series(x: Jet3, c: wp.array(dtype=wp.float64), n: int):
+    out = j3const(c[n - 1])
+    for k in range(n - 2, -1, -1):
+        out = j3addc(j3mul(out, x), c[k])
+    return out
+
+
+@wp.func
+def lift(a: Jet3, off: int):
+    """The six-variable jet of a three-variable one in the coordinates off, off + 1, off + 2."""
+    r = Jet()
+    r.v = a.v
+    r.g = vec6d()
+    r.h = mat66d()
+    for k in range(3):
+        r.g[off + k] = a.g[k]
+        for l in range(3):
+            r.h[off + k, off + l] = a.h[k, l]
+    return r
+
+
+@wp.func
+def local_quaternion3(qa: wp.vec4d, d: wp.vec3d, cos_half: wp.array(dtype=wp.float64),
+                      sinc_half: wp.array(dtype=wp.float64), terms: int):
+    """q_a (x) exp((r1, r2, 0)/2) (x) exp((0, 0, th)/2) on the jets of (r1, r2, th) = d
+    (model._local_quaternion), the exponential's series in r^2 truncated to ``terms`` terms."""
+    r1 = j3var(d[0], 0)
+    r2 = j3var(d[1], 1)
+    th = j3var(d[2], 2)
+    rr = j3add(j3mul(r1, r1), j3mul(r2, r2))
+    C = j3series(rr, cos_half, terms)
+    S = j3series(rr, sinc_half, terms)
+    half = j3scale(th, wp.float64(0.5))
+    sh = wp.sin(half.v)
+    chh = wp.cos(half.v)
+    ct = j3apply(half, chh, -sh, -chh)
+    st = j3apply(half, sh, chh, -sh)
+    pw = j3mul(C, ct)
+    px = j3mul(S, j3add(j3mul(r1, ct), j3mul(r2, st)))
+    py = j3mul(S, j3sub(j3mul(r2, ct), j3mul(r1, st)))
+    pz = j3mul(C, st)
     w = qa[0]
     x = qa[1]
     y = qa[2]
     z = qa[3]
-    q = JQuat()
-    q.w = jsub(jsub(jsub(jscale(pw, w), jscale(px, x)), jscale(py, y)), jscale(pz, z))
-    q.x = jsub(jadd(jadd(jscale(px, w), jscale(pw, x)), jscale(pz, y)), jscale(py, z))
-    q.y = jadd(jadd(jsub(jscale(py, w), jscale(pz, x)), jscale(pw, y)), jscale(px, z))
-    q.z = jadd(jsub(jadd(jscale(pz, w), jscale(py, x)), jscale(px, y)), jscale(pw, z))
+    q = JQuat3()
+    q.w = j3sub(j3sub(j3sub(j3scale(pw, w), j3scale(px, x)), j3scale(py, y)), j3scale(pz, z))
+    q.x = j3sub(j3add(j3add(j3scale(px, w), j3scale(pw, x)), j3scale(pz, y)), j3scale(py, z))
+    q.y = j3add(j3add(j3sub(j3scale(py, w), j3scale(pz, x)), j3scale(pw, y)), j3scale(px, z))
+    q.z = j3add(j3sub(j3add(j3scale(pz, w), j3scale(py, x)), j3scale(px, y)), j3scale(pw, z))
     return q
+
+
+@wp.func
+def lift_quaternion(q: JQuat3, off: int):
+    r = JQuat()
+    r.w = lift(q.w, off)
+    r.x = lift(q.x, off)
+    r.y = lift(q.y, off)
+    r.z = lift(q.z, off)
+    return r
 
 
 @wp.func
@@ -220,8 +350,8 @@ def node_terms_kernel(quats: wp.array(dtype=wp.vec4d), dq: wp.array(dtype=wp.vec
         da = dq[i - 1]
     qb = quats[i]
     db = dq[i]
-    QA = local_quaternion(qa, jvar(da[0], 0), jvar(da[1], 1), jvar(da[2], 2), cos_half, sinc_half, terms)
-    QB = local_quaternion(qb, jvar(db[0], 3), jvar(db[1], 4), jvar(db[2], 5), cos_half, sinc_half, terms)
+    QA = lift_quaternion(local_quaternion3(qa, da, cos_half, sinc_half, terms), 0)
+    QB = lift_quaternion(local_quaternion3(qb, db, cos_half, sinc_half, terms), 3)
     # Q = conj(QA) (x) QB
     w = jadd(jadd(jadd(jmul(QA.w, QB.w), jmul(QA.x, QB.x)), jmul(QA.y, QB.y)), jmul(QA.z, QB.z))
     x = jadd(jsub(jsub(jmul(QA.w, QB.x), jmul(QA.x, QB.w)), jmul(QA.y, QB.z)), jmul(QA.z, QB.y))

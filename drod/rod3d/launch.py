@@ -14,6 +14,8 @@ from drod.rod3d import model as M
 __all__ = ["Workspace", "workspace"]
 
 DEVICE = "cpu"
+# position of ``alpha`` in node_terms_kernel's arguments (the one argument a replay changes)
+_ALPHA_INDEX = 7
 
 
 class Workspace:
@@ -37,6 +39,7 @@ class Workspace:
         self.out_h = wp.zeros(N, dtype=K.mat66d, device=DEVICE)
         self.out_ga = wp.zeros(N, dtype=K.vec6d, device=DEVICE)
         self.clamp = wp.vec4d(*[float(c) for c in M.CLAMP_QUATERNION])
+        self.commands: dict = {}  # recorded launches of node_terms_kernel, by series length
 
     def node_terms(self, quats: np.ndarray, alpha: float, dq: np.ndarray | None = None):
         """(values (N,), gradients (N, 6), Hessians (N, 6, 6)) of the node terms at ``quats`` (N, 4)
@@ -47,12 +50,19 @@ class Workspace:
             self.dq.zero_()
         else:
             self.dq.assign(np.ascontiguousarray(np.asarray(dq, dtype=np.float64).reshape(m.segments, 3)))
-        wp.launch(K.node_terms_kernel, dim=m.segments, device=DEVICE,
-                  inputs=[self.quats, self.dq, self.clamp, self.lengths, self.weights, m.kappa0,
-                          m.twist_stiffness, float(alpha), m.h, self.cos_half, self.sinc_half,
-                          self.asin_series, M._ASIN_SERIES_MAX_U,
-                          M.CENTRED_TERMS if dq is None else len(M._COS_HALF), self.out_e, self.out_g, self.out_h,
-                          self.out_ga])
+        terms = M.CENTRED_TERMS if dq is None else len(M._COS_HALF)
+        cmd = self.commands.get(terms)
+        if cmd is None:
+            # recorded once per series length: a replay skips re-packing the 18 arguments (a fifth
+            # of a launch's cost at N = 100); only alpha changes between replays
+            cmd = self.commands[terms] = wp.launch(
+                K.node_terms_kernel, dim=m.segments, device=DEVICE,
+                inputs=[self.quats, self.dq, self.clamp, self.lengths, self.weights, m.kappa0,
+                        m.twist_stiffness, float(alpha), m.h, self.cos_half, self.sinc_half,
+                        self.asin_series, M._ASIN_SERIES_MAX_U, terms, self.out_e, self.out_g, self.out_h,
+                        self.out_ga], record_cmd=True)
+        cmd.set_param_at_index(_ALPHA_INDEX, float(alpha))
+        cmd.launch()
         return self.out_e.numpy().copy(), self.out_g.numpy().copy(), self.out_h.numpy().copy()
 
     def node_terms_alpha(self, quats: np.ndarray, alpha: float, dq: np.ndarray | None = None):

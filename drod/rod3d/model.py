@@ -174,12 +174,23 @@ class Rod3DModel:
 # ----------------------------------------------------------------------------- quaternions (plain)
 def _qmul(a, b):
     """Hamilton product of quaternion arrays (..., 4)."""
-    w1, x1, y1, z1 = np.moveaxis(a, -1, 0)
-    w2, x2, y2, z2 = np.moveaxis(b, -1, 0)
-    return np.stack([w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
-                     w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-                     w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
-                     w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2], axis=-1)
+    a, b = np.asarray(a), np.asarray(b)
+    if a.ndim != 2 or b.ndim != 2:
+        w1, x1, y1, z1 = np.moveaxis(a, -1, 0)
+        w2, x2, y2, z2 = np.moveaxis(b, -1, 0)
+        return np.stack([w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
+                         w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+                         w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+                         w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2], axis=-1)
+    # (M, 4) arrays, the relaxation's case: the same arithmetic into one preallocated array
+    w1, x1, y1, z1 = a.T
+    w2, x2, y2, z2 = b.T
+    out = np.empty((max(a.shape[0], b.shape[0]), 4))
+    out[:, 0] = w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2
+    out[:, 1] = w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2
+    out[:, 2] = w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2
+    out[:, 3] = w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2
+    return out
 
 
 def _check_quats(model: Rod3DModel, quats) -> np.ndarray:
@@ -223,8 +234,16 @@ def frames(quats) -> np.ndarray:
 
 
 def tangents(quats) -> np.ndarray:
-    """(N, 3) unit tangents d3 of the frames."""
-    return frames(quats)[:, :, 2]
+    """(N, 3) unit tangents d3 of the frames (the third column of :func:`frames`, computed alone)."""
+    q = np.asarray(quats, dtype=np.float64)
+    if q.ndim != 2:
+        return frames(q)[:, :, 2]
+    w, x, y, z = q.T
+    out = np.empty((q.shape[0], 3))
+    out[:, 0] = 2 * (x * z + w * y)
+    out[:, 1] = 2 * (y * z - w * x)
+    out[:, 2] = 1 - 2 * (x * x + y * y)
+    return out
 
 
 def nodes(model: Rod3DModel, quats) -> np.ndarray:

@@ -257,6 +257,7 @@ def run_ramp3d(n, segments, params: Ramp3DParams, *, relax_params: Relax3DParams
             return result("failed", f"the rest shape did not relax to a stable equilibrium: {r.message}")
         cur = run.record(r, "up")
         cur_tangent = r.tangent
+        prev = None  # (alpha, tangent) of the accepted state before cur on the same branch
         path = params.path
         for leg in range(len(path) - 1):
             direction = _direction(path, leg)
@@ -270,13 +271,18 @@ def run_ramp3d(n, segments, params: Ramp3DParams, *, relax_params: Relax3DParams
                 if t is not None and np.max(np.abs(t)) * d > params.max_predictor:
                     d = max(params.max_predictor / np.max(np.abs(t)), min(loc, d))
                 a = end if d >= abs(end - cur.alpha) else cur.alpha + sign * d
-                qp = cur.quats if t is None else M.apply_step(model, cur.quats, (a - cur.alpha) * t)
+                dq = None if t is None else (a - cur.alpha) * t
+                if dq is not None and prev is not None and cur_tangent is not None:
+                    # second-order predictor: dq/dalpha's change from the previous state
+                    dq = dq + (0.5 * (a - cur.alpha) ** 2 / (cur.alpha - prev[0])) * (t - prev[1])
+                qp = cur.quats if dq is None else M.apply_step(model, cur.quats, dq)
                 rr = run.relax(a, qp)
                 if rr.status != "converged":
                     return result("failed", f"relaxation at alpha = {a:.10g} ended {rr.status}: {rr.message}")
                 dev = float(np.max(np.abs(curvature_vectors(model, rr.quats) - curvature_vectors(model, qp))))
                 continuous = dev <= params.continuity_tol
                 if rr.stable and continuous:
+                    prev = (cur.alpha, cur_tangent) if cur_tangent is not None else None
                     cur = run.record(rr, direction)
                     cur_tangent = rr.tangent
                     step = min(params.step, step * params.growth)
@@ -308,6 +314,7 @@ def run_ramp3d(n, segments, params: Ramp3DParams, *, relax_params: Relax3DParams
                     ob.on_jump(ev, model)
                 cur = after
                 cur_tangent = land.tangent
+                prev = None
                 step = params.step
     except _Failed as exc:
         return result("failed", str(exc))

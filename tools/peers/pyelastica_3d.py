@@ -35,6 +35,8 @@ from drod.rod3d import model as M  # noqa: E402
 from drod.rod3d.ramp import Ramp3DParams, run_ramp3d  # noqa: E402
 
 NU = 0.35
+# sampling interval of the kinetic-energy trace [time units]: ~1/20 of the slowest mode's period
+TRACE_EVERY = 0.25
 
 
 def drod_state(alpha: float, N: int):
@@ -45,11 +47,14 @@ def drod_state(alpha: float, N: int):
     return r.records[-1]
 
 
-def run_pe(alpha: float, N: int, start, *, min_time: float, max_time: float) -> dict:
+def run_pe(alpha: float, N: int, start, *, min_time: float, max_time: float, dt_factor: float | None = None,
+           damping_factor: float = 1.0) -> dict:
     settings = dataclasses.replace(S.PyElasticaSettings(), poisson_ratio=NU, ramp_time=0.0,
-                                   damping=2.0 * np.sqrt(max(start.min_eigenvalue, 1e-2)), max_time=max_time)
+                                   damping=damping_factor * 2.0 * np.sqrt(max(start.min_eigenvalue, 1e-2)),
+                                   max_time=max_time)
     S.warm_up()
-    dt = settings.dt_safety * S.stability_limit_dt(2, alpha, N, settings=settings)["dt_limit"]
+    limit = S.stability_limit_dt(2, alpha, N, settings=settings)["dt_limit"]
+    dt = (settings.dt_safety if dt_factor is None else dt_factor) * limit
     # the limit is measured from the planar rest shape; from the 3D start a run may still
     # diverge: retry with dt * dt_retry_factor, as pyelastica_scene.run_pyelastica does
     for attempt in range(settings.dt_retries + 1):
@@ -58,7 +63,17 @@ def run_pe(alpha: float, N: int, start, *, min_time: float, max_time: float) -> 
             break
         dt *= settings.dt_retry_factor
     out["dt_retries"] = attempt
+    out["dt_limit"] = limit
     return out
+
+
+def _kinetic_energy(rod) -> float:
+    """Translational plus rotational kinetic energy of the PyElastica rod [K/L units]."""
+    v = rod.velocity_collection
+    w = rod.omega_collection  # body-frame angular velocities (3, N)
+    J = rod.mass_second_moment_of_inertia  # (3, 3, N), body frame
+    rot = np.einsum("in,ijn,jn->", w, J, w)
+    return float(0.5 * np.sum(rod.mass * np.sum(v * v, axis=0)) + 0.5 * rot)
 
 
 def _relax_from(alpha, N, start, settings, dt, min_time) -> dict:
@@ -89,12 +104,17 @@ def _relax_from(alpha, N, start, settings, dt, min_time) -> dict:
     t = np.float64(0.0)
     k, v = 0, np.nan
     status = "max_time"
+    trace = []  # (time, tip speed, kinetic energy): the decay that certifies a static end state
+    next_trace = 0.0
     with np.errstate(all="ignore"):
         while t < settings.max_time:
             t = stepper.step(sim, t, np.float64(dt))
             k += 1
             if k % settings.check_every == 0:
                 v = float(np.linalg.norm(rod.velocity_collection[:, -1]))
+                if t >= next_trace:
+                    trace.append((float(t), v, _kinetic_energy(rod)))
+                    next_trace += TRACE_EVERY
                 if not np.isfinite(v) or v > settings.blowup_speed:
                     status = "diverged"
                     break
@@ -102,7 +122,7 @@ def _relax_from(alpha, N, start, settings, dt, min_time) -> dict:
                     status = "static"
                     break
     return dict(N=N, alpha=alpha, status=status, tip=rod.position_collection[:, -1].tolist(), steps=k,
-                sim_time=float(t), dt=dt, cpu_s=time.process_time() - c0, wall_s=time.perf_counter() - t0,
+                sim_time=float(t), dt=dt, trace=trace, final_kinetic_energy=_kinetic_energy(rod), cpu_s=time.process_time() - c0, wall_s=time.perf_counter() - t0,
                 final_tip_speed=v, damping=settings.damping,
                 max_axial_strain=float(np.abs(rod.lengths / rod.rest_lengths - 1).max()))
 
