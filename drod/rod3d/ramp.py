@@ -175,9 +175,13 @@ def curvature_vectors(model: M.Rod3DModel, quats) -> np.ndarray:
     is the planar DER's signed curvature times e_z)."""
     t = M.tangents(quats)
     ta = np.vstack([[1.0, 0.0, 0.0], t[:-1]])
-    cr = np.cross(ta, t)
-    s = np.linalg.norm(cr, axis=1)
-    psi = np.arctan2(s, np.einsum("ij,ij->i", ta, t))
+    (ax, ay, az), (bx, by, bz) = ta.T, t.T
+    cr = np.empty_like(t)  # ta x t, written out (np.cross's generality costs more than the product)
+    cr[:, 0] = ay * bz - az * by
+    cr[:, 1] = az * bx - ax * bz
+    cr[:, 2] = ax * by - ay * bx
+    s = np.sqrt(cr[:, 0] ** 2 + cr[:, 1] ** 2 + cr[:, 2] ** 2)
+    psi = np.arctan2(s, ax * bx + ay * by + az * bz)
     with np.errstate(invalid="ignore", divide="ignore"):
         kb = np.where(s[:, None] > 0, cr * (psi / np.where(s > 0, s, 1.0))[:, None], 0.0)
     m = M.twist(model, quats)

@@ -32,6 +32,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from scipy import linalg
+from scipy.linalg import lapack
 
 from drod.quantities import check_alpha
 from drod.rod3d import model as M
@@ -193,6 +194,10 @@ def banded_stability(ab: np.ndarray, h: float, *, factor: np.ndarray | None = No
     definition of stable, as the planar DER's LDL^T pivots); otherwise it is counted from the
     eigenvalues <= 0. ``factor``: the Cholesky factor of ``ab`` if the caller has it (then ab is
     positive definite and is not factorised again)."""
+    if factor is not None:
+        lam = _lowest_eigenvalue_pd(ab, factor)
+        if lam is not None:
+            return 0, lam / h
     lam = float(linalg.eigvals_banded(ab, lower=False, select="i", select_range=(0, 0))[0] / h)
     if factor is not None:
         return 0, lam
@@ -203,6 +208,65 @@ def banded_stability(ab: np.ndarray, h: float, *, factor: np.ndarray | None = No
         pass
     index = linalg.eigvals_banded(ab, lower=False, select="v", select_range=(-np.inf, 0.0)).size
     return max(int(index), 1), lam
+
+
+# Lowest eigenvalue of a positive definite H from its Cholesky factor (inverse iteration): at most
+# EIG_ITERATIONS solves (each ~1/100 of LAPACK's banded eigenvalue call at N = 100); it stops when
+# the Rayleigh quotient's estimated remaining error, Delta_k r / (1 - r) with Delta_k its last change
+# and r = Delta_k / Delta_{k-1} the observed contraction, is below EIG_REL_TOL of it (1e-13: the
+# round-off of LAPACK's own value, eps ||H|| ~ 1e-13 against lambda ~ 1e-2). 30 solves reach that
+# where lambda_1 / lambda_2 <= 0.6 (post-buckled states: 0.1-0.45); nearly degenerate pairs (the
+# planar rod at low alpha, ratio 0.8-0.98) fall back to LAPACK.
+EIG_ITERATIONS = 30
+EIG_REL_TOL = 1e-13
+# The estimate rho is a Rayleigh quotient, so rho >= lambda_min; H - (1 - EIG_CERTIFY) rho I positive
+# definite certifies lambda_min > (1 - EIG_CERTIFY) rho: rho is the LOWEST eigenvalue, not a higher
+# one the iteration stalled at. 1e-6: far above the factorisation's round-off (~1e-13 ||H|| ~ 4e-11
+# against 1e-6 rho ~ 1e-8) and below any gap that matters (a closer pair falls back to LAPACK).
+EIG_CERTIFY = 1e-6
+
+
+def _lowest_eigenvalue_pd(ab: np.ndarray, factor: np.ndarray) -> float | None:
+    """Lowest eigenvalue of the positive definite upper banded ``ab`` (its Cholesky ``factor``
+    given) by inverse iteration from a fixed start (deterministic), certified lowest by one
+    shifted factorisation; None where it did not converge or certify (the caller then asks LAPACK)."""
+    n = ab.shape[1]
+    v = np.full(n, 1.0 / math.sqrt(n))
+    rho_prev, delta_prev = math.inf, math.inf
+    for _ in range(EIG_ITERATIONS):
+        w = _cho_solve(factor, v)
+        ww = float(w @ w)
+        rho = float(w @ v) / ww  # Rayleigh quotient of w = H^-1 v: (w.Hw)/(w.w) = (w.v)/(w.w)
+        v = w / math.sqrt(ww)
+        delta = rho_prev - rho
+        if math.isfinite(delta) and delta >= 0.0:
+            r = delta / delta_prev if math.isfinite(delta_prev) and delta_prev > 0 else 1.0
+            if delta == 0.0 or (r < 1.0 and delta * r / (1.0 - r) <= EIG_REL_TOL * rho):
+                break
+        rho_prev, delta_prev = rho, delta
+    else:
+        return None
+    if not (rho > 0.0 and math.isfinite(rho)):
+        return None
+    shifted = ab.copy()
+    shifted[-1] -= (1.0 - EIG_CERTIFY) * rho
+    return rho if _cholesky(shifted) is not None else None
+
+
+# scipy.linalg.cholesky_banded / cho_solve_banded call these LAPACK routines (dpbtrf, dpbtrs); called
+# directly they skip the wrappers' checks, a third of a relaxation's host time at N = 100. The
+# inputs are the relaxation's own finite arrays (checked once per iterate in _descend).
+def _cholesky(ab: np.ndarray) -> np.ndarray | None:
+    """Upper banded Cholesky factor of ``ab``, None where it is not positive definite."""
+    c, info = lapack.dpbtrf(ab, lower=0)
+    return c if info == 0 else None
+
+
+def _cho_solve(c: np.ndarray, b: np.ndarray) -> np.ndarray:
+    x, info = lapack.dpbtrs(c, b, lower=0)
+    if info != 0:
+        raise ValueError(f"dpbtrs: illegal argument {-info}")
+    return x
 
 
 def branch_tangent(ev: "Evaluator", q, alpha: float) -> np.ndarray | None:
@@ -250,11 +314,10 @@ def _shifted_step(ab, g, params):
     tau = 0.0
     for _ in range(40):  # 40 tenfold raises from 1e-10 x scale: far beyond any negative eigenvalue
         a = ab if tau == 0.0 else ab + np.pad(np.full((1, ab.shape[1]), tau), ((ab.shape[0] - 1, 0), (0, 0)))
-        try:
-            c = linalg.cholesky_banded(a, lower=False, check_finite=False)
-            return -linalg.cho_solve_banded((c, False), g, check_finite=False), (c if tau == 0.0 else None)
-        except linalg.LinAlgError:
-            tau = params.shift_start * scale if tau == 0.0 else 10.0 * tau
+        c = _cholesky(a)
+        if c is not None:
+            return -_cho_solve(c, g), (c if tau == 0.0 else None)
+        tau = params.shift_start * scale if tau == 0.0 else 10.0 * tau
     return None, None
 
 
@@ -357,7 +420,7 @@ def relax3d(model: M.Rod3DModel, alpha: float, quats0, *, params: Relax3DParams 
         # the branch tangent dq/dalpha = -H^-1 dg/dalpha at the end state (a ramp's predictor)
         if factor is None:  # converged at a minimum through the plain-Newton path: factorise here
             factor = linalg.cholesky_banded(ab, lower=False)
-        tangent = linalg.cho_solve_banded((factor, False), -ev.load_gradient(q))
+        tangent = _cho_solve(factor, -ev.load_gradient(q))
     res = _result(model, q, alpha, status, message, E, residual, used, index, lam, escapes, tuple(signs),
                   time.perf_counter() - t0)
     res.tangent = tangent
