@@ -279,6 +279,26 @@ def lift(a: Jet3, off: int):
 
 
 @wp.func
+def jmul_ab(a: Jet3, b: Jet3):
+    """jmul(lift(a, 0), lift(b, 3)): the product of a jet in edge A's coordinates and one in edge
+    B's. Each entry is the one jmul computes (the others add exact zeros), from blocks: a.v b.h,
+    b.v a.h on the diagonal blocks and the outer product of the gradients off them."""
+    r = Jet()
+    r.v = a.v * b.v
+    r.g = vec6d()
+    r.h = mat66d()
+    for k in range(3):
+        r.g[k] = b.v * a.g[k]
+        r.g[3 + k] = a.v * b.g[k]
+        for l in range(3):
+            r.h[k, l] = b.v * a.h[k, l]
+            r.h[3 + k, 3 + l] = a.v * b.h[k, l]
+            r.h[k, 3 + l] = a.g[k] * b.g[l]
+            r.h[3 + l, k] = a.g[k] * b.g[l]
+    return r
+
+
+@wp.func
 def local_quaternion3(qa: wp.vec4d, d: wp.vec3d, cos_half: wp.array(dtype=wp.float64),
                       sinc_half: wp.array(dtype=wp.float64), terms: int):
     """q_a (x) exp((r1, r2, 0)/2) (x) exp((0, 0, th)/2) on the jets of (r1, r2, th) = d
@@ -311,20 +331,20 @@ def local_quaternion3(qa: wp.vec4d, d: wp.vec3d, cos_half: wp.array(dtype=wp.flo
 
 
 @wp.func
-def lift_quaternion(q: JQuat3, off: int):
-    r = JQuat()
-    r.w = lift(q.w, off)
-    r.x = lift(q.x, off)
-    r.y = lift(q.y, off)
-    r.z = lift(q.z, off)
-    return r
-
-
-@wp.func
 def psi_over_sigma(u: Jet, asin_series: wp.array(dtype=wp.float64), max_u: wp.float64):
     """2 asin(sqrt(u))/sqrt(u) on jets, series below max_u (model._psi_over_sigma)."""
     if u.v < max_u:
-        return jscale(jseries(u, asin_series, asin_series.shape[0]), wp.float64(2.0))
+        # the series and its first two derivatives in u by Horner's rule on scalars, then one
+        # chain rule (model._psi_over_sigma): the same truncated series as jets of u
+        n = asin_series.shape[0]
+        f0 = asin_series[n - 1]
+        f1 = wp.float64(0.0)
+        f2 = wp.float64(0.0)
+        for k in range(n - 2, -1, -1):
+            f2 = f2 * u.v + wp.float64(2.0) * f1
+            f1 = f1 * u.v + f0
+            f0 = f0 * u.v + asin_series[k]
+        return japply(u, wp.float64(2.0) * f0, wp.float64(2.0) * f1, wp.float64(2.0) * f2)
     sq = jsqrt(u)
     return jscale(jdiv(jasin(sq), sq), wp.float64(2.0))
 
@@ -350,13 +370,13 @@ def node_terms_kernel(quats: wp.array(dtype=wp.vec4d), dq: wp.array(dtype=wp.vec
         da = dq[i - 1]
     qb = quats[i]
     db = dq[i]
-    QA = lift_quaternion(local_quaternion3(qa, da, cos_half, sinc_half, terms), 0)
-    QB = lift_quaternion(local_quaternion3(qb, db, cos_half, sinc_half, terms), 3)
+    QA = local_quaternion3(qa, da, cos_half, sinc_half, terms)
+    QB = local_quaternion3(qb, db, cos_half, sinc_half, terms)
     # Q = conj(QA) (x) QB
-    w = jadd(jadd(jadd(jmul(QA.w, QB.w), jmul(QA.x, QB.x)), jmul(QA.y, QB.y)), jmul(QA.z, QB.z))
-    x = jadd(jsub(jsub(jmul(QA.w, QB.x), jmul(QA.x, QB.w)), jmul(QA.y, QB.z)), jmul(QA.z, QB.y))
-    y = jsub(jsub(jadd(jmul(QA.w, QB.y), jmul(QA.x, QB.z)), jmul(QA.y, QB.w)), jmul(QA.z, QB.x))
-    z = jsub(jadd(jsub(jmul(QA.w, QB.z), jmul(QA.x, QB.y)), jmul(QA.y, QB.x)), jmul(QA.z, QB.w))
+    w = jadd(jadd(jadd(jmul_ab(QA.w, QB.w), jmul_ab(QA.x, QB.x)), jmul_ab(QA.y, QB.y)), jmul_ab(QA.z, QB.z))
+    x = jadd(jsub(jsub(jmul_ab(QA.w, QB.x), jmul_ab(QA.x, QB.w)), jmul_ab(QA.y, QB.z)), jmul_ab(QA.z, QB.y))
+    y = jsub(jsub(jadd(jmul_ab(QA.w, QB.y), jmul_ab(QA.x, QB.z)), jmul_ab(QA.y, QB.w)), jmul_ab(QA.z, QB.x))
+    z = jsub(jadd(jsub(jmul_ab(QA.w, QB.z), jmul_ab(QA.x, QB.y)), jmul_ab(QA.y, QB.x)), jmul_ab(QA.z, QB.w))
     if w.v < wp.float64(0.0):
         w = jscale(w, wp.float64(-1.0))
         x = jscale(x, wp.float64(-1.0))
@@ -374,7 +394,7 @@ def node_terms_kernel(quats: wp.array(dtype=wp.vec4d), dq: wp.array(dtype=wp.vec
                   wp.float64(0.5) / l)
     tw = jscale(jmul(m, m), wp.float64(0.5) * twist_stiffness / l)
     # gravity per unit alpha: its gradient is also dg/dalpha, the load direction of the tangent
-    grav = jscale(jsub(jmul(QB.y, QB.z), jmul(QB.w, QB.x)), wp.float64(2.0) * h * weights[i])
+    grav = lift(j3scale(j3sub(j3mul(QB.y, QB.z), j3mul(QB.w, QB.x)), wp.float64(2.0) * h * weights[i]), 3)
     e = jadd(jadd(bend, tw), jscale(grav, alpha))
     out_e[i] = e.v
     out_g[i] = e.g

@@ -302,7 +302,17 @@ def _local_quaternion(qa, coords, terms: int = len(_COS_HALF)):
 def _psi_over_sigma(u):
     """Jet of psi/sigma = 2 asin(sqrt(u))/sqrt(u) (eq. (3)), series below _ASIN_SERIES_MAX_U."""
     small = u.v < _ASIN_SERIES_MAX_U
-    ser = 2.0 * J.series(u, _ASIN_SERIES)
+    # the series and its first two derivatives by Horner's rule on the values, then one chain rule
+    # (the kernel's psi_over_sigma, operation for operation)
+    c = _ASIN_SERIES
+    f0 = np.full(u.v.shape, c[-1])
+    f1 = np.zeros(u.v.shape)
+    f2 = np.zeros(u.v.shape)
+    for ck in reversed(c[:-1]):
+        f2 = f2 * u.v + 2.0 * f1
+        f1 = f1 * u.v + f0
+        f0 = f0 * u.v + ck
+    ser = u.apply(2.0 * f0, 2.0 * f1, 2.0 * f2)
     if np.all(small):
         return ser
     V = u.g.shape[1]
