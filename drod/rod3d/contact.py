@@ -15,6 +15,7 @@ windings side by side; drod's planar model and this 3D rod both ignore that.
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -49,6 +50,15 @@ def segment_distances(p0, p1, q0, q1) -> np.ndarray:
     return np.sqrt(np.einsum("ij,ij->i", diff, diff))
 
 
+@functools.lru_cache(maxsize=64)
+def _pairs(N: int, k: int):
+    """np.triu_indices(N, k), cached (a ramp asks for the same few a few hundred times)."""
+    i, j = np.triu_indices(N, k=k)
+    i.setflags(write=False)
+    j.setflags(write=False)
+    return i, j
+
+
 def min_distance(nodes, *, diameter: float = DEFAULT_DIAMETER) -> float:
     """Smallest distance between non-neighbouring edges of the centreline ``nodes`` (N+1, 3) [L],
     in filament diameters (inf if no pair is far enough apart along the rod). Below 1 the
@@ -69,7 +79,7 @@ def min_distance(nodes, *, diameter: float = DEFAULT_DIAMETER) -> float:
     gap = int(math.ceil(window / h - 1e-12)) + 1
     if gap >= N:
         return math.inf
-    i, j = np.triu_indices(N, k=max(gap, 2))
+    i, j = _pairs(N, max(gap, 2))
     if i.size == 0:
         return math.inf
     # Only pairs that can hold the minimum get the exact segment distance: every point of an edge

@@ -40,16 +40,21 @@ class Workspace:
         self.out_ga = wp.zeros(N, dtype=K.vec6d, device=DEVICE)
         self.clamp = wp.vec4d(*[float(c) for c in M.CLAMP_QUATERNION])
         self.commands: dict = {}  # recorded launches of node_terms_kernel, by series length
+        # numpy views of the CPU arrays (shared memory): inputs are copied in and outputs out
+        # without a Warp conversion per launch
+        self.np_quats = self.quats.numpy()
+        self.np_dq = self.dq.numpy()
+        self.np_out = (self.out_e.numpy(), self.out_g.numpy(), self.out_h.numpy(), self.out_ga.numpy())
 
     def node_terms(self, quats: np.ndarray, alpha: float, dq: np.ndarray | None = None):
         """(values (N,), gradients (N, 6), Hessians (N, 6, 6)) of the node terms at ``quats`` (N, 4)
         moved by ``dq`` (N, 3) (default zero): drod.rod3d.model.node_jets' twin."""
         m = self.model
-        self.quats.assign(np.ascontiguousarray(quats, dtype=np.float64))
+        self.np_quats[...] = np.asarray(quats, dtype=np.float64).reshape(m.segments, 4)
         if dq is None:
-            self.dq.zero_()
+            self.np_dq[...] = 0.0
         else:
-            self.dq.assign(np.ascontiguousarray(np.asarray(dq, dtype=np.float64).reshape(m.segments, 3)))
+            self.np_dq[...] = np.asarray(dq, dtype=np.float64).reshape(m.segments, 3)
         terms = M.CENTRED_TERMS if dq is None else len(M._COS_HALF)
         cmd = self.commands.get(terms)
         if cmd is None:
@@ -63,12 +68,12 @@ class Workspace:
                         self.out_ga], record_cmd=True)
         cmd.set_param_at_index(_ALPHA_INDEX, float(alpha))
         cmd.launch()
-        return self.out_e.numpy().copy(), self.out_g.numpy().copy(), self.out_h.numpy().copy()
+        return self.np_out[0].copy(), self.np_out[1].copy(), self.np_out[2].copy()
 
     def node_terms_alpha(self, quats: np.ndarray, alpha: float, dq: np.ndarray | None = None):
         """:meth:`node_terms` plus the local gradients of gravity per unit alpha (N, 6) (dg/dalpha)."""
         e, g, h = self.node_terms(quats, alpha, dq)
-        return e, g, h, self.out_ga.numpy().copy()
+        return e, g, h, self.np_out[3].copy()
 
 
 _CACHE: dict = {}
