@@ -1,14 +1,15 @@
 """Benchmark: the 3D ramp of n = 2 (N = 100) from alpha = 0 to 250 and back against the planar ramp on
 the same path (issue 23's target: <= 20x), interleaved in one process, CPU time beside wall time.
 
-Two levels, each timed --repeats times in turn (planar, 3D, planar, 3D, ...), medians reported:
+Two levels, timed in turn (planar, 3D, planar, 3D, ...), medians reported: the solvers --repeats
+times, the commands --cli-repeats times (each ~10 s of CPU):
   * solver: drod.ramp.run_ramp (planar DER, its defaults) against drod.rod3d.ramp.run_ramp3d;
   * command: ``drod ramp`` on the two scenarios (the planar one without its reference check, so
     that both do the same work: ramp, events, recording, figure) into temporary directories.
 Writes results/rod3d/bench.md and bench.json (with the machine's load average) and prints the
 markdown.
 
-    python tools/bench_rod3d.py [--repeats 3] [--out results/rod3d]
+    python tools/bench_rod3d.py [--repeats 5] [--cli-repeats 3] [--out results/rod3d]
 """
 
 from __future__ import annotations
@@ -54,7 +55,8 @@ def timed(fn):
 
 def main_() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--cli-repeats", type=int, default=3)
     ap.add_argument("--out", default="results/rod3d")
     args = ap.parse_args()
     load0 = os.getloadavg()
@@ -80,6 +82,8 @@ def main_() -> int:
                                                                      for e in res3.events],
                           "relaxations": res3.relaxations, "iterations": res3.iterations,
                           "status": res3.status}
+            if r >= args.cli_repeats:
+                continue
             for model, key in (("planar", "planar_cli"), ("3d", "rod3d_cli")):
                 out = Path(tmp) / f"out-{model}-{r}"
                 with contextlib.redirect_stdout(io.StringIO()):
@@ -96,7 +100,7 @@ def main_() -> int:
     lines = [
         "# 3D ramp against the planar ramp (n = 2, N = 100, alpha 0 -> 250 -> 0, step 2)", "",
         "`python tools/bench_rod3d.py` (interleaved, median of "
-        f"{args.repeats}; {platform.processor() or platform.machine()}, {os.cpu_count()} cores, load average "
+        f"{args.repeats} solver and {args.cli_repeats} command rounds; {platform.processor() or platform.machine()}, {os.cpu_count()} cores, load average "
         f"{load0[0]:.1f} before / {load1[0]:.1f} after: a shared, loaded machine)", "",
         "| run | wall [s] | CPU [s] |", "|---|---|---|",
     ]
@@ -105,7 +109,8 @@ def main_() -> int:
                      ("rod3d_cli", "`drod ramp` 3D (events, recording, figure)")):
         lines.append(f"| {label} | {med[k][0]:.2f} | {med[k][1]:.2f} |")
     lines += ["", f"3D / planar, median of per-round ratios: solver {ratio_solver:.1f}x CPU ({ratio_solver_w:.1f}x wall), "
-              f"command {ratio_cli:.1f}x CPU ({ratio_cli_w:.1f}x wall); issue 23's target <= 20x.", "",
+              f"command {ratio_cli:.1f}x CPU ({ratio_cli_w:.1f}x wall); issue 23's target <= 20x: "
+              f"{'met' if max(ratio_solver, ratio_cli) <= 20 else 'NOT met'}.", "",
               f"Planar: {info['planar']['equilibria']} equilibria, jumps at alpha = "
               f"{', '.join(f'{a:.4f}' for a in info['planar']['jump_alphas'])}.",
               f"3D: {info['3d']['equilibria']} equilibria, {info['3d']['relaxations']} relaxations, "
