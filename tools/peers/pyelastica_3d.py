@@ -6,15 +6,22 @@ EA/EI = 1e6, inflated rotational inertia; every value and its reason there), wit
 set to nu so that its torsional stiffness G J = EI / (1 + nu) is drod's. A dynamic relaxation from
 the symmetric planar state would sit on the saddle for a long time before the out-of-plane mode
 grows, so PyElastica starts from drod's 3D equilibrium at N = 100 (interpolated to its nodes and
-elements), with the full load from t = 0, damped at critical damping of the 3D state's slowest
-mode (2 sqrt(lambda_min), lambda_min from drod's Hessian), and runs until its tip speed is below
-1e-6 after at least ``--min-time`` time units: it relaxes to its own equilibrium near the start.
+elements), with the full load from t = 0, damped at ``--damping-factor`` times the critical damping
+of the 3D state's slowest mode (2 sqrt(lambda_min), lambda_min from drod's Hessian), and runs until
+its tip speed is below 1e-6 after at least ``--min-time`` time units: it relaxes to its own
+equilibrium near the start. The kinetic energy is traced every 0.25 time units (JSON) and its
+decay shown beside the status: a static end state is one whose kinetic energy has decayed by
+orders of magnitude, not one the run merely stopped in. Damping: at factor 1 (critical for the
+slowest mode) the kinetic energy of the alpha = 80 and 100 states grows again after t ~ 1.5 while
+the tip is nearly still, and the run diverges or keeps oscillating whatever the time step (N = 40
+at 0.29-0.9 of the stability limit, N = 80 to t = 40); at factor 4 it decays by ten orders of
+magnitude by t ~ 3 (results/rod3d/pyelastica.md): factor 4 is PyElastica's best setting here.
 The tips (PyElastica's finest N against drod's N = 200) are compared with the sum of both codes'
 errors: drod's at N = 200 from N = 100 and 200 (second order: |tip_100 - tip_200| / 3),
 PyElastica's from its two resolutions (the same rule) plus its extensibility error (~1.5e-4 at
 EA/EI = 1e6, pyelastica_scene.py).
 
-    python tools/peers/pyelastica_3d.py [--alphas 60 100] [--N 50 100]   # results/rod3d/pyelastica.md
+    python tools/peers/pyelastica_3d.py --alphas 60 100 --N 40 80 --damping-factor 4   # results/rod3d/pyelastica.md
 """
 
 from __future__ import annotations
@@ -48,7 +55,7 @@ def drod_state(alpha: float, N: int):
 
 
 def run_pe(alpha: float, N: int, start, *, min_time: float, max_time: float, dt_factor: float | None = None,
-           damping_factor: float = 1.0) -> dict:
+           damping_factor: float = 4.0) -> dict:
     settings = dataclasses.replace(S.PyElasticaSettings(), poisson_ratio=NU, ramp_time=0.0,
                                    damping=damping_factor * 2.0 * np.sqrt(max(start.min_eigenvalue, 1e-2)),
                                    max_time=max_time)
@@ -130,16 +137,22 @@ def _relax_from(alpha, N, start, settings, dt, min_time) -> dict:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--alphas", type=float, nargs="+", default=[60.0, 100.0])
-    ap.add_argument("--N", type=int, nargs="+", default=[50, 100])
+    ap.add_argument("--N", type=int, nargs="+", default=[40, 80])
     ap.add_argument("--min-time", type=float, default=3.0)
     ap.add_argument("--max-time", type=float, default=40.0)
+    ap.add_argument("--dt-factor", type=float, default=None,
+                    help="time step as a fraction of the measured stability limit (default: the scene's 0.9)")
+    ap.add_argument("--damping-factor", type=float, default=4.0,
+                    help="damping as a multiple of 2 sqrt(lambda_min), critical for the slowest mode (4: see above)")
+    ap.add_argument("--name", default="pyelastica", help="basename of the .md / .json written into --out")
     ap.add_argument("--out", default="results/rod3d")
     args = ap.parse_args()
     rows = []
+    cmd = "python tools/peers/pyelastica_3d.py " + " ".join(sys.argv[1:])
     lines = ["# PyElastica against drod's 3D rod (n = 2, nu = 0.35, post-buckled states)", "",
-             f"`python tools/peers/pyelastica_3d.py --alphas {' '.join(f'{a:g}' for a in args.alphas)} "
-             f"--N {' '.join(str(n) for n in args.N)}`", "",
-             "| alpha | code | N | tip x | tip y | tip z | status | CPU [s] |", "|---|---|---|---|---|---|---|---|"]
+             f"`{cmd.strip()}`", "",
+             "| alpha | code | N | tip x | tip y | tip z | status | sim. time | kinetic energy: max after t = 1 -> end "
+             "| CPU [s] |", "|---|---|---|---|---|---|---|---|---|---|"]
     for alpha in args.alphas:
         d100, d200 = drod_state(alpha, 100), drod_state(alpha, 200)
         tips = {100: np.array([d100.tip_x, d100.tip_y, d100.tip_z]), 200: np.array([d200.tip_x, d200.tip_y, d200.tip_z])}
@@ -147,26 +160,40 @@ def main() -> int:
         drod_err = float(np.linalg.norm(tips[100] - tips[200]) / 3.0)
         for N in (100, 200):
             lines.append(f"| {alpha:g} | drod 3D | {N} | {tips[N][0]:.6f} | {tips[N][1]:.6f} | {tips[N][2]:.6f} | "
-                         "converged | |")
-        pe = [run_pe(alpha, N, d100, min_time=args.min_time, max_time=args.max_time) for N in args.N]
+                         f"converged (lambda_min {(d100 if N == 100 else d200).min_eigenvalue:.3f}) | | | |")
+        pe = [run_pe(alpha, N, d100, min_time=args.min_time, max_time=args.max_time, dt_factor=args.dt_factor,
+                     damping_factor=args.damping_factor) for N in args.N]
         for p in pe:
+            late = [ke for t, _, ke in p["trace"] if t >= 1.0]
+            ke = f"{max(late):.1e} -> {p['final_kinetic_energy']:.1e}" if late else ""
             lines.append(f"| {alpha:g} | PyElastica | {p['N']} | {p['tip'][0]:.6f} | {p['tip'][1]:.6f} | "
-                         f"{p['tip'][2]:.6f} | {p['status']} | {p['cpu_s']:.1f} |")
+                         f"{p['tip'][2]:.6f} | {p['status']} | {p['sim_time']:.1f} | {ke} | {p['cpu_s']:.1f} |")
+        static = [p for p in pe if p["status"] == "static"]
         # PyElastica's error at its finest N: its mesh part (second order with the midpoint clamp:
         # successive difference / 3) plus its extensibility part ~1.5e-4 at EA/EI = 1e6
         # (pyelastica_scene.py); with one N only the latter is known
         pe_err = (float(np.linalg.norm(np.array(pe[-1]["tip"]) - np.array(pe[-2]["tip"]))) / 3.0 + 1.5e-4
                   if len(pe) > 1 else 1.5e-4)
         diff = float(np.linalg.norm(np.array(pe[-1]["tip"]) - tips[200]))
-        rows.append(dict(alpha=alpha, drod_tips={k: v.tolist() for k, v in tips.items()}, pyelastica=pe,
-                         drod_error=drod_err, pyelastica_error=pe_err, tip_difference=diff))
-        lines.append(f"| {alpha:g} | difference (PyElastica N = {pe[-1]['N']} vs drod N = 200) | | "
-                     f"{diff:.2e} | | | within {drod_err + pe_err:.2e} (drod {drod_err:.1e} + PyElastica "
-                     f"{pe_err:.1e})? {'yes' if diff <= drod_err + pe_err else 'NO'} | |")
+        ok = len(static) == len(pe)
+        rows.append(dict(alpha=alpha, drod_tips={k: v.tolist() for k, v in tips.items()},
+                         drod_min_eigenvalue={100: d100.min_eigenvalue, 200: d200.min_eigenvalue}, pyelastica=pe,
+                         drod_error=drod_err, pyelastica_error=pe_err, tip_difference=diff, all_static=ok))
+        if ok:
+            lines.append(f"| {alpha:g} | difference (PyElastica N = {pe[-1]['N']} vs drod N = 200) | | "
+                         f"{diff:.2e} | | | within {drod_err + pe_err:.2e} (drod {drod_err:.1e} + PyElastica "
+                         f"{pe_err:.1e})? {'yes' if diff <= drod_err + pe_err else 'NO'} | | | |")
+        else:
+            lines.append(f"| {alpha:g} | no comparison: PyElastica not static at every N | | | | | | | | |")
+    lines += ["", "drod's error: |tip(100) - tip(200)| / 3 (second order). PyElastica's: |tip(N1) - tip(N2)| / 3 "
+              "plus 1.5e-4 for its extensibility at EA/EI = 1e6 (tools/peers/pyelastica_scene.py). Static: tip "
+              "speed < 1e-6 after t = 3; the kinetic-energy column is its largest value after t = 1 and its end "
+              "value (the JSON has the trace every 0.25 time units). Why the damping is 4x critical: "
+              "pyelastica-damping.md."]
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "pyelastica.md").write_text("\n".join(lines) + "\n")
-    (out / "pyelastica.json").write_text(json.dumps(rows, indent=2) + "\n")
+    (out / f"{args.name}.md").write_text("\n".join(lines) + "\n")
+    (out / f"{args.name}.json").write_text(json.dumps(rows, indent=2, default=float) + "\n")
     print("\n".join(lines))
     return 0
 
