@@ -133,7 +133,8 @@ def test_cli_3d_ramp_writes_its_files(tmp_path):
     assert {"bracket", "landing", "mirror", "direction", "alpha"} <= set(jumps[0])
     head = (out / "equilibria.csv").read_text().splitlines()[0].split(",")
     assert "tip_z" in head and "min_distance_d" in head and "passes_through" in head
-    assert main(["ramp", str(scen), "--out", str(out), "--resume", "--quiet"]) == 2
+    # a finished run has nothing to resume (as for a planar ramp)
+    assert main(["ramp", str(scen), "--out", str(out), "--resume", "--quiet"]) == 0
     # the recording holds the 3D view and the out-of-plane scalars, one rod per equilibrium
     from rerun.chunk import RrdReader
 
@@ -142,3 +143,44 @@ def test_cli_3d_ramp_writes_its_files(tmp_path):
         paths[chunk.entity_path] = paths.get(chunk.entity_path, 0) + 1
     for entity in ("/world/rod", "/world/rest_plane", "/scalars/tip_z", "/scalars/max_twist", "/events/jumps"):
         assert entity in paths, (entity, sorted(paths))
+
+
+def test_interrupted_3d_ramp_resumes_to_the_same_result(tmp_path, monkeypatch):
+    """A 3D ramp interrupted past its bifurcation (Ctrl-C between a CSV row and its checkpoint)
+    and resumed writes the rows and events of the uninterrupted run, bit for bit but timings."""
+    import csv
+
+    import drod.rod3d.ramp as api
+    from helpers import InterruptAfter
+
+    scen = tmp_path / "s.toml"
+    scen.write_text('name = "r3"\n[rod]\nn = 2\nsegments = 40\nmodel = "3d"\n[load]\npath = [0.0, 60.0, 0.0]\n'
+                    'step = 4.0\n[output]\nrerun = false\nfigures = false\n')
+    full, out = tmp_path / "full", tmp_path / "out"
+    assert main(["ramp", str(scen), "--out", str(full), "--quiet"]) == 0
+    full_rows = list(csv.DictReader((full / "equilibria.csv").open()))
+    real = api.run_ramp3d
+    stop = InterruptAfter(2 * len(full_rows) // 3)
+    monkeypatch.setattr(api, "run_ramp3d", lambda *a, observers=(), **kw: real(*a, observers=list(observers) + [stop],
+                                                                              **kw))
+    assert main(["ramp", str(scen), "--out", str(out), "--quiet"]) == 130
+    assert len(list(csv.DictReader((out / "equilibria.csv").open()))) == stop.after  # each row written as obtained
+    assert not (out / "summary.json").exists()
+    assert len(json.loads((out / "jumps.json").read_text())) == 1  # interrupted past the bifurcation
+    monkeypatch.setattr(api, "run_ramp3d", real)
+    assert main(["ramp", str(scen), "--out", str(out), "--resume", "--quiet"]) == 0
+    rows = list(csv.DictReader((out / "equilibria.csv").open()))
+    untimed = lambda rs: [{k: v for k, v in r.items() if k != "wall_s"} for r in rs]  # noqa: E731
+    assert untimed(rows) == untimed(full_rows)
+
+    def untimed_events(path):
+        events = json.loads(path.read_text())
+        for e in events:
+            for side in ("before", "landing"):
+                e[side].pop("wall_s")
+        return events
+
+    events = untimed_events(out / "jumps.json")
+    assert events == untimed_events(full / "jumps.json") and len(events) == 1
+    a, b = (json.loads((d / "summary.json").read_text())["totals"] for d in (out, full))
+    assert a == b  # a resumed run counts what the uninterrupted one does

@@ -44,8 +44,8 @@ from drod.rod3d import contact
 from drod.rod3d import model as M
 from drod.rod3d.relax import Evaluator, Relax3DParams, branch_tangent, lowest_mode, relax3d
 
-__all__ = ["Ramp3DParams", "Record3D", "Event3D", "Ramp3DResult", "run_ramp3d", "RECORD3D_KEYS",
-           "curvature_vectors", "EVENT_KINDS"]
+__all__ = ["Ramp3DParams", "Record3D", "Event3D", "Ramp3DResult", "Ramp3DState", "run_ramp3d", "RECORD3D_KEYS",
+           "curvature_vectors", "EVENT_KINDS", "record_from_row"]
 
 EVENT_KINDS = ("out-of-plane bifurcation", "bifurcation", "fold")
 
@@ -164,9 +164,36 @@ class Ramp3DResult:
         return self.status == "completed"
 
 
+@dataclass
+class Ramp3DState:
+    """The ramp's loop state after an accepted equilibrium: all a resumed run needs to continue
+    bit for bit (drod.rod3d.output writes it to checkpoint.npz). ``record`` the last accepted
+    equilibrium (with its frames), ``tangent`` its dq/dalpha (3N,) or None, ``prev`` (alpha,
+    tangent) of the one before it on the same branch (the second-order predictor) or None,
+    ``leg`` and ``step`` where the loop stands, and the run's counts so far."""
+
+    leg: int
+    step: float
+    record: Record3D
+    tangent: np.ndarray | None
+    prev: tuple | None
+    n_records: int
+    n_events: int
+    relaxations: int
+    iterations: int
+
+
+def record_from_row(row: dict, quats, model: M.Rod3DModel) -> Record3D:
+    """A Record3D from its row (RECORD3D_KEYS; the CSV's or a checkpoint's) and its frames (N, 4)."""
+    kw = {k: row[k] for k in RECORD3D_KEYS}
+    q = M._check_quats(model, quats).copy()
+    return Record3D(**kw, quats=q, nodes=M.nodes(model, q))
+
+
 class Ramp3DObserver(Protocol):
     def on_equilibrium(self, record: Record3D, model: M.Rod3DModel) -> None: ...
     def on_jump(self, event: Event3D, model: M.Rod3DModel) -> None: ...
+    # optional: ``on_state(state: Ramp3DState, model)`` after each accepted equilibrium (checkpoints)
 
 
 def curvature_vectors(model: M.Rod3DModel, quats) -> np.ndarray:
@@ -203,6 +230,8 @@ class _Run:
         self.events: list[Event3D] = []
         self.relaxations = 0
         self.iterations = 0
+        self.index0 = 0  # records before this part of the run (a resumed run's)
+        self.events0 = 0
 
     def relax(self, alpha, q, escape=False):
         if self.relaxations >= self.params.max_relaxations:
@@ -218,7 +247,7 @@ class _Run:
 
     def record(self, r, direction) -> Record3D:
         md = contact.min_distance(r.nodes, diameter=self.params.diameter)
-        rec = Record3D(index=len(self.records), alpha=r.alpha, direction=direction, tip_x=float(r.tip[0]),
+        rec = Record3D(index=self.index0 + len(self.records), alpha=r.alpha, direction=direction, tip_x=float(r.tip[0]),
                        tip_y=float(r.tip[1]), tip_z=float(r.tip[2]), max_out_of_plane=r.max_out_of_plane,
                        max_twist=r.max_twist, energy=r.energy, residual=r.residual, iterations=r.iterations,
                        status=r.status, stable=r.stable, min_eigenvalue=r.min_eigenvalue, min_distance_d=md,
@@ -228,15 +257,32 @@ class _Run:
             ob.on_equilibrium(rec, self.model)
         return rec
 
+    def checkpoint(self, leg, step, cur, tangent, prev) -> None:
+        state = None
+        for ob in self.observers:
+            hook = getattr(ob, "on_state", None)
+            if callable(hook):
+                if state is None:
+                    state = Ramp3DState(leg=leg, step=step, record=cur, tangent=tangent, prev=prev,
+                                        n_records=self.index0 + len(self.records),
+                                        n_events=self.events0 + len(self.events), relaxations=self.relaxations,
+                                        iterations=self.iterations)
+                hook(state, self.model)
+
 
 class _Failed(Exception):
     pass
 
 
 def run_ramp3d(n, segments, params: Ramp3DParams, *, relax_params: Relax3DParams | None = None,
-               observers: Sequence = (), allow_coarse: bool = False) -> Ramp3DResult:
+               observers: Sequence = (), allow_coarse: bool = False,
+               resume: Ramp3DState | None = None) -> Ramp3DResult:
     """Ramp the 3D rod of ``n`` windings and ``segments`` edges along ``params.path`` (see module).
-    Observers get ``on_equilibrium(record, model)`` and ``on_jump(event, model)``."""
+    Observers get ``on_equilibrium(record, model)`` and ``on_jump(event, model)``, and, if they
+    have it, ``on_state(state, model)`` after each accepted equilibrium. ``resume``: continue from
+    such a state (of the same scenario and numerics: the caller checks) exactly as the
+    uninterrupted run would; the result then holds the records and events of this part, and its
+    ``relaxations`` / ``iterations`` count the whole run."""
     n = check_n(n)
     segments = check_segments(segments)
     if not allow_coarse:
@@ -256,18 +302,28 @@ def run_ramp3d(n, segments, params: Ramp3DParams, *, relax_params: Relax3DParams
                             time.process_time() - c0, run.relaxations, run.iterations)
 
     try:
-        r = run.relax(0.0, M.rest_state(model))
-        if not (r.success and r.stable):
-            return result("failed", f"the rest shape did not relax to a stable equilibrium: {r.message}")
-        cur = run.record(r, "up")
-        cur_tangent = r.tangent
-        prev = None  # (alpha, tangent) of the accepted state before cur on the same branch
         path = params.path
-        for leg in range(len(path) - 1):
+        if resume is None:
+            r = run.relax(0.0, M.rest_state(model))
+            if not (r.success and r.stable):
+                return result("failed", f"the rest shape did not relax to a stable equilibrium: {r.message}")
+            cur = run.record(r, "up")
+            cur_tangent = r.tangent
+            prev = None  # (alpha, tangent) of the accepted state before cur on the same branch
+            first_leg, first_step = 0, params.step
+            run.checkpoint(0, params.step, cur, cur_tangent, prev)
+        else:
+            if not (0 <= resume.leg < len(path) - 1):
+                raise ValueError(f"resume state's leg {resume.leg} is not a leg of the path {list(path)}")
+            cur, cur_tangent, prev = resume.record, resume.tangent, resume.prev
+            first_leg, first_step = resume.leg, resume.step
+            run.index0, run.events0 = resume.n_records, resume.n_events
+            run.relaxations, run.iterations = resume.relaxations, resume.iterations
+        for leg in range(first_leg, len(path) - 1):
             direction = _direction(path, leg)
             end = path[leg + 1]
             sign = 1.0 if end > cur.alpha else -1.0
-            step = params.step
+            step = first_step if leg == first_leg else params.step
             while (end - cur.alpha) * sign > 0:
                 loc = params.fold_tol * max(abs(cur.alpha), 1.0)
                 t = cur_tangent if cur_tangent is not None else run.tangent(cur.quats, cur.alpha)
@@ -290,6 +346,7 @@ def run_ramp3d(n, segments, params: Ramp3DParams, *, relax_params: Relax3DParams
                     cur = run.record(rr, direction)
                     cur_tangent = rr.tangent
                     step = min(params.step, step * params.growth)
+                    run.checkpoint(leg, step, cur, cur_tangent, prev)
                     continue
                 if abs(a - cur.alpha) > loc:
                     step = 0.5 * abs(a - cur.alpha)
@@ -320,7 +377,8 @@ def run_ramp3d(n, segments, params: Ramp3DParams, *, relax_params: Relax3DParams
                 cur_tangent = land.tangent
                 prev = None
                 step = params.step
+                run.checkpoint(leg, step, cur, cur_tangent, prev)
     except _Failed as exc:
         return result("failed", str(exc))
-    return result("completed", f"ramped {len(params.path) - 1} legs: {len(run.records)} equilibria, "
-                  f"{len(run.events)} events")
+    return result("completed", f"ramped {len(params.path) - 1} legs: {run.index0 + len(run.records)} equilibria, "
+                  f"{run.events0 + len(run.events)} events")
