@@ -174,12 +174,23 @@ class Rod3DModel:
 # ----------------------------------------------------------------------------- quaternions (plain)
 def _qmul(a, b):
     """Hamilton product of quaternion arrays (..., 4)."""
-    w1, x1, y1, z1 = np.moveaxis(a, -1, 0)
-    w2, x2, y2, z2 = np.moveaxis(b, -1, 0)
-    return np.stack([w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
-                     w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-                     w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
-                     w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2], axis=-1)
+    a, b = np.asarray(a), np.asarray(b)
+    if a.ndim != 2 or b.ndim != 2:
+        w1, x1, y1, z1 = np.moveaxis(a, -1, 0)
+        w2, x2, y2, z2 = np.moveaxis(b, -1, 0)
+        return np.stack([w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
+                         w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+                         w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+                         w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2], axis=-1)
+    # (M, 4) arrays, the relaxation's case: the same arithmetic into one preallocated array
+    w1, x1, y1, z1 = a.T
+    w2, x2, y2, z2 = b.T
+    out = np.empty((max(a.shape[0], b.shape[0]), 4))
+    out[:, 0] = w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2
+    out[:, 1] = w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2
+    out[:, 2] = w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2
+    out[:, 3] = w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2
+    return out
 
 
 def _check_quats(model: Rod3DModel, quats) -> np.ndarray:
@@ -223,8 +234,16 @@ def frames(quats) -> np.ndarray:
 
 
 def tangents(quats) -> np.ndarray:
-    """(N, 3) unit tangents d3 of the frames."""
-    return frames(quats)[:, :, 2]
+    """(N, 3) unit tangents d3 of the frames (the third column of :func:`frames`, computed alone)."""
+    q = np.asarray(quats, dtype=np.float64)
+    if q.ndim != 2:
+        return frames(q)[:, :, 2]
+    w, x, y, z = q.T
+    out = np.empty((q.shape[0], 3))
+    out[:, 0] = 2 * (x * z + w * y)
+    out[:, 1] = 2 * (y * z - w * x)
+    out[:, 2] = 1 - 2 * (x * x + y * y)
+    return out
 
 
 def nodes(model: Rod3DModel, quats) -> np.ndarray:
@@ -239,7 +258,12 @@ def apply_step(model: Rod3DModel, quats, dq) -> np.ndarray:
     """(N, 4) the frames moved by the local coordinates ``dq`` (N, 3) = (rho1, rho2, theta) per edge:
     q <- q exp((rho1, rho2, 0)/2) exp((0, 0, theta)/2) (body frame), renormalised. The result is the
     new centre of the chart (time-parallel transport)."""
-    q = _check_quats(model, quats)
+    return _apply_step(model, _check_quats(model, quats), dq)
+
+
+def _apply_step(model: Rod3DModel, q: np.ndarray, dq) -> np.ndarray:
+    """:func:`apply_step` on frames already checked (unit quaternions (N, 4): the relaxation's own
+    iterates, each the normalised output of this function)."""
     dq = np.asarray(dq, dtype=np.float64).reshape(model.segments, 3)
     r = np.hypot(dq[:, 0], dq[:, 1])
     qr = np.zeros((model.segments, 4))
@@ -278,7 +302,17 @@ def _local_quaternion(qa, coords, terms: int = len(_COS_HALF)):
 def _psi_over_sigma(u):
     """Jet of psi/sigma = 2 asin(sqrt(u))/sqrt(u) (eq. (3)), series below _ASIN_SERIES_MAX_U."""
     small = u.v < _ASIN_SERIES_MAX_U
-    ser = 2.0 * J.series(u, _ASIN_SERIES)
+    # the series and its first two derivatives by Horner's rule on the values, then one chain rule
+    # (the kernel's psi_over_sigma, operation for operation)
+    c = _ASIN_SERIES
+    f0 = np.full(u.v.shape, c[-1])
+    f1 = np.zeros(u.v.shape)
+    f2 = np.zeros(u.v.shape)
+    for ck in reversed(c[:-1]):
+        f2 = f2 * u.v + 2.0 * f1
+        f1 = f1 * u.v + f0
+        f0 = f0 * u.v + ck
+    ser = u.apply(2.0 * f0, 2.0 * f1, 2.0 * f2)
     if np.all(small):
         return ser
     V = u.g.shape[1]
@@ -351,8 +385,22 @@ def node_terms(model: Rod3DModel, quats, alpha: float) -> dict:
 
 
 def twist(model: Rod3DModel, quats) -> np.ndarray:
-    """(N,) material twist m_i [rad] between edge i-1 (the clamp for i = 0) and edge i."""
-    return node_terms(model, quats, 0.0)["m"]
+    """(N,) material twist m_i [rad] between edge i-1 (the clamp for i = 0) and edge i.
+
+    Plain numpy, without jets: the same operations as :func:`_node_jets`' values at the chart's
+    centre (there the local quaternions equal the frames exactly, and z/w is z * (1/w) as the jets
+    divide), so it equals ``node_terms(...)["m"]`` bit for bit at a twentieth of the cost (the
+    ramps call it twice per load step)."""
+    q = _check_quats(model, quats)
+    qa = np.vstack([CLAMP_QUATERNION[None, :], q[:-1]])
+    aw, ax, ay, az = qa.T
+    bw, bx, by, bz = q.T
+    # Q = conj(q_A) (x) q_B, w >= 0 (eq. (3))
+    w = aw * bw + ax * bx + ay * by + az * bz
+    z = aw * bz - ax * by + ay * bx - az * bw
+    sign = np.where(w < 0.0, -1.0, 1.0)
+    w, z = w * sign, z * sign
+    return np.arctan(z * (1.0 / w)) * 2.0
 
 
 def turning_angles(model: Rod3DModel, quats) -> np.ndarray:
@@ -393,15 +441,32 @@ def assemble_banded(model: Rod3DModel, local_h: np.ndarray) -> np.ndarray:
     solveh_banded / eigvals_banded layout)."""
     N = model.segments
     u = BANDWIDTH
-    ab = np.zeros((u + 1, 3 * N))
-    base = 3 * (np.arange(N) - 1)  # global index of the stencil's local coordinate 0
-    for a in range(6):
-        for b in range(a, 6):
-            # node 0: the clamp's coordinates (a < 3) are not unknowns
-            k0 = 1 if a < 3 else 0
-            # for one (a, b) the columns base + b of different stencils are distinct: plain +=
-            ab[u + a - b, base[k0:] + b] += local_h[k0:, a, b]
-    return ab
+    src, dst = _banded_scatter(N)
+    # one scatter-add of the upper triangles of all stencils (np.bincount sums in index order)
+    ab = np.bincount(dst, weights=np.asarray(local_h).reshape(-1)[src], minlength=(u + 1) * 3 * N)
+    return ab.reshape(u + 1, 3 * N)
+
+
+_SCATTER: dict = {}
+
+
+def _banded_scatter(N: int):
+    """(src, dst): flat indices into local Hessians (N, 6, 6) and into the banded (6, 3N) array of
+    every upper-triangle entry (a <= b) of every stencil, node 0's clamp rows (a < 3) left out."""
+    out = _SCATTER.get(N)
+    if out is None:
+        u = BANDWIDTH
+        src, dst = [], []
+        base = 3 * (np.arange(N) - 1)  # global index of the stencil's local coordinate 0
+        for a in range(6):
+            for b in range(a, 6):
+                k = np.arange(1 if a < 3 else 0, N)  # node 0: the clamp's coordinates are not unknowns
+                src.append(k * 36 + a * 6 + b)
+                dst.append((u + a - b) * 3 * N + base[k] + b)
+        out = _SCATTER[N] = (np.concatenate(src), np.concatenate(dst))
+        if len(_SCATTER) > 16:
+            _SCATTER.pop(next(iter(_SCATTER)))
+    return out
 
 
 def gradient(model: Rod3DModel, quats, alpha: float, dq=None) -> np.ndarray:

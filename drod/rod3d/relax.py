@@ -32,6 +32,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from scipy import linalg
+from scipy.linalg import lapack
 
 from drod.quantities import check_alpha
 from drod.rod3d import model as M
@@ -187,12 +188,19 @@ def _evaluator(model, backend) -> Evaluator:
     return backend if isinstance(backend, Evaluator) else Evaluator(model, backend)
 
 
-def banded_stability(ab: np.ndarray, h: float) -> tuple[int, float]:
+def banded_stability(ab: np.ndarray, h: float, *, factor: np.ndarray | None = None) -> tuple[int, float]:
     """(number of eigenvalues <= 0, lowest eigenvalue / h) of an upper banded symmetric matrix.
     The index is 0 iff the Cholesky factorisation succeeds (positive definite: drod's one
     definition of stable, as the planar DER's LDL^T pivots); otherwise it is counted from the
-    eigenvalues <= 0."""
+    eigenvalues <= 0. ``factor``: the Cholesky factor of ``ab`` if the caller has it (then ab is
+    positive definite and is not factorised again)."""
+    if factor is not None:
+        lam = _lowest_eigenvalue_pd(ab, factor)
+        if lam is not None:
+            return 0, lam / h
     lam = float(linalg.eigvals_banded(ab, lower=False, select="i", select_range=(0, 0))[0] / h)
+    if factor is not None:
+        return 0, lam
     try:
         linalg.cholesky_banded(ab, lower=False)
         return 0, lam
@@ -200,6 +208,65 @@ def banded_stability(ab: np.ndarray, h: float) -> tuple[int, float]:
         pass
     index = linalg.eigvals_banded(ab, lower=False, select="v", select_range=(-np.inf, 0.0)).size
     return max(int(index), 1), lam
+
+
+# Lowest eigenvalue of a positive definite H from its Cholesky factor (inverse iteration): at most
+# EIG_ITERATIONS solves (each ~1/100 of LAPACK's banded eigenvalue call at N = 100); it stops when
+# the Rayleigh quotient's estimated remaining error, Delta_k r / (1 - r) with Delta_k its last change
+# and r = Delta_k / Delta_{k-1} the observed contraction, is below EIG_REL_TOL of it (1e-13: the
+# round-off of LAPACK's own value, eps ||H|| ~ 1e-13 against lambda ~ 1e-2). 30 solves reach that
+# where lambda_1 / lambda_2 <= 0.6 (post-buckled states: 0.1-0.45); nearly degenerate pairs (the
+# planar rod at low alpha, ratio 0.8-0.98) fall back to LAPACK.
+EIG_ITERATIONS = 30
+EIG_REL_TOL = 1e-13
+# The estimate rho is a Rayleigh quotient, so rho >= lambda_min; H - (1 - EIG_CERTIFY) rho I positive
+# definite certifies lambda_min > (1 - EIG_CERTIFY) rho: rho is the LOWEST eigenvalue, not a higher
+# one the iteration stalled at. 1e-6: far above the factorisation's round-off (~1e-13 ||H|| ~ 4e-11
+# against 1e-6 rho ~ 1e-8) and below any gap that matters (a closer pair falls back to LAPACK).
+EIG_CERTIFY = 1e-6
+
+
+def _lowest_eigenvalue_pd(ab: np.ndarray, factor: np.ndarray) -> float | None:
+    """Lowest eigenvalue of the positive definite upper banded ``ab`` (its Cholesky ``factor``
+    given) by inverse iteration from a fixed start (deterministic), certified lowest by one
+    shifted factorisation; None where it did not converge or certify (the caller then asks LAPACK)."""
+    n = ab.shape[1]
+    v = np.full(n, 1.0 / math.sqrt(n))
+    rho_prev, delta_prev = math.inf, math.inf
+    for _ in range(EIG_ITERATIONS):
+        w = _cho_solve(factor, v)
+        ww = float(w @ w)
+        rho = float(w @ v) / ww  # Rayleigh quotient of w = H^-1 v: (w.Hw)/(w.w) = (w.v)/(w.w)
+        v = w / math.sqrt(ww)
+        delta = rho_prev - rho
+        if math.isfinite(delta) and delta >= 0.0:
+            r = delta / delta_prev if math.isfinite(delta_prev) and delta_prev > 0 else 1.0
+            if delta == 0.0 or (r < 1.0 and delta * r / (1.0 - r) <= EIG_REL_TOL * rho):
+                break
+        rho_prev, delta_prev = rho, delta
+    else:
+        return None
+    if not (rho > 0.0 and math.isfinite(rho)):
+        return None
+    shifted = ab.copy()
+    shifted[-1] -= (1.0 - EIG_CERTIFY) * rho
+    return rho if _cholesky(shifted) is not None else None
+
+
+# scipy.linalg.cholesky_banded / cho_solve_banded call these LAPACK routines (dpbtrf, dpbtrs); called
+# directly they skip the wrappers' checks, a third of a relaxation's host time at N = 100. The
+# inputs are the relaxation's own finite arrays (checked once per iterate in _descend).
+def _cholesky(ab: np.ndarray) -> np.ndarray | None:
+    """Upper banded Cholesky factor of ``ab``, None where it is not positive definite."""
+    c, info = lapack.dpbtrf(ab, lower=0)
+    return c if info == 0 else None
+
+
+def _cho_solve(c: np.ndarray, b: np.ndarray) -> np.ndarray:
+    x, info = lapack.dpbtrs(c, b, lower=0)
+    if info != 0:
+        raise ValueError(f"dpbtrs: illegal argument {-info}")
+    return x
 
 
 def branch_tangent(ev: "Evaluator", q, alpha: float) -> np.ndarray | None:
@@ -240,17 +307,18 @@ def tip_dz(model: M.Rod3DModel, quats, v) -> float:
 
 
 def _shifted_step(ab, g, params):
-    """(step, unshifted) of the Levenberg-modified Newton iteration, or (None, False)."""
+    """(step, factor) of the Levenberg-modified Newton iteration: ``factor`` the Cholesky factor of
+    the unshifted H where it is positive definite (None where a shift was needed); (None, None)
+    where no shift helped."""
     scale = float(np.max(ab[-1]))
     tau = 0.0
     for _ in range(40):  # 40 tenfold raises from 1e-10 x scale: far beyond any negative eigenvalue
         a = ab if tau == 0.0 else ab + np.pad(np.full((1, ab.shape[1]), tau), ((ab.shape[0] - 1, 0), (0, 0)))
-        try:
-            c = linalg.cholesky_banded(a, lower=False)
-            return -linalg.cho_solve_banded((c, False), g), tau == 0.0
-        except linalg.LinAlgError:
-            tau = params.shift_start * scale if tau == 0.0 else 10.0 * tau
-    return None, False
+        c = _cholesky(a)
+        if c is not None:
+            return -_cho_solve(c, g), (c if tau == 0.0 else None)
+        tau = params.shift_start * scale if tau == 0.0 else 10.0 * tau
+    return None, None
 
 
 def _plain_newton_step(ab, g):
@@ -278,33 +346,36 @@ def _descend(ev: Evaluator, q, alpha, params, budget: int):
     """Modified Newton from q until converged (at a minimum or a gradient-free saddle), stalled,
     diverged or ``budget`` iterations. Each trial point is evaluated once (energy, gradient and
     Hessian together); an accepted trial's derivatives serve the next iteration. Returns
-    (status, message, q, E, ab, residual, iterations), ab the Hessian at the returned q."""
+    (status, message, q, E, ab, residual, iterations, factor), ab the Hessian at the returned q,
+    factor its Cholesky factor when the end state is a minimum (None otherwise)."""
     E, g, ab = ev.evaluate(q, alpha)
     residual = math.inf
+    factor = None
     for it in range(1, budget + 1):
         if not (np.all(np.isfinite(g)) and np.all(np.isfinite(ab)) and math.isfinite(E)):
-            return "diverged", f"non-finite energy, gradient or Hessian at iteration {it}", q, E, ab, residual, it
-        step, unshifted = _shifted_step(ab, g, params)
+            return "diverged", f"non-finite energy, gradient or Hessian at iteration {it}", q, E, ab, residual, it, None
+        step, factor = _shifted_step(ab, g, params)
         if step is None:
-            return "diverged", f"no positive definite shift of the Hessian at iteration {it}", q, E, ab, residual, it
+            return ("diverged", f"no positive definite shift of the Hessian at iteration {it}", q, E, ab, residual,
+                    it, None)
         residual = float(np.max(np.abs(step)))
         if residual < params.tol:
-            if unshifted:
-                return "converged", "", q, E, ab, residual, it
+            if factor is not None:
+                return "converged", "", q, E, ab, residual, it, factor
             # Near a saddle whose gradient has no component along its negative directions (a
             # planar state past its out-of-plane onset) the shift damps every component of the
             # step: finish with plain Newton steps, which converge there quadratically.
             plain = _plain_newton_step(ab, g)
             if plain is None:
-                return "stalled", "singular Hessian at a saddle", q, E, ab, residual, it
+                return "stalled", "singular Hessian at a saddle", q, E, ab, residual, it, None
             residual = float(np.max(np.abs(plain)))
             if residual < params.tol:
-                return "converged", "", q, E, ab, residual, it
+                return "converged", "", q, E, ab, residual, it, None
             step = plain
         if residual > params.max_step:
             step = step * (params.max_step / residual)
         for _ in range(params.max_halvings):
-            qn = M.apply_step(ev.model, q, step)
+            qn = M._apply_step(ev.model, q, step)
             En, gn, abn = ev.evaluate(qn, alpha)
             if math.isfinite(En) and En <= E + params.energy_floor * (abs(E) + 1.0):
                 break
@@ -312,12 +383,12 @@ def _descend(ev: Evaluator, q, alpha, params, budget: int):
         else:
             residual = _plain_newton_residual(ab, g)
             if residual < params.tol:
-                return "converged", "", q, E, ab, residual, it
+                return "converged", "", q, E, ab, residual, it, factor
             return ("stalled", f"no energy-decreasing step at iteration {it} (Newton step {residual:.3g} rad)",
-                    q, E, ab, residual, it)
+                    q, E, ab, residual, it, None)
         q, E, g, ab = qn, En, gn, abn
     return ("max_iterations", f"no convergence in {params.max_iterations} Newton iterations (last step "
-            f"{residual:.3g} rad)", q, E, ab, residual, budget)
+            f"{residual:.3g} rad)", q, E, ab, residual, budget, None)
 
 
 def relax3d(model: M.Rod3DModel, alpha: float, quats0, *, params: Relax3DParams | None = None) -> Relax3DResult:
@@ -330,15 +401,15 @@ def relax3d(model: M.Rod3DModel, alpha: float, quats0, *, params: Relax3DParams 
     q = M._check_quats(model, quats0).copy()
     used, escapes, signs = 0, 0, []
     while True:
-        status, message, q, E, ab, residual, it = _descend(ev, q, alpha, params, params.max_iterations - used)
+        status, message, q, E, ab, residual, it, factor = _descend(ev, q, alpha, params, params.max_iterations - used)
         used += it
-        index, lam = (banded_stability(ab, model.h) if status == "converged" else (-1, math.nan))
+        index, lam = (banded_stability(ab, model.h, factor=factor) if status == "converged" else (-1, math.nan))
         if not (status == "converged" and index > 0 and params.escape and escapes < params.max_escapes
                 and used < params.max_iterations):
             break
         # leave the saddle along its lowest mode (+z image), then descend again
         _, v = lowest_mode(model, q, alpha, backend=ev)
-        q = M.apply_step(model, q, v * (params.escape_step / float(np.max(np.abs(v)))))
+        q = M._apply_step(model, q, v * (params.escape_step / float(np.max(np.abs(v)))))
         escapes += 1
         signs.append(1)
     if status == "converged":
@@ -347,7 +418,9 @@ def relax3d(model: M.Rod3DModel, alpha: float, quats0, *, params: Relax3DParams 
     tangent = None
     if status == "converged" and index == 0:
         # the branch tangent dq/dalpha = -H^-1 dg/dalpha at the end state (a ramp's predictor)
-        tangent = linalg.cho_solve_banded((linalg.cholesky_banded(ab, lower=False), False), -ev.load_gradient(q))
+        if factor is None:  # converged at a minimum through the plain-Newton path: factorise here
+            factor = linalg.cholesky_banded(ab, lower=False)
+        tangent = _cho_solve(factor, -ev.load_gradient(q))
     res = _result(model, q, alpha, status, message, E, residual, used, index, lam, escapes, tuple(signs),
                   time.perf_counter() - t0)
     res.tangent = tangent
