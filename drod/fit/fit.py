@@ -173,6 +173,11 @@ class FitParams:
     # least_squares budgets
     max_nfev_coarse: int = 30
     max_nfev: int = 200
+    # the coarse stages (ranking starts, the per-piece misfit pictures) stop at a relative change
+    # of the cost or the parameters below coarse_tol (scipy's default 1e-8 spent 15-20 of the
+    # 30 evaluations per start polishing digits that only rank starts; the refinement and the
+    # final fit run to 1e-8 from the best starts)
+    coarse_tol: float = 1e-4
     # order along the filament: the polyline through the points in their order must be at most
     # max_order_length_ratio x their Euclidean minimum spanning tree. Measured on digitised
     # centrelines (n = 0.5-3, alpha = 10-400, 2 px spacing): 1.00-1.19 in order with 0.5 px
@@ -457,7 +462,7 @@ class PieceFit:
 class FitResult:
     """Outcome of :func:`fit_centreline`. ``residual_px`` (N,) signed misfit of every point,
     ``used`` (N,) bool, ``s_foot`` (N,) each point's model arclength; ``profile`` maps each piece
-    index to (alphas (K,), rms_px (K,)) on the coarse grid (at most ``search_points`` inliers, each
+    index to (alphas (K,), rms_px (K,)) on the coarse grid (at most ``coarse_points`` inliers, each
     placement refitted within ``max_nfev_coarse``), ``interval_profile`` is (alphas, rms_px) of
     every inlier at the points the interval search evaluated; ``solution`` is the fitted
     reference Solution."""
@@ -823,7 +828,7 @@ def _search(n, branch, p_up, k0, k_fixed, prm, say):
     while True:
         if branch is None or branch.alpha_max < alpha_max:
             say(f"reference branch n = {n:g} up to alpha = {alpha_max:g}")
-            branch = compute_branch(n, alpha_max=alpha_max)
+            branch = _branch(n, alpha_max, compute_branch)
             if not branch.success:
                 raise FitFailed("reference_failed", f"reference continuation failed for n = {n:g}: {branch.message}")
         best, pieces, models_by_piece, problems = _fit_on_branch(branch, p_up, k0, k_fixed, prm, say)
@@ -839,6 +844,26 @@ def _search(n, branch, p_up, k0, k_fixed, prm, say):
         raise FitRefused("at_bound", f"the centreline fits no equilibrium of n = {n:g} up to alpha = {alpha_max:g} "
                                      f"(the best fit runs into the search limit)")
     return branch, best, pieces, models_by_piece, problems
+
+
+# the last few reference branches, by (n, alpha_max): a series of photos of one n, the
+# neighbouring-n check of a series, or a refit of the same photo reuse them instead of
+# recomputing (0.1-0.4 s each). A Branch is immutable; each holds ~K (M+1) floats (~1-2 MB)
+_BRANCHES: dict = {}
+_BRANCH_CACHE_SIZE = 6
+
+
+def _branch(n, alpha_max, compute_branch):
+    key = (float(n), float(alpha_max))
+    hit = _BRANCHES.pop(key, None)
+    if hit is None:
+        hit = compute_branch(n, alpha_max=alpha_max)
+        if not hit.success:
+            return hit  # a failure is reported, never cached
+    _BRANCHES[key] = hit  # most recently used last
+    while len(_BRANCHES) > _BRANCH_CACHE_SIZE:
+        _BRANCHES.pop(next(iter(_BRANCHES)))
+    return hit
 
 
 def _final_fit(n, best, models, prob_all, p_up, k0, k_fixed, prm, say):
@@ -943,7 +968,7 @@ def _fit_on_branch(branch, p_up, k0, k_fixed, prm: FitParams, say):
                 try:
                     res = solve(pa, x_start, lower=lo, upper=hi, loss="soft_l1",
                                 f_scale=prm.coarse_loss_fraction * k0, max_nfev=prm.max_nfev_coarse,
-                                converged=False)
+                                converged=False, tol=prm.coarse_tol)
                 except ModelFailure:
                     continue
                 coarse.append((res.cost, a, res.x.copy(), pl))

@@ -41,7 +41,9 @@ class SolveFailure(Exception):
 
 class ModelCurve:
     """The model at one alpha on one piece: polyline ``m`` (S, 2) in L, its d/dalpha ``dm``
-    (S, 2), a k-d tree; ``sol`` the reference Solution, ``dtheta`` (M+1,) d theta / d alpha."""
+    (S, 2), a k-d tree; ``sol`` the reference Solution, ``dtheta`` (M+1,) d theta / d alpha.
+    The polyline's segments (edge vectors, squared lengths, unit normals, d/dalpha of the edges)
+    are computed once here, not at every projection."""
 
     def __init__(self, sol, dtheta, sampler_matrix, samples):
         from scipy.spatial import cKDTree
@@ -58,33 +60,34 @@ class ModelCurve:
         self.dm = np.ascontiguousarray(vals[:, 2:])
         self.s = np.linspace(0.0, 1.0, samples)
         self.tree = cKDTree(self.m)
+        e = self.m[1:] - self.m[:-1]
+        self._e = e
+        self._ee = np.maximum(e[:, 0] ** 2 + e[:, 1] ** 2, 1e-300)
+        en = e / np.sqrt(self._ee)[:, None]
+        self._u = np.stack([-en[:, 1], en[:, 0]], axis=1)
+        self._de = self.dm[1:] - self.dm[:-1]
 
     def project(self, q):
         """Feet of q (N, 2) on the polyline: (foot (N,2), d foot/d alpha (N,2), unit u (N,2),
-        foot arclength s (N,))."""
+        foot arclength s (N,)). The foot lies on one of the two segments at the nearest vertex
+        (the k-d tree's answer); of the two, the nearer (the first on a tie)."""
         m = self.m
         S = m.shape[0]
         _, j = self.tree.query(q)
-        best = None
+        cands = []
         for a in (np.maximum(j - 1, 0), np.minimum(j, S - 2)):
-            b = a + 1
-            e = m[b] - m[a]
-            ee = np.maximum(np.einsum("ij,ij->i", e, e), 1e-300)
-            t = np.clip(np.einsum("ij,ij->i", q - m[a], e) / ee, 0.0, 1.0)
-            f = m[a] + t[:, None] * e
-            d2 = np.einsum("ij,ij->i", q - f, q - f)
-            cand = (d2, a, t, f, e)
-            if best is None:
-                best = cand
-            else:
-                sel = cand[0] < best[0]
-                best = tuple(np.where(sel[:, None], c, bb) if np.ndim(c) == 2 else np.where(sel, c, bb)
-                             for c, bb in zip(cand, best))
-        d2, a, t, f, e = best
-        a = a.astype(int)
-        df = self.dm[a] + t[:, None] * (self.dm[a + 1] - self.dm[a])
-        en = e / np.sqrt(np.maximum(np.einsum("ij,ij->i", e, e), 1e-300))[:, None]
-        u = np.stack([-en[:, 1], en[:, 0]], axis=1)
+            e = self._e[a]
+            w = q - m[a]
+            t = np.clip((w[:, 0] * e[:, 0] + w[:, 1] * e[:, 1]) / self._ee[a], 0.0, 1.0)
+            g = w - t[:, None] * e
+            cands.append((a, t, g[:, 0] ** 2 + g[:, 1] ** 2))
+        (a0, t0, d0), (a1, t1, d1) = cands
+        sel = d1 < d0
+        a = np.where(sel, a1, a0)
+        t = np.where(sel, t1, t0)
+        f = m[a] + t[:, None] * self._e[a]
+        df = self.dm[a] + t[:, None] * self._de[a]
+        u = self._u[a]
         cap = ((a == 0) & (t <= 0.0)) | ((a == S - 2) & (t >= 1.0))
         if np.any(cap):
             w = q[cap] - f[cap]
@@ -95,12 +98,18 @@ class ModelCurve:
 
 
 class PieceModels:
-    """Solutions on one stable piece, cached by alpha; a new alpha starts Newton from the
-    nearest cached one moved along its tangent (a few ms), falling back to the piece's own
-    interpolation (StablePiece.solution_at). A warm-started Newton can converge to the unstable
-    state that shares the piece's range near a fold; its result is kept only if it is stable
-    (``Solution.stable``, the lowest eigenvalue of the reference's stability operator > 0, the
-    test ``solution_at`` applies), else the piece's own refinement is used."""
+    """Solutions on one stable piece, cached by alpha. A new alpha starts Newton from the nearest
+    cached one moved along its tangent (a few ms) when that is near, else from the cubic Hermite
+    interpolant of the two branch points that bracket it, built from their stored branch
+    tangents (``Branch.tangent``: d theta / d alpha = t_u / t_p; error O(h^4) in the branch
+    step h against O(h^2) for the piece's linear interpolation, so Newton needs fewer steps),
+    falling back to the piece's own refinement (StablePiece.solution_at). A Newton started
+    near a fold can converge to the unstable state that shares the piece's range; its result is
+    kept only if it is stable (``Solution.stable``, the lowest eigenvalue of the reference's
+    stability operator > 0, the test ``solution_at`` applies), else the next start is tried.
+
+    The cache depends on (branch, piece, sampler, samples), all fixed when the object is made,
+    and on alpha, its key."""
 
     def __init__(self, branch, piece, params, sampler_matrix):
         self.branch, self.piece, self.params, self.sampler = branch, piece, params, sampler_matrix
@@ -113,20 +122,41 @@ class PieceModels:
         pad = 1e-6 * max(hi - lo, 1.0)
         self.lo = lo + (pad if piece.lower_fold is not None else 0.0)
         self.hi = hi - (pad if piece.upper_fold is not None else 0.0)
+        self._seeds = _piece_seeds(branch, piece)
 
     def _tangent(self, th, alpha):
-        J = self.problem.jacobian(th, alpha)
-        return -np.linalg.solve(J, self.problem.jacobian_p(th, alpha))
+        return self.problem.alpha_tangent(th, alpha)
 
     def warm_start(self, alpha: float, near: ModelCurve):
         """Newton at ``alpha`` from ``near`` moved along its tangent: the Solution (stable or
         not: the caller checks), or None if Newton did not converge."""
+        return self._newton(alpha, near.sol.theta_nodes + near.dtheta * (alpha - near.alpha))
+
+    def _newton(self, alpha, guess):
         from drod.reference import Solution
         from drod.reference.continuation import newton_fixed_p
 
-        th = newton_fixed_p(self.problem, near.sol.theta_nodes + near.dtheta * (alpha - near.alpha), alpha,
-                            tol=1e-9, max_iter=20)  # tol: the reference's own Newton tolerance
+        th = newton_fixed_p(self.problem, guess, alpha, tol=1e-9, max_iter=20)  # tol: the reference's own
         return None if th is None else Solution(self.branch.n, alpha, th, self.branch.grid)
+
+    def _hermite(self, alpha):
+        """Cubic Hermite guess (M+1,) at alpha from the two bracketing branch points with their
+        stored tangents, or None (no such pair: alpha beyond the interior points, a piece
+        without stored tangents)."""
+        sd = self._seeds
+        if sd is None:
+            return None
+        a, th, dth = sd
+        k = int(np.searchsorted(a, alpha))
+        if k <= 0 or k >= a.size:
+            return None
+        a0, a1 = a[k - 1], a[k]
+        h = a1 - a0
+        if not h > 0:
+            return None
+        t = (alpha - a0) / h
+        h00, h10, h01, h11 = (2 * t**3 - 3 * t**2 + 1, t**3 - 2 * t**2 + t, -2 * t**3 + 3 * t**2, t**3 - t**2)
+        return h00 * th[k - 1] + h10 * h * dth[k - 1] + h01 * th[k] + h11 * h * dth[k]
 
     def get(self, alpha: float) -> "ModelCurve | None":
         alpha = float(min(max(alpha, self.lo), self.hi))
@@ -137,9 +167,16 @@ class PieceModels:
         if self.cache:
             a0 = min(self.cache, key=lambda a: abs(a - alpha))
             # a warm start is trusted within 2 % of the piece's range (the branch's own points
-            # are further apart); beyond that the piece's interpolation is the safer guess
+            # are further apart); beyond that the branch points' interpolant is the safer guess
             if abs(a0 - alpha) <= 0.02 * max(self.hi - self.lo, 1e-9):
                 sol = self.warm_start(alpha, self.cache[a0])
+                if sol is not None and not sol.stable:
+                    self.unstable_warm_starts += 1
+                    sol = None
+        if sol is None:
+            guess = self._hermite(alpha)
+            if guess is not None:
+                sol = self._newton(alpha, guess)
                 if sol is not None and not sol.stable:
                     self.unstable_warm_starts += 1
                     sol = None
@@ -156,6 +193,36 @@ class PieceModels:
             self.cache.pop(next(iter(self.cache)))
         self.cache[float(sol.alpha)] = mdl
         return mdl
+
+
+def _piece_seeds(branch, piece):
+    """The branch points inside ``piece`` (not its fold ends) with their stored tangents:
+    (alphas (K,) increasing, thetas (K, M+1), d theta / d alpha (K, M+1)), or None when the
+    branch stores no tangents or fewer than two such points exist. A point belongs to the piece
+    when it is stable and is one of the piece's own nodes (same alpha and theta)."""
+    tan = branch.tangent
+    if tan is None:
+        return None
+    members = {float(a): th for a, th in zip(piece.alphas, piece.thetas)}
+    al, th, dth = [], [], []
+    for node in branch.nodes():
+        if node.fold is not None or not node.stable or node.tangent is None:
+            continue
+        mine = members.get(float(node.alpha))
+        if mine is None or not np.array_equal(mine, node.theta):
+            continue
+        tp = float(node.tangent[-1])
+        if tp == 0.0:
+            continue
+        al.append(float(node.alpha))
+        th.append(node.theta)
+        dth.append(node.tangent[:-1] / tp)  # d theta / d alpha = t_u / t_p (the tangent's direction)
+    if len(al) < 2:
+        return None
+    order = np.argsort(al)
+    a = np.array(al)[order]
+    keep = np.concatenate([[True], np.diff(a) > 0])
+    return a[keep], np.array(th)[order][keep], np.array(dth)[order][keep]
 
 
 class PlacementProblem:
@@ -303,16 +370,18 @@ def coarse_alphas(models: PieceModels, prm):
     return [a_ref * math.expm1(t) for t in np.linspace(t0, t1, count)]
 
 
-def solve(prob: PlacementProblem, x0, *, lower, upper, loss, f_scale, max_nfev, converged: bool):
-    """scipy ``least_squares`` (trust-region reflective) on ``prob`` from x0 within the bounds.
-    ``converged=True``: a result that did not converge (status <= 0: max_nfev reached, improper
-    input) raises :class:`SolveFailure`; ``converged=False`` accepts it (the coarse stages,
-    which only rank starts within a small budget). ModelFailure propagates."""
+def solve(prob: PlacementProblem, x0, *, lower, upper, loss, f_scale, max_nfev, converged: bool,
+          tol: float = 1e-8):
+    """scipy ``least_squares`` (trust-region reflective) on ``prob`` from x0 within the bounds,
+    with ``ftol = xtol = tol`` (default 1e-8, scipy's). ``converged=True``: a result that did not
+    converge (status <= 0: max_nfev reached, improper input) raises :class:`SolveFailure`;
+    ``converged=False`` accepts it (the coarse stages, which only rank starts within a small
+    budget, at a looser ``tol``). ModelFailure propagates."""
     from scipy.optimize import least_squares
 
     x0 = np.clip(np.asarray(x0, float), lower, upper)
     res = least_squares(prob.fun, x0, jac=prob.jac, bounds=(lower, upper), loss=loss, f_scale=f_scale,
-                        x_scale="jac", max_nfev=max_nfev, method="trf")
+                        x_scale="jac", max_nfev=max_nfev, method="trf", ftol=tol, xtol=tol)
     if converged and res.status <= 0:
         raise SolveFailure(int(res.status), str(res.message))
     return res

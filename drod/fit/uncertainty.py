@@ -168,11 +168,12 @@ def jackknife(prob: PlacementProblem, x_fit, s_used, prm) -> Jackknife:
     ok = np.array([a for a in alphas if math.isfinite(a)])
     sd = half = math.nan
     if ok.size >= 3:
-        from scipy.stats import t as student_t
+        # the t quantile from scipy.special (scipy.stats' import alone cost 1.5 s of a fit)
+        from scipy.special import stdtrit
 
         kb = ok.size
         sd = math.sqrt((kb - 1) / kb * float(np.sum((ok - ok.mean()) ** 2)))
-        half = float(student_t.ppf(0.975, kb - 1)) * sd
+        half = float(stdtrit(kb - 1, 0.975)) * sd
     return Jackknife(alphas=tuple(alphas), failed=tuple(failed), sd=sd, half_width=half)
 
 
@@ -188,12 +189,14 @@ def combine_interval(alpha, prof: ProfileInterval, jack: Jackknife, lo, hi) -> t
 def piece_profiles(pieces, models_by_piece, p_used, k0, k_fixed, prm, *, best_piece, best_points, n_used,
                    pack):
     """Misfit profile of every stable piece on its coarse grid (for profile.png): {piece:
-    (alphas (K,), rms_px (K,))}, the placement refitted at each alpha (at most search_points of
+    (alphas (K,), rms_px (K,))}, the placement refitted at each alpha (at most coarse_points of
     the inliers ``p_used``, each refit within max_nfev_coarse: a picture, not a measurement);
     the best piece reuses its converged interval points ``best_points`` {alpha: S over
     ``n_used`` points}. ``pack(piece_fit)`` gives the piece's parameter vector."""
     out = {}
-    p_used = p_used[::max(1, int(math.ceil(len(p_used) / prm.search_points)))]
+    # coarse_points (250), not search_points: a picture of the misfit's shape, and 40 % of a
+    # fit's time with 600 (measured on the hard photos)
+    p_used = p_used[::max(1, int(math.ceil(len(p_used) / prm.coarse_points)))]
     for pf in pieces:
         mods = models_by_piece[pf.piece]
         pp = PlacementProblem(p_used, pf.placement.sigma, models=mods, alpha=pf.alpha, k_guess=k0, k=k_fixed)
@@ -214,7 +217,7 @@ def piece_profiles(pieces, models_by_piece, p_used, k0, k_fixed, prm, *, best_pi
                     continue
                 try:
                     res = solve(pp.at_alpha(a), xw, lower=blo, upper=bhi, loss="linear", f_scale=1.0,
-                                max_nfev=prm.max_nfev_coarse, converged=False)
+                                max_nfev=prm.max_nfev_coarse, converged=False, tol=prm.coarse_tol)
                 except ModelFailure:
                     continue
                 xw = res.x

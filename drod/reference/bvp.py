@@ -61,7 +61,6 @@ from typing import Callable
 
 import numpy as np
 from numpy.polynomial import chebyshev as C
-from threadpoolctl import threadpool_limits
 
 from drod.quantities import check_alpha, check_int, check_n, check_real
 from drod.status import NumericalFailure, check_status
@@ -113,14 +112,24 @@ def default_alpha_max(n: float) -> float:
     return 25.0 * n**3
 
 
+_THREADPOOLS = []  # one threadpoolctl controller, made on first use (see _blas_threads)
+
+
 @contextlib.contextmanager
 def _blas_threads(count):
     """Run the block with ``count`` BLAS threads (None: leave them alone), then restore
-    (threadpoolctl: the well-kept way to reach numpy's OpenBLAS, or MKL, whichever is loaded)."""
+    (threadpoolctl: the well-kept way to reach numpy's OpenBLAS, or MKL, whichever is loaded).
+    The controller that finds the loaded BLAS libraries is made once: ``threadpool_limits`` makes
+    a new one per call, which re-reads the process's libraries (~0.9-1.5 ms a call, measured;
+    the fit checks a few hundred solutions' stability, each through here)."""
     if count is None:
         yield
         return
-    with threadpool_limits(limits=count, user_api="blas"):
+    if not _THREADPOOLS:
+        from threadpoolctl import ThreadpoolController
+
+        _THREADPOOLS.append(ThreadpoolController())
+    with _THREADPOOLS[0].limit(limits=count, user_api="blas"):
         yield
 
 
@@ -442,6 +451,12 @@ class RodBVP:
         jp[0] = 0.0
         jp[-1] = 0.0
         return jp
+
+    def alpha_tangent(self, th, alpha):
+        """The branch tangent d theta / d alpha (M+1,) at a solution (theta, alpha) that is not a
+        fold: -F_theta^-1 F_alpha, the direction the continuation stores as ``Branch.tangent``
+        (there t_u / t_p), at any alpha (the fit's model curves off the branch points)."""
+        return -np.linalg.solve(self.jacobian(th, alpha), self.jacobian_p(th, alpha))
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
