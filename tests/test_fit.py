@@ -446,3 +446,60 @@ def test_a_wrong_n_with_the_scale_fitted_is_said(tmp_path, capsys):
     data = json.loads((tmp_path / "n2" / "fit.json").read_text())
     assert data["neighbour_n"]["better_n"] is None and "warning" not in out
     assert data["status"] == "fitted" and data["systematic_residual"]["perspective_fitted"] is False
+
+
+# --- --clamp X,Y holds the fitted clamp near the user's pixel (issue 18 item 2) -------------------
+
+def _hidden_start(seed=3, cut=0.08):
+    """n = 2, alpha = 60 digitised with the first ``cut`` of the points (next to the clamp) hidden,
+    as where the sleeve or a hand covers the filament: the data no longer start at the clamp."""
+    spec = SyntheticFilament(n=2.0, alpha=60.0)
+    branch = _branch(2.0)
+    pts, placed = digitised_points(spec, model_solution(spec, branch=branch), noise_px=0.5, seed=seed)
+    return spec, branch, pts[int(cut * len(pts)):], placed.clamp
+
+
+def test_clamp_given_holds_the_fitted_clamp_near_it():
+    """With the true clamp given, the fitted clamp stays within the box (clamp_tol_px, 5 px: the
+    box is the whole constraint, so the assertion is that bound) and alpha is recovered to the
+    issue's 1 %; the data's own first point is ~8 % of L (~190 px) from the clamp, so the given
+    clamp is what places it."""
+    spec, branch, pts, clamp = _hidden_start()
+    cl = Centreline.from_ordered(pts)
+    k = spec.length_mm * spec.px_per_mm
+    res = fit_centreline(cl, 2.0, k_px_per_length=k, branch=branch, clamp_px=tuple(clamp))
+    assert res.clamp_given == pytest.approx(tuple(clamp)) and res.clamp_tol_px == 5.0
+    got = np.array(res.placement.clamp_px)
+    assert np.max(np.abs(got - clamp)) <= 5.0 + 1e-9
+    assert abs(np.hypot(*(np.asarray(pts[0]) - clamp))) > 100  # the data start far from the clamp
+    assert abs(res.alpha - spec.alpha) <= 0.01 * spec.alpha
+    lo, hi = res.alpha_interval
+    assert lo <= spec.alpha <= hi
+
+
+def test_clamp_given_far_from_where_the_curve_fits_is_refused():
+    """A clamp 60 px off the true one (a mis-click by ~15 mm at 4 px/mm): the curve cannot be
+    placed with its clamp within 5 px of it, and the fit says so instead of bending alpha."""
+    from drod.fit import FitRefused
+
+    spec, branch, pts, clamp = _hidden_start()
+    k = spec.length_mm * spec.px_per_mm
+    with pytest.raises(FitRefused) as err:
+        fit_centreline(Centreline.from_ordered(pts), 2.0, k_px_per_length=k, branch=branch,
+                       clamp_px=(clamp[0] + 60.0, clamp[1] - 60.0))
+    assert err.value.status == "at_bound" and "clamp given" in err.value.message, err.value.message
+
+
+def test_cli_clamp_is_written_and_used(tmp_path):
+    """drod fit --clamp on a CSV: fit.json records the clamp given and its box, and the fitted
+    clamp lies within it."""
+    spec, branch, pts, clamp = _hidden_start()
+    csv = tmp_path / "c.csv"
+    csv.write_text("x,y\n" + "".join(f"{float(x)!r},{float(y)!r}\n" for x, y in pts))
+    out = tmp_path / "out"
+    rc = main(["fit", str(csv), "--n", "2", "--mm-per-px", str(1 / spec.px_per_mm), "--length-mm",
+               str(spec.length_mm), "--clamp", f"{clamp[0]:.3f},{clamp[1]:.3f}", "--out", str(out), "--quiet"])
+    assert rc == 0
+    data = json.loads((out / "fit.json").read_text())
+    assert data["clamp_given_px"] == pytest.approx([round(clamp[0], 3), round(clamp[1], 3)])
+    assert np.max(np.abs(np.array(data["clamp_px"]) - np.array(data["clamp_given_px"]))) <= data["clamp_tol_px"] + 1e-9

@@ -14,7 +14,8 @@ mask, the centreline from the clamp, the rejected pieces, the clamp and the slee
 first and also when the extraction or the fit fails.
 
 Help for a hard photo: ``--clamp X,Y`` (the clamp's pixel: the centreline starts at the end
-nearest it), ``--roi X0,Y0,X1,Y1`` (only this box is searched), ``--filament dark|light`` (the
+nearest it, and the fit holds its clamp within max(5 px, the filament's width) of it; the
+rotation, the clamp's tangent direction, is fitted there), ``--roi X0,Y0,X1,Y1`` (only this box is searched), ``--filament dark|light`` (the
 polarity, instead of trying both), ``--centreline-out FILE.csv`` (the extracted centreline, x,y
 pixels, y down: correct it by hand and refit it as INPUT).
 
@@ -52,7 +53,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--filament", default="auto", metavar="auto|dark|light",
                         help="photo: is the filament darker or lighter than its background (default auto: both tried)")
     parser.add_argument("--clamp", default=None, metavar="X,Y",
-                        help="the clamp's pixel (x right, y down): the centreline starts at the end nearest it")
+                        help="the clamp's pixel (x right, y down): the centreline starts at the end nearest it, "
+                             "and the fitted clamp stays within a few pixels of it (max(5 px, the filament's width))")
     parser.add_argument("--roi", default=None, metavar="X0,Y0,X1,Y1",
                         help="photo: search only this box (pixels, x right, y down); CSV: keep the points inside")
     parser.add_argument("--centreline-out", default=None, metavar="FILE.csv",
@@ -156,7 +158,7 @@ def run(args) -> int:
 
     k_fixed = length_mm / mm_per_px if (length_mm is not None and mm_per_px is not None) else None
     try:
-        res = fit_centreline(centreline, n, k_px_per_length=k_fixed, log=say)
+        res = fit_centreline(centreline, n, k_px_per_length=k_fixed, log=say, clamp_px=clamp)
     except RuntimeError as exc:  # the reference did not converge: a solver failure, not bad input
         import sys
 
@@ -184,6 +186,8 @@ def run(args) -> int:
         "rms_residual_px": res.rms_px,
         "rotation_deg": res.rotation_deg,
         "clamp_px": list(res.placement.clamp_px),
+        "clamp_given_px": list(res.clamp_given) if res.clamp_given is not None else None,
+        "clamp_tol_px": res.clamp_tol_px,
         "clamped_end": "first" if res.placement.clamp_first else "last",
         "mirrored": res.placement.sigma < 0,
         "scale_mm_per_px": scale,

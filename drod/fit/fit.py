@@ -205,6 +205,11 @@ class FitParams:
     # longest path by at most order_spur_factor x the tree's median edge (noise of 2 px at 2 px
     # spacing makes spurs of ~1-2 edges; a crossing strand makes spurs of ~100)
     order_spur_factor: float = 5.0
+    # a clamp given by the user (--clamp X,Y: the pixel where the filament leaves the clamp) holds
+    # the fitted clamp within max(clamp_tol_px, the filament's measured width) of it in every
+    # stage: a click on the clamp is good to a few pixels, and where the filament leaves a
+    # sleeve is only defined to about its width
+    clamp_tol_px: float = 5.0
 
     def __post_init__(self):
         for f in dataclasses.fields(self):
@@ -503,6 +508,10 @@ class FitResult:
     unstable_warm_starts: int = 0
     # how much of the residual is systematic: the perspective refit (see _perspective), JSON-able
     systematic: dict | None = None
+    # the clamp the user gave ((x, y) px, y down) and the box half width (px) the fitted clamp
+    # was held in, or None
+    clamp_given: tuple | None = None
+    clamp_tol_px: float | None = None
 
     @property
     def success(self) -> bool:
@@ -572,14 +581,19 @@ class FitResult:
 
 def fit_centreline(centreline: Centreline, n, *, k_px_per_length: float | None = None,
                    params: FitParams | None = None, branch=None,
-                   log: Callable[[str], None] | None = None, uncertainty: bool = True) -> FitResult:
+                   log: Callable[[str], None] | None = None, uncertainty: bool = True,
+                   clamp_px=None) -> FitResult:
     """Fit the reference model to ``centreline`` for windings ``n``.
 
     ``k_px_per_length``: pixels per filament length L, when known (pixel scale and L both given);
     None fits it. ``branch``: a drod.reference Branch of this n to reuse (its alpha_max bounds
     the search). ``uncertainty=False`` skips the interval, the jackknife and the per-piece
     profiles (the interval is then (alpha, alpha) and the status "fitted": for quick comparisons
-    such as :func:`neighbour_n`). Returns a FitResult with ``success`` True (status "fitted" or
+    such as :func:`neighbour_n`). ``clamp_px``: (x, y) image pixels (y down) of the clamp, when
+    the user knows it: the clamp is then the data end nearest it, and the fitted clamp stays
+    within max(clamp_tol_px, the measured width) of it in every stage (the rotation, i.e. the
+    clamp's tangent direction, is fitted there); a fit that wants it farther is refused
+    (status "at_bound"). Returns a FitResult with ``success`` True (status "fitted" or
     "interval_flagged", see :data:`FIT_STATUSES`); raises :class:`FitRefused` (a ValueError) for
     unusable input or a curve that fits no stable equilibrium, :class:`FitFailed` (a
     RuntimeError) for a numerical failure. ``log(msg)`` receives progress lines.
@@ -589,10 +603,26 @@ def fit_centreline(centreline: Centreline, n, *, k_px_per_length: float | None =
     # the dense solves here are ~100-300 wide: one BLAS thread is fastest (drod.reference's note)
     with threadpool_limits(limits=1, user_api="blas"):
         return _fit_centreline(centreline, n, k_px_per_length=k_px_per_length, params=params,
-                               branch=branch, log=log, uncertainty=uncertainty)
+                               branch=branch, log=log, uncertainty=uncertainty, clamp_px=clamp_px)
 
 
-def _fit_centreline(centreline, n, *, k_px_per_length, params, branch, log, uncertainty):
+def _clamp_box(clamp_px, centreline, prm):
+    """((x, y) y-up px, half width px) the clamp must stay in, from the user's clamp pixel (y
+    down), or None."""
+    if clamp_px is None:
+        return None
+    try:
+        cx, cy = (float(v) for v in clamp_px)
+    except (TypeError, ValueError):
+        raise FitRefused("bad_input", f"the clamp must be two numbers (x, y) in pixels, got {clamp_px!r}") from None
+    if not (math.isfinite(cx) and math.isfinite(cy)):
+        raise FitRefused("bad_input", f"the clamp must be finite pixels, got {clamp_px!r}")
+    d = centreline.diameter_px
+    tol = max(prm.clamp_tol_px, float(d) if d is not None and math.isfinite(d) else 0.0)
+    return ((cx, -cy), tol)
+
+
+def _fit_centreline(centreline, n, *, k_px_per_length, params, branch, log, uncertainty, clamp_px=None):
     t_start = time.perf_counter()
     prm = params if params is not None else FitParams()
     say = log if log is not None else (lambda msg: None)
@@ -616,10 +646,12 @@ def _fit_centreline(centreline, n, *, k_px_per_length, params, branch, log, unce
     p_up = np.stack([pts[:, 0], -pts[:, 1]], axis=1)
     seg = np.asarray(centreline.segment)
     k0 = k_px_per_length if k_px_per_length is not None else max(centreline.path_length, span)
+    box = _clamp_box(clamp_px, centreline, prm)
 
-    branch, best, pieces, models_by_piece, problems = _search(n, branch, p_up, k0, k_px_per_length, prm, say)
+    branch, best, pieces, models_by_piece, problems = _search(n, branch, p_up, k0, k_px_per_length, prm, say,
+                                                              box)
     final = _final_fit(n, best, models_by_piece[best.piece], problems[best.piece], p_up, k0, k_px_per_length,
-                       prm, say)
+                       prm, say, box)
     prob, x, used, cost, n_used, placement = (final[k] for k in ("prob", "x", "used", "cost", "n_used",
                                                                    "placement"))
     r_used, _, s_used, mdl = prob.evaluate(x)
@@ -655,7 +687,7 @@ def _fit_centreline(centreline, n, *, k_px_per_length, params, branch, log, unce
             status = "interval_flagged"
         profiles = piece_profiles(pieces, models_by_piece, p_up[used], k0, k_px_per_length, prm,
                                   best_piece=best.piece, best_points=prof.points, n_used=n_used,
-                                  pack=lambda pf: _pack(pf, k_px_per_length))
+                                  pack=lambda pf: _pack(pf, k_px_per_length), clamp_box=box)
         pts_sorted = sorted(prof.points)
         interval_profile = (np.array(pts_sorted), np.sqrt(np.array([prof.points[a] for a in pts_sorted]) / n_used))
         at_fold, prof_iv, jack_sd = prof.at_fold, prof.interval, jack.sd
@@ -686,7 +718,9 @@ def _fit_centreline(centreline, n, *, k_px_per_length, params, branch, log, unce
                      wall_s=time.perf_counter() - t_start, status=status, message=message,
                      profile_failures=failures, jackknife_failed=jfailed, jackknife_alphas=jalphas,
                      unstable_warm_starts=sum(m.unstable_warm_starts for m in models_by_piece.values()),
-                     systematic=systematic)
+                     systematic=systematic,
+                     clamp_given=None if box is None else (float(box[0][0]), float(-box[0][1])),
+                     clamp_tol_px=None if box is None else float(box[1]))
 
 
 def _placement(prob, x, best) -> Placement:
@@ -793,7 +827,8 @@ def neighbour_n(centreline: Centreline, result: FitResult, *, k_px_per_length: f
             continue
         say(f"neighbouring n = {m:g}")
         try:
-            r = fit_centreline(centreline, m, k_px_per_length=k_px_per_length, params=prm, uncertainty=False)
+            r = fit_centreline(centreline, m, k_px_per_length=k_px_per_length, params=prm, uncertainty=False,
+                               clamp_px=result.clamp_given)
         except FitError as exc:
             fits.append(NeighbourFit(n=m, status=exc.status, alpha=math.nan, piece=-1, rms_px=math.nan,
                                      message=exc.message))
@@ -816,7 +851,7 @@ def neighbour_n(centreline: Centreline, result: FitResult, *, k_px_per_length: f
                           better_n=None if best is None else best.n, message=msg)
 
 
-def _search(n, branch, p_up, k0, k_fixed, prm, say):
+def _search(n, branch, p_up, k0, k_fixed, prm, say, box=None):
     """Every stable piece searched on a branch that reaches past the best fit (doubling
     alpha_max while the best fit sits at its top): (branch, best PieceFit, pieces, models by
     piece, the all-points problem by piece)."""
@@ -831,7 +866,7 @@ def _search(n, branch, p_up, k0, k_fixed, prm, say):
             branch = _branch(n, alpha_max, compute_branch)
             if not branch.success:
                 raise FitFailed("reference_failed", f"reference continuation failed for n = {n:g}: {branch.message}")
-        best, pieces, models_by_piece, problems = _fit_on_branch(branch, p_up, k0, k_fixed, prm, say)
+        best, pieces, models_by_piece, problems = _fit_on_branch(branch, p_up, k0, k_fixed, prm, say, box)
         top = branch.stable_pieces[-1]
         at_top = (best.piece == top.index and top.upper_fold is None
                   and best.alpha >= (1 - prm.edge_fraction) * top.alpha_max)
@@ -866,7 +901,7 @@ def _branch(n, alpha_max, compute_branch):
     return hit
 
 
-def _final_fit(n, best, models, prob_all, p_up, k0, k_fixed, prm, say):
+def _final_fit(n, best, models, prob_all, p_up, k0, k_fixed, prm, say, box=None):
     """Inliers of the best piece's fit, refitted by plain least squares to convergence; the
     refusals of a fit that misses. Returns a dict: prob (inliers, alpha free), x, used (N,),
     cost (px^2), n_used, placement."""
@@ -878,7 +913,7 @@ def _final_fit(n, best, models, prob_all, p_up, k0, k_fixed, prm, say):
         raise FitRefused("no_equilibrium", f"the centreline fits no equilibrium of n = {n:g}: only "
                                            f"{100 * used.mean():.0f} % of the points lie near the best model "
                                            f"(alpha = {best.alpha:.4g})")
-    prob = PlacementProblem(p_up[used], best.placement.sigma, models=models, k_guess=k0, k=k_fixed)
+    prob = PlacementProblem(p_up[used], best.placement.sigma, models=models, k_guess=k0, k=k_fixed, clamp_box=box)
     lo, hi = bounds(prob, models)
     try:
         sol_ls = solve(prob, x, lower=lo, upper=hi, loss="linear", f_scale=1.0, max_nfev=prm.max_nfev,
@@ -904,6 +939,11 @@ def _final_fit(n, best, models, prob_all, p_up, k0, k_fixed, prm, say):
         raise FitRefused("at_bound", f"the centreline fits no equilibrium of n = {n:g}: the best fit (piece "
                                      f"{best.piece}, alpha = {alpha_fit:.4g}) needs the largest rotation allowed, "
                                      f"{prm.max_rotation_deg:g} degrees (a level camera is within a few)")
+    if box is not None and max(abs(cx - box[0][0]), abs(cy - box[0][1])) >= box[1] * (1 - 1e-6):
+        raise FitRefused("at_bound", f"the centreline fits no equilibrium of n = {n:g} with its clamp within "
+                                     f"{box[1]:.3g} px of the clamp given at ({box[0][0]:.1f}, {-box[0][1]:.1f}) px: "
+                                     f"the best fit (piece {best.piece}, alpha = {alpha_fit:.4g}) runs into that "
+                                     "limit (check the clamp's pixel)")
     if k_fixed is None and not (prob.logk_range[0] + 1e-6 < math.log(k) < prob.logk_range[1] - 1e-6):
         raise FitRefused("at_bound", f"the centreline fits no equilibrium of n = {n:g}: the best fit's size "
                                      f"({k:.4g} px per length) ends on its bound, {prm.scale_below:g}x below to "
@@ -925,14 +965,19 @@ def _pack_values(alpha, pl: Placement, k_fixed):
     return np.array(x, float)
 
 
-def _initial_placements(p_up, k0, k_fixed, lead_px):
-    """Start placements: the clamp at either end of the data, no rotation, the mirror sigma from
-    the direction the data leave that end in (the clamp tangent is horizontal, +x for sigma = 1):
-    the first points within ``lead_px`` of the end."""
+def _initial_placements(p_up, k0, k_fixed, lead_px, box=None):
+    """Start placements: the clamp at either end of the data (with a clamp given, ``box``: at
+    the given clamp, the end nearest it), no rotation, the mirror sigma from the direction the
+    data leave that end in (the clamp tangent is horizontal, +x for sigma = 1): the first points
+    within ``lead_px`` of the end."""
     out = []
-    for clamp_first in (True, False):
+    ends = (True, False)
+    if box is not None:
+        g = np.asarray(box[0])
+        ends = (bool(np.hypot(*(p_up[0] - g)) <= np.hypot(*(p_up[-1] - g))),)
+    for clamp_first in ends:
         q = p_up if clamp_first else p_up[::-1]
-        c = q[0]
+        c = q[0] if box is None else np.asarray(box[0], float)
         near = np.flatnonzero(np.hypot(*(q - c).T) <= lead_px)
         j = int(near[-1]) if near.size > 1 else min(1, len(q) - 1)
         # a data set that leaves its end vertically gives no hint: try both mirrors
@@ -945,12 +990,12 @@ def _initial_placements(p_up, k0, k_fixed, lead_px):
     return out
 
 
-def _fit_on_branch(branch, p_up, k0, k_fixed, prm: FitParams, say):
+def _fit_on_branch(branch, p_up, k0, k_fixed, prm: FitParams, say, box=None):
     smp = sampler(branch.grid, prm.samples)
     step = max(1, int(math.ceil(len(p_up) / prm.coarse_points)))
     p_coarse = p_up[::step]
     p_search = p_up[::max(1, int(math.ceil(len(p_up) / prm.search_points)))]
-    starts = _initial_placements(p_up, k0, k_fixed, prm.lead_fraction * k0)
+    starts = _initial_placements(p_up, k0, k_fixed, prm.lead_fraction * k0, box)
     models_by_piece, problems, pieces = {}, {}, []
     for piece in branch.stable_pieces:
         models = PieceModels(branch, piece, prm, smp)
@@ -960,7 +1005,7 @@ def _fit_on_branch(branch, p_up, k0, k_fixed, prm: FitParams, say):
         coarse = []
         for pl in starts:
             prob = PlacementProblem(p_coarse, pl.sigma, models=models, k_guess=k0, k=k_fixed,
-                                    clamp_box=(pl.c_up, prm.clamp_box_fraction * k0))
+                                    clamp_box=(pl.c_up, prm.clamp_box_fraction * k0) if box is None else box)
             x_start = _pack_values(0.0, pl, k_fixed)[1:]
             for a in coarse_alphas(models, prm):
                 pa = prob.at_alpha(a)
@@ -986,7 +1031,7 @@ def _fit_on_branch(branch, p_up, k0, k_fixed, prm: FitParams, say):
                 break
         best = None
         for _, a, xp, pl in picked:
-            prob = PlacementProblem(p_search, pl.sigma, models=models, k_guess=k0, k=k_fixed)
+            prob = PlacementProblem(p_search, pl.sigma, models=models, k_guess=k0, k=k_fixed, clamp_box=box)
             lo, hi = bounds(prob, models)
             x0 = np.concatenate([[a], xp])
             try:
@@ -1005,7 +1050,7 @@ def _fit_on_branch(branch, p_up, k0, k_fixed, prm: FitParams, say):
         if best is None:
             continue
         _, res, pl = best
-        prob = PlacementProblem(p_up, pl.sigma, models=models, k_guess=k0, k=k_fixed)
+        prob = PlacementProblem(p_up, pl.sigma, models=models, k_guess=k0, k=k_fixed, clamp_box=box)
         r = prob.fun(res.x)
         sig = mad_sigma(r)
         inl = np.abs(r) <= max(prm.reject_mad * sig, prm.reject_floor)

@@ -187,19 +187,21 @@ def combine_interval(alpha, prof: ProfileInterval, jack: Jackknife, lo, hi) -> t
 
 
 def piece_profiles(pieces, models_by_piece, p_used, k0, k_fixed, prm, *, best_piece, best_points, n_used,
-                   pack):
+                   pack, clamp_box=None):
     """Misfit profile of every stable piece on its coarse grid (for profile.png): {piece:
     (alphas (K,), rms_px (K,))}, the placement refitted at each alpha (at most coarse_points of
     the inliers ``p_used``, each refit within max_nfev_coarse: a picture, not a measurement);
     the best piece reuses its converged interval points ``best_points`` {alpha: S over
-    ``n_used`` points}. ``pack(piece_fit)`` gives the piece's parameter vector."""
+    ``n_used`` points}. ``pack(piece_fit)`` gives the piece's parameter vector; ``clamp_box`` the
+    user's clamp box (None: free)."""
     out = {}
     # coarse_points (250), not search_points: a picture of the misfit's shape, and 40 % of a
     # fit's time with 600 (measured on the hard photos)
     p_used = p_used[::max(1, int(math.ceil(len(p_used) / prm.coarse_points)))]
     for pf in pieces:
         mods = models_by_piece[pf.piece]
-        pp = PlacementProblem(p_used, pf.placement.sigma, models=mods, alpha=pf.alpha, k_guess=k0, k=k_fixed)
+        pp = PlacementProblem(p_used, pf.placement.sigma, models=mods, alpha=pf.alpha, k_guess=k0, k=k_fixed,
+                              clamp_box=clamp_box)
         blo, bhi = bounds(pp, mods)
         alphas = sorted(set(coarse_alphas(mods, prm)) | {pf.alpha})
         mine = pf.piece == best_piece
