@@ -3,6 +3,7 @@ noise level, the pixel scale and the fraction of the centreline hidden (CSV inpu
 sensor noise and pixel scale for photos.
 
     python tools/bench_fit.py [--seeds 3] [--quick]
+    python tools/bench_fit.py --coverage [--seeds 12] [--photo-seeds 6] [--label NAME]
 
 One factor varies at a time around a base case (n = 2, alpha = 60, L = 600 mm, d = 1.75 mm,
 4 px/mm, 3 degree tilt; CSV noise 0.5 px, nothing hidden beyond the crossings). Each fit is
@@ -79,6 +80,135 @@ def _cfg(p, v):
     return dict(BASE, **{p: v})
 
 
+# --- interval coverage (issue 18: the 95 % interval must cover the truth in >= 90 %) -----------
+# (1) digitised centrelines whose noise is correlated along the curve, as an extraction's is:
+# white noise smoothed by a Gaussian of COV_CORR points (2 px apart), scaled to COV_AMP px, scale
+# given; (2) photos from the independent renderer tests/photoreal at seeds 3000+ (a new texture,
+# lighting, noise and shadow draw each), extracted by drod's front end, scale given
+COV_CASES = [(2.0, 60.0, 0), (1.5, 15.0, 0), (3.0, 400.0, 1)]
+COV_CORR, COV_AMP = 20.0, 0.5
+COV_PHOTOS = [  # (name, n, alpha, piece, PhotoSpec keywords)
+    ("wood", 1.5, 45.0, 0, dict(filament="red", background="wood", gradient=0.2)),
+    ("gradient-shadow", 2.0, 60.0, 0, dict(filament="blue", background="white-wall", gradient=0.45,
+                                          shadow_mm=3.0)),
+]
+
+
+def _coverage_record(res, alpha):
+    lo, hi = res.alpha_interval
+    plo, phi = res.profile_interval
+    return {"alpha": res.alpha, "err": res.alpha - alpha, "interval": [lo, hi], "profile": [plo, phi],
+            "covers": bool(lo <= alpha <= hi), "profile_covers": bool(plo <= alpha <= phi),
+            "jackknife_sd": res.jackknife_sd, "tau": res.tau}
+
+
+def coverage_csv(seed, n, alpha, piece):
+    import numpy as np
+    from scipy.ndimage import gaussian_filter1d
+
+    from drod.fit import Centreline, fit_centreline
+    from drod.fit.synthetic import SyntheticFilament, digitised_points, model_solution
+
+    spec = SyntheticFilament(n=n, alpha=alpha, piece=piece)
+    pts, _ = digitised_points(spec, model_solution(spec), noise_px=0.0, seed=seed)
+    w = gaussian_filter1d(np.random.default_rng(1000 + seed).standard_normal(pts.shape), COV_CORR, axis=0,
+                          mode="nearest")
+    pts = pts + COV_AMP * w / w.std(axis=0)
+    c0 = time.process_time()
+    res = fit_centreline(Centreline.from_ordered(pts), n, k_px_per_length=spec.length_mm * spec.px_per_mm)
+    return {**_coverage_record(res, alpha), "cpu_s": time.process_time() - c0}
+
+
+def coverage_photo(seed, name, n, alpha, piece, kw, cache: Path):
+    import sys
+
+    import numpy as np
+
+    from drod.fit import Centreline, fit_centreline
+
+    f = cache / f"{name}-{seed}.npz"
+    if not f.exists():
+        sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
+        from photoreal.photo import PhotoSpec, render_photo
+
+        from drod.fit.image import extract_centreline
+        from drod.fit.photo import read_photo
+
+        cache.mkdir(parents=True, exist_ok=True)
+        _, meta = render_photo(PhotoSpec(f"cov-{name}", seed, n, alpha, piece, **kw), cache / f"{name}-{seed}")
+        ex = extract_centreline(read_photo(cache / meta["photo"]))  # the JPEG as written
+        if not ex.success:
+            return {"error": ex.message}
+        cache.mkdir(parents=True, exist_ok=True)
+        np.savez(f, points=ex.centreline.points, segment=ex.centreline.segment,
+                 k=meta["length_mm"] / meta["mm_per_px"])
+    z = np.load(f)
+    c0 = time.process_time()
+    try:
+        res = fit_centreline(Centreline(z["points"], z["segment"]), n, k_px_per_length=float(z["k"]))
+    except ValueError as exc:
+        return {"error": str(exc)}
+    return {**_coverage_record(res, alpha), "cpu_s": time.process_time() - c0}
+
+
+def coverage(seeds: int, label: str, cache: Path, photo_seeds: int) -> int:
+    import numpy as np
+
+    log = OUT / "bench-coverage.jsonl"
+    done = {}
+    if log.exists():
+        for line in log.read_text().splitlines():
+            rec = json.loads(line)
+            done[rec["key"]] = rec
+    plan = [("csv", f"n={n:g} a={a:g} piece {p}", seed, (n, a, p)) for n, a, p in COV_CASES for seed in range(seeds)]
+    plan += [("photo", nm, 3000 + seed, (nm, n, a, p, kw)) for nm, n, a, p, kw in COV_PHOTOS
+             for seed in range(photo_seeds)]
+    for kind, case, seed, args in plan:
+        key = json.dumps({"label": label, "kind": kind, "case": case, "seed": seed})
+        if key in done:
+            continue
+        rec = coverage_csv(seed, *args) if kind == "csv" else coverage_photo(seed, *args, cache)
+        rec.update({"key": key, "label": label, "kind": kind, "case": case, "seed": seed,
+                    "truth": args[1] if kind == "csv" else args[2], "load": os.getloadavg()[0]})
+        done[key] = rec
+        with open(log, "a") as fh:
+            fh.write(json.dumps(rec) + "\n")
+        print(f"{label} {kind} {case} seed {seed}: " + (f"err {rec['err']:+.4g}, covers {rec['covers']} "
+              f"(profile {rec['profile_covers']})" if "error" not in rec else f"refused: {rec['error']}"), flush=True)
+    labels = sorted({r["label"] for r in done.values()})
+    lines = ["# Interval coverage of drod fit (from `python tools/bench_fit.py --coverage`)", "",
+             f"CSV: n, alpha as listed, digitised every 2 px with noise correlated along the curve (white noise "
+             f"smoothed by a Gaussian of {COV_CORR:g} points, {COV_AMP:g} px RMS per coordinate), scale given. "
+             "Photo: the independent renderer tests/photoreal at seeds 3000+ (each seed a new draw of texture, "
+             "lighting, shadow and noise), drod's extraction, scale given. `scatter / implied` is the RMS error "
+             "of alpha over the seeds against the median interval half-width / 1.96 (1 = an honest interval, "
+             "> 1 too narrow).", "",
+             f"Machine: {platform.machine()}, {os.cpu_count()} cores, shared.", "",
+             "| code | input | case | fits | covers (95 %) | profile alone covers | RMS error | scatter / implied "
+             "| profile scatter / implied | median tau |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    for lab in labels:
+        for kind, case in dict.fromkeys((k, c) for k, c, _, _ in plan):
+            recs = [r for r in done.values() if r["label"] == lab and r["kind"] == kind and r["case"] == case]
+            ok = [r for r in recs if "error" not in r]
+            if not recs:
+                continue
+            if not ok:
+                lines.append(f"| {lab} | {kind} | {case} | 0/{len(recs)} | - | - | - | - | - | - |")
+                continue
+            err = np.array([r["err"] for r in ok])
+            half = np.median([(r["interval"][1] - r["interval"][0]) / 2 for r in ok])
+            phalf = np.median([(r["profile"][1] - r["profile"][0]) / 2 for r in ok])
+            rms = float(np.sqrt(np.mean(err ** 2)))
+            lines.append(f"| {lab} | {kind} | {case} | {len(ok)}/{len(recs)} | {sum(r['covers'] for r in ok)}/{len(ok)} "
+                         f"| {sum(r['profile_covers'] for r in ok)}/{len(ok)} | {rms:.3g} "
+                         f"| {rms / (half / 1.96):.2f} | {rms / (phalf / 1.96):.2f} "
+                         f"| {np.median([r['tau'] for r in ok]):.3g} |")
+    (OUT / "bench-coverage.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+    return 0
+
+
 def _fmt(v):
     return "n={:g} a={:g} piece {}".format(*v) if isinstance(v, (tuple, list)) else f"{v:g}"
 
@@ -87,7 +217,16 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--quick", action="store_true", help="one seed, CSV sweeps only")
+    ap.add_argument("--coverage", action="store_true",
+                    help="interval coverage over many seeds (results/fit/bench-coverage.md) instead of the sweeps")
+    ap.add_argument("--photo-seeds", type=int, default=6, help="--coverage: seeds per photoreal condition")
+    ap.add_argument("--label", default="this tree", help="--coverage: the code's name in the table")
+    ap.add_argument("--cache", type=Path, default=Path("out/bench-coverage"),
+                    help="--coverage: extracted centrelines of the photoreal photos (reused)")
     a = ap.parse_args(argv)
+    if a.coverage:
+        OUT.mkdir(parents=True, exist_ok=True)
+        return coverage(a.seeds, a.label, a.cache, a.photo_seeds)
     seeds = range(1 if a.quick else a.seeds)
     OUT.mkdir(parents=True, exist_ok=True)
     log = OUT / "bench.jsonl"

@@ -26,10 +26,11 @@ with alpha free inside the piece's range. The piece of least misfit is the answe
 best misfits are reported.
 
 Interval: the profile of the misfit S(alpha) = min over the placement of sum r^2 (inliers),
-crossing S_min + chi2_1(0.95) sigma^2 tau: sigma^2 the residual variance and tau = 1 + 2 sum rho_j
-the integrated autocorrelation of the residuals along the centreline (neighbouring pixels of a
-centreline do not err independently; tau counts how many of them make one independent point),
-widened where needed to alpha +- t x the standard deviation of a block jackknife (10 stretches
+crossing S_min + t_nu(0.975)^2 S_min / nu, the F-test interval of nonlinear least squares with
+nu = N / tau - P degrees of freedom: tau = 1 + 2 sum rho_j the integrated autocorrelation of the
+residuals along the centreline (neighbouring pixels of a centreline do not err independently;
+tau counts how many of them make one independent point, N / tau are independent), P the fitted
+parameters (:func:`drod.fit.uncertainty.profile_threshold`), widened where needed to alpha +- t x the standard deviation of a block jackknife (10 stretches
 of the centreline left out in turn), which also sees errors correlated over long stretches
 (:mod:`drod.fit.uncertainty`; a profile point that fails counts inside, a failed block is listed:
 status "interval_flagged").
@@ -54,8 +55,8 @@ import numpy as np
 
 from drod.fit.problem import (ModelFailure, PieceModels, PlacementProblem, SolveFailure, bounds, coarse_alphas,
                               mad_sigma, sampler, solve)
-from drod.fit.uncertainty import (CHI2_1_95, autocorr_tau, combine_interval, jackknife, piece_profiles,
-                                  profile_interval)
+from drod.fit.uncertainty import (autocorr_tau, combine_interval, jackknife, piece_profiles, profile_interval,
+                                  profile_threshold)
 
 __all__ = ["FitParams", "Centreline", "Placement", "PieceFit", "FitResult", "fit_centreline",
            "read_centreline_csv", "young_modulus", "STANDARD_GRAVITY", "FIT_STATUSES", "FitError", "FitRefused",
@@ -512,6 +513,10 @@ class FitResult:
     # was held in, or None
     clamp_given: tuple | None = None
     clamp_tol_px: float | None = None
+    # independent points among the inliers (N / tau) and the degrees of freedom of the profile
+    # interval's noise estimate (N / tau - P; see drod.fit.uncertainty.profile_threshold)
+    effective_points: float = math.nan
+    interval_dof: float = math.nan
 
     @property
     def success(self) -> bool:
@@ -666,7 +671,7 @@ def _fit_centreline(centreline, n, *, k_px_per_length, params, branch, log, unce
         tau = autocorr_tau(r_used, seg[used], prm.max_lag)
     alpha_fit = float(x[0])
     rms = math.sqrt(cost / n_used)
-    threshold = CHI2_1_95 * sigma2 * tau
+    threshold, nu, n_eff = profile_threshold(cost, n_used, x.size, tau)
     say(f"best: piece {best.piece}, alpha = {alpha_fit:.6g}, rms = {rms:.3g} px, tau = {tau:.3g}")
     models = models_by_piece[best.piece]
 
@@ -720,6 +725,7 @@ def _fit_centreline(centreline, n, *, k_px_per_length, params, branch, log, unce
                      unstable_warm_starts=sum(m.unstable_warm_starts for m in models_by_piece.values()),
                      systematic=systematic,
                      clamp_given=None if box is None else (float(box[0][0]), float(-box[0][1])),
+                     effective_points=float(n_eff), interval_dof=float(nu),
                      clamp_tol_px=None if box is None else float(box[1]))
 
 

@@ -20,8 +20,8 @@ import numpy as np
 
 from drod.fit.problem import ModelFailure, PlacementProblem, SolveFailure, bounds, coarse_alphas, solve
 
-__all__ = ["CHI2_1_95", "ProfileInterval", "Jackknife", "autocorr_tau", "profile_interval", "jackknife",
-           "combine_interval", "piece_profiles"]
+__all__ = ["CHI2_1_95", "ProfileInterval", "Jackknife", "autocorr_tau", "profile_threshold", "profile_interval",
+           "jackknife", "combine_interval", "piece_profiles"]
 
 # chi-square quantile, 1 degree of freedom, 95 %
 CHI2_1_95 = 3.841458820694124
@@ -71,6 +71,31 @@ def autocorr_tau(r, segment, max_lag):
             break
         tau += 2.0 * rho
     return tau
+
+
+def profile_threshold(cost, n_points, n_params, tau):
+    """The rise of the misfit S (px^2) that bounds the 95 % profile interval, for residuals
+    correlated along the centreline: (threshold, nu, effective points).
+
+    With tau the integrated autocorrelation (:func:`autocorr_tau`), the N residuals carry
+    N_eff = N / tau independent points, and the P fitted parameters absorb P of them (P tau
+    points' worth of a correlated noise, not P points), so S has nu = N_eff - P degrees of
+    freedom and the noise per independent point is S / nu. The profile interval is then the
+    F-test one of nonlinear least squares (Bates & Watts 1988, ch. 6) with nu degrees of freedom:
+
+        S(alpha) - S_min <= t_nu(0.975)^2 S_min / nu,                                       (T)
+
+    Student's t because the noise scale itself is estimated from nu points. For independent
+    residuals (tau = 1) this is the usual t interval; it replaces chi2_1 sigma^2 tau with sigma^2
+    = S / (N - P), which took the noise scale as known and its dof as N - P: with tau = 50 on
+    1100 points (nu ~ 18) that interval was 1.7x too narrow against 12 seeds of smoothed noise
+    (tools/bench_fit.py --coverage). nu is at least 1."""
+    from scipy.special import stdtrit
+
+    n_eff = n_points / max(tau, 1.0)
+    nu = max(n_eff - n_params, 1.0)
+    t = float(stdtrit(nu, 0.975))
+    return t * t * cost / nu, nu, n_eff
 
 
 def _profile_value(prob: PlacementProblem, a, x0, lower, upper, prm):
