@@ -20,8 +20,8 @@ import numpy as np
 
 from drod.fit.problem import ModelFailure, PlacementProblem, SolveFailure, bounds, coarse_alphas, solve
 
-__all__ = ["CHI2_1_95", "ProfileInterval", "Jackknife", "autocorr_tau", "profile_interval", "jackknife",
-           "combine_interval", "piece_profiles"]
+__all__ = ["CHI2_1_95", "ProfileInterval", "Jackknife", "autocorr_tau", "profile_threshold", "profile_interval",
+           "jackknife", "combine_interval", "piece_profiles"]
 
 # chi-square quantile, 1 degree of freedom, 95 %
 CHI2_1_95 = 3.841458820694124
@@ -71,6 +71,31 @@ def autocorr_tau(r, segment, max_lag):
             break
         tau += 2.0 * rho
     return tau
+
+
+def profile_threshold(cost, n_points, n_params, tau):
+    """The rise of the misfit S (px^2) that bounds the 95 % profile interval, for residuals
+    correlated along the centreline: (threshold, nu, effective points).
+
+    With tau the integrated autocorrelation (:func:`autocorr_tau`), the N residuals carry
+    N_eff = N / tau independent points, and the P fitted parameters absorb P of them (P tau
+    points' worth of a correlated noise, not P points), so S has nu = N_eff - P degrees of
+    freedom and the noise per independent point is S / nu. The profile interval is then the
+    F-test one of nonlinear least squares (Bates & Watts 1988, ch. 6) with nu degrees of freedom:
+
+        S(alpha) - S_min <= t_nu(0.975)^2 S_min / nu,                                       (T)
+
+    Student's t because the noise scale itself is estimated from nu points. For independent
+    residuals (tau = 1) this is the usual t interval; it replaces chi2_1 sigma^2 tau with sigma^2
+    = S / (N - P), which took the noise scale as known and its dof as N - P: with tau = 50 on
+    1100 points (nu ~ 18) that interval was 1.7x too narrow against 12 seeds of smoothed noise
+    (tools/bench_fit.py --coverage). nu is at least 1."""
+    from scipy.special import stdtrit
+
+    n_eff = n_points / max(tau, 1.0)
+    nu = max(n_eff - n_params, 1.0)
+    t = float(stdtrit(nu, 0.975))
+    return t * t * cost / nu, nu, n_eff
 
 
 def _profile_value(prob: PlacementProblem, a, x0, lower, upper, prm):
@@ -168,11 +193,12 @@ def jackknife(prob: PlacementProblem, x_fit, s_used, prm) -> Jackknife:
     ok = np.array([a for a in alphas if math.isfinite(a)])
     sd = half = math.nan
     if ok.size >= 3:
-        from scipy.stats import t as student_t
+        # the t quantile from scipy.special (scipy.stats' import alone cost 1.5 s of a fit)
+        from scipy.special import stdtrit
 
         kb = ok.size
         sd = math.sqrt((kb - 1) / kb * float(np.sum((ok - ok.mean()) ** 2)))
-        half = float(student_t.ppf(0.975, kb - 1)) * sd
+        half = float(stdtrit(kb - 1, 0.975)) * sd
     return Jackknife(alphas=tuple(alphas), failed=tuple(failed), sd=sd, half_width=half)
 
 
@@ -186,17 +212,21 @@ def combine_interval(alpha, prof: ProfileInterval, jack: Jackknife, lo, hi) -> t
 
 
 def piece_profiles(pieces, models_by_piece, p_used, k0, k_fixed, prm, *, best_piece, best_points, n_used,
-                   pack):
+                   pack, clamp_box=None):
     """Misfit profile of every stable piece on its coarse grid (for profile.png): {piece:
-    (alphas (K,), rms_px (K,))}, the placement refitted at each alpha (at most search_points of
+    (alphas (K,), rms_px (K,))}, the placement refitted at each alpha (at most coarse_points of
     the inliers ``p_used``, each refit within max_nfev_coarse: a picture, not a measurement);
     the best piece reuses its converged interval points ``best_points`` {alpha: S over
-    ``n_used`` points}. ``pack(piece_fit)`` gives the piece's parameter vector."""
+    ``n_used`` points}. ``pack(piece_fit)`` gives the piece's parameter vector; ``clamp_box`` the
+    user's clamp box (None: free)."""
     out = {}
-    p_used = p_used[::max(1, int(math.ceil(len(p_used) / prm.search_points)))]
+    # coarse_points (250), not search_points: a picture of the misfit's shape, and 40 % of a
+    # fit's time with 600 (measured on the hard photos)
+    p_used = p_used[::max(1, int(math.ceil(len(p_used) / prm.coarse_points)))]
     for pf in pieces:
         mods = models_by_piece[pf.piece]
-        pp = PlacementProblem(p_used, pf.placement.sigma, models=mods, alpha=pf.alpha, k_guess=k0, k=k_fixed)
+        pp = PlacementProblem(p_used, pf.placement.sigma, models=mods, alpha=pf.alpha, k_guess=k0, k=k_fixed,
+                              clamp_box=clamp_box)
         blo, bhi = bounds(pp, mods)
         alphas = sorted(set(coarse_alphas(mods, prm)) | {pf.alpha})
         mine = pf.piece == best_piece
@@ -214,7 +244,7 @@ def piece_profiles(pieces, models_by_piece, p_used, k0, k_fixed, prm, *, best_pi
                     continue
                 try:
                     res = solve(pp.at_alpha(a), xw, lower=blo, upper=bhi, loss="linear", f_scale=1.0,
-                                max_nfev=prm.max_nfev_coarse, converged=False)
+                                max_nfev=prm.max_nfev_coarse, converged=False, tol=prm.coarse_tol)
                 except ModelFailure:
                     continue
                 xw = res.x
