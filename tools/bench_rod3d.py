@@ -110,7 +110,11 @@ def main_() -> int:
         lines.append(f"| {label} | {med[k][0]:.2f} | {med[k][1]:.2f} |")
     lines += ["", f"3D / planar, median of per-round ratios: solver {ratio_solver:.1f}x CPU ({ratio_solver_w:.1f}x wall), "
               f"command {ratio_cli:.1f}x CPU ({ratio_cli_w:.1f}x wall); issue 23's target <= 20x: "
-              f"{'met' if max(ratio_solver, ratio_cli) <= 20 else 'NOT met'}.", "",
+              f"{'met' if max(ratio_solver, ratio_cli) <= 20 else 'NOT met'}.",
+              "Per-round CPU ratios (the load's noise): solver "
+              + ", ".join(f"{b[1] / a[1]:.1f}" for a, b in zip(rows["planar_solver"], rows["rod3d_solver"]))
+              + "; command " + ", ".join(f"{b[1] / a[1]:.1f}" for a, b in zip(rows["planar_cli"], rows["rod3d_cli"]))
+              + ".", "",
               f"Planar: {info['planar']['equilibria']} equilibria, jumps at alpha = "
               f"{', '.join(f'{a:.4f}' for a in info['planar']['jump_alphas'])}.",
               f"3D: {info['3d']['equilibria']} equilibria, {info['3d']['relaxations']} relaxations, "
