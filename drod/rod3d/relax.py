@@ -4,9 +4,9 @@ Hessian, and their stability.
 Method ("newton-pd"): the node terms, their gradients and Hessians come from one Warp kernel
 launch per iterate (drod/rod3d/kernels.py; or the numpy reference, ``backend="numpy"``); the
 banded algebra is LAPACK's on the host. At each iterate the Hessian H (3N x 3N, half-bandwidth
-5) is Cholesky-factorised (LAPACK's dpbtrf, as ``scipy.linalg.cholesky_banded``); where it is not positive definite the shift H + tau I is used,
-tau raised tenfold from ``shift_start`` times the largest diagonal until the factorisation
-succeeds (Levenberg's modification). The step d = -(H + tau I)^-1 g is capped at ``max_step`` rad
+5) is Cholesky-factorised (LAPACK's dpbtrf, as ``scipy.linalg.cholesky_banded``); where it is
+not positive definite the shift H + tau I is used, tau raised tenfold from ``shift_start`` times
+the largest diagonal until the factorisation succeeds (Levenberg's modification). The step d = -(H + tau I)^-1 g is capped at ``max_step`` rad
 and halved until the energy does not rise (to its round-off floor), so the iteration descends the
 energy; with tau > -lambda_min the component of the step along a negative direction is a descent
 direction too, so saddles repel, unless the gradient has no component there at all (a planar
@@ -21,8 +21,8 @@ Cholesky factor, already computed by the last iteration, exists), otherwise the 
 eigenvalues <= 0 (``scipy.linalg.eigvals_banded``); its lowest eigenvalue per unit length (H/h, as
 the planar DER's ``min_eigenvalue``) by inverse iteration on that factor, certified lowest by one
 shifted factorisation (LAPACK's banded eigensolver where that does not converge: nearly
-degenerate lowest pairs), in the coordinates (rho1, rho2, theta) of the model, which are the rod's exact configuration manifold (inextensibility is built in): no
-constraint projection is needed.
+degenerate lowest pairs), in the coordinates (rho1, rho2, theta) of the model, which are the rod's
+exact configuration manifold (inextensibility is built in): no constraint projection is needed.
 """
 
 from __future__ import annotations
