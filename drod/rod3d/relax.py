@@ -6,8 +6,8 @@ launch per iterate (drod/rod3d/kernels.py; or the numpy reference, ``backend="nu
 banded algebra is LAPACK's on the host. At each iterate the Hessian H (3N x 3N, half-bandwidth
 5) is Cholesky-factorised (LAPACK's dpbtrf, as ``scipy.linalg.cholesky_banded``); where it is
 not positive definite the shift H + tau I is used, tau raised tenfold from ``shift_start`` times
-the largest diagonal until the factorisation succeeds (Levenberg's modification). The step d = -(H + tau I)^-1 g is capped at ``max_step`` rad
-and halved until the energy does not rise (to its round-off floor), so the iteration descends the
+the largest diagonal until the factorisation succeeds (Levenberg's modification). The step
+d = -(H + tau I)^-1 g is capped at ``max_step`` rad and halved until the energy does not rise (to its round-off floor), so the iteration descends the
 energy; with tau > -lambda_min the component of the step along a negative direction is a descent
 direction too, so saddles repel, unless the gradient has no component there at all (a planar
 state's out-of-plane directions, by the symmetry z -> -z): then the state converges to the saddle
