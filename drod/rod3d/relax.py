@@ -1,28 +1,28 @@
 """Static equilibria of the 3D rod (drod/rod3d/model.py) by a modified Newton method on its banded
 Hessian, and their stability.
 
-Method ("newton-pd"): the node terms, their gradients and Hessians come from one Warp kernel
-launch per iterate (drod/rod3d/kernels.py; or the numpy reference, ``backend="numpy"``); the
-banded algebra is LAPACK's on the host. At each iterate the Hessian H (3N x 3N, half-bandwidth
-5) is Cholesky-factorised (LAPACK's dpbtrf, as ``scipy.linalg.cholesky_banded``); where it is
-not positive definite the shift H + tau I is used, tau raised tenfold from ``shift_start`` times
-the largest diagonal until the factorisation succeeds (Levenberg's modification). The step
-d = -(H + tau I)^-1 g is capped at ``max_step`` rad and halved until the energy does not rise (to its round-off floor), so the iteration descends the
-energy; with tau > -lambda_min the component of the step along a negative direction is a descent
-direction too, so saddles repel, unless the gradient has no component there at all (a planar
-state's out-of-plane directions, by the symmetry z -> -z): then the state converges to the saddle
-and the result says ``stable: False``. ``escape`` leaves such a saddle along the lowest
-eigenvector (the mirror image with the tip moving to +z; if the tip does not move, the one whose
-largest component is positive) and relaxes again.
+Method ("newton-pd"): the node terms, their gradients and Hessians come from one Warp kernel launch
+per iterate (drod/rod3d/kernels.py; or the numpy reference, ``backend="numpy"``); the banded algebra
+is LAPACK's on the host. At each iterate the Hessian H (3N x 3N, half-bandwidth 5) is
+Cholesky-factorised (LAPACK's dpbtrf, as ``scipy.linalg.cholesky_banded``); where it is not positive
+definite the shift H + tau I is used, tau raised tenfold from ``shift_start`` times the largest
+diagonal until the factorisation succeeds (Levenberg's modification). The step d = -(H + tau I)^-1 g
+is capped at ``max_step`` rad and halved until the energy does not rise (to its round-off floor), so
+the iteration descends the energy; with tau > -lambda_min the component of the step along a negative
+direction is a descent direction too, so saddles repel, unless the gradient has no component there
+at all (a planar state's out-of-plane directions, by the symmetry z -> -z): then the state converges
+to the saddle and the result says ``stable: False``. ``escape`` leaves such a saddle along the
+lowest eigenvector (the mirror image with the tip moving to +z; if the tip does not move, the one
+whose largest component is positive) and relaxes again.
 
-Converged: the unshifted Newton step ||H^-1 g||_inf < ``tol`` rad with H positive definite, or,
-at a saddle, the Newton step of the indefinite H below tol. Stability: H positive definite (its
-Cholesky factor, already computed by the last iteration, exists), otherwise the number of its
-eigenvalues <= 0 (``scipy.linalg.eigvals_banded``); its lowest eigenvalue per unit length (H/h, as
-the planar DER's ``min_eigenvalue``) by inverse iteration on that factor, certified lowest by one
-shifted factorisation (LAPACK's banded eigensolver where that does not converge: nearly
-degenerate lowest pairs), in the coordinates (rho1, rho2, theta) of the model, which are the rod's
-exact configuration manifold (inextensibility is built in): no constraint projection is needed.
+Converged: the unshifted Newton step ||H^-1 g||_inf < ``tol`` rad with H positive definite, or, at a
+saddle, the Newton step of the indefinite H below tol. Stability: H positive definite (its Cholesky
+factor, already computed by the last iteration, exists), otherwise the number of its eigenvalues <=
+0 (``scipy.linalg.eigvals_banded``); its lowest eigenvalue per unit length (H/h, as the planar DER's
+``min_eigenvalue``) by inverse iteration on that factor, certified lowest by one shifted
+factorisation (LAPACK's banded eigensolver where that does not converge: nearly degenerate lowest
+pairs), in the coordinates (rho1, rho2, theta) of the model, which are the rod's exact configuration
+manifold (inextensibility is built in): no constraint projection is needed.
 """
 
 from __future__ import annotations
