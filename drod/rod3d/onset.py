@@ -17,7 +17,7 @@ import numpy as np
 from scipy import linalg
 
 from drod.der import RelaxParams, relax
-from drod.quantities import check_alpha
+from drod.quantities import check_alpha, check_int, check_real
 from drod.rod3d import model as M
 from drod.rod3d.relax import Evaluator
 
@@ -61,11 +61,8 @@ class OnsetParams:
 
     def __post_init__(self):
         for name in ("step", "alpha_tol", "state_tol", "snap_curvature"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
-                raise ValueError(f"{name} must be a finite positive number, got {v!r}")
-        if isinstance(self.max_iterations, bool) or not isinstance(self.max_iterations, int) or self.max_iterations < 1:
-            raise ValueError(f"max_iterations must be a positive integer, got {self.max_iterations!r}")
+            check_real(name, getattr(self, name), low=0.0)
+        check_int("max_iterations", self.max_iterations)
 
 
 @dataclass

@@ -35,7 +35,7 @@ import numpy as np
 from scipy import linalg
 from scipy.linalg import lapack
 
-from drod.quantities import check_alpha
+from drod.quantities import check_alpha, check_int, check_real
 from drod.rod3d import model as M
 
 __all__ = ["Relax3DParams", "Relax3DResult", "relax3d", "stability", "banded_stability", "lowest_mode", "tip_dz",
@@ -88,13 +88,9 @@ class Relax3DParams:
         if self.backend not in BACKENDS:
             raise ValueError(f"backend must be one of {BACKENDS}, got {self.backend!r}")
         for name in ("tol", "max_step", "shift_start", "energy_floor", "escape_step"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
-                raise ValueError(f"{name} must be a finite positive number, got {v!r}")
+            check_real(name, getattr(self, name), low=0.0)
         for name in ("max_iterations", "max_halvings", "max_escapes"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-                raise ValueError(f"{name} must be a positive integer, got {v!r}")
+            check_int(name, getattr(self, name))
 
 
 @dataclass
