@@ -28,3 +28,22 @@ def interrupt_ramps(monkeypatch, after: int):
     stop = InterruptAfter(after)
     monkeypatch.setattr(api, "run_ramp", lambda *a, observers=(), **kw: real(*a, observers=list(observers) + [stop], **kw))
     return real, stop
+
+
+def n2_recording_scenario(name: str) -> str:
+    """The scenario the recording tests record (tests/test_recording.py, tests/test_viewer.py), as
+    TOML named ``name``: n = 2, N = 24, from alpha = 0 past the fold pair (reference folds 180.5 /
+    158.5) to 200 and back, one snap each way; ~2 s. N = 24 keeps it short; the DER's fold error
+    there, 1.5-2.7 / N^2 ~ 0.5 %, is far inside the path's margins."""
+    return f"""\
+name = "{name}"
+[rod]
+n = 2
+segments = 24
+[load]
+path = [0.0, 200.0, 0.0]
+step = 8.0
+[output]
+rerun = true
+figures = false
+"""

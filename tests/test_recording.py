@@ -14,27 +14,14 @@ import numpy as np
 import pytest
 
 from drod.cli import main
-from helpers import interrupt_ramps
+from helpers import interrupt_ramps, n2_recording_scenario
 from drod.ramp.observers import RECORDING_ID_FILE, SnapParams
 
 pytest.importorskip("rerun")
 from rerun.chunk import RrdReader  # noqa: E402
 
-# A small n = 2 ramp past its fold pair (reference folds 180.5 / 158.5) and back: one snap each
-# way. N = 24 keeps it at ~2 s; the DER's fold error there, 1.5-2.7 / N^2 ~ 0.5 %, is far inside
-# the path's margins.
-SCEN = """\
-name = "rec-n2"
-[rod]
-n = 2
-segments = 24
-[load]
-path = [0.0, 200.0, 0.0]
-step = 8.0
-[output]
-rerun = true
-figures = false
-"""
+# A small n = 2 ramp past its fold pair and back: one snap each way (tests/helpers.py).
+SCEN = n2_recording_scenario("rec-n2")
 
 
 def _scenario(tmp_path: Path) -> Path:
@@ -288,14 +275,26 @@ main(["ramp", sys.argv[1], "--out", sys.argv[2], "--quiet"])
 """
 
 
+def _scalar_values(paths, key: str) -> dict[int, set]:
+    """{step: the set of values of /scalars/<key> there} over the recordings ``paths``."""
+    got: dict[int, set] = {}
+    for p in paths:
+        for r, t in _rows(p, f"/scalars/{key}"):
+            got.setdefault(t["step"], set()).add(r["Scalars:scalars"][0])
+    return got
+
+
 def test_killed_run_recording_holds_every_checkpointed_step(tmp_path):
     """kill -9 after 20 equilibria: the recording (no footer, never closed) reads back with every
-    step the checkpoint counts."""
+    step the checkpoint counts (shape and leg), and the columns of equilibria.csv (sent every 16
+    steps) up to the last block; resumed, the two parts together hold every step's scalars, equal
+    to the CSV's."""
     script = tmp_path / "killer.py"
     script.write_text(textwrap.dedent(KILLER))
     out = tmp_path / "out"
     env = dict(os.environ)
-    proc = subprocess.run([sys.executable, str(script), str(_scenario(tmp_path)), str(out), "20"], env=env,
+    scen = _scenario(tmp_path)
+    proc = subprocess.run([sys.executable, str(script), str(scen), str(out), "20"], env=env,
                           capture_output=True, text=True, timeout=300)
     assert proc.returncode == -9, proc.stderr
     with np.load(out / "checkpoint.npz") as z:
@@ -303,6 +302,17 @@ def test_killed_run_recording_holds_every_checkpointed_step(tmp_path):
     assert n_records == 20
     steps = sorted(t["step"] for _, t in _rows(out / "ramp.rrd", "/rod/shape"))
     assert steps == list(range(n_records))
+    assert sorted(_scalar_values([out / "ramp.rrd"], "leg")) == list(range(n_records))
+    assert set(range(16 * (n_records // 16))) <= set(_scalar_values([out / "ramp.rrd"], "alpha"))
+    assert main(["ramp", str(scen), "--out", str(out), "--resume", "--quiet"]) == 0
+    rows = list(csv.DictReader((out / "equilibria.csv").open()))
+    parts = [out / "ramp.rrd", *out.glob("ramp-resumed-*.rrd")]
+    assert len(parts) == 2
+    for key in ("alpha", "tip_angle", "iterations"):
+        got = _scalar_values(parts, key)
+        assert sorted(got) == list(range(len(rows)))
+        # the CSV writes repr(float): the same double, sent twice or not
+        assert all(got[k] == {float(rows[k][key])} for k in got), key
 
 
 def test_snap_params_validated():

@@ -19,25 +19,15 @@ import numpy as np
 import pytest
 
 from drod.cli import main
+from helpers import n2_recording_scenario
 
 pytest.importorskip("rerun")
 
 pytestmark = pytest.mark.slow  # ~25 s: a 2 s ramp, the viewer's start (~5 s), nine screenshots
 
-# The recording test's scenario (tests/test_recording.py): n = 2, N = 24, past the fold pair
-# (reference folds 180.5 / 158.5) and back, one snap each way; ~2 s.
-SCEN = """\
-name = "viewer-n2"
-[rod]
-n = 2
-segments = 24
-[load]
-path = [0.0, 200.0, 0.0]
-step = 8.0
-[output]
-rerun = true
-figures = false
-"""
+# The recording tests' scenario (tests/helpers.py): n = 2, N = 24, past the fold pair and back,
+# one snap each way; ~2 s.
+SCEN = n2_recording_scenario("viewer-n2")
 SNAP_FRAME = 30  # the middle of a snap's 60 frames: the coil half unwound
 
 

@@ -9,10 +9,18 @@ points to), never on the rod or on one another; the rod view is fitted to the ro
 the ramp and the diagram's bounds include its tick labels.
 
 Memory: the recording is streamed. Each step is flushed to the file before the run directory
-checkpoints it (a killed run's file holds every checkpointed step) and nothing already written is
-kept: the file is written without rerun's footer (its chunk manifest grows with chunks x
-timelines, and every snap adds a timeline: 2 GB for a 50-leg ramp) and is not compacted at the
-end (that reloads the whole file).
+checkpoints it (a killed run's file holds every checkpointed step's shapes, labels, diagram point
+and leg) and nothing already written is kept: the file is written without rerun's footer (its
+chunk manifest grows with chunks x timelines, and every snap adds a timeline: 2 GB for a 50-leg
+ramp) and is not compacted at the end (that reloads the whole file).
+
+Cost (results/recording/, tools/bench_recording.py): rerun's bindings cost ~0.1 ms of CPU per
+logged row, and a flushed step's rows are each a chunk of their own, so what is logged per row is
+what the recording costs. The scalars that equilibria.csv also holds are therefore sent as columns
+every _SCALAR_BLOCK steps and at close (a killed run's file lacks at most the last block's,
+which the resumed run sends again from the CSV: :meth:`RerunRecorder.backfill_scalars`), and a
+snap's frames as columns; the reference shape of a step is matched with the one rule
+(drod.reference.match_state) on the pieces' interpolation, Newton-refined only near a fold.
 """
 
 from __future__ import annotations
@@ -92,6 +100,11 @@ def contrast_ratio(c1, c2) -> float:
 _MATCH_TOL = STATE_MATCH_TOL
 # points per logged block of a diagram strip: a step's log stays O(1) instead of O(steps so far)
 _BLOCK = 64
+# steps whose scalars (the SCALARS, equilibria.csv's columns) are sent in one column per scalar: 16
+# takes their cost from ~1.2 ms to ~0.1 ms a step (8 rows of ~0.15 ms, each its own chunk when the
+# step is flushed); a killed run's file lacks at most the last 15 steps' scalars, which a resumed
+# run sends again from equilibria.csv (backfill_scalars)
+_SCALAR_BLOCK = 16
 # within this relative distance in alpha of a fold, the reference shape is Newton-refined; elsewhere
 # the branch's linear interpolation (error < 4e-3 rad for n = 2, 67 branch points) is drawn
 _REFINE_NEAR_FOLD = 0.03
@@ -192,6 +205,7 @@ class RerunRecorder:
         # and draw order are logged when they change and otherwise left to rerun's latest-at (a
         # full archetype costs ~0.3 ms to build, its changing field alone ~0.03-0.1 ms)
         self._styled: dict = {}
+        self._scalar_rows: list = []  # (step, the SCALARS and leg) not yet sent
         self._log_static()
         if branch is not None:
             self.log_reference(branch)
@@ -359,21 +373,30 @@ class RerunRecorder:
         th = sol.theta_nodes
         near = [f.alpha for f in (piece.lower_fold, piece.upper_fold) if f is not None]
         if any(abs(record.alpha - fa) <= _REFINE_NEAR_FOLD * fa for fa in near):
-            from threadpoolctl import threadpool_limits
-
             from drod.reference.continuation import newton_fixed_p
 
             # Newton at fixed alpha (no stability analysis: ~1 ms, against ~50 ms for
             # piece.solution_at; one BLAS thread, as the reference solver itself, since threaded
             # BLAS on these 100-300 node systems is slower on a loaded machine); kept only if it
             # stays on the DER state's side of the fold
-            with threadpool_limits(limits=1, user_api="blas"):
+            with self._one_blas_thread():
                 ref = newton_fixed_p(self._problem, th, float(record.alpha))
             if ref is None or float(np.max(np.abs(E_edge @ ref - phi))) > best_d + 0.1 * _MATCH_TOL:
                 return None
             th = ref
         g = br.grid
         return np.column_stack([E_draw @ (g.Q @ np.cos(th)), -(E_draw @ (g.Q @ np.sin(th)))])
+
+    def _one_blas_thread(self):
+        """A context limiting BLAS to one thread. The controller is built once: it scans the
+        loaded libraries (~2 ms, what threadpoolctl.threadpool_limits costs on every entry: 0.06 s
+        of CPU over quick's 33 refinements); entering its limit costs ~30 us."""
+        ctl = getattr(self, "_blas", None)
+        if ctl is None:
+            from threadpoolctl import ThreadpoolController
+
+            ctl = self._blas = ThreadpoolController()
+        return ctl.limit(limits=1, user_api="blas")
 
     def _evaluators(self, segments: int):
         """Matrices that evaluate a function given at the branch's Chebyshev nodes at the DER's
@@ -417,8 +440,11 @@ class RerunRecorder:
         elif self.branch is not None:
             rec.log("rod/reference", rr.Clear(recursive=False))
             self._styled.pop(("step", "rod/reference"), None)  # cleared: the next one is logged whole
-        for key in self.SCALARS:
-            rec.log(f"scalars/{key}", rr.Scalars(float(getattr(record, key))))
+        # the columns of equilibria.csv: held, and sent as columns after every step k _SCALAR_BLOCK - 1
+        # and at close (see the module docstring); the leg, which the CSV lacks, row by row
+        self._scalar_rows.append((int(record.index), [float(getattr(record, key)) for key in self.SCALARS]))
+        if record.index % _SCALAR_BLOCK == _SCALAR_BLOCK - 1:
+            self._send_scalars()
         rec.log("scalars/leg", rr.Scalars(float(leg)))
         # the diagram: this stretch's strip, logged in blocks of _BLOCK points (each block starts
         # at the previous one's last point), so that a step logs at most _BLOCK points, and only
@@ -491,16 +517,52 @@ class RerunRecorder:
         model = dm.RodModel(self.n, motion.phi.shape[1])
         F = len(motion.phi)
         note = "" if motion.settled else " (did not settle within the step cap)"
-        for f in range(F):
-            rec.set_time(line, sequence=f)
-            xy = dm.nodes(motion.phi[f]) * np.array([1.0, -1.0])
-            label = f"snap{k} {jump.direction} at α = {a.alpha:.6g}: frame {f + 1}/{F}, pseudo-time {motion.pseudo_time[f]:.0f}{note}"
-            self._strips(line, "rod/snap", xy, PALETTE["snap"], 0.005, _Z_TRACE)
-            self._label(line, "rod/status", rows[0], label, PALETTE["snap"])
-            self._point(line, "diagram/current", self._dxy(a.alpha, motion.tip_angle[f]), PALETTE["snap"])
-            rec.log("scalars/snap_tip_angle", rr.Scalars(float(motion.tip_angle[f])))
-            rec.log("scalars/snap_energy", rr.Scalars(dm.energy(model, motion.phi[f], float(a.alpha))))
+        shapes = [dm.nodes(phi) * np.array([1.0, -1.0]) for phi in motion.phi]
+        labels = [f"snap{k} {jump.direction} at α = {a.alpha:.6g}: frame {f + 1}/{F}, pseudo-time "
+                  f"{motion.pseudo_time[f]:.0f}{note}" for f in range(F)]
+        dots = [self._dxy(a.alpha, tip) for tip in motion.tip_angle]
+        # frame 0 whole (with its style, as a step's first row), the other frames as columns: one
+        # call per entity instead of one row per frame and entity (~0.1 ms each in rerun's
+        # bindings); the style of frames 1.. is frame 0's, by latest-at, as when logged row by row
+        self._strips(line, "rod/snap", shapes[0], PALETTE["snap"], 0.005, _Z_TRACE)
+        self._label(line, "rod/status", rows[0], labels[0], PALETTE["snap"])
+        self._point(line, "diagram/current", dots[0], PALETTE["snap"])
+        later = [rr.TimeColumn(line, sequence=np.arange(1, F))]
+        rec.send_columns("rod/snap", indexes=later, columns=rr.LineStrips2D.columns(strips=shapes[1:]))
+        rec.send_columns("rod/status", indexes=later, columns=rr.Points2D.columns(labels=labels[1:]))
+        rec.send_columns("diagram/current", indexes=later, columns=rr.Points2D.columns(positions=dots[1:]))
+        every = [rr.TimeColumn(line, sequence=np.arange(F))]
+        rec.send_columns("scalars/snap_tip_angle", indexes=every,
+                         columns=rr.Scalars.columns(scalars=np.asarray(motion.tip_angle, float)))
+        energy = [dm.energy(model, phi, float(a.alpha)) for phi in motion.phi]
+        rec.send_columns("scalars/snap_energy", indexes=every, columns=rr.Scalars.columns(scalars=energy))
         rec.flush()
+
+    def _send_scalars(self) -> None:
+        """The SCALARS rows held (at most _SCALAR_BLOCK steps), one column per scalar: the same rows as
+        one rr.Scalars per step, at ~1/_SCALAR_BLOCK of the calls."""
+        rows, self._scalar_rows = self._scalar_rows, []
+        if not rows:
+            return
+        rr = self._rr
+        steps = [rr.TimeColumn("step", sequence=np.array([r[0] for r in rows], dtype=np.int64))]
+        values = np.array([r[1] for r in rows], dtype=float)
+        for j, key in enumerate(self.SCALARS):
+            self.rec.send_columns(f"scalars/{key}", indexes=steps, columns=rr.Scalars.columns(scalars=values[:, j]))
+
+    def backfill_scalars(self, rows: Sequence[dict]) -> None:
+        """For a resumed run, before its first step: the SCALARS of the checkpointed steps that a
+        killed part's recording may lack, sent again and flushed. A part sends them after every step
+        k _SCALAR_BLOCK - 1 and when closed, so a part killed (kill -9) after its checkpoint counted
+        K steps lacks at most those of steps _SCALAR_BLOCK floor(K / _SCALAR_BLOCK) .. K - 1.
+        ``rows``: equilibria.csv's rows of the K checkpointed steps (dicts, as
+        drod.ramp.output.RunDirectory.read_records gives them; the CSV round-trips floats exactly),
+        so a step sent twice (the part was closed, or the step was an earlier part's) carries the
+        same values twice."""
+        first = _SCALAR_BLOCK * (len(rows) // _SCALAR_BLOCK)
+        self._scalar_rows = [(int(r["index"]), [float(r[key]) for key in self.SCALARS]) for r in rows[first:]]
+        self._send_scalars()
+        self.rec.flush()
 
     # -- logging with the style sent only when it changes --------------------------------------
     def _strips(self, timeline: str, entity: str, pts, color, radius: float, z: float) -> None:
@@ -535,6 +597,7 @@ class RerunRecorder:
         """Flush and close the file. ``compact`` is kept for callers of the old signature and
         ignored: the file is no longer rewritten at the end (``rerun rrd optimize`` loads it
         whole, and the recording is meant to cost what the ramp does)."""
+        self._send_scalars()
         self.rec.flush()
         self.rec.disconnect()
         del self.rec
