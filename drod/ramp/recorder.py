@@ -205,6 +205,9 @@ class RerunRecorder:
         # and draw order are logged when they change and otherwise left to rerun's latest-at (a
         # full archetype costs ~0.3 ms to build, its changing field alone ~0.03-0.1 ms)
         self._styled: dict = {}
+        # the fixed places of the per-step labels (the layout does not change during a ramp)
+        self._header = self._label_rows()
+        self._readout_at = [0.62 * alpha_max, self._diagram_geometry()["header_y"]]
         self._scalar_rows: list = []  # (step, the SCALARS and leg) not yet sent
         self._log_static()
         if branch is not None:
@@ -433,7 +436,7 @@ class RerunRecorder:
         xy = np.asarray(record.nodes, dtype=float) * np.array([1.0, -1.0])
         self._strips("step", "rod/shape", xy, color, 0.004, _Z_TRACE)
         status = f"step {record.index}, leg {leg} ({record.direction}), α = {record.alpha:.6g}"
-        self._label("step", "rod/status", self._label_rows()[0], status, color)
+        self._label("step", "rod/status", self._header[0], status, color)
         ref = self._reference_shape(record)
         if ref is not None:
             self._strips("step", "rod/reference", ref, PALETTE["reference"], 0.009, _Z_REFERENCE)
@@ -462,7 +465,7 @@ class RerunRecorder:
                      _Z_TRACE)
         self._point("step", "diagram/current", p, PALETTE["current"])
         readout = f"step {record.index}: α = {record.alpha:.5g}, θ(1) = {record.tip_angle:.4g} rad"
-        self._label("step", "diagram/readout", [0.62 * self.alpha_max, self._diagram_geometry()["header_y"]], readout,
+        self._label("step", "diagram/readout", self._readout_at, readout,
                     PALETTE["current"])
         # on disk before the run directory checkpoints this step (the recorder is called first):
         # a killed run's recording then holds every step its checkpoint holds
@@ -568,11 +571,14 @@ class RerunRecorder:
     def _strips(self, timeline: str, entity: str, pts, color, radius: float, z: float) -> None:
         rr = self._rr
         style = (color, radius, z)
+        # one strip as a (1, P, 2) array: rerun's numpy path (the same arrow array as a list of one
+        # strip, built in ~3/4 of the time)
+        strips = np.asarray(pts, dtype=float)[None]
         if self._styled.get((timeline, entity)) != style:
-            self.rec.log(entity, rr.LineStrips2D([pts], colors=[color], radii=[radius], draw_order=z))
+            self.rec.log(entity, rr.LineStrips2D(strips, colors=[color], radii=[radius], draw_order=z))
             self._styled[(timeline, entity)] = style
         else:
-            self.rec.log(entity, rr.LineStrips2D.from_fields(strips=[pts]))
+            self.rec.log(entity, rr.LineStrips2D.from_fields(strips=strips))
 
     def _label(self, timeline: str, entity: str, at, text: str, color) -> None:
         """A label-only point (radius 0) at the fixed place ``at``."""
