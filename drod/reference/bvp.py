@@ -707,19 +707,43 @@ def match_state(branch, alpha: float, *, edge_angles: np.ndarray | None = None, 
     else:
         cands = [(p, Solution(branch.n, alpha, p.guess(alpha), branch.grid)) for p in branch.stable_pieces
                  if p.alpha_min <= alpha <= p.alpha_max and p.alphas.size >= 2]
+    if edge_angles is not None:
+        phi = np.asarray(edge_angles, dtype=float)
+        s = (np.arange(phi.size) + 0.5) / phi.size
+        dists = [float(np.max(np.abs(phi - th))) for th in _thetas_at([sol for _, sol in cands], s)]
+    else:
+        dists = [abs(float(tip_angle) - sol.tip_angle) for _, sol in cands]
     best = None
-    for piece, sol in cands:
-        if edge_angles is not None:
-            phi = np.asarray(edge_angles, dtype=float)
-            s = (np.arange(phi.size) + 0.5) / phi.size
-            dist = float(np.max(np.abs(phi - sol.theta(s))))
-        else:
-            dist = abs(float(tip_angle) - sol.tip_angle)
+    for (piece, sol), dist in zip(cands, dists):
         if best is None or dist < best[2]:
             best = (piece, sol, dist)
     if best is not None and tol is not None and best[2] > tol:
         return None
     return best
+
+
+def _thetas_at(sols, s: np.ndarray) -> list[np.ndarray]:
+    """[sol.theta(s) for sol in sols], bit for bit, at ~1/2 to 1/K of the cost: match_state's cost
+    is numpy's Clenshaw recurrence (chebval: 3 array operations per Chebyshev mode, ~0.4 ms for
+    M = 120 and 50 points), so K Solutions on one grid are evaluated in one recurrence over (K,
+    s.size) arrays (numpy's own chebval, elementwise the same operations), and a single one with
+    its coefficients as Python floats (the same IEEE double operations, without numpy's scalar
+    indexing). Other solution types (a duck-typed branch's) through their own ``theta``."""
+    if not sols or not all(isinstance(x, Solution) and x.grid is sols[0].grid for x in sols) or sols[0].grid.m < 2:
+        return [x.theta(s) for x in sols]
+    x = 2.0 * np.asarray(s, dtype=float) - 1.0  # as ChebyshevGrid.interpolant
+    if len(sols) > 1:
+        coef = np.array([g.grid.coefficients(g.theta_nodes) for g in sols])  # (K, M+1)
+        return list(C.chebval(x, coef.T))
+    c = sols[0].grid.coefficients(sols[0].theta_nodes).tolist()
+    # numpy.polynomial.chebyshev.chebval's recurrence, line for line (len(c) >= 3)
+    x2 = 2 * x
+    c0, c1 = c[-2], c[-1]
+    for i in range(3, len(c) + 1):
+        tmp = c0
+        c0 = c[-i] - c1
+        c1 = tmp + c1 * x2
+    return [c0 + c1 * x]
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
