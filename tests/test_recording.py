@@ -286,9 +286,9 @@ def _scalar_values(paths, key: str) -> dict[int, set]:
 
 def test_killed_run_recording_holds_every_checkpointed_step(tmp_path):
     """kill -9 after 20 equilibria: the recording (no footer, never closed) reads back with every
-    step the checkpoint counts (shape and leg), and the columns of equilibria.csv (sent every 16
-    steps) up to the last block; resumed, the two parts together hold every step's scalars, equal
-    to the CSV's."""
+    step the checkpoint counts (shape and leg), and what it shows of equilibria.csv's values (sent
+    every 16 steps) up to the last block; resumed, the two parts together hold every step's
+    scalars, equal to the CSV's, and its diagram dot and readout."""
     script = tmp_path / "killer.py"
     script.write_text(textwrap.dedent(KILLER))
     out = tmp_path / "out"
@@ -313,6 +313,9 @@ def test_killed_run_recording_holds_every_checkpointed_step(tmp_path):
         assert sorted(got) == list(range(len(rows)))
         # the CSV writes repr(float): the same double, sent twice or not
         assert all(got[k] == {float(rows[k][key])} for k in got), key
+    for entity in ("/diagram/current", "/diagram/readout"):  # also queued as columns, also backfilled
+        held = {t["step"] for p in parts for _, t in _rows(p, entity) if "step" in t}
+        assert held == set(range(len(rows))), entity
 
 
 def test_snap_params_validated():

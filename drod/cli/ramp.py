@@ -172,7 +172,7 @@ def _run(args, sc, out, run_dir, params, relax_params, use_richardson) -> int:
 
     try:
         if recorder is not None and args.resume:  # the scalars a killed part may not have sent
-            recorder.backfill_scalars(run_dir.read_records())
+            recorder.backfill_csv_rows(run_dir.read_records())
         result = ramp_api.run_ramp(sc.rod.n, sc.rod.segments, params, relax_params=relax_params,
                                    observers=observers, resume=run_dir.resumed_state,
                                    allow_coarse=sc.rod.allow_coarse)

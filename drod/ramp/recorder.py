@@ -9,18 +9,19 @@ points to), never on the rod or on one another; the rod view is fitted to the ro
 the ramp and the diagram's bounds include its tick labels.
 
 Memory: the recording is streamed. Each step is flushed to the file before the run directory
-checkpoints it (a killed run's file holds every checkpointed step's shapes, labels, diagram point
+checkpoints it (a killed run's file holds every checkpointed step's shapes, header, diagram trace
 and leg) and nothing already written is kept: the file is written without rerun's footer (its
 chunk manifest grows with chunks x timelines, and every snap adds a timeline: 2 GB for a 50-leg
 ramp) and is not compacted at the end (that reloads the whole file).
 
 Cost (results/recording/, tools/bench_recording.py): rerun's bindings cost ~0.1 ms of CPU per
 logged row, and a flushed step's rows are each a chunk of their own, so what is logged per row is
-what the recording costs. The scalars that equilibria.csv also holds are therefore sent as columns
-every _SCALAR_BLOCK steps and at close (a killed run's file lacks at most the last block's,
-which the resumed run sends again from the CSV: :meth:`RerunRecorder.backfill_scalars`), and a
-snap's frames as columns; the reference shape of a step is matched with the one rule
-(drod.reference.match_state) on the pieces' interpolation, Newton-refined only near a fold.
+what the recording costs. What a step shows of equilibria.csv's values (the scalar plots, the
+diagram's current state and its readout) is therefore sent as columns every _CSV_BLOCK steps and
+at close (a killed run's file lacks at most the last block's, which the resumed run sends again
+from the CSV: :meth:`RerunRecorder.backfill_csv_rows`), a snap's frames as columns, and the
+reference shape of a step is matched with the one rule (drod.reference.match_state) on the
+pieces' interpolation, Newton-refined only near a fold.
 """
 
 from __future__ import annotations
@@ -100,11 +101,12 @@ def contrast_ratio(c1, c2) -> float:
 _MATCH_TOL = STATE_MATCH_TOL
 # points per logged block of a diagram strip: a step's log stays O(1) instead of O(steps so far)
 _BLOCK = 64
-# steps whose scalars (the SCALARS, equilibria.csv's columns) are sent in one column per scalar: 16
-# takes their cost from ~1.2 ms to ~0.1 ms a step (8 rows of ~0.15 ms, each its own chunk when the
-# step is flushed); a killed run's file lacks at most the last 15 steps' scalars, which a resumed
-# run sends again from equilibria.csv (backfill_scalars)
-_SCALAR_BLOCK = 16
+# steps whose rows of equilibria.csv's values (the SCALARS, the diagram's current state and its
+# readout) are sent as one column per entity (_queue_csv_row): 16 takes their cost from ~1.5 ms to
+# ~0.1 ms a step (10 rows of ~0.15 ms, each its own chunk when the step is flushed); a killed run's
+# file lacks at most the last 15 steps' of them, which a resumed run sends again from
+# equilibria.csv (backfill_csv_rows)
+_CSV_BLOCK = 16
 # within this relative distance in alpha of a fold, the reference shape is Newton-refined; elsewhere
 # the branch's linear interpolation (error < 4e-3 rad for n = 2, 67 branch points) is drawn
 _REFINE_NEAR_FOLD = 0.03
@@ -208,7 +210,7 @@ class RerunRecorder:
         # the fixed places of the per-step labels (the layout does not change during a ramp)
         self._header = self._label_rows()
         self._readout_at = [0.62 * alpha_max, self._diagram_geometry()["header_y"]]
-        self._scalar_rows: list = []  # (step, the SCALARS and leg) not yet sent
+        self._csv_rows: dict = {"scalars": [], "dots": [], "readouts": []}  # queued (_queue_csv_row)
         self._log_static()
         if branch is not None:
             self.log_reference(branch)
@@ -443,12 +445,7 @@ class RerunRecorder:
         elif self.branch is not None:
             rec.log("rod/reference", rr.Clear(recursive=False))
             self._styled.pop(("step", "rod/reference"), None)  # cleared: the next one is logged whole
-        # the columns of equilibria.csv: held, and sent as columns after every step k _SCALAR_BLOCK - 1
-        # and at close (see the module docstring); the leg, which the CSV lacks, row by row
-        self._scalar_rows.append((int(record.index), [float(getattr(record, key)) for key in self.SCALARS]))
-        if record.index % _SCALAR_BLOCK == _SCALAR_BLOCK - 1:
-            self._send_scalars()
-        rec.log("scalars/leg", rr.Scalars(float(leg)))
+        rec.log("scalars/leg", rr.Scalars(float(leg)))  # row by row: equilibria.csv has no leg
         # the diagram: this stretch's strip, logged in blocks of _BLOCK points (each block starts
         # at the previous one's last point), so that a step logs at most _BLOCK points, and only
         # the current block is held here (the full ones are on disk)
@@ -463,12 +460,11 @@ class RerunRecorder:
         seg["count"] += 1
         self._strips("step", f"diagram/der/seg{seg['first']}/{block}", seg["tail"], color, 1.5e-3 * self.alpha_max,
                      _Z_TRACE)
-        self._point("step", "diagram/current", p, PALETTE["current"])
-        readout = f"step {record.index}: α = {record.alpha:.5g}, θ(1) = {record.tip_angle:.4g} rad"
-        self._label("step", "diagram/readout", self._readout_at, readout,
-                    PALETTE["current"])
+        self._queue_csv_row(int(record.index), float(record.alpha), float(record.tip_angle),
+                            [float(getattr(record, key)) for key in self.SCALARS])
         # on disk before the run directory checkpoints this step (the recorder is called first):
-        # a killed run's recording then holds every step its checkpoint holds
+        # a killed run's recording then holds every step its checkpoint holds (what is queued, at
+        # most the last _CSV_BLOCK steps' rows of equilibria.csv's values, see _queue_csv_row)
         rec.flush()
 
     def on_jump(self, jump, state) -> None:
@@ -541,30 +537,60 @@ class RerunRecorder:
         rec.send_columns("scalars/snap_energy", indexes=every, columns=rr.Scalars.columns(scalars=energy))
         rec.flush()
 
-    def _send_scalars(self) -> None:
-        """The SCALARS rows held (at most _SCALAR_BLOCK steps), one column per scalar: the same rows as
-        one rr.Scalars per step, at ~1/_SCALAR_BLOCK of the calls."""
-        rows, self._scalar_rows = self._scalar_rows, []
-        if not rows:
-            return
-        rr = self._rr
-        steps = [rr.TimeColumn("step", sequence=np.array([r[0] for r in rows], dtype=np.int64))]
-        values = np.array([r[1] for r in rows], dtype=float)
-        for j, key in enumerate(self.SCALARS):
-            self.rec.send_columns(f"scalars/{key}", indexes=steps, columns=rr.Scalars.columns(scalars=values[:, j]))
+    def _queue_csv_row(self, index: int, alpha: float, tip_angle: float, scalars: list) -> None:
+        """What a step shows of equilibria.csv's values (the SCALARS, the diagram's current-state
+        dot and its readout), queued and sent as columns after every step k _CSV_BLOCK - 1 and at
+        close: the same rows as one log call each per step, at ~1/_CSV_BLOCK of the calls. A dot's
+        or readout's first row on the step timeline (its style) is logged at once."""
+        self._csv_rows["scalars"].append((index, scalars))
+        p = self._dxy(alpha, tip_angle)
+        readout = f"step {index}: α = {alpha:.5g}, θ(1) = {tip_angle:.4g} rad"
+        if self._styled.get(("step", "diagram/current")) != PALETTE["current"]:
+            self._point("step", "diagram/current", p, PALETTE["current"])
+        else:
+            self._csv_rows["dots"].append((index, p))
+        if self._styled.get(("step", "diagram/readout")) != (PALETTE["current"], tuple(self._readout_at)):
+            self._label("step", "diagram/readout", self._readout_at, readout, PALETTE["current"])
+        else:
+            self._csv_rows["readouts"].append((index, readout))
+        if index % _CSV_BLOCK == _CSV_BLOCK - 1:
+            self._send_csv_rows()
 
-    def backfill_scalars(self, rows: Sequence[dict]) -> None:
-        """For a resumed run, before its first step: the SCALARS of the checkpointed steps that a
-        killed part's recording may lack, sent again and flushed. A part sends them after every step
-        k _SCALAR_BLOCK - 1 and when closed, so a part killed (kill -9) after its checkpoint counted
-        K steps lacks at most those of steps _SCALAR_BLOCK floor(K / _SCALAR_BLOCK) .. K - 1.
-        ``rows``: equilibria.csv's rows of the K checkpointed steps (dicts, as
-        drod.ramp.output.RunDirectory.read_records gives them; the CSV round-trips floats exactly),
-        so a step sent twice (the part was closed, or the step was an earlier part's) carries the
-        same values twice."""
-        first = _SCALAR_BLOCK * (len(rows) // _SCALAR_BLOCK)
-        self._scalar_rows = [(int(r["index"]), [float(r[key]) for key in self.SCALARS]) for r in rows[first:]]
-        self._send_scalars()
+    def _send_csv_rows(self) -> None:
+        """The queued rows of _queue_csv_row, one column per entity."""
+        rr = self._rr
+        q, self._csv_rows = self._csv_rows, {"scalars": [], "dots": [], "readouts": []}
+
+        def steps(rows):
+            return [rr.TimeColumn("step", sequence=np.array([r[0] for r in rows], dtype=np.int64))]
+
+        if q["scalars"]:
+            values = np.array([r[1] for r in q["scalars"]], dtype=float)
+            for j, key in enumerate(self.SCALARS):
+                self.rec.send_columns(f"scalars/{key}", indexes=steps(q["scalars"]),
+                                      columns=rr.Scalars.columns(scalars=values[:, j]))
+        if q["dots"]:
+            self.rec.send_columns("diagram/current", indexes=steps(q["dots"]),
+                                  columns=rr.Points2D.columns(positions=[r[1] for r in q["dots"]]))
+        if q["readouts"]:
+            self.rec.send_columns("diagram/readout", indexes=steps(q["readouts"]),
+                                  columns=rr.Points2D.columns(labels=[r[1] for r in q["readouts"]]))
+
+    def backfill_csv_rows(self, rows: Sequence[dict]) -> None:
+        """For a resumed run, before its first step: what :meth:`_queue_csv_row` queues for the
+        checkpointed steps that a killed part's recording may lack, sent again and flushed. A part
+        sends its queue after every step k _CSV_BLOCK - 1 and when closed, so a part killed
+        (kill -9) after its checkpoint counted K steps lacks at most the rows of steps
+        _CSV_BLOCK floor(K / _CSV_BLOCK) .. K - 1. ``rows``: equilibria.csv's rows of the K
+        checkpointed steps (dicts, as drod.ramp.output.RunDirectory.read_records gives them; the
+        CSV round-trips floats exactly), so a step sent twice (the part was closed, or the step was
+        an earlier part's) carries the same values twice."""
+        for r in rows[_CSV_BLOCK * (len(rows) // _CSV_BLOCK):]:
+            self.rec.reset_time()
+            self.rec.set_time("step", sequence=int(r["index"]))
+            self._queue_csv_row(int(r["index"]), float(r["alpha"]), float(r["tip_angle"]),
+                                [float(r[key]) for key in self.SCALARS])
+        self._send_csv_rows()
         self.rec.flush()
 
     # -- logging with the style sent only when it changes --------------------------------------
@@ -603,7 +629,7 @@ class RerunRecorder:
         """Flush and close the file. ``compact`` is kept for callers of the old signature and
         ignored: the file is no longer rewritten at the end (``rerun rrd optimize`` loads it
         whole, and the recording is meant to cost what the ramp does)."""
-        self._send_scalars()
+        self._send_csv_rows()
         self.rec.flush()
         self.rec.disconnect()
         del self.rec
