@@ -463,8 +463,8 @@ class RerunRecorder:
         self._queue_csv_row(int(record.index), float(record.alpha), float(record.tip_angle),
                             [float(getattr(record, key)) for key in self.SCALARS])
         # on disk before the run directory checkpoints this step (the recorder is called first):
-        # a killed run's recording then holds every step its checkpoint holds (what is queued, at
-        # most the last _CSV_BLOCK steps' rows of equilibria.csv's values, see _queue_csv_row)
+        # a killed run's recording then holds every step its checkpoint holds, but for what
+        # _queue_csv_row still holds (equilibria.csv's values of at most the last 15 steps)
         rec.flush()
 
     def on_jump(self, jump, state) -> None:
