@@ -378,7 +378,7 @@ class RerunRecorder:
         th = sol.theta_nodes
         near = [f.alpha for f in (piece.lower_fold, piece.upper_fold) if f is not None]
         if any(abs(record.alpha - fa) <= _REFINE_NEAR_FOLD * fa for fa in near):
-            from drod.reference.continuation import newton_fixed_p
+            from drod.reference import newton_fixed_p
 
             # Newton at fixed alpha (no stability analysis: ~1 ms, against ~50 ms for
             # piece.solution_at; one BLAS thread, as the reference solver itself, since threaded

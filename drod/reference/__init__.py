@@ -25,11 +25,12 @@ from drod.reference.bvp import (
     match_state,
     stable_solutions,
 )
+from drod.reference.continuation import newton_fixed_p
 from drod.status import NumericalFailure
 
 __all__ = ["Branch", "BranchNode", "Fold", "ReferenceParams", "RodBVP", "Solution", "StablePiece", "auto_nodes",
            "compute_branch", "default_alpha_max", "equilibrium", "stable_solutions", "STATE_MATCH_TOL",
-           "fold_pieces", "match_state", "NumericalFailure"]
+           "fold_pieces", "match_state", "NumericalFailure", "newton_fixed_p"]
 
 from drod.reference.foldmap import FoldMap, FoldMapParams, compute_fold_map  # noqa: E402
 
