@@ -17,7 +17,7 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.ticker import MaxNLocator
-from threadpoolctl import threadpool_limits
+from drod.blas import blas_threads
 
 __all__ = ["bifurcation_figure", "shapes_figure", "hamiltonian_figure", "pick_solutions", "pick_shapes",
            "smooth_branch", "plot_ramp", "foldmap_figure", "fit_figure", "curvature_figure", "profile_figure",
@@ -81,7 +81,7 @@ def smooth_branch(branch, quantity: str = "clamp_curvature", *, per_segment: int
     rhs[-1] = 1.0
     # one BLAS thread: threaded LAPACK on these ~100-400 unknowns is up to 25x slower on a
     # loaded machine (measured: 99 s against 4 s for n = 5), as the reference solver found
-    with threadpool_limits(limits=1, user_api="blas"):
+    with blas_threads(1):
         for i, (a, th, _) in enumerate(nodes):
             sec = U[min(i + 1, len(U) - 1)] - U[max(i - 1, 0)]
             t = branch_nodes[i].tangent  # the continuation's own, stored on the branch

@@ -105,7 +105,7 @@ def test_the_import_graph_has_no_cycle_and_runs_down_the_layers():
     for m in mods:
         if not state.get(m):
             visit(m, [])
-    layer = {"drod.quantities": 0, "drod.status": 0, "drod.der": 1, "drod.reference": 1, "drod.plots": 1,
+    layer = {"drod.quantities": 0, "drod.status": 0, "drod.blas": 0, "drod.der": 1, "drod.reference": 1, "drod.plots": 1,
              "drod.ramp": 2, "drod.fit": 2, "drod.cli": 3}
 
     def level(m):

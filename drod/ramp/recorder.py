@@ -34,6 +34,7 @@ from typing import Sequence
 
 import numpy as np
 
+from drod.blas import blas_threads
 from drod.ramp.snap import SnapParams, snap_motion
 from drod.reference import STATE_MATCH_TOL, match_state
 
@@ -384,24 +385,13 @@ class RerunRecorder:
             # piece.solution_at; one BLAS thread, as the reference solver itself, since threaded
             # BLAS on these 100-300 node systems is slower on a loaded machine); kept only if it
             # stays on the DER state's side of the fold
-            with self._one_blas_thread():
+            with blas_threads(1):
                 ref = newton_fixed_p(self._problem, th, float(record.alpha))
             if ref is None or float(np.max(np.abs(E_edge @ ref - phi))) > best_d + 0.1 * _MATCH_TOL:
                 return None
             th = ref
         g = br.grid
         return np.column_stack([E_draw @ (g.Q @ np.cos(th)), -(E_draw @ (g.Q @ np.sin(th)))])
-
-    def _one_blas_thread(self):
-        """A context limiting BLAS to one thread. The controller is built once: it scans the
-        loaded libraries (~2 ms, what threadpoolctl.threadpool_limits costs on every entry: 0.06 s
-        of CPU over quick's 33 refinements); entering its limit costs ~30 us."""
-        ctl = getattr(self, "_blas", None)
-        if ctl is None:
-            from threadpoolctl import ThreadpoolController
-
-            ctl = self._blas = ThreadpoolController()
-        return ctl.limit(limits=1, user_api="blas")
 
     def _evaluators(self, segments: int):
         """Matrices that evaluate a function given at the branch's Chebyshev nodes at the DER's

@@ -41,7 +41,7 @@ Threads: all dense linear algebra here is on matrices of size ~100-300, where mu
 OpenBLAS only loses (thread start-up and, on a loaded machine, spin-waiting: n = 3 measured 144 s
 with default threads vs 2.2 s with one under a load of ~10 on 2 cores). The public functions
 therefore run with ``ReferenceParams.blas_threads`` (default 1) BLAS threads and restore the
-previous setting on return (threadpoolctl).
+previous setting on return (drod.blas.blas_threads, threadpoolctl).
 
 Resolution: the solution develops layers of width ~ alpha^(-1/3) (the Airy scale of (1)), so the
 default number of intervals grows like alpha_max^(1/3) (see :func:`auto_nodes`). A run whose
@@ -52,7 +52,6 @@ status "unresolved" (not a success).
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import math
 from collections import OrderedDict
@@ -62,6 +61,7 @@ from typing import Callable
 import numpy as np
 from numpy.polynomial import chebyshev as C
 
+from drod.blas import blas_threads
 from drod.quantities import check_alpha, check_int, check_n, check_real
 from drod.status import NumericalFailure, check_status
 from drod.reference.continuation import ContinuationParams, continue_branch, newton_fixed_p
@@ -111,25 +111,6 @@ def default_alpha_max(n: float) -> float:
     return 25.0 * n**3
 
 
-_THREADPOOLS = []  # one threadpoolctl controller, made on first use (see _blas_threads)
-
-
-@contextlib.contextmanager
-def _blas_threads(count):
-    """Run the block with ``count`` BLAS threads (None: leave them alone), then restore
-    (threadpoolctl: the well-kept way to reach numpy's OpenBLAS, or MKL, whichever is loaded).
-    The controller that finds the loaded BLAS libraries is made once: ``threadpool_limits`` makes
-    a new one per call, which re-reads the process's libraries (~0.9-1.5 ms a call, measured;
-    the fit checks a few hundred solutions' stability, each through here)."""
-    if count is None:
-        yield
-        return
-    if not _THREADPOOLS:
-        from threadpoolctl import ThreadpoolController
-
-        _THREADPOOLS.append(ThreadpoolController())
-    with _THREADPOOLS[0].limit(limits=count, user_api="blas"):
-        yield
 
 
 def auto_nodes(n: float, alpha_max: float) -> int:
@@ -462,7 +443,7 @@ class Solution:
         if self.known_min_eigenvalue is not None:
             lam = float(self.known_min_eigenvalue)
         else:
-            with _blas_threads(1):
+            with blas_threads(1):
                 lam = g.lowest_eigenvalue(q)  # (4), weak form
         # resolution diagnostic: largest Chebyshev coefficient of theta among the top 10 % of
         # modes, relative to the largest (round-off level ~1e-15 when resolved)
@@ -905,7 +886,7 @@ def compute_branch(n, *, alpha_max, params: ReferenceParams | None = None,
     prm, grid, scale = _setup(n, alpha_max, params)
     problem = RodBVP(n, grid)
     theta0 = problem.rest_shape()  # analytic, exact at alpha = 0
-    with _blas_threads(prm.blas_threads):
+    with blas_threads(prm.blas_threads):
         res = continue_branch(problem, theta0, 0.0,
                               params=prm.continuation(p_scale=scale, p_max=alpha_max, max_folds=max_folds),
                               observer=observer)
@@ -913,7 +894,7 @@ def compute_branch(n, *, alpha_max, params: ReferenceParams | None = None,
 
 
 def _refine(branch: Branch, guess: np.ndarray, alpha: float) -> Solution | None:
-    with _blas_threads(1):
+    with blas_threads(1):
         th = newton_fixed_p(branch.problem(), guess, alpha, tol=1e-9, max_iter=40)  # tol: as newton_tol
     if th is None:
         return None

@@ -64,11 +64,11 @@ from pathlib import Path
 from typing import Callable
 
 import numpy as np
-from threadpoolctl import threadpool_limits
 
 from drod.reference.bvp import (MAX_NODES, ChebyshevGrid, ReferenceParams, RodBVP, auto_nodes, compute_branch,
                                 default_alpha_max, fold_pieces, nodes_needed)
 from drod.reference.continuation import ContinuationParams, continue_branch, newton_fixed_p
+from drod.blas import blas_threads as limit_blas  # its fields and arguments are named blas_threads
 from drod.quantities import check_int, check_real
 from drod.status import check_status, code_versions
 
@@ -451,7 +451,7 @@ class FoldMap:
         n = float(n)
         raw = []
         system = FoldSystem(self.grid, alpha_ref=self.alpha_ref)
-        with threadpool_limits(limits=1, user_api="blas"):
+        with limit_blas(1):
             for c in self.curves:
                 for alpha, tip, kind, th, near in c.crossings(n):
                     ok = False
@@ -654,7 +654,7 @@ def trace_fold_curve(grid: ChebyshevGrid, theta0, alpha0, n0, *, index=0, alpha_
 
 
 def _trace_fold_curve(system, u0, alpha0, n0, index, n_lo, n_hi, alpha_cap, prm) -> FoldCurve:
-    with threadpool_limits(limits=prm.blas_threads, user_api="blas"):
+    with limit_blas(prm.blas_threads):
         system.b = None
         system.set_borders(u0, n0)
         u = newton_fixed_p(system, u0, n0, tol=1e-11, max_iter=30)
@@ -891,7 +891,7 @@ def compute_fold_map(n_min: float, n_max: float, *, params: FoldMapParams | None
 
     curves: list[FoldCurve] = []
     seeds: dict[float, int] = {}
-    with pool_cm as pool, threadpool_limits(limits=prm.blas_threads, user_api="blas"):
+    with pool_cm as pool, limit_blas(prm.blas_threads):
         seed_jobs = {}
         for n0 in _seed_ns(n_min, n_max, prm.seed_spacing):
             f = seed_file(n0)

@@ -45,8 +45,8 @@ import math
 
 import numpy as np
 from scipy.linalg import eigh as _eigh
-from threadpoolctl import threadpool_limits
 
+from drod.blas import blas_threads
 from drod.quantities import check_int, check_real
 from drod.reference.eigen import shifted_inverse_iteration
 
@@ -128,26 +128,8 @@ def out_of_plane_operator(solution, *, poisson: float = DEFAULT_POISSON) -> OutO
     any state of a branch) on its own Chebyshev grid. Runs with one BLAS thread (bvp.py: the
     fastest for these sizes; multithreaded OpenBLAS on a loaded machine was 10x slower here)."""
     nu = check_poisson(poisson)
-    with _one_blas_thread():
+    with blas_threads(1):
         return _assemble(solution, nu)
-
-
-_BLAS_DEPTH = [0]
-
-
-class _one_blas_thread:
-    """threadpool_limits(1) around the outermost call only (entering it costs ~5 ms)."""
-
-    def __enter__(self):
-        self._ctx = threadpool_limits(limits=1, user_api="blas") if _BLAS_DEPTH[0] == 0 else None
-        _BLAS_DEPTH[0] += 1
-        return self
-
-    def __exit__(self, *exc):
-        _BLAS_DEPTH[0] -= 1
-        if self._ctx is not None:
-            self._ctx.__exit__(*exc)  # restores the previous limits
-        return False
 
 
 def _assemble(solution, nu) -> OutOfPlaneOperator:
@@ -218,7 +200,7 @@ def _inverse_iteration(op, cmat, r, hint):
 
 def _eigenpair(solution, poisson, hint=None):
     op = out_of_plane_operator(solution, poisson=poisson)
-    with _one_blas_thread():  # 1 thread: fastest at these sizes (bvp.py)
+    with blas_threads(1):  # 1 thread: fastest at these sizes (bvp.py)
         lam, x = _lowest(op, hint)
     return op, lam, x
 
@@ -340,7 +322,7 @@ def _bisect(piece, branch, a_lo, f_lo, a_hi, f_hi, poisson, prm):
         if sol is None:
             return None
         op = out_of_plane_operator(sol, poisson=poisson)
-        with _one_blas_thread():
+        with blas_threads(1):
             lam, x = _lowest(op, hint)
         hint = (lam, x)
         best = (a, sol, lam, x)
@@ -387,7 +369,7 @@ def out_of_plane_onsets(branch, *, poisson: float = DEFAULT_POISSON,
     if not branch.success:
         return OutOfPlaneOnsets(nu, np.full(len(branch), np.nan), [], "branch_failed",
                                 f"branch not a success ({branch.status}): out-of-plane stability not computed")
-    with _one_blas_thread():
+    with blas_threads(1):
         return _onsets(branch, nu, prm)
 
 
@@ -397,7 +379,7 @@ def _onsets(branch, nu, prm) -> OutOfPlaneOnsets:
     for k in range(len(branch)):
         sol = branch.solution(k)
         op = out_of_plane_operator(sol, poisson=nu)
-        with _one_blas_thread():
+        with blas_threads(1):
             lam[k], x = _lowest(op, hint)
         hint = (lam[k], x)
     known = {(float(branch.alpha[k]), float(branch.theta_nodes[k][-1])): lam[k] for k in range(len(branch))}
@@ -464,7 +446,7 @@ def _piece_values(branch, piece, nu, known) -> np.ndarray:
             continue
         sol = Solution(branch.n, float(a), th, branch.grid)
         op = out_of_plane_operator(sol, poisson=nu)
-        with _one_blas_thread():
+        with blas_threads(1):
             out[j], x = _lowest(op, hint)
         hint = (out[j], x)
     return out
@@ -657,7 +639,7 @@ def trace_onset_curve(grid, theta0, alpha0, n0, *, poisson: float = DEFAULT_POIS
     from drod.reference.continuation import ContinuationParams, continue_branch, newton_fixed_p
 
     system = OnsetSystem(grid, alpha_ref=alpha_ref, poisson=poisson)
-    with _one_blas_thread():
+    with blas_threads(1):
         u0 = newton_fixed_p(system, system.pack(np.asarray(theta0, float), float(alpha0)), n0, tol=1e-10,
                             max_iter=30)
         if u0 is None:
