@@ -91,6 +91,7 @@ COV_PHOTOS = [  # (name, n, alpha, piece, PhotoSpec keywords)
     ("wood", 1.5, 45.0, 0, dict(filament="red", background="wood", gradient=0.2)),
     ("gradient-shadow", 2.0, 60.0, 0, dict(filament="blue", background="white-wall", gradient=0.45,
                                           shadow_mm=3.0)),
+    ("paper", 2.0, 100.0, 0, dict(filament="black", background="paper", gradient=0.2)),
 ]
 
 

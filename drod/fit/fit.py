@@ -29,8 +29,9 @@ Interval: the profile of the misfit S(alpha) = min over the placement of sum r^2
 crossing S_min + t_nu(0.975)^2 S_min / nu, the F-test interval of nonlinear least squares with
 nu = N / tau - P degrees of freedom: tau = 1 + 2 sum rho_j the integrated autocorrelation of the
 residuals along the centreline (neighbouring pixels of a centreline do not err independently;
-tau counts how many of them make one independent point, N / tau are independent), P the fitted
-parameters (:func:`drod.fit.uncertainty.profile_threshold`), widened where needed to alpha +- t x the standard deviation of a block jackknife (10 stretches
+tau counts how many of them make one independent point, N / tau are independent; corrected for
+what the fit absorbed of a correlated noise, :func:`drod.fit.uncertainty.fitted_tau`), P the
+fitted parameters (:func:`drod.fit.uncertainty.profile_threshold`), widened where needed to alpha +- t x the standard deviation of a block jackknife (10 stretches
 of the centreline left out in turn), which also sees errors correlated over long stretches
 (:mod:`drod.fit.uncertainty`; a profile point that fails counts inside, a failed block is listed:
 status "interval_flagged").
@@ -55,8 +56,8 @@ import numpy as np
 
 from drod.fit.problem import (ModelFailure, PieceModels, PlacementProblem, SolveFailure, bounds, coarse_alphas,
                               mad_sigma, sampler, solve)
-from drod.fit.uncertainty import (autocorr_tau, combine_interval, jackknife, piece_profiles, profile_interval,
-                                  profile_threshold)
+from drod.fit.uncertainty import (autocorr_tau, combine_interval, fitted_tau, jackknife, piece_profiles,
+                                  profile_interval, profile_threshold)
 
 __all__ = ["FitParams", "Centreline", "Placement", "PieceFit", "FitResult", "fit_centreline",
            "read_centreline_csv", "young_modulus", "STANDARD_GRAVITY", "FIT_STATUSES", "FitError", "FitRefused",
@@ -517,6 +518,9 @@ class FitResult:
     # interval's noise estimate (N / tau - P; see drod.fit.uncertainty.profile_threshold)
     effective_points: float = math.nan
     interval_dof: float = math.nan
+    # the residuals' own integrated autocorrelation (``tau`` is the noise's: this corrected for
+    # what the fit absorbed, drod.fit.uncertainty.fitted_tau)
+    tau_residuals: float = math.nan
 
     @property
     def success(self) -> bool:
@@ -659,16 +663,14 @@ def _fit_centreline(centreline, n, *, k_px_per_length, params, branch, log, unce
                        prm, say, box)
     prob, x, used, cost, n_used, placement = (final[k] for k in ("prob", "x", "used", "cost", "n_used",
                                                                    "placement"))
-    r_used, _, s_used, mdl = prob.evaluate(x)
-    sigma2 = cost / max(n_used - x.size, 1)
-    # residuals in data order along the centreline (for the autocorrelation)
-    tau = autocorr_tau(r_used, seg[used], prm.max_lag)
     prob, x, cost, systematic = _perspective(prob, x, cost, lambda r, n_par: (
         float(r @ r) / max(n_used - n_par, 1) * autocorr_tau(r, seg[used], prm.max_lag)), prm, say)
-    if systematic["perspective_fitted"]:
-        r_used, _, s_used, mdl = prob.evaluate(x)
-        sigma2 = cost / max(n_used - x.size, 1)
-        tau = autocorr_tau(r_used, seg[used], prm.max_lag)
+    # residuals in data order along the centreline (for the autocorrelation); tau of the noise
+    # behind them: the residuals' own, corrected for what the fit absorbed (fitted_tau)
+    r_used, j_used, s_used, mdl = prob.evaluate(x)
+    sigma2 = cost / max(n_used - x.size, 1)
+    tau_residuals = autocorr_tau(r_used, seg[used], prm.max_lag)
+    tau = fitted_tau(r_used, j_used, seg[used], prm.max_lag)
     alpha_fit = float(x[0])
     rms = math.sqrt(cost / n_used)
     threshold, nu, n_eff = profile_threshold(cost, n_used, x.size, tau)
@@ -725,7 +727,7 @@ def _fit_centreline(centreline, n, *, k_px_per_length, params, branch, log, unce
                      unstable_warm_starts=sum(m.unstable_warm_starts for m in models_by_piece.values()),
                      systematic=systematic,
                      clamp_given=None if box is None else (float(box[0][0]), float(-box[0][1])),
-                     effective_points=float(n_eff), interval_dof=float(nu),
+                     effective_points=float(n_eff), interval_dof=float(nu), tau_residuals=float(tau_residuals),
                      clamp_tol_px=None if box is None else float(box[1]))
 
 
