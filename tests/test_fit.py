@@ -503,3 +503,22 @@ def test_cli_clamp_is_written_and_used(tmp_path):
     data = json.loads((out / "fit.json").read_text())
     assert data["clamp_given_px"] == pytest.approx([round(clamp[0], 3), round(clamp[1], 3)])
     assert np.max(np.abs(np.array(data["clamp_px"]) - np.array(data["clamp_given_px"]))) <= data["clamp_tol_px"] + 1e-9
+
+
+# --- the interval's noise model (issue 18: intervals that cover) --------------------------------
+
+def test_profile_threshold_is_the_t_interval_of_the_independent_points():
+    """tau = 1: the F-test threshold t_{N-P}^2 S / (N - P), i.e. chi2_1 sigma^2 for large N;
+    tau = 50 on 1100 points leaves nu = 22 - 4 = 18 degrees of freedom, and the threshold is
+    t_18^2 / 18 of S (not chi2_1 tau S / (N - P), 1.4x smaller)."""
+    from scipy.special import stdtrit
+
+    from drod.fit.uncertainty import CHI2_1_95, profile_threshold
+
+    thr, nu, neff = profile_threshold(100.0, 100000, 4, 1.0)
+    assert nu == 100000 - 4 and neff == 100000
+    assert thr == pytest.approx(CHI2_1_95 * 100.0 / nu, rel=1e-4)  # t_inf^2 = chi2_1
+    thr, nu, neff = profile_threshold(100.0, 1100, 4, 50.0)
+    assert nu == pytest.approx(18.0) and neff == pytest.approx(22.0)
+    assert thr == pytest.approx(stdtrit(18.0, 0.975) ** 2 * 100.0 / 18.0)
+    assert thr > 1.35 * CHI2_1_95 * 50.0 * 100.0 / (1100 - 4)

@@ -4,6 +4,7 @@ sensor noise and pixel scale for photos.
 
     python tools/bench_fit.py [--seeds 3] [--quick]
     python tools/bench_fit.py --coverage [--seeds 12] [--photo-seeds 6] [--label NAME]
+    python tools/bench_fit.py --driver PHOTO.json... [--cache DIR]
 
 One factor varies at a time around a base case (n = 2, alpha = 60, L = 600 mm, d = 1.75 mm,
 4 px/mm, 3 degree tilt; CSV noise 0.5 px, nothing hidden beyond the crossings). Each fit is
@@ -210,6 +211,45 @@ def coverage(seeds: int, label: str, cache: Path, photo_seeds: int) -> int:
     return 0
 
 
+def driver(metas, cache: Path) -> int:
+    """The fit's driver alone (fit_centreline, scale given) on photos of tests/photoreal (their
+    .json beside them: truth and the drod fit flags), each extracted once and cached in
+    ``cache``: one line per photo, CPU and wall of the driver, alpha, interval, coverage. Run it
+    with PYTHONPATH on two trees, alternating photo by photo, to compare them."""
+    import numpy as np
+
+    from drod.fit import Centreline, fit_centreline
+
+    cache.mkdir(parents=True, exist_ok=True)
+    for mp in metas:
+        meta = json.loads(Path(mp).read_text())
+        f = cache / f"{meta['name']}.npz"
+        if not f.exists():
+            from drod.fit.image import extract_centreline
+            from drod.fit.photo import read_photo
+
+            ex = extract_centreline(read_photo(Path(mp).parent / meta["photo"]))
+            if not ex.success:
+                print(f"{meta['name']}: extraction refused: {ex.message}", flush=True)
+                continue
+            np.savez(f, points=ex.centreline.points, segment=ex.centreline.segment)
+        z = np.load(f)
+        fl = meta["flags"]
+        k = float(fl[fl.index("--length-mm") + 1]) / float(fl[fl.index("--mm-per-px") + 1])
+        c0, w0 = time.process_time(), time.perf_counter()
+        try:
+            r = fit_centreline(Centreline(z["points"], z["segment"]), meta["n"], k_px_per_length=k)
+            lo, hi = r.alpha_interval
+            a = meta["alpha"]
+            line = (f"alpha {r.alpha:.5g} err {100 * (r.alpha / a - 1):+.2f} % [{lo:.5g}, {hi:.5g}] covers "
+                    f"{lo <= a <= hi} piece {r.piece}/{meta['stable_piece']} tau {r.tau:.3g}")
+        except ValueError as exc:
+            line = f"refused: {exc}"
+        print(f"{meta['name']:42s} cpu {time.process_time() - c0:5.1f} wall {time.perf_counter() - w0:5.1f} "
+              f"load {os.getloadavg()[0]:.1f} {line}", flush=True)
+    return 0
+
+
 def _fmt(v):
     return "n={:g} a={:g} piece {}".format(*v) if isinstance(v, (tuple, list)) else f"{v:g}"
 
@@ -224,7 +264,11 @@ def main(argv=None) -> int:
     ap.add_argument("--label", default="this tree", help="--coverage: the code's name in the table")
     ap.add_argument("--cache", type=Path, default=Path("out/bench-coverage"),
                     help="--coverage: extracted centrelines of the photoreal photos (reused)")
+    ap.add_argument("--driver", nargs="+", metavar="PHOTO.json", default=None,
+                    help="time the fit's driver alone on these photoreal photos (extracted once into --cache)")
     a = ap.parse_args(argv)
+    if a.driver:
+        return driver(a.driver, a.cache)
     if a.coverage:
         OUT.mkdir(parents=True, exist_ok=True)
         return coverage(a.seeds, a.label, a.cache, a.photo_seeds)

@@ -198,7 +198,6 @@ def run(args) -> int:
         "points_used": res.points_used,
         "points_rejected": res.points_rejected,
         "residual_autocorrelation_tau": res.tau,
-        "residual_autocorrelation_tau_raw": res.tau_residuals,
         "effective_points": res.effective_points,
         "interval_dof": res.interval_dof,
         "alpha_search_max": res.alpha_search_max,

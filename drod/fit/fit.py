@@ -29,9 +29,8 @@ Interval: the profile of the misfit S(alpha) = min over the placement of sum r^2
 crossing S_min + t_nu(0.975)^2 S_min / nu, the F-test interval of nonlinear least squares with
 nu = N / tau - P degrees of freedom: tau = 1 + 2 sum rho_j the integrated autocorrelation of the
 residuals along the centreline (neighbouring pixels of a centreline do not err independently;
-tau counts how many of them make one independent point, N / tau are independent; corrected for
-what the fit absorbed of a correlated noise, :func:`drod.fit.uncertainty.fitted_tau`), P the
-fitted parameters (:func:`drod.fit.uncertainty.profile_threshold`), widened where needed to alpha +- t x the standard deviation of a block jackknife (10 stretches
+tau counts how many of them make one independent point, N / tau are independent), P the fitted
+parameters (:func:`drod.fit.uncertainty.profile_threshold`), widened where needed to alpha +- t x the standard deviation of a block jackknife (10 stretches
 of the centreline left out in turn), which also sees errors correlated over long stretches
 (:mod:`drod.fit.uncertainty`; a profile point that fails counts inside, a failed block is listed:
 status "interval_flagged").
@@ -56,8 +55,8 @@ import numpy as np
 
 from drod.fit.problem import (ModelFailure, PieceModels, PlacementProblem, SolveFailure, bounds, coarse_alphas,
                               mad_sigma, sampler, solve)
-from drod.fit.uncertainty import (autocorr_tau, combine_interval, fitted_tau, jackknife, piece_profiles,
-                                  profile_interval, profile_threshold)
+from drod.fit.uncertainty import (autocorr_tau, combine_interval, jackknife, piece_profiles, profile_interval,
+                                  profile_threshold)
 
 __all__ = ["FitParams", "Centreline", "Placement", "PieceFit", "FitResult", "fit_centreline",
            "read_centreline_csv", "young_modulus", "STANDARD_GRAVITY", "FIT_STATUSES", "FitError", "FitRefused",
@@ -74,7 +73,8 @@ FIT_STATUSES = {
     "fitted": (True, "alpha, piece and interval from converged fits; every jackknife block refitted"),
     "interval_flagged": (True, "alpha and piece fitted; the interval crossed profile points with no stable "
                                "equilibrium or an unconverged placement (counted inside: widened, never "
-                               "narrowed) or jackknife blocks that failed (listed)"),
+                               "narrowed), jackknife blocks that failed (listed), or the residual has fewer "
+                               "than two independent points per fitted parameter (mostly systematic)"),
     "bad_input": (False, "n <= 0, too few points, coincident points, a scale <= 0"),
     "unordered": (False, "the points are not one curve in order along the filament"),
     "no_equilibrium": (False, "the best fit misses the points (RMS, inliers) or no stable piece could be fitted"),
@@ -518,9 +518,6 @@ class FitResult:
     # interval's noise estimate (N / tau - P; see drod.fit.uncertainty.profile_threshold)
     effective_points: float = math.nan
     interval_dof: float = math.nan
-    # the residuals' own integrated autocorrelation (``tau`` is the noise's: this corrected for
-    # what the fit absorbed, drod.fit.uncertainty.fitted_tau)
-    tau_residuals: float = math.nan
 
     @property
     def success(self) -> bool:
@@ -665,12 +662,10 @@ def _fit_centreline(centreline, n, *, k_px_per_length, params, branch, log, unce
                                                                    "placement"))
     prob, x, cost, systematic = _perspective(prob, x, cost, lambda r, n_par: (
         float(r @ r) / max(n_used - n_par, 1) * autocorr_tau(r, seg[used], prm.max_lag)), prm, say)
-    # residuals in data order along the centreline (for the autocorrelation); tau of the noise
-    # behind them: the residuals' own, corrected for what the fit absorbed (fitted_tau)
-    r_used, j_used, s_used, mdl = prob.evaluate(x)
+    # residuals in data order along the centreline (for the autocorrelation)
+    r_used, _, s_used, mdl = prob.evaluate(x)
     sigma2 = cost / max(n_used - x.size, 1)
-    tau_residuals = autocorr_tau(r_used, seg[used], prm.max_lag)
-    tau = fitted_tau(r_used, j_used, seg[used], prm.max_lag)
+    tau = autocorr_tau(r_used, seg[used], prm.max_lag)
     alpha_fit = float(x[0])
     rms = math.sqrt(cost / n_used)
     threshold, nu, n_eff = profile_threshold(cost, n_used, x.size, tau)
@@ -690,6 +685,12 @@ def _fit_centreline(centreline, n, *, k_px_per_length, params, branch, log, unce
             notes.append(f"jackknife block(s) {', '.join(str(b) for b in jack.failed)} of {prm.jackknife_blocks} "
                          "failed to refit" + (" (fewer than 3 left: profile interval only)"
                                               if not math.isfinite(jack.sd) else ""))
+        if nu <= x.size:
+            # fewer than two independent points per fitted parameter: the residual is one
+            # systematic pattern more than noise, and the t quantile of so few degrees of
+            # freedom makes the interval wide; say so rather than let it pass as noise
+            notes.append(f"only {n_eff:.3g} independent points along the centreline (tau = {tau:.3g}) for "
+                         f"{x.size} parameters: the misfit is mostly systematic and the interval is wide")
         if notes:
             status = "interval_flagged"
         profiles = piece_profiles(pieces, models_by_piece, p_up[used], k0, k_px_per_length, prm,
@@ -727,7 +728,7 @@ def _fit_centreline(centreline, n, *, k_px_per_length, params, branch, log, unce
                      unstable_warm_starts=sum(m.unstable_warm_starts for m in models_by_piece.values()),
                      systematic=systematic,
                      clamp_given=None if box is None else (float(box[0][0]), float(-box[0][1])),
-                     effective_points=float(n_eff), interval_dof=float(nu), tau_residuals=float(tau_residuals),
+                     effective_points=float(n_eff), interval_dof=float(nu),
                      clamp_tol_px=None if box is None else float(box[1]))
 
 

@@ -20,8 +20,7 @@ import numpy as np
 
 from drod.fit.problem import ModelFailure, PlacementProblem, SolveFailure, bounds, coarse_alphas, solve
 
-__all__ = ["CHI2_1_95", "ProfileInterval", "Jackknife", "autocorr_tau", "fitted_tau", "profile_threshold",
-           "profile_interval",
+__all__ = ["CHI2_1_95", "ProfileInterval", "Jackknife", "autocorr_tau", "profile_threshold", "profile_interval",
            "jackknife", "combine_interval", "piece_profiles"]
 
 # chi-square quantile, 1 degree of freedom, 95 %
@@ -72,74 +71,6 @@ def autocorr_tau(r, segment, max_lag):
             break
         tau += 2.0 * rho
     return tau
-
-
-def _window_apply(v, segment, weights):
-    """(W v) for the banded matrix W_ik = weights[|i - k|] when i, k lie in one segment and
-    |i - k| < len(weights), else 0; v (N,) or (N, P)."""
-    out = weights[0] * v
-    for j in range(1, len(weights)):
-        same = (segment[j:] == segment[:-j]).astype(float)
-        if v.ndim == 2:
-            same = same[:, None]
-        out[:-j] += weights[j] * v[j:] * same
-        out[j:] += weights[j] * v[:-j] * same
-    return out
-
-
-def fitted_tau(r, J, segment, max_lag):
-    """The integrated autocorrelation tau of the noise behind the residuals r (N,) of a least-
-    squares fit with Jacobian J (N, P), along each segment (N,): :func:`autocorr_tau` of r,
-    corrected for what the fit took out of it.
-
-    A fit's residuals are r = (I - H) e, H = Q Q^T the projection on J's columns (Q from J's QR):
-    the fit absorbs the smooth, long-range part of a correlated noise e (the part that looks
-    like a change of alpha or of the placement), so the residuals' own tau is short of the
-    noise's. With the noise's correlation shaped like the residuals' (rho_j up to the initial
-    positive sequence's last lag L; Sigma = Toeplitz(rho) within segments, W the same band of
-    ones), E[r r^T] = (I - H) Sigma (I - H), whose band sum over lags <= L and trace are
-
-        B = 1^T Sigma 1 - 2 sum_m Q_m^T W Sigma Q_m + sum_mn (Q^T Sigma Q)_mn (Q^T W Q)_mn,
-        T = N - tr(Q^T Sigma Q),
-
-    so the residuals show tau_r = B / T where the noise has 1^T Sigma 1 / N: tau is multiplied by
-    that ratio (one first-order step; >= 1). On 12 seeds of smoothed noise (Gaussian of 20
-    points: tau = 71) the residuals gave 45-50."""
-    tau_r, rho = _tau_and_rho(r, segment, max_lag)
-    if len(rho) < 2:
-        return tau_r
-    n = r.size
-    w = np.asarray(rho, float)
-    q, _ = np.linalg.qr(np.asarray(J, float))
-    sq = _window_apply(q.copy(), segment, w)
-    g = q.T @ sq
-    ones = np.ones(n)
-    b_sigma = float(ones @ _window_apply(ones.copy(), segment, w))
-    b_res = (b_sigma - 2.0 * float(np.sum(q * _window_apply(sq.copy(), segment, np.ones_like(w))))
-             + float(np.sum(g * (q.T @ _window_apply(q.copy(), segment, np.ones_like(w))))))
-    t_res = n - float(np.trace(g))
-    if not (b_res > 0 and t_res > 0):
-        return tau_r
-    return tau_r * max((b_sigma / n) / (b_res / t_res), 1.0)
-
-
-def _tau_and_rho(r, segment, max_lag):
-    """(tau, [1, rho_1, ..., rho_L]) of :func:`autocorr_tau`."""
-    r = r - r.mean()
-    var = float(np.mean(r * r))
-    if var <= 0:
-        return 1.0, [1.0]
-    tau, rho = 1.0, [1.0]
-    for j in range(1, max_lag + 1):
-        same = segment[j:] == segment[:-j]
-        if not np.any(same):
-            break
-        rj = float(np.sum((r[j:] * r[:-j])[same])) / int(same.sum()) / var
-        if rj <= 0:
-            break
-        tau += 2.0 * rj
-        rho.append(rj)
-    return tau, rho
 
 
 def profile_threshold(cost, n_points, n_params, tau):
