@@ -73,7 +73,8 @@ FIT_STATUSES = {
     "fitted": (True, "alpha, piece and interval from converged fits; every jackknife block refitted"),
     "interval_flagged": (True, "alpha and piece fitted; the interval crossed profile points with no stable "
                                "equilibrium or an unconverged placement (counted inside: widened, never "
-                               "narrowed) or jackknife blocks that failed (listed)"),
+                               "narrowed), jackknife blocks that failed (listed), or the residual has fewer "
+                               "than two independent points per fitted parameter (mostly systematic)"),
     "bad_input": (False, "n <= 0, too few points, coincident points, a scale <= 0"),
     "unordered": (False, "the points are not one curve in order along the filament"),
     "no_equilibrium": (False, "the best fit misses the points (RMS, inliers) or no stable piece could be fitted"),
@@ -659,16 +660,12 @@ def _fit_centreline(centreline, n, *, k_px_per_length, params, branch, log, unce
                        prm, say, box)
     prob, x, used, cost, n_used, placement = (final[k] for k in ("prob", "x", "used", "cost", "n_used",
                                                                    "placement"))
-    r_used, _, s_used, mdl = prob.evaluate(x)
-    sigma2 = cost / max(n_used - x.size, 1)
-    # residuals in data order along the centreline (for the autocorrelation)
-    tau = autocorr_tau(r_used, seg[used], prm.max_lag)
     prob, x, cost, systematic = _perspective(prob, x, cost, lambda r, n_par: (
         float(r @ r) / max(n_used - n_par, 1) * autocorr_tau(r, seg[used], prm.max_lag)), prm, say)
-    if systematic["perspective_fitted"]:
-        r_used, _, s_used, mdl = prob.evaluate(x)
-        sigma2 = cost / max(n_used - x.size, 1)
-        tau = autocorr_tau(r_used, seg[used], prm.max_lag)
+    # residuals in data order along the centreline (for the autocorrelation)
+    r_used, _, s_used, mdl = prob.evaluate(x)
+    sigma2 = cost / max(n_used - x.size, 1)
+    tau = autocorr_tau(r_used, seg[used], prm.max_lag)
     alpha_fit = float(x[0])
     rms = math.sqrt(cost / n_used)
     threshold, nu, n_eff = profile_threshold(cost, n_used, x.size, tau)
@@ -688,6 +685,12 @@ def _fit_centreline(centreline, n, *, k_px_per_length, params, branch, log, unce
             notes.append(f"jackknife block(s) {', '.join(str(b) for b in jack.failed)} of {prm.jackknife_blocks} "
                          "failed to refit" + (" (fewer than 3 left: profile interval only)"
                                               if not math.isfinite(jack.sd) else ""))
+        if nu <= x.size:
+            # fewer than two independent points per fitted parameter: the residual is one
+            # systematic pattern more than noise, and the t quantile of so few degrees of
+            # freedom makes the interval wide; say so rather than let it pass as noise
+            notes.append(f"only {n_eff:.3g} independent points along the centreline (tau = {tau:.3g}) for "
+                         f"{x.size} parameters: the misfit is mostly systematic and the interval is wide")
         if notes:
             status = "interval_flagged"
         profiles = piece_profiles(pieces, models_by_piece, p_up[used], k0, k_px_per_length, prm,
