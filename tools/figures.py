@@ -10,12 +10,13 @@ git ignores), and copies the figures into docs/:
                                                            docs/recording-step.png, docs/recording-snap.png
     drod continue --n 5              -> bifurcation.png -> docs/bifurcation-n5.png
                                         shapes.png      -> docs/shapes-n5.png
+    drod ramp scenarios/n2-free-3d.toml -> ramp.png     -> docs/ramp-3d.png
 
 The two recording screenshots are the real rerun viewer's (drod.ramp.recorder.viewer_screenshots:
 the native viewer run headless on a software Vulkan driver, `apt-get install mesa-vulkan-drivers`),
 1600 x 1000, dark theme: the step just before the up-jump, and frame 30 of 60 of that snap
-(timeline snap1). About 50 s on one core (the n = 5 reference branch ~8 s, the quick ramp a few
-seconds after Warp's one-off kernel compile, the viewer ~20 s). Nothing here draws a figure
+(timeline snap1). About 60 s on one core (the n = 5 reference branch ~8 s, the quick ramp a few
+seconds after Warp's one-off kernel compile, the viewer ~20 s, the 3D ramp ~7 s). Nothing here draws a figure
 itself: what the README shows is exactly what the commands and the viewer draw.
 """
 
@@ -35,6 +36,8 @@ JOBS = (
      [("ramp.png", "ramp-quick.png")]),
     (["continue", "--n", "5"], "continue-n5",
      [("bifurcation.png", "bifurcation-n5.png"), ("shapes.png", "shapes-n5.png")]),
+    (["ramp", str(ROOT / "scenarios" / "n2-free-3d.toml"), "--quiet", "--no-rerun"], "n2-free-3d",
+     [("ramp.png", "ramp-3d.png")]),
 )
 
 
