@@ -53,10 +53,12 @@ from typing import Callable
 
 import numpy as np
 
+from drod.blas import blas_threads
 from drod.fit.problem import (ModelFailure, PieceModels, PlacementProblem, SolveFailure, bounds, coarse_alphas,
                               mad_sigma, sampler, solve)
 from drod.fit.uncertainty import (autocorr_tau, combine_interval, jackknife, piece_profiles, profile_interval,
                                   profile_threshold)
+from drod.quantities import check_real
 
 __all__ = ["FitParams", "Centreline", "Placement", "PieceFit", "FitResult", "fit_centreline",
            "read_centreline_csv", "young_modulus", "STANDARD_GRAVITY", "FIT_STATUSES", "FitError", "FitRefused",
@@ -215,9 +217,7 @@ class FitParams:
 
     def __post_init__(self):
         for f in dataclasses.fields(self):
-            v = getattr(self, f.name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
-                raise ValueError(f"FitParams.{f.name} must be a finite number > 0, got {v!r}")
+            check_real(f.name, getattr(self, f.name), low=0.0, prefix="FitParams.")
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -604,10 +604,8 @@ def fit_centreline(centreline: Centreline, n, *, k_px_per_length: float | None =
     unusable input or a curve that fits no stable equilibrium, :class:`FitFailed` (a
     RuntimeError) for a numerical failure. ``log(msg)`` receives progress lines.
     """
-    from threadpoolctl import threadpool_limits
-
-    # the dense solves here are ~100-300 wide: one BLAS thread is fastest (drod.reference's note)
-    with threadpool_limits(limits=1, user_api="blas"):
+    # the dense solves here are ~100-300 wide: one BLAS thread is fastest (drod.blas)
+    with blas_threads(1):
         return _fit_centreline(centreline, n, k_px_per_length=k_px_per_length, params=params,
                                branch=branch, log=log, uncertainty=uncertainty, clamp_px=clamp_px)
 

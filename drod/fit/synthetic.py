@@ -27,6 +27,8 @@ import math
 
 import numpy as np
 
+from drod.quantities import check_int, check_real
+
 __all__ = ["SyntheticFilament", "PhotoStyle", "model_solution", "place", "digitised_points",
            "render_photo", "truth"]
 
@@ -54,11 +56,8 @@ class SyntheticFilament:
 
     def __post_init__(self):
         for name in ("n", "alpha", "length_mm", "diameter_mm", "px_per_mm", "margin_mm"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
-        if not (isinstance(self.piece, int) and self.piece >= 0):
-            raise ValueError(f"piece must be an integer >= 0, got {self.piece!r}")
+            check_real(name, getattr(self, name), low=0.0)
+        check_int("piece", self.piece, low=0)
 
     @property
     def px_per_length(self) -> float:
