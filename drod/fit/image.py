@@ -67,9 +67,14 @@ class ImageParams:
     # filter), the second refines where the filament is to target_width_px, at most
     # work_pixels (a 50 Mpx photo's filament box at full scale would be ~15 Mpx: too slow)
     preview_pixels: float = 0.8e6
-    # ... and looks again at work_pixels when the filament is narrower than this at the preview
-    # (or not found): below ~2 px a line's contrast is averaged away with the wall's
+    # ... and looks again at twice the preview's scale (at most work_pixels) when the filament
+    # is narrower than this at the preview (or not found): below ~2 px a line's contrast is
+    # averaged away with the wall's
     preview_min_width_px: float = 2.0
+    # the preview keeps only this many of its longest skeleton pieces (a wood grain's or a
+    # fabric's hundreds of bits cost ~2 ms of graph search each; an n = 4 coil cut at its
+    # crossings has ~20-40)
+    rough_max_pieces: int = 150
     work_pixels: float = 5.0e6
     target_width_px: float = 7.0
     # blank: the 0.01-99.99 % range of the luminance (in [0, 1], smoothed over 1 px) below
@@ -87,6 +92,10 @@ class ImageParams:
     mask_high: float = 0.55
     # ... and the feature's noise: the mask needs > noise_sigmas x the background's MAD sigma
     noise_sigmas: float = 4.0
+    # colour: pixels whose chroma contrast exceeds its median by this many robust sigmas are
+    # the candidates for a coloured filament's colour (a thin line covers ~0.5-2 % of the
+    # frame; the wall's chroma noise is gaussian-like, 8 sigma keeps ~none of it)
+    chroma_sigmas: float = 8.0
     # ridge test: Sato at sigma = ridge_sigma_widths x w; a mask pixel stays if within one w of
     # a pixel whose ridge response is > ridge_fraction x the response's median on the filament
     ridge_sigma_widths: float = 0.3
@@ -452,11 +461,11 @@ def _first_mask(f, prm):
     if not np.any(sk):
         return None
     c = float(np.median(f[sk]))
-    return m, sk, c, floor
+    return m, sk, c, floor, t
 
 
 def _one_scale(rgb, opacity, prm: ImageParams, polarity: str, *, width_hint=None, u=None,
-               clamp_w=None, rough=False, sleeve=False):
+               clamp_w=None, rough=False, sleeve=False, guide=None):
     """Extraction at one working scale. Returns _Scale or a (status, message) tuple."""
     from scipy import ndimage as ndi
     from skimage.filters import apply_hysteresis_threshold, sato
@@ -482,29 +491,53 @@ def _one_scale(rgb, opacity, prm: ImageParams, polarity: str, *, width_hint=None
     first = _first_mask(f, prm)
     if first is None:
         return ("no_filament", f"no filament found: nothing {polarity}er than its surroundings")
-    m0, sk0, c0, floor = first
+    m0, sk0, c0, floor, t_otsu = first
     if u is None:
         # the filament's colour: mean contrast vector over its provisional skeleton; kept when
         # it separates better (contrast over the background's noise) than plain luminance
-        uc = v[sk0].mean(axis=0)
-        nu = float(np.linalg.norm(uc))
-        if nu > 0 and float(uc @ u0) > 0:
+        cands = [v[sk0].mean(axis=0)]
+        # ... or the colour of what differs most in hue from its surroundings: a red filament
+        # on wood, a yellow one on a beige wall, is weaker in grey than the grain or its own
+        # shadow (both grey against the wall) but stands out in chroma; candidates: the mean
+        # contrast of the chroma outliers (the pixels beyond chroma_sigmas robust sigmas of
+        # the chroma contrast |v - mean(v)|), and its chroma part alone (blind to grey)
+        chroma = v - v.mean(axis=2, keepdims=True)
+        cm = np.sqrt(np.sum(chroma * chroma, axis=2))
+        sub_cm = cm[::2, ::2]
+        out = cm > float(np.median(sub_cm)) + prm.chroma_sigmas * _robust_sigma(sub_cm)
+        if int(out.sum()) >= 50:
+            vo = v[out]
+            lum_o = float(np.median(vo.mean(axis=1)))
+            if lum_o * sign > 0:  # the outliers are of this polarity (darker / lighter)
+                co = vo.mean(axis=0)
+                cands.append(co)
+                hue = co - co.mean()
+                if np.linalg.norm(hue) >= math.sqrt(3.0) * abs(float(co.mean())):
+                    # a colour more hue than grey (a red filament on wood: hue 0.73, grey 0.68
+                    # in log units): its chroma alone is blind to grey grain and shadows; not
+                    # for a grey filament's colour fringes (JPEG chroma around a black line)
+                    cands.append(hue)
+        best_snr = c0 / max(floor, 1e-6)
+        for uc in cands:
+            nu = float(np.linalg.norm(uc))
+            if not nu > 0 or float(uc @ u0) < -1e-6:
+                continue
             uc = (uc / nu).astype(np.float32)
             fc = _feature(v, uc)
             fc_first = _first_mask(fc, prm)
             if fc_first is not None:
-                snr_l = c0 / max(floor, 1e-6)
                 snr_c = fc_first[2] / max(fc_first[3], 1e-6)
-                if snr_c > 1.1 * snr_l:
-                    f, first, u0 = fc, fc_first, uc
-                    m0, sk0, c0, floor = first
+                if snr_c > 1.1 * best_snr:
+                    f, first, u0, best_snr = fc, fc_first, uc, snr_c
+                    m0, sk0, c0, floor, t_otsu = first
         u = u0
     wid = width_hint if width_hint is not None else _width_of(m0, sk0)
     if wid is None:
         return ("no_filament", "no filament found")
     if width_hint is None:
-        # the first look's width, capped (a photo whose strongest object is no thin line)
-        wid = min(wid, min(h, w) / 20.0)
+        # the first look's width, capped (a photo whose strongest object is no thin line: the
+        # ridge filter's cost grows with its sigma; a filament at the preview's scale is < 15 px)
+        wid = min(wid, max(min(h, w) / 40.0, 16.0))
     # the filament's contrast: median of f over the skeleton of the pixels at least half as
     # contrasted as the provisional mask's median (thin lines of the right polarity)
     c = c0
@@ -512,13 +545,29 @@ def _one_scale(rgb, opacity, prm: ImageParams, polarity: str, *, width_hint=None
     # the same mask: in log contrast a third of a light filament's height is a sixth of its
     # coverage), above the log feature's noise floor
     lin = _linear(v, polarity)
-    c_lin = float(np.median(lin[sk0]))
-    mask = apply_hysteresis_threshold(lin, prm.mask_low * c_lin, prm.mask_high * c_lin) & (f > floor)
-    # ridge test at the filament's scale (Sato): thin lines stay, blob interiors and soft
-    # wide shadows go
     sig_r = max(prm.ridge_sigma_widths * wid, 0.7)
     ridge = sato(f, sigmas=[sig_r], black_ridges=False, mode="reflect")
-    ref = float(np.median(ridge[sk0])) if np.any(sk0) else float(ridge.max())
+    gref = None
+    if guide is not None and len(guide):
+        # where the first pass found the filament (working px here): its own contrast and
+        # ridge response, the maximum within half a width of each point (the guide is ~1 px
+        # off at this scale), not those of the strongest object in the frame (a black cable,
+        # the frame's edge, a ruler's print take Otsu's threshold and would raise the mask's)
+        g = np.clip(np.round(np.asarray(guide, float)[:, ::-1]).astype(int), 0, [h - 1, w - 1])
+        size = 2 * int(math.ceil(0.5 * wid)) + 1
+        gl = ndi.maximum_filter(lin, size=size)[g[:, 0], g[:, 1]]
+        gr = ndi.maximum_filter(ridge, size=size)[g[:, 0], g[:, 1]]
+        if np.median(gl) > 0 and np.median(gr) > 0:
+            gref = (float(np.median(gl)), float(np.median(gr)))
+    if gref is not None:
+        c_lin, ref = gref
+        mask = apply_hysteresis_threshold(lin, prm.mask_low * c_lin, prm.mask_high * c_lin) & (f > floor)
+    else:
+        c_lin = float(np.median(lin[sk0]))
+        mask = apply_hysteresis_threshold(lin, prm.mask_low * c_lin, prm.mask_high * c_lin) & (f > floor)
+        ref = float(np.median(ridge[sk0])) if np.any(sk0) else float(ridge.max())
+    # ridge test at the filament's scale (Sato): thin lines stay, blob interiors and soft
+    # wide shadows go
     near_ridge = ndi.binary_dilation(ridge > prm.ridge_fraction * ref, iterations=max(1, int(round(wid))))
     mask &= near_ridge
     mask = remove_small_objects(mask, max_size=max(int(prm.min_piece_widths * wid * wid), 4))
@@ -545,8 +594,15 @@ def _one_scale(rgb, opacity, prm: ImageParams, polarity: str, *, width_hint=None
     lab = label(skel, connectivity=2)
     pieces, widths, contrasts = [], [], []
     objs = ndi.find_objects(lab)
+    if rough and len(objs) > prm.rough_max_pieces:
+        # the preview only needs the filament's long stretches (for the polarity's score and
+        # the work box): a busy background's hundreds of short bits cost a graph search each
+        sizes = np.bincount(lab.ravel())[1:]
+        big = set((np.argsort(sizes)[::-1][:prm.rough_max_pieces] + 1).tolist())
+    else:
+        big = None
     for reg, sl in enumerate(objs, start=1):
-        if sl is None:
+        if sl is None or (big is not None and reg not in big):
             continue
         sub = lab[sl] == reg
         rc = np.argwhere(sub) + np.array([sl[0].start, sl[1].start])
@@ -755,13 +811,16 @@ def _select(sc: _Scale, prm: ImageParams, shape, clamp_w, factor):
 
 
 def _chain_score(sc: _Scale, prm: ImageParams) -> float:
-    """Length x contrast of the best chain of pieces (0 without pieces)."""
+    """Length x contrast (the feature's, log units along its colour direction) of the best
+    chain of pieces (0 without pieces). (The coverage-linear contrast was tried as a unit
+    common to both polarities: it made a light filament's dark shadow win.)"""
     if not sc.pieces:
         return 0.0
     lengths = [float(np.hypot(*np.diff(p, axis=0).T).sum()) for p in sc.pieces]
+    cc = sc.contrasts
     best = 0.0
     for ch in _chain(sc.pieces, sc.width, prm):
-        best = max(best, sum(lengths[i] * sc.contrasts[i] for i, _ in ch))
+        best = max(best, sum(lengths[i] * cc[i] for i, _ in ch))
     return best
 
 
@@ -886,22 +945,30 @@ def _extract(image, *, params, filament, clamp, roi):
                 best = (pol, res)
         return best
 
+    def preview_width(pol, sc, f0):
+        """pass 1's kept pieces (the second pass's guide to the filament's own contrast) and
+        the filament's width there (working px)."""
+        kept1 = _select(sc, prm, sc.feature.shape, None if clamp is None else to_work(clamp, f0, box[:2]), f0)[0]
+        wd = sc.width
+        return kept1, wd
+
     pol, sc = first_pass(rgb, opacity, f0)
+    kept1, wd1 = preview_width(pol, sc, f0) if not isinstance(sc, tuple) else ([], 0.0)
     f_fine = factor_for((bh, bw), prm.work_pixels)
-    if f_fine < f0 and (isinstance(sc, tuple) or sc.width < prm.preview_min_width_px):
+    if f_fine < f0 and (isinstance(sc, tuple) or wd1 < prm.preview_min_width_px):
         # a thin filament in a large photo may vanish at the preview's scale: look once more at
-        # the largest scale the work budget allows
-        f0 = f_fine
+        # twice the scale (4x the pixels: a 2 px line becomes 4 px), at most the work budget
+        f0 = max(f_fine, (f0 + 1) // 2)
         _CONTRAST_CACHE.clear()
         rgb, opacity = to_float(a, factor=f0, box=box)
         pol, sc = first_pass(rgb, opacity, f0)
+        kept1, wd1 = preview_width(pol, sc, f0) if not isinstance(sc, tuple) else ([], 0.0)
     if isinstance(sc, tuple):
         return fail(sc[0], sc[1] + (" (try --filament dark or light, or --roi)" if filament == "auto" else ""))
     # pass 2: the scale where the filament is target_width_px wide, over the box around what
     # pass 1 kept (plus the sleeve and a margin), at most work_pixels
-    width_full = sc.width * f0
+    width_full = max(wd1, 1.0) * f0
     f = max(1, int(round(width_full / prm.target_width_px)))
-    kept1, _, _, clamp1, _ = _select(sc, prm, rgb.shape[:2], None if clamp is None else to_work(clamp, f0, box[:2]), f0)
     origin = box[:2]
     work_box = box
     if kept1:
@@ -909,7 +976,7 @@ def _extract(image, *, params, filament, clamp, roi):
         if sc.sleeve_blob is not None:
             ys, xs = np.nonzero(sc.sleeve_blob)
             allp = np.vstack([allp, np.stack([xs, ys], axis=1)])
-        margin = (prm.background_widths + 4.0) * sc.width
+        margin = (prm.background_widths + 4.0) * max(sc.width, wd1)
         x0 = max(int((allp[:, 0].min() - margin + 0.5) * f0 - 0.5) + box[0], box[0])
         y0 = max(int((allp[:, 1].min() - margin + 0.5) * f0 - 0.5) + box[1], box[1])
         x1 = min(int((allp[:, 0].max() + margin + 0.5) * f0 + 0.5) + box[0], box[2])
@@ -927,22 +994,33 @@ def _extract(image, *, params, filament, clamp, roi):
         blob &= ((iy >= 0) & (iy < hh))[:, None] & ((ix >= 0) & (ix < ww))[None, :]
         return blob if np.any(blob) else None
 
+    def guide_at(f2, origin2):
+        """pass 1's kept centreline in the working px of a pass at factor f2 from origin2."""
+        if not kept1:
+            return None
+        p = np.vstack(kept1)
+        full_ = np.stack([box[0] + (p[:, 0] + 0.5) * f0 - 0.5, box[1] + (p[:, 1] + 0.5) * f0 - 0.5], axis=1)
+        return np.stack([(full_[:, 0] - origin2[0] + 0.5) / f2 - 0.5, (full_[:, 1] - origin2[1] + 0.5) / f2 - 0.5],
+                        axis=1)
+
     sc1 = sc
     if f != f0 or work_box != box:
         rgb2, op2 = to_float(a, factor=f, box=work_box)
         origin = work_box[:2]
         res = _one_scale(rgb2, op2, prm, pol, width_hint=width_full / f, u=sc.u,
                          clamp_w=None if clamp is None else to_work(clamp, f, origin),
-                         sleeve=sleeve_at(f, origin, rgb2.shape[:2]))
+                         sleeve=sleeve_at(f, origin, rgb2.shape[:2]), guide=guide_at(f, origin))
         if not isinstance(res, tuple) and res.pieces:
             sc, rgb = res, rgb2
         else:
             f, origin = f0, box[:2]
-            sc = _one_scale(rgb, opacity, prm, pol, width_hint=sc.width, u=sc.u,
-                            clamp_w=None if clamp is None else to_work(clamp, f, origin), sleeve=sc1.sleeve_blob)
+            sc = _one_scale(rgb, opacity, prm, pol, width_hint=max(wd1, 1.0), u=sc.u,
+                            clamp_w=None if clamp is None else to_work(clamp, f, origin), sleeve=sc1.sleeve_blob,
+                            guide=guide_at(f, origin))
     else:
-        res = _one_scale(rgb, opacity, prm, pol, width_hint=sc.width, u=sc.u,
-                         clamp_w=None if clamp is None else to_work(clamp, f, origin), sleeve=sc1.sleeve_blob)
+        res = _one_scale(rgb, opacity, prm, pol, width_hint=max(wd1, 1.0), u=sc.u,
+                         clamp_w=None if clamp is None else to_work(clamp, f, origin), sleeve=sc1.sleeve_blob,
+                         guide=guide_at(f, origin))
         if not isinstance(res, tuple):
             sc = res
     if isinstance(sc, tuple):
