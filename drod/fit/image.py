@@ -13,9 +13,10 @@ the factor). Steps (scipy.ndimage and scikit-image throughout):
    cancels;
 2. **polarity and colour**: the feature is the contrast projected on the filament's colour
    direction u (dark: u = -(1, 1, 1)/sqrt 3; light: +; then refined to the mean contrast vector
-   over the first mask, so a red filament on a red-brown board uses its chroma too). ``auto``
-   tries both polarities and keeps the one whose pieces carry more length x contrast; a light
-   filament's shadow is dark, so it has the opposite polarity and drops out;
+   over the first mask, or to the colour of the chroma outliers, or to their hue alone, when
+   one of these separates better from the background's noise: a red filament on wood grain
+   that is darker than it in grey stands out by its hue). ``auto`` tries both polarities at
+   the preview and keeps the one whose chain of pieces carries more length x contrast;
 3. **mask**: hysteresis threshold at ``mask_low``/``mask_high`` of the filament's own contrast
    (half height: the mask's width is the blurred profile's FWHM, the filament's width for blur
    sigma well below it), restricted to thin lines by scikit-image's Sato ridge filter at the
@@ -36,6 +37,13 @@ the factor). Steps (scipy.ndimage and scikit-image throughout):
    else the highest end (the filament hangs from it); pieces are chained through the crossings
    by the straight-through rule (a strand passes a crossing without turning), and pieces not
    connected to the clamp's chain within ``max_gap_widths`` are rejected.
+
+Scales: a preview of at most ``preview_pixels`` finds the filament (its 150 longest pieces);
+when the filament is thinner than ``preview_min_width_px`` there, it is looked for once more at
+twice the scale; the second pass works at the scale where the filament is ``target_width_px``
+wide, in the box around what the preview kept, with the preview's centreline as the guide to
+the filament's own contrast (not the strongest object's: a black cable beside a blue filament).
+More than ``clutter_factor`` x ``max_stretches`` pieces there is refused at once ("cluttered").
 
 The result is an :class:`ExtractedCentreline`, never an exception for a photo that simply shows
 no filament: ``success``, ``status`` (``"ok"``, ``"blank"``, ``"no_filament"``, ``"too_short"``,
@@ -146,6 +154,10 @@ class ImageParams:
     # a busy background (wood grain, fabric) gives many stretches of line: more than this is
     # refused, not fitted (the seed's n = 2 coil gives 7, an n = 4 coil's crossings ~20)
     max_stretches: int = 60
+    # ... and before refining: more than clutter_factor x max_stretches pieces of skeleton at
+    # the working scale is refused at once (selection keeps most pieces of a busy background:
+    # hard20's 1206 pieces gave 1204 stretches)
+    clutter_factor: int = 4
     # no filament: less than this many w of centreline in all
     min_length_widths: float = 30.0
 
@@ -594,6 +606,17 @@ def _one_scale(rgb, opacity, prm: ImageParams, polarity: str, *, width_hint=None
     lab = label(skel, connectivity=2)
     pieces, widths, contrasts = [], [], []
     objs = ndi.find_objects(lab)
+    if not rough:
+        # a busy background (wood grain under a weak filament) can leave a thousand pieces:
+        # refining and chaining them costs ~10 ms each, and more than a few times
+        # max_stretches of them cannot give <= max_stretches stretches after selection
+        # (measured: 1200 pieces of grain -> 1200 stretches): refused now, in a second
+        sizes = np.bincount(lab.ravel())[1:]
+        n_long = int(np.sum(sizes >= prm.min_piece_widths * wid2))
+        if n_long > prm.clutter_factor * prm.max_stretches:
+            return ("cluttered", f"{n_long} pieces of {polarity} line found (more than "
+                                 f"{prm.clutter_factor * prm.max_stretches}): the background is too busy "
+                                 "to tell the filament; try --roi or --clamp")
     if rough and len(objs) > prm.rough_max_pieces:
         # the preview only needs the filament's long stretches (for the polarity's score and
         # the work box): a busy background's hundreds of short bits cost a graph search each
@@ -1010,6 +1033,8 @@ def _extract(image, *, params, filament, clamp, roi):
         res = _one_scale(rgb2, op2, prm, pol, width_hint=width_full / f, u=sc.u,
                          clamp_w=None if clamp is None else to_work(clamp, f, origin),
                          sleeve=sleeve_at(f, origin, rgb2.shape[:2]), guide=guide_at(f, origin))
+        if isinstance(res, tuple) and res[0] == "cluttered":
+            return fail(*res)
         if not isinstance(res, tuple) and res.pieces:
             sc, rgb = res, rgb2
         else:
@@ -1021,6 +1046,8 @@ def _extract(image, *, params, filament, clamp, roi):
         res = _one_scale(rgb, opacity, prm, pol, width_hint=max(wd1, 1.0), u=sc.u,
                          clamp_w=None if clamp is None else to_work(clamp, f, origin), sleeve=sc1.sleeve_blob,
                          guide=guide_at(f, origin))
+        if isinstance(res, tuple) and res[0] == "cluttered":
+            return fail(*res)
         if not isinstance(res, tuple):
             sc = res
     if isinstance(sc, tuple):
