@@ -516,7 +516,12 @@ def _one_scale(rgb, opacity, prm: ImageParams, polarity: str, *, width_hint=None
         chroma = v - v.mean(axis=2, keepdims=True)
         cm = np.sqrt(np.sum(chroma * chroma, axis=2))
         sub_cm = cm[::2, ::2]
-        out = cm > float(np.median(sub_cm)) + prm.chroma_sigmas * _robust_sigma(sub_cm)
+        # ... and at least half the chroma near the top of its range (its 99.5th percentile: a
+        # filament covers > 0.5 % of the frame): on a clean photo the noise sigma is tiny and
+        # every faint fringe of the grain or the clutter would count (hard10: the ruler's and the
+        # cable's fringes took the colour and the clamp went to the ruler)
+        out = cm > max(float(np.median(sub_cm)) + prm.chroma_sigmas * _robust_sigma(sub_cm),
+                       0.5 * float(np.percentile(sub_cm, 99.5)))
         if int(out.sum()) >= 50:
             vo = v[out]
             lum_o = float(np.median(vo.mean(axis=1)))
