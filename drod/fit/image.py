@@ -60,6 +60,7 @@ import numpy as np
 
 from drod.fit.fit import Centreline
 from drod.fit.photo import factor_for, read_photo, to_float
+from drod.quantities import check_real
 
 __all__ = ["ImageParams", "ExtractedCentreline", "Piece", "read_photo", "extract_centreline",
            "FILAMENT_CHOICES"]
@@ -163,9 +164,7 @@ class ImageParams:
 
     def __post_init__(self):
         for f in dataclasses.fields(self):
-            v = getattr(self, f.name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
-                raise ValueError(f"ImageParams.{f.name} must be a finite number > 0, got {v!r}")
+            check_real(f.name, getattr(self, f.name), low=0.0, prefix="ImageParams.")
         if not self.mask_low < self.mask_high:
             raise ValueError("ImageParams.mask_low must be below mask_high")
 
@@ -727,8 +726,6 @@ def _pick_sleeve(lab, sizes, skel, wid, prm, clamp_w, vs, v_narrow):
 def _select(sc: _Scale, prm: ImageParams, shape, clamp_w, factor):
     """Consistency tests, chaining from the clamp. Returns (kept [(K,2)] in order, kept meta,
     rejected [(points, width, contrast, reason)], clamp (x, y), clamp source)."""
-    from scipy import ndimage as ndi
-
     pieces, widths, contrasts = sc.pieces, sc.widths, sc.contrasts
     h, w = shape
     if not pieces:

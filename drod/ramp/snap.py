@@ -15,6 +15,7 @@ import numpy as np
 
 from drod.der import dynamics
 from drod.der import model as dm
+from drod.quantities import check_int, check_real
 
 __all__ = ["SnapParams", "SnapMotion", "snap_motion"]
 
@@ -49,16 +50,11 @@ class SnapParams:
     max_steps_per_segment: int = 2000
 
     def __post_init__(self):
-        if not (isinstance(self.frames, int) and self.frames >= 2):
-            raise ValueError(f"snap frames must be an integer >= 2, got {self.frames!r}")
-        for name in ("damping_ratio", "nudge", "dt_factor", "settle_tol"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ValueError(f"snap {name} must be a finite number > 0, got {v!r}")
-        if self.dt_factor >= 1.0:
-            raise ValueError(f"snap dt_factor must be < 1 (stability), got {self.dt_factor!r}")
-        if not (isinstance(self.max_steps_per_segment, int) and self.max_steps_per_segment >= 1):
-            raise ValueError(f"snap max_steps_per_segment must be a positive integer, got {self.max_steps_per_segment!r}")
+        check_int("frames", self.frames, low=2, prefix="snap ")
+        for name in ("damping_ratio", "nudge", "settle_tol"):
+            check_real(name, getattr(self, name), low=0.0, prefix="snap ")
+        check_real("dt_factor", self.dt_factor, low=0.0, high=1.0, prefix="snap ")  # < 1: stability
+        check_int("max_steps_per_segment", self.max_steps_per_segment, prefix="snap ")
 
 
 @dataclass(frozen=True, eq=False)
