@@ -318,6 +318,11 @@ def solve_state(branch: ShapeBranch, piece: int, alpha: float, *,
     si, sj = branch.states[best[0]], branch.states[best[1]]
     w = 0.0 if sj.alpha == si.alpha else (alpha - si.alpha) / (sj.alpha - si.alpha)
     mesh = np.union1d(si.sol.x, sj.sol.x)
+    # the union of two refined meshes holds near-coincident nodes (spacings ~1e-15 where both
+    # refined the same spot): solve_bvp divides by the spacing (0/0 warnings) and keeps refining
+    # for minutes near a fold (n = 3, alpha = 291); nodes closer than 1e-9 L are merged
+    mesh = mesh[np.concatenate(([True], np.diff(mesh) > 1e-9))]
+    mesh[-1] = 1.0
     guess = (1 - w) * si.sol.sol(mesh) + w * sj.sol.sol(mesh)
     res = _solve_fixed(branch.n, alpha, mesh, guess, tol=p.tol_branch, max_nodes=p.max_nodes)
     if res.success:
