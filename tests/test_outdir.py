@@ -329,7 +329,13 @@ def _alive(pid: int) -> bool:
 
 def _start_folds(out: Path) -> subprocess.Popen:
     env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    p = subprocess.Popen([sys.executable, "-c", "import sys; from drod.cli.main import main; sys.exit(main())", "folds", "--n-min", "1.2", "--n-max", "4", "--workers", "2",
+    # the child starts with Python's own SIGINT handler, as from a terminal, whatever this test
+    # process inherited: a shell's background job ignores SIGINT, and an ignored signal stays
+    # ignored across exec (the run then finished with exit 0 and this test failed when the suite
+    # itself ran in the background)
+    code = ("import signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
+            "from drod.cli.main import main; sys.exit(main())")
+    p = subprocess.Popen([sys.executable, "-c", code, "folds", "--n-min", "1.2", "--n-max", "4", "--workers", "2",
                           "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
                          start_new_session=True)  # its own process group, as a terminal's job
     t = time.monotonic()
