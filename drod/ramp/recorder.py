@@ -625,7 +625,6 @@ class RerunRecorder:
         del self.rec
 
 
-
 def _rod_extent(branch, alpha_max: float, n: float | None) -> tuple[float, float, float, float]:
     """(x0, x1, y0, y1) in view coordinates (y down) of every shape the rod takes on the load path:
     the reference branch's states up to alpha_max (each branch point's centreline at its

@@ -111,8 +111,6 @@ def default_alpha_max(n: float) -> float:
     return 25.0 * n**3
 
 
-
-
 def auto_nodes(n: float, alpha_max: float) -> int:
     """Default number of Chebyshev intervals M for windings ``n`` up to load ``alpha_max``.
 
