@@ -406,17 +406,33 @@ class _Scale:
     sleeve_blob: np.ndarray | None
     u: np.ndarray
     score: float
+    colour: np.ndarray | None = None  # the filament's linear contrast F / B - 1 (None: grey)
 
 
-def _linear(v, polarity):
-    """Coverage-linear contrast (h, w) >= 0 from the log contrast v (h, w, 3): with m the mean
-    log ratio over the channels (the log ratio of the geometric mean), 1 - exp(m) for a dark
-    filament (its darkness as a fraction of the background), exp(m) - 1 for a light one. A
-    pixel half covered by the filament gets half the value of a covered one, whichever the
-    polarity (the log contrast itself would weigh a light filament's partial pixels more)."""
-    m = v.mean(axis=2)
-    out = -np.expm1(m) if polarity == "dark" else np.expm1(np.minimum(m, 5.0))
+def _linear(v, polarity, colour=None):
+    """Coverage-linear contrast (h, w) >= 0 from the log contrast v (h, w, 3). Grey (``colour``
+    None): with m the mean log ratio over the channels (the log ratio of the geometric mean),
+    1 - exp(m) for a dark filament (its darkness as a fraction of the background), exp(m) - 1
+    for a light one. Coloured: a pixel covered to a fraction c by a filament of colour F on a
+    background B is c F + (1 - c) B, so r = exp(v) - 1 = c (F / B - 1) per channel, and its
+    projection on ``colour`` (the filament's own r, F / B - 1) over |colour|^2 is c: the
+    filament's coverage whatever its colour (a yellow tube on terracotta is darker than the
+    wall in its shaded half and lighter in its lit half, but of one hue throughout: the grey
+    formula saw only its edges). A pixel half covered by the filament gets half the value of
+    a covered one, whichever the polarity (the log contrast itself would weigh a light
+    filament's partial pixels more)."""
+    if colour is None:
+        m = v.mean(axis=2)
+        out = -np.expm1(m) if polarity == "dark" else np.expm1(np.minimum(m, 5.0))
+    else:
+        dl = np.asarray(colour, np.float32)
+        out = np.tensordot(np.expm1(np.minimum(v, 5.0)), dl / np.float32(dl @ dl), axes=([2], [0]))
     return _fill_highlight(np.maximum(out, 0.0).astype(np.float32))
+
+
+def _is_grey(u):
+    """True when the colour direction u is the plain polarity +-(1, 1, 1)/sqrt 3."""
+    return abs(abs(float(np.sum(u))) / math.sqrt(3.0) - 1.0) < 1e-4
 
 
 def _robust_sigma(x):
@@ -475,7 +491,7 @@ def _first_mask(f, prm):
     return m, sk, c, floor, t
 
 
-def _one_scale(rgb, opacity, prm: ImageParams, polarity: str, *, width_hint=None, u=None,
+def _one_scale(rgb, opacity, prm: ImageParams, polarity: str, *, width_hint=None, u=None, colour=None,
                clamp_w=None, rough=False, sleeve=False, guide=None):
     """Extraction at one working scale. Returns _Scale or a (status, message) tuple."""
     from scipy import ndimage as ndi
@@ -560,7 +576,13 @@ def _one_scale(rgb, opacity, prm: ImageParams, polarity: str, *, width_hint=None
     # the hysteresis runs on the coverage-linear contrast (so a light and a dark filament get
     # the same mask: in log contrast a third of a light filament's height is a sixth of its
     # coverage), above the log feature's noise floor
-    lin = _linear(v, polarity)
+    if colour is None and not _is_grey(u):
+        # the filament's own linear contrast vector (F / B - 1): its mean over the skeleton of
+        # the provisional mask, taken along the chosen colour direction
+        colour = np.expm1(np.minimum(v[sk0], 5.0)).mean(axis=0)
+        if not float(colour @ colour) > 1e-8:
+            colour = None
+    lin = _linear(v, polarity, colour)
     sig_r = max(prm.ridge_sigma_widths * wid, 0.7)
     ridge = sato(f, sigmas=[sig_r], black_ridges=False, mode="reflect")
     gref = None
@@ -657,7 +679,7 @@ def _one_scale(rgb, opacity, prm: ImageParams, polarity: str, *, width_hint=None
         contrasts.append(pc)
     score = float(sum(np.hypot(*np.diff(p, axis=0).T).sum() * cc for p, cc in zip(pieces, contrasts)))
     return _Scale(feature=f, linear=lin, mask=mask, skeleton=skel, width=wid2, contrast=c, pieces=pieces, widths=widths,
-                  contrasts=contrasts, sleeve_blob=sleeve_blob, u=u, score=score)
+                  contrasts=contrasts, sleeve_blob=sleeve_blob, u=u, score=score, colour=colour)
 
 
 def _find_sleeve(rgb, transparent, c, wid, skel, prm, clamp_w, v_narrow):
@@ -1032,7 +1054,7 @@ def _extract(image, *, params, filament, clamp, roi):
     if f != f0 or work_box != box:
         rgb2, op2 = to_float(a, factor=f, box=work_box)
         origin = work_box[:2]
-        res = _one_scale(rgb2, op2, prm, pol, width_hint=width_full / f, u=sc.u,
+        res = _one_scale(rgb2, op2, prm, pol, width_hint=width_full / f, u=sc.u, colour=sc.colour,
                          clamp_w=None if clamp is None else to_work(clamp, f, origin),
                          sleeve=sleeve_at(f, origin, rgb2.shape[:2]), guide=guide_at(f, origin))
         if isinstance(res, tuple) and res[0] == "cluttered":
@@ -1041,11 +1063,11 @@ def _extract(image, *, params, filament, clamp, roi):
             sc, rgb = res, rgb2
         else:
             f, origin = f0, box[:2]
-            sc = _one_scale(rgb, opacity, prm, pol, width_hint=max(wd1, 1.0), u=sc.u,
+            sc = _one_scale(rgb, opacity, prm, pol, width_hint=max(wd1, 1.0), u=sc.u, colour=sc.colour,
                             clamp_w=None if clamp is None else to_work(clamp, f, origin), sleeve=sc1.sleeve_blob,
                             guide=guide_at(f, origin))
     else:
-        res = _one_scale(rgb, opacity, prm, pol, width_hint=max(wd1, 1.0), u=sc.u,
+        res = _one_scale(rgb, opacity, prm, pol, width_hint=max(wd1, 1.0), u=sc.u, colour=sc.colour,
                          clamp_w=None if clamp is None else to_work(clamp, f, origin), sleeve=sc1.sleeve_blob,
                          guide=guide_at(f, origin))
         if isinstance(res, tuple) and res[0] == "cluttered":
