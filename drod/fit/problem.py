@@ -117,6 +117,8 @@ class PieceModels:
         self.cache: dict[float, ModelCurve] = {}
         # warm starts rejected because Newton landed on an unstable state (a diagnostic)
         self.unstable_warm_starts = 0
+        # ... and because it landed on another stable piece's state at the same alpha
+        self.other_piece_starts = 0
         lo, hi = piece.alpha_min, piece.alpha_max
         # stay off the bounding folds, where d theta / d alpha is infinite
         pad = 1e-6 * max(hi - lo, 1.0)
@@ -164,27 +166,58 @@ class PieceModels:
         if hit is not None:
             return hit
         sol = None
+        ref = self._reference(alpha)
         if self.cache:
             a0 = min(self.cache, key=lambda a: abs(a - alpha))
             # a warm start is trusted within 2 % of the piece's range (the branch's own points
             # are further apart); beyond that the branch points' interpolant is the safer guess
             if abs(a0 - alpha) <= 0.02 * max(self.hi - self.lo, 1e-9):
-                sol = self.warm_start(alpha, self.cache[a0])
-                if sol is not None and not sol.stable:
-                    self.unstable_warm_starts += 1
-                    sol = None
+                sol = self._checked(self.warm_start(alpha, self.cache[a0]), ref)
         if sol is None:
             guess = self._hermite(alpha)
             if guess is not None:
-                sol = self._newton(alpha, guess)
-                if sol is not None and not sol.stable:
-                    self.unstable_warm_starts += 1
-                    sol = None
+                sol = self._checked(self._newton(alpha, guess), ref)
         if sol is None:
-            sol = self.piece.solution_at(self.branch, alpha)
+            sol = self._checked(self.piece.solution_at(self.branch, alpha), ref)
             if sol is None:
                 return None
         return self.add(sol)
+
+    def _checked(self, sol, ref):
+        """``sol`` if it is a stable state of this piece, else None. Where two stable pieces
+        share a range of alpha (a bistable window: n = 4 at alpha = 459, pieces 0 and 1), a
+        Newton started on one can converge to the other's state, stable too: it must lie within
+        ``ref``'s tolerance of this piece's own interpolant (hard36 of the hard benchmark was
+        fitted as piece 1 with piece 0's shape)."""
+        if sol is None:
+            return None
+        if not sol.stable:
+            self.unstable_warm_starts += 1
+            return None
+        if ref is not None and float(np.max(np.abs(sol.theta_nodes - ref[0]))) > ref[1]:
+            self.other_piece_starts += 1
+            return None
+        return sol
+
+    def _reference(self, alpha):
+        """(theta (M+1,), tolerance in rad) that a state of this piece at ``alpha`` lies within:
+        the cubic Hermite interpolant of the bracketing branch points, within twice their own
+        difference (the interpolant's error is O(h^4); another piece's state at the same alpha
+        is across a fold and back, at least the fold's loop away: 2.8 rad at the tip for n = 4,
+        alpha = 459), at least 0.1 rad. Beyond the piece's interior points: the nearest one,
+        within twice its step to the next. None without stored tangents."""
+        sd = self._seeds
+        if sd is None:
+            return None
+        a, th, _ = sd
+        k = int(np.searchsorted(a, alpha))
+        if 0 < k < a.size:
+            guess = self._hermite(alpha)
+            gap = float(np.max(np.abs(th[k] - th[k - 1])))
+            return guess, max(2.0 * gap, 0.1)
+        j, j2 = (0, 1) if k <= 0 else (a.size - 1, a.size - 2)
+        gap = float(np.max(np.abs(th[j] - th[j2])))
+        return th[j], max(2.0 * gap, 0.1)
 
     def add(self, sol) -> ModelCurve:
         """Cache the curve of the Solution ``sol`` (at ``sol.alpha``) and return it."""
