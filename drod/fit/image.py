@@ -25,23 +25,30 @@ the factor). Steps (scipy.ndimage and scikit-image throughout):
 4. **sleeve**: the largest blob of strong contrast (any colour) thicker than ``sleeve_widths``
    filament widths, found by the distance transform (an opening by a disk is two distance
    transforms: erosion is EDT > r, dilation EDT <= r; linear in the pixels, where
-   ``binary_opening`` with a disk grows with r^2 per pixel, ~the 4th power of the resolution);
-5. **pieces**: the skeleton is cut around junctions and where the mask is thicker than
-   ``thick_factor`` filaments (crossings, merged strands, as the seed report dropped them); each
-   piece is its longest path, refined across the filament by the centroid of the contrast above
-   half height (the tail of a touching shadow does not pull it);
+   ``binary_opening`` with a disk grows with r^2 per pixel, ~the 4th power of the resolution),
+   filled and compact (no bar: the frame's dark edge, a ruler);
+5. **pieces**: the skeleton's spurs (where a grain line or a speck touches the filament) are
+   pruned, then it is cut around junctions and where the mask stays thicker than
+   ``thick_factor`` filaments for more than two widths (crossings, merged strands, as the seed
+   report dropped them); each piece is its longest path, refined across the filament by the
+   centroid of the coverage-linear contrast above half height (the tail of a touching shadow
+   does not pull it). That contrast is the filament's coverage along its own colour (a yellow
+   tube is darker than terracotta in its shaded half, lighter in its lit half, of one hue);
 6. **consistency**: pieces whose width or contrast differ from the length-weighted median of all
    pieces (a cable end, pen strokes, wood grain, a shadow) are rejected, as are those running
-   along the frame's edge;
+   along the frame's edge and those with a colour step across them (the edge of a wide object:
+   the frame's dark border, a board);
 7. **chain from the clamp**: the clamp is ``clamp`` (given), else the end nearest the sleeve,
    else the highest end (the filament hangs from it); pieces are chained through the crossings
    by the straight-through rule (a strand passes a crossing without turning), and pieces not
    connected to the clamp's chain within ``max_gap_widths`` are rejected.
 
 Scales: a preview of at most ``preview_pixels`` finds the filament (its 150 longest pieces);
-when the filament is thinner than ``preview_min_width_px`` there, it is looked for once more at
-twice the scale; the second pass works at the scale where the filament is ``target_width_px``
-wide, in the box around what the preview kept, with the preview's centreline as the guide to
+when the filament is thinner than ``preview_min_width_px`` there, it is looked at again with a
+wider highlight closing (a shiny tube split in two by its highlight), then once more at twice
+the scale; the second pass works at the scale where the filament is ``target_width_px`` wide,
+in the box around what the preview kept (and the pieces it rejected near those), with the
+preview's centreline as the guide to
 the filament's own contrast (not the strongest object's: a black cable beside a blue filament).
 More than ``clutter_factor`` x ``max_stretches`` pieces there is refused at once ("cluttered").
 
@@ -114,6 +121,9 @@ class ImageParams:
     # (solidity >= sleeve_solidity: a box seen at any angle is ~1, measured 0.9-0.95 on the
     # synthetic sleeves; a lighting blotch or a blob merged with strands <= 0.6-0.8)
     sleeve_widths: float = 4.0
+    # ... and no longer than sleeve_max_aspect x its width (the seed's sleeve is 30 x 20 mm,
+    # 1.5; a clamp block seen at a slant <= ~3; the frame's dark edge in hard10 was 38)
+    sleeve_max_aspect: float = 4.0
     sleeve_solidity: float = 0.85
     sleeve_contrast: float = 0.5
     sleeve_reach: float = 6.0
@@ -122,6 +132,11 @@ class ImageParams:
     # clear_widths w of a junction or a thick point
     thick_factor: float = 1.3
     clear_widths: float = 1.5
+    thick_run_widths: float = 1.0
+    # ... after pruning spurs up to spur_widths w long from the skeleton (a bump of the mask
+    # of half a width gives a spur of ~half a width; a filament's own tip is never that close
+    # to a crossing but in photos where it ends on another strand)
+    spur_widths: float = 1.5
     # refinement: centroid of the coverage-linear contrast above this fraction of its value at
     # the skeleton pixel. A dark filament's soft shadow has its polarity and would pull a plain
     # centroid: half height; a light filament's shadow is dark (clipped to 0 already) and its
@@ -133,6 +148,10 @@ class ImageParams:
     # a grey closing this many w wide (at least 3 px): wider than a highlight (~0.1-0.3 w),
     # narrower than the wall between neighbouring strands of a coil
     highlight_widths: float = 0.4
+    # ... and at the first look (the width not known yet) this many px; split_close_px when
+    # that finds only a line thinner than preview_min_width_px (a highlight may split it)
+    first_close_px: int = 3
+    split_close_px: int = 5
     # pieces shorter than this many w are dropped (spurs, crossing debris, pen strokes)
     min_piece_widths: float = 3.0
     # a filament is at least this many full-resolution px wide (the issue's thinnest is 4 px;
@@ -142,6 +161,12 @@ class ImageParams:
     # contrast_ratio x the median (a cable end is ~2x wider; a shadow's contrast is lower)
     width_ratio: float = 1.6
     contrast_ratio: float = 0.4
+    # the edge of a wide object: the photo's colour step across a piece, side_widths w each
+    # side, over its contrast above side_step_ratio (measured: the frame's dark border in
+    # hard10 2.0; filament pieces <= 0.3 on a plain wall and up to 0.96 with a light
+    # filament's dark cast shadow on one side, hard26)
+    side_widths: float = 3.5
+    side_step_ratio: float = 1.5
     # frame edge: a piece with more than edge_fraction of its points within edge_widths w of
     # the image's border is the frame's edge, not the filament
     edge_widths: float = 1.0
@@ -226,6 +251,38 @@ def _crossing_number(skel):
     for a, b in zip(vals, vals[1:] + vals[:1]):
         cn += ((a == 0) & (b == 1)).astype(np.int8)
     return cn
+
+
+def _prune_spurs(skel, max_len, rounds=2):
+    """The skeleton without its spurs: branches from a junction to a free end shorter than
+    ``max_len`` px (twice: a spur of a spur). A branch between two junctions (the bridge of a
+    crossing) and the filament's own ends (longer than max_len from any junction) stay."""
+    from scipy import ndimage as ndi
+    from skimage.measure import label
+    from skimage.morphology import skeletonize
+
+    eight = np.ones((3, 3), bool)
+    for _ in range(rounds):
+        cn = _crossing_number(skel)
+        nb = ndi.convolve(skel.astype(np.int8), eight.astype(np.int8), mode="constant") - 1
+        junction = skel & (cn >= 3)
+        if not np.any(junction):
+            break
+        jzone = ndi.binary_dilation(junction, structure=eight) & skel
+        branches = skel & ~jzone
+        lab = label(branches, connectivity=2)
+        k = int(lab.max())
+        if k == 0:
+            break
+        size = np.bincount(lab.ravel(), minlength=k + 1)
+        free = np.bincount(lab[branches & (nb <= 1)], minlength=k + 1) > 0
+        touch = np.bincount(lab[branches & ndi.binary_dilation(jzone, structure=eight)], minlength=k + 1) > 0
+        spur = free & touch & (size < max_len)
+        spur[0] = False
+        if not np.any(spur):
+            break
+        skel = skeletonize(skel & ~spur[lab])
+    return skel
 
 
 def _longest_path(coords):
@@ -407,6 +464,7 @@ class _Scale:
     u: np.ndarray
     score: float
     colour: np.ndarray | None = None  # the filament's linear contrast F / B - 1 (None: grey)
+    sides: list | None = None  # per piece, _side_step
 
 
 def _linear(v, polarity, colour=None):
@@ -501,7 +559,7 @@ def _one_scale(rgb, opacity, prm: ImageParams, polarity: str, *, width_hint=None
 
     h, w = rgb.shape[:2]
     # the highlight filter's width: 3 px at the first look, then ~0.4 filament widths (odd)
-    _CLOSE["size"] = 3 if width_hint is None else max(3, 2 * int(round(prm.highlight_widths * width_hint / 2)) + 1)
+    _CLOSE["size"] = prm.first_close_px if width_hint is None else max(3, 2 * int(round(prm.highlight_widths * width_hint / 2)) + 1)
     if width_hint is None:
         # first look: a generic background window (1/25 of the frame) for a width estimate
         window = max(min(h, w) / 25.0, 8.0)
@@ -622,8 +680,19 @@ def _one_scale(rgb, opacity, prm: ImageParams, polarity: str, *, width_hint=None
     if sleeve_blob is not None:
         # nothing within a width of the sleeve is filament (its edge's contrast ramp)
         skel = skel & ~ndi.binary_dilation(sleeve_blob, iterations=int(math.ceil(wid2)) + 1)
+    # spurs (a bump of the mask where a wood grain's line or a speck touches the filament
+    # branches the skeleton every few widths, and each junction would cut it): pruned
+    skel = _prune_spurs(skel, prm.spur_widths * wid2)
     # crossings and merged strands: cut
-    cut = (skel & (_crossing_number(skel) >= 3)) | (skel & (dt > prm.thick_factor * r))
+    # thick: where the mask stays wider than thick_factor filaments over more than
+    # 2 thick_run_widths along the skeleton (merged strands); a bump where a grain's line or a
+    # speck touches the filament is shorter
+    # (+ half a pixel: a thin filament along the pixel grid is masked a pixel wider than at a
+    # slant; hard31's 4 px filament, vertical for 200 px, read 5 px there and was cut away)
+    thick = skel & (dt > prm.thick_factor * r + 0.5)
+    if np.any(thick):
+        thick &= ndi.distance_transform_edt(~(skel & ~thick)) > prm.thick_run_widths * wid2
+    cut = (skel & (_crossing_number(skel) >= 3)) | thick
     if np.any(cut):
         skel = skel & ~(ndi.distance_transform_edt(~cut) <= prm.clear_widths * wid2)
     # the refinement's weights: the coverage-linear contrast (a pixel half covered by the
@@ -678,8 +747,31 @@ def _one_scale(rgb, opacity, prm: ImageParams, polarity: str, *, width_hint=None
         widths.append(pw)
         contrasts.append(pc)
     score = float(sum(np.hypot(*np.diff(p, axis=0).T).sum() * cc for p, cc in zip(pieces, contrasts)))
+    logrgb = np.log(rgb + np.float32(prm.log_floor))
+    sides = [_side_step(logrgb, p, wid2, prm) for p in pieces]
     return _Scale(feature=f, linear=lin, mask=mask, skeleton=skel, width=wid2, contrast=c, pieces=pieces, widths=widths,
-                  contrasts=contrasts, sleeve_blob=sleeve_blob, u=u, score=score, colour=colour)
+                  contrasts=contrasts, sleeve_blob=sleeve_blob, u=u, score=score, colour=colour, sides=sides)
+
+
+def _side_step(logrgb, p, wid, prm):
+    """The step of the photo across the piece ``p`` (K, 2 working xy): the median over its
+    points of |log rgb at +side_widths w - log rgb at -side_widths w| (the colour difference
+    between the two sides, log units, the scale of the feature). A line on its wall has the
+    wall on both sides; at the edge of a wide object (the frame's dark border, a board, a
+    ruler's body) the local-median background flips and leaves a line-like strip, with the wall
+    on one side and the object on the other."""
+    from scipy.ndimage import map_coordinates
+
+    if len(p) < 3:
+        return 0.0
+    t = np.gradient(p, axis=0)
+    t /= np.maximum(np.hypot(t[:, 0], t[:, 1]), 1e-9)[:, None]
+    off = prm.side_widths * wid * np.stack([-t[:, 1], t[:, 0]], axis=1)
+    a, b = p + off, p - off
+    diff = np.stack([map_coordinates(logrgb[..., ch], [a[:, 1], a[:, 0]], order=1, mode="nearest")
+                     - map_coordinates(logrgb[..., ch], [b[:, 1], b[:, 0]], order=1, mode="nearest")
+                     for ch in range(logrgb.shape[2])], axis=1)
+    return float(np.median(np.sqrt(np.sum(diff * diff, axis=1))))
 
 
 def _find_sleeve(rgb, transparent, c, wid, skel, prm, clamp_w, v_narrow):
@@ -729,6 +821,10 @@ def _pick_sleeve(lab, sizes, skel, wid, prm, clamp_w, vs, v_narrow):
         solidity = float(inside.sum()) / max(float(convex_hull_image(inside).sum()), 1.0)
         if solidity < prm.sleeve_solidity:
             continue
+        ys, xs = np.nonzero(inside)
+        ev = np.linalg.eigvalsh(np.cov(np.stack([xs, ys]).astype(float))) if len(xs) > 2 else np.zeros(2)
+        if not ev[0] > 0 or math.sqrt(ev[1] / ev[0]) > prm.sleeve_max_aspect:
+            continue  # a bar: the frame's dark edge, a ruler, a cable's end, not a sleeve
         dist = ndi.distance_transform_edt(~inside)
         if clamp_w is not None:
             cy, cx = int(round(clamp_w[1])) - sl[0].start, int(round(clamp_w[0])) - sl[1].start
@@ -744,6 +840,11 @@ def _pick_sleeve(lab, sizes, skel, wid, prm, clamp_w, vs, v_narrow):
 
 # ---------------------------------------------------------------------------------------------
 # selection and order
+
+_UNCONNECTED = "not connected to the clamp's chain"
+_FRAME_EDGE = "along the frame's edge"
+_WIDE_EDGE = "the edge of a wider object"
+
 
 def _select(sc: _Scale, prm: ImageParams, shape, clamp_w, factor):
     """Consistency tests, chaining from the clamp. Returns (kept [(K,2)] in order, kept meta,
@@ -772,10 +873,12 @@ def _select(sc: _Scale, prm: ImageParams, shape, clamp_w, factor):
             reason = f"width {widths[i]:.1f} px against {wmed:.1f}"
         elif contrasts[i] < prm.contrast_ratio * cmed:
             reason = f"contrast {contrasts[i]:.2f} against {cmed:.2f}"
+        elif sc.sides is not None and sc.sides[i] > prm.side_step_ratio * contrasts[i]:
+            reason = _WIDE_EDGE
         else:
             at_edge = (p[:, 0] < edge) | (p[:, 0] > w - 1 - edge) | (p[:, 1] < edge) | (p[:, 1] > h - 1 - edge)
             if at_edge.mean() > prm.edge_fraction:
-                reason = "along the frame's edge"
+                reason = _FRAME_EDGE
         if reason is None:
             ok.append(i)
         else:
@@ -851,7 +954,7 @@ def _select(sc: _Scale, prm: ImageParams, shape, clamp_w, factor):
                 break
     for ch in rest:
         for i, _ in ch:
-            rejected.append((sub[i], widths[ok[i]], contrasts[ok[i]], "not connected to the clamp's chain"))
+            rejected.append((sub[i], widths[ok[i]], contrasts[ok[i]], _UNCONNECTED))
     kept = [sub[i][::-1] if rev else sub[i] for i, rev in order]
     meta = [(widths[ok[i]], contrasts[ok[i]]) for i, _ in order]
     return kept, meta, rejected, tuple(float(v) for v in clamp_pt), source
@@ -975,7 +1078,7 @@ def _extract(image, *, params, filament, clamp, roi):
     # pass 1: the preview, each polarity asked for
     pols = ("dark", "light") if filament == "auto" else (filament,)
 
-    def first_pass(rgb, opacity, f0):
+    def first_pass(rgb, opacity, f0, prm=prm):
         best = None
         for pol in pols:
             res = _one_scale(rgb, opacity, prm, pol, clamp_w=None if clamp is None else to_work(clamp, f0, box[:2]),
@@ -995,12 +1098,42 @@ def _extract(image, *, params, filament, clamp, roi):
     def preview_width(pol, sc, f0):
         """pass 1's kept pieces (the second pass's guide to the filament's own contrast) and
         the filament's width there (working px)."""
-        kept1 = _select(sc, prm, sc.feature.shape, None if clamp is None else to_work(clamp, f0, box[:2]), f0)[0]
-        wd = sc.width
-        return kept1, wd
+        kept1, _, rej1, _, _ = _select(sc, prm, sc.feature.shape, None if clamp is None else to_work(clamp, f0, box[:2]), f0)
+        # the work box also holds the pieces the preview rejected (but along the frame's edge)
+        # that come within max_gap_widths of what it kept: at the preview's scale a stretch
+        # of filament can look thinner or fainter than the rest (a light filament beside its
+        # shadow under a side lamp, hard26: 1.8 px against 3), and a box cut off there would
+        # never look at it again at the working scale
+        if kept1:
+            from scipy.spatial import cKDTree
+
+            tree = cKDTree(np.vstack(kept1))
+            reach = prm.max_gap_widths * sc.width
+            unconnected[:] = [r[0] for r in rej1 if r[3] != _FRAME_EDGE and float(tree.query(r[0])[0].min()) <= reach]
+        return kept1, sc.width
+
+    unconnected: list = []
+    def split_retry(pol, sc, kept1, wd1, f0):
+        """A line thinner than preview_min_width_px at the first look may be a shiny
+        filament split in two by its highlight (a black tube's specular stripe is brighter
+        than a dark board: hard08): looked at again with the wider split_close_px closing,
+        kept when its width at least doubles (a thin filament's own width does not grow under
+        a closing, and a wider first closing would merge a dark filament with its shadow:
+        hard27)."""
+        if not isinstance(sc, tuple) and wd1 >= prm.preview_min_width_px:
+            return pol, sc, kept1, wd1
+        _CONTRAST_CACHE.clear()
+        pol2, sc2 = first_pass(rgb, opacity, f0, dataclasses.replace(prm, first_close_px=prm.split_close_px))
+        if isinstance(sc2, tuple):
+            return pol, sc, kept1, wd1
+        kept2, wd2 = preview_width(pol2, sc2, f0)
+        if isinstance(sc, tuple) or wd2 >= 2.0 * wd1:
+            return pol2, sc2, kept2, wd2
+        return pol, sc, kept1, wd1
 
     pol, sc = first_pass(rgb, opacity, f0)
     kept1, wd1 = preview_width(pol, sc, f0) if not isinstance(sc, tuple) else ([], 0.0)
+    pol, sc, kept1, wd1 = split_retry(pol, sc, kept1, wd1, f0)
     f_fine = factor_for((bh, bw), prm.work_pixels)
     if f_fine < f0 and (isinstance(sc, tuple) or wd1 < prm.preview_min_width_px):
         # a thin filament in a large photo may vanish at the preview's scale: look once more at
@@ -1010,6 +1143,7 @@ def _extract(image, *, params, filament, clamp, roi):
         rgb, opacity = to_float(a, factor=f0, box=box)
         pol, sc = first_pass(rgb, opacity, f0)
         kept1, wd1 = preview_width(pol, sc, f0) if not isinstance(sc, tuple) else ([], 0.0)
+        pol, sc, kept1, wd1 = split_retry(pol, sc, kept1, wd1, f0)
     if isinstance(sc, tuple):
         return fail(sc[0], sc[1] + (" (try --filament dark or light, or --roi)" if filament == "auto" else ""))
     # pass 2: the scale where the filament is target_width_px wide, over the box around what
@@ -1019,7 +1153,7 @@ def _extract(image, *, params, filament, clamp, roi):
     origin = box[:2]
     work_box = box
     if kept1:
-        allp = np.vstack(kept1)
+        allp = np.vstack(kept1 + unconnected)
         if sc.sleeve_blob is not None:
             ys, xs = np.nonzero(sc.sleeve_blob)
             allp = np.vstack([allp, np.stack([xs, ys], axis=1)])
