@@ -99,6 +99,11 @@ def full_scale(a: np.ndarray) -> float:
     return 1.0 if top <= 1.0 else (255.0 if top <= 255.0 else 65535.0)
 
 
+# more than this share of the frame opaque: the kept pixels are mostly the wall, not only the
+# filament, the sleeve and clutter (a filament covers ~0.5-2 % of a frame, the sleeve ~1 %)
+OPAQUE_BACKGROUND_FRACTION = 0.1
+
+
 def to_float(image, *, factor: int = 1, box=None, fill=None):
     """The photo (H, W, C) as float32 RGB in [0, 1], shrunk by the integer ``factor`` (box mean),
     optionally cropped first to ``box`` = (x0, y0, x1, y1) full-resolution pixels (x1, y1
@@ -106,7 +111,9 @@ def to_float(image, *, factor: int = 1, box=None, fill=None):
 
     Transparent pixels are background: they are composited over ``fill`` (RGB in [0, 1]; by
     default white when the opaque pixels' median is darker than mid-grey, else black, so that
-    what is drawn stands out against where nothing is)."""
+    what is drawn stands out against where nothing is; but the opaque pixels' median colour
+    when more than OPAQUE_BACKGROUND_FRACTION of the frame is opaque: then most of what is
+    kept is the wall itself)."""
     a = _as_hwc(image)
     if box is not None:
         x0, y0, x1, y1 = (int(v) for v in box)
@@ -133,8 +140,14 @@ def to_float(image, *, factor: int = 1, box=None, fill=None):
             col = np.repeat(col, 3, axis=2)
         if fill is None:
             opaque = alpha > 0.5
-            lum = float(np.median(col[opaque].mean(axis=1))) if np.any(opaque) else 1.0
-            fill = (1.0, 1.0, 1.0) if lum < 0.5 else (0.0, 0.0, 0.0)
+            if opaque.mean() > OPAQUE_BACKGROUND_FRACTION:
+                # much of the frame kept: a background remover that left the wall's texture
+                # (a wood grain's dark lines, hard20's RGBA twin: 31 % opaque); what is gone
+                # is the wall, composited as the kept pixels' median colour
+                fill = tuple(float(v) for v in np.median(col[opaque], axis=0))
+            else:
+                lum = float(np.median(col[opaque].mean(axis=1))) if np.any(opaque) else 1.0
+                fill = (1.0, 1.0, 1.0) if lum < 0.5 else (0.0, 0.0, 0.0)
         bg = np.asarray(fill, np.float32)
         rgb = col * alpha[..., None] + bg[None, None, :] * (1.0 - alpha[..., None])
         return np.ascontiguousarray(rgb, dtype=np.float32), alpha
