@@ -75,6 +75,25 @@ def test_csv_fit_recovers_alpha_piece_and_interval(n, alpha, piece, tol, noise):
     assert res.status == "fitted" and not res.systematic["perspective_fitted"]
 
 
+def test_fit_that_misses_by_more_than_half_a_filament_width_is_refused():
+    """FitParams.max_rms_widths: points with 2 px noise fit at ~2.0 px RMS, far inside the
+    0.5 %-of-L limit (12 px at 2400 px per L), so they fit when no width is known; told the
+    filament is 3 px wide (a photo's measured width), the same points miss by ~0.7 widths and
+    are refused (a photo's fit that far off follows something else than the filament)."""
+    from drod.fit import FitParams
+    from drod.fit.fit import FitRefused
+
+    spec = SyntheticFilament(n=2.0, alpha=15.3)
+    branch = _branch(2.0)
+    pts, _ = digitised_points(spec, model_solution(spec, branch=branch), noise_px=2.0, seed=5)
+    res = fit_centreline(Centreline.from_ordered(pts), 2.0, branch=branch)
+    assert 0.5 * 3.0 < res.rms_px < FitParams().max_rms_fraction * res.placement.k
+    with pytest.raises(FitRefused, match="filament widths"):
+        fit_centreline(Centreline.from_ordered(pts, diameter_px=3.0), 2.0, branch=branch)
+    # a width the fit stays inside (0.5 x 6 px = 3 px > 2 px RMS): fitted
+    assert fit_centreline(Centreline.from_ordered(pts, diameter_px=6.0), 2.0, branch=branch).rms_px < 3.0
+
+
 def test_csv_fit_mirrored_reversed_with_given_scale_and_hidden_stretches():
     """A photo from behind (mirrored), digitised from the tip to the clamp (reversed), 15 % of
     the length hidden, the scale given: the fit must find the clamp at the data's last point.
@@ -192,6 +211,24 @@ def test_photo_seed_case_through_the_cli(tmp_path):
         assert (out / name).stat().st_size > 10_000
 
 
+def test_photo_whose_centreline_covers_too_little_of_the_given_length_is_refused(tmp_path, capsys):
+    """With the scale given, the centreline must cover at least MIN_PHOTO_COVERAGE of
+    L / mm-per-px: the seed's photo (600 mm filament, ~90 % of it extracted) with --length-mm
+    2000 (a filament 3.3x longer than what is seen: 27 % covered) is refused with exit 2 and one
+    line, where with 600 mm it fits (the test above)."""
+    from drod.cli.fit import MIN_PHOTO_COVERAGE
+
+    spec = SyntheticFilament(n=2.0, alpha=15.3)
+    path, _ = _photo(tmp_path, spec, "seed.jpg")
+    rc = main(["fit", str(path), "--n", "2", "--mm-per-px", "0.25", "--length-mm", "2000", "--diameter-mm",
+               "1.75", "--density", str(RHO), "--out", str(tmp_path / "fit"), "--quiet"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1
+    assert "covers only" in err[0] and "extraction.png" in err[0]
+    covered = int(err[0].split("covers only ")[1].split(" %")[0])
+    assert covered < 100 * MIN_PHOTO_COVERAGE and (tmp_path / "fit" / "extraction.png").exists()
+
+
 def test_photo_snapped_state_in_the_bistable_window(tmp_path):
     from drod.fit.image import extract_centreline, read_photo
 
@@ -248,6 +285,34 @@ def test_warm_started_newton_that_lands_on_the_unstable_state_is_not_used():
     ref = piece.solution_at(branch, a)
     # the same state as the piece's own refinement (both Newton-converged to tol 1e-9)
     assert np.max(np.abs(got.sol.theta_nodes - ref.theta_nodes)) < 1e-6
+
+
+def test_warm_started_newton_that_lands_on_the_other_stable_piece_is_not_used():
+    """In n = 4's bistable window (pieces 0 and 1 share alpha = 452.4..466.2), Newton
+    warm-started from piece 0's state 5e-4 below its upper fold (where d theta / d alpha is
+    large), moved along its tangent to alpha = 465.27, converges to piece 1's state there:
+    stable, so the stability test let it through, and a photo of piece 0 at alpha = 459
+    (hard36 of the hard benchmark) was fitted as piece 1 (the pair found by logging the fit).
+    The piece's model must be its own state, the one StablePiece.solution_at gives."""
+    from drod.fit import FitParams
+    from drod.fit.problem import PieceModels, sampler
+
+    branch = compute_branch(4.0, alpha_max=800.0)
+    p0, p1 = branch.stable_pieces[:2]
+    prm = FitParams()
+    models = PieceModels(branch, p0, prm, sampler(branch.grid, prm.samples))
+    a0, a = 466.18150014171187, 465.27473103862854
+    near = models.add(p0.solution_at(branch, a0))
+    trap = models.warm_start(a, near)
+    other = p1.solution_at(branch, a)
+    # the trap is real: a stable state, piece 1's (both Newton-converged to tol 1e-9)
+    assert trap.stable and np.max(np.abs(trap.theta_nodes - other.theta_nodes)) < 1e-6
+    got = models.get(a)
+    own = p0.solution_at(branch, a)
+    assert got is not None and np.max(np.abs(got.sol.theta_nodes - own.theta_nodes)) < 1e-6
+    assert models.other_piece_starts == 1
+    # the two states are far apart (the tolerance of the membership test is well inside)
+    assert np.max(np.abs(own.theta_nodes - other.theta_nodes)) > 1.0
 
 
 def test_placement_problem_cache_cannot_go_stale():

@@ -36,6 +36,9 @@ from pathlib import Path
 from drod.cli.main import number_arg
 
 _PHOTO = (".jpg", ".jpeg", ".png")
+# with the scale given, a photo's centreline must cover this share of the filament's length:
+# the hard benchmark's good fits cover 51-100 %, the seed's coil with its crossings cut 63-70 %
+MIN_PHOTO_COVERAGE = 0.35
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -157,6 +160,17 @@ def run(args) -> int:
         _write_centreline(centreline_out, centreline)
 
     k_fixed = length_mm / mm_per_px if (length_mm is not None and mm_per_px is not None) else None
+    if extracted is not None and k_fixed is not None:
+        covered = centreline.path_length / k_fixed
+        if covered < MIN_PHOTO_COVERAGE:
+            # turns lying on one another (n = 3 at alpha = 10 is three nearly equal circles, seen
+            # as one), or a filament mostly hidden or lost: the model can be placed on the part
+            # seen in many ways, and the interval would not say so (hard23: 25 % covered, alpha
+            # 3.4 for 10 with [1.7, 5.9])
+            raise ValueError(f"the centreline found covers only {100 * covered:.0f} % of the filament's length "
+                             f"({k_fixed:.0f} px at the given scale; at least {100 * MIN_PHOTO_COVERAGE:.0f} % "
+                             f"needed): turns lying on one another, or a filament mostly hidden (the extraction "
+                             f"is in {out / 'extraction.png'}; --centreline-out, corrected by hand, can be refitted)")
     try:
         res = fit_centreline(centreline, n, k_px_per_length=k_fixed, log=say, clamp_px=clamp)
     except RuntimeError as exc:  # the reference did not converge: a solver failure, not bad input

@@ -163,6 +163,11 @@ class FitParams:
     # synthetic photos fit to 0.005 %), when fewer than min_inlier_fraction are inliers, or when
     # the rotation or the scale ends on its bound
     max_rms_fraction: float = 0.005
+    # ... or, for a centreline of known width (a photo's), max_rms_widths filament widths: the
+    # photos' fits miss by 0.005-0.14 w (the hard benchmark: 0.05-1.5 px at 4-16 px); a fit
+    # that misses by more than half a width follows something else (hard33's inverted twin,
+    # a mirrored n = 4 coil fitted with 14 px RMS at 11 px)
+    max_rms_widths: float = 0.5
     min_inlier_fraction: float = 0.6
     min_points: int = 20
     # interval: profile search starts at this relative step from the optimum, bisection to xtol
@@ -655,7 +660,7 @@ def _fit_centreline(centreline, n, *, k_px_per_length, params, branch, log, unce
     branch, best, pieces, models_by_piece, problems = _search(n, branch, p_up, k0, k_px_per_length, prm, say,
                                                               box)
     final = _final_fit(n, best, models_by_piece[best.piece], problems[best.piece], p_up, k0, k_px_per_length,
-                       prm, say, box)
+                       prm, say, box, width_px=centreline.diameter_px)
     prob, x, used, cost, n_used, placement = (final[k] for k in ("prob", "x", "used", "cost", "n_used",
                                                                    "placement"))
     prob, x, cost, systematic = _perspective(prob, x, cost, lambda r, n_par: (
@@ -908,7 +913,7 @@ def _branch(n, alpha_max, compute_branch):
     return hit
 
 
-def _final_fit(n, best, models, prob_all, p_up, k0, k_fixed, prm, say, box=None):
+def _final_fit(n, best, models, prob_all, p_up, k0, k_fixed, prm, say, box=None, width_px=None):
     """Inliers of the best piece's fit, refitted by plain least squares to convergence; the
     refusals of a fit that misses. Returns a dict: prob (inliers, alpha free), x, used (N,),
     cost (px^2), n_used, placement."""
@@ -941,6 +946,11 @@ def _final_fit(n, best, models, prob_all, p_up, k0, k_fixed, prm, say, box=None)
                                            f"{best.piece}, alpha = {best.alpha:.4g}) misses the points by "
                                            f"{rms:.3g} px RMS, {100 * rms / best.placement.k:.2g} % of the filament "
                                            f"length (limit {100 * prm.max_rms_fraction:g} %)")
+    if width_px is not None and math.isfinite(width_px) and width_px > 0 and rms > prm.max_rms_widths * width_px:
+        raise FitRefused("no_equilibrium", f"the centreline fits no equilibrium of n = {n:g}: the best fit (piece "
+                                           f"{best.piece}, alpha = {best.alpha:.4g}) misses the points by "
+                                           f"{rms:.3g} px RMS, {rms / width_px:.2g} filament widths (limit "
+                                           f"{prm.max_rms_widths:g})")
     alpha_fit, phi, cx, cy, k = prob.unpack(x)
     if abs(phi) >= prob.max_rotation * (1 - 1e-6):
         raise FitRefused("at_bound", f"the centreline fits no equilibrium of n = {n:g}: the best fit (piece "
