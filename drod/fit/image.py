@@ -145,9 +145,11 @@ class ImageParams:
     refine_level_dark: float = 0.5
     refine_level_light: float = 1e-9
     # a shiny filament's specular highlight (a light stripe along a dark filament) is filled by
-    # a grey closing this many w wide (at least 3 px): wider than a highlight (~0.1-0.3 w),
-    # narrower than the wall between neighbouring strands of a coil
-    highlight_widths: float = 0.4
+    # a grey closing this many w wide (at least 3 px): wider than a highlight (~0.1-0.4 w; at
+    # 0.4 the 24 Mpx photo's blue tube stayed split and merged with its shadow), narrower than
+    # the wall between neighbouring strands of a coil; what the closing joins that was never
+    # one line (a ruler's ticks, pen strokes) is rejected by solid_fraction
+    highlight_widths: float = 0.6
     # ... and at the first look (the width not known yet) this many px; split_close_px when
     # that finds only a line thinner than preview_min_width_px (a highlight may split it)
     first_close_px: int = 3
@@ -167,6 +169,12 @@ class ImageParams:
     # filament's dark cast shadow on one side, hard26)
     side_widths: float = 3.5
     side_step_ratio: float = 1.5
+    # ... and a piece must be unbroken (before the highlight closing, the feature's maximum
+    # across half a width above half its contrast) along solid_fraction of its length: a
+    # ruler's 1 px ticks 4 px apart, joined by the closing into a filament-like bar, are not
+    # (measured: filament pieces 1.00 in 8 hard-benchmark photos, shiny, blurred, JPEG 70 and
+    # 4 px ones among them; the ruler's joined ticks 0.25, a label's joined pen strokes 0.81)
+    solid_fraction: float = 0.9
     # frame edge: a piece with more than edge_fraction of its points within edge_widths w of
     # the image's border is the frame's edge, not the filament
     edge_widths: float = 1.0
@@ -465,6 +473,7 @@ class _Scale:
     score: float
     colour: np.ndarray | None = None  # the filament's linear contrast F / B - 1 (None: grey)
     sides: list | None = None  # per piece, _side_step
+    solid: list | None = None  # per piece, the share of it that is unbroken before the closing
 
 
 def _linear(v, polarity, colour=None):
@@ -699,7 +708,12 @@ def _one_scale(rgb, opacity, prm: ImageParams, polarity: str, *, width_hint=None
     # filament weighs half, whichever the polarity)
     lin_peak = ndi.maximum_filter(lin, size=2 * int(math.ceil(r + 1.0)) + 1) if not rough else None
     lab = label(skel, connectivity=2)
-    pieces, widths, contrasts = [], [], []
+    pieces, widths, contrasts, solid = [], [], [], []
+    if not rough:
+        # the feature before the highlight closing, its maximum across the piece within half a
+        # width (_unbroken): along a filament (a shiny one too: its edges) it stays high; along
+        # a ruler's ticks, which the closing joins into a bar, it drops in every gap
+        raw = np.maximum(np.tensordot(v, np.asarray(u, np.float32), axes=([2], [0])), 0.0)
     objs = ndi.find_objects(lab)
     if not rough:
         # a busy background (wood grain under a weak filament) can leave a thousand pieces:
@@ -732,6 +746,7 @@ def _one_scale(rgb, opacity, prm: ImageParams, polarity: str, *, width_hint=None
             continue
         pw = max(2.0 * float(np.median(dt[path[:, 0], path[:, 1]])) - 1.0, 1.0)
         pc = float(np.median(f[path[:, 0], path[:, 1]]))
+        solid.append(1.0 if rough else _unbroken(raw, path, wid2, 0.5 * pc))
         if rough:
             sub_rc = path.astype(float)
         else:
@@ -750,7 +765,26 @@ def _one_scale(rgb, opacity, prm: ImageParams, polarity: str, *, width_hint=None
     logrgb = np.log(rgb + np.float32(prm.log_floor))
     sides = [_side_step(logrgb, p, wid2, prm) for p in pieces]
     return _Scale(feature=f, linear=lin, mask=mask, skeleton=skel, width=wid2, contrast=c, pieces=pieces, widths=widths,
-                  contrasts=contrasts, sleeve_blob=sleeve_blob, u=u, score=score, colour=colour, sides=sides)
+                  contrasts=contrasts, sleeve_blob=sleeve_blob, u=u, score=score, colour=colour, sides=sides,
+                  solid=solid)
+
+
+def _unbroken(raw, path, wid, level):
+    """Share of the skeleton path (K, 2 rows, cols) where the feature before the highlight
+    closing, at its maximum along the normal within half a width, exceeds ``level``."""
+    from scipy.ndimage import map_coordinates, uniform_filter1d
+
+    if len(path) < 5:
+        return 1.0
+    p = path.astype(float)
+    t = uniform_filter1d(np.gradient(p, axis=0), size=min(9, len(p)), axis=0, mode="nearest")
+    t /= np.maximum(np.hypot(t[:, 0], t[:, 1]), 1e-9)[:, None]
+    nrm = np.stack([-t[:, 1], t[:, 0]], axis=1)
+    best = np.zeros(len(p))
+    for k in np.arange(-0.5 * wid, 0.5 * wid + 1e-9, 0.5):
+        q = p + k * nrm
+        best = np.maximum(best, map_coordinates(raw, [q[:, 0], q[:, 1]], order=1, mode="nearest"))
+    return float(np.mean(best > level))
 
 
 def _side_step(logrgb, p, wid, prm):
@@ -875,6 +909,8 @@ def _select(sc: _Scale, prm: ImageParams, shape, clamp_w, factor):
             reason = f"contrast {contrasts[i]:.2f} against {cmed:.2f}"
         elif sc.sides is not None and sc.sides[i] > prm.side_step_ratio * contrasts[i]:
             reason = _WIDE_EDGE
+        elif sc.solid is not None and sc.solid[i] < prm.solid_fraction:
+            reason = f"broken along {100 * (1 - sc.solid[i]):.0f} % of it (a ruler's ticks, a dashed line)"
         else:
             at_edge = (p[:, 0] < edge) | (p[:, 0] > w - 1 - edge) | (p[:, 1] < edge) | (p[:, 1] > h - 1 - edge)
             if at_edge.mean() > prm.edge_fraction:
