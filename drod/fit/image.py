@@ -559,7 +559,7 @@ def _first_mask(f, prm):
 
 
 def _one_scale(rgb, opacity, prm: ImageParams, polarity: str, *, width_hint=None, u=None, colour=None,
-               clamp_w=None, rough=False, sleeve=False, guide=None):
+               clamp_w=None, rough=False, sleeve=False, guide=None, prefer=None):
     """Extraction at one working scale. Returns _Scale or a (status, message) tuple."""
     from scipy import ndimage as ndi
     from skimage.filters import apply_hysteresis_threshold, sato
@@ -616,6 +616,25 @@ def _one_scale(rgb, opacity, prm: ImageParams, polarity: str, *, width_hint=None
                     # in log units): its chroma alone is blind to grey grain and shadows; not
                     # for a grey filament's colour fringes (JPEG chroma around a black line)
                     cands.append(hue)
+                if prefer == "fisher":
+                    # asked for (the first attempt was cluttered: a textured background's lines
+                    # outnumbered the filament): Fisher's discriminant of the outliers' colour
+                    # against the background's own variation, Sigma^-1 co, Sigma the covariance
+                    # of the contrast over the other pixels (trimmed of the sleeve's and the
+                    # clutter's largest 2 %). A wood grain varies mostly in grey, so that
+                    # direction is suppressed and a red filament on it stands out (hard37)
+                    bgv = v[::4, ::4][~out[::4, ::4]]
+                    nv = np.sqrt(np.sum(bgv * bgv, axis=1))
+                    bgv = bgv[nv <= np.percentile(nv, 98.0)]
+                    if len(bgv) >= 50:
+                        cov = np.cov(bgv.T.astype(np.float64)) + 1e-6 * np.eye(3)
+                        fis = np.linalg.solve(cov, co.astype(np.float64))
+                        fis = (fis / np.linalg.norm(fis)).astype(np.float32)
+                        fc_first = _first_mask(_feature(v, fis), prm)
+                        if fc_first is not None:
+                            cands = []
+                            f, first, u0 = _feature(v, fis), fc_first, fis
+                            m0, sk0, c0, floor, t_otsu = first
         best_snr = c0 / max(floor, 1e-6)
         for uc in cands:
             nu = float(np.linalg.norm(uc))
@@ -1069,12 +1088,23 @@ def extract_centreline(image, *, params: ImageParams | None = None, filament: st
     blank photo or one without a filament); ValueError only for bad arguments."""
     _CONTRAST_CACHE.clear()
     try:
-        return _extract(image, params=params, filament=filament, clamp=clamp, roi=roi)
+        res = _extract(image, params=params, filament=filament, clamp=clamp, roi=roi)
+        if res.status == "cluttered":
+            # a textured background's lines outnumbered the filament: once more with the
+            # filament's colour taken against the texture's own variation (Fisher), kept if
+            # that succeeds
+            _CONTRAST_CACHE.clear()
+            again = _extract(image, params=params, filament=filament, clamp=clamp, roi=roi, prefer="fisher")
+            if again.success:
+                return dataclasses.replace(again, message=again.message + " (its colour told from the "
+                                                  "background's texture, after a first look found "
+                                                  "too many lines)")
+        return res
     finally:
         _CONTRAST_CACHE.clear()
 
 
-def _extract(image, *, params, filament, clamp, roi):
+def _extract(image, *, params, filament, clamp, roi, prefer=None):
     prm = params if params is not None else ImageParams()
     if filament not in FILAMENT_CHOICES:
         raise ValueError(f"--filament must be one of {', '.join(FILAMENT_CHOICES)}, got {filament!r}")
@@ -1118,7 +1148,7 @@ def _extract(image, *, params, filament, clamp, roi):
         best = None
         for pol in pols:
             res = _one_scale(rgb, opacity, prm, pol, clamp_w=None if clamp is None else to_work(clamp, f0, box[:2]),
-                             rough=True)
+                             rough=True, prefer=prefer)
             if isinstance(res, tuple):
                 if best is None:
                     best = (pol, res)
