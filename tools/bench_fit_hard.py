@@ -172,7 +172,14 @@ def _median(x):
     return x[m] if len(x) % 2 else 0.5 * (x[m - 1] + x[m])
 
 
-def summarise(rows, *, label, load):
+def _caps(args):
+    cpu = f"{args.cpu_cap:g} s CPU, " if args.cpu_cap is not None else ""
+    cpu24 = f"{args.cpu_cap_24mpx:g} s CPU, " if args.cpu_cap_24mpx is not None else ""
+    return (f"{cpu}{args.timeout:g} s wall ({cpu24}{args.timeout_24mpx:g} s wall at 24 Mpx), "
+            f"{args.rss_cap_gb:g} GB RSS")
+
+
+def summarise(rows, *, label, load, caps="20 s CPU, 150 s wall (40 s CPU, 300 s wall at 24 Mpx), 6 GB RSS"):
     lines = [
         "# `drod fit` on the hard benchmark (independent renderer)",
         "",
@@ -187,9 +194,8 @@ def summarise(rows, *, label, load):
         "",
         "A fit counts as **good** when it exits 0 with alpha within 1 % of the truth (2 % for "
         "photos with camera pitch) and the right stable piece. A **clean refusal** is exit 2 "
-        "with one line naming `extraction.png`. Killed: past one of the run's caps (this run: "
-        "20 s CPU, the Done-when's 20 s wall on an idle machine, 40 s at 24 Mpx; 150 s wall; "
-        "6 GB RSS, the machine being shared); a killed fit fails every target. Wall times "
+        f"with one line naming `extraction.png`. Killed: past one of the run's caps (this run: "
+        f"{caps}); a killed fit fails every target. Wall times "
         "are inflated by the load (CPU is the better guide to an idle machine).",
         "",
     ]
@@ -314,7 +320,7 @@ def main(argv=None):
         jl = args.results / "hard.jsonl"
         rows = [json.loads(x) for x in jl.read_text().splitlines() if x.strip()]
         la = os.getloadavg()[0]
-        (args.results / "hard.md").write_text(summarise(rows, label=args.label, load=(la, la)))
+        (args.results / "hard.md").write_text(summarise(rows, label=args.label, load=(la, la), caps=_caps(args)))
         return 0
     specs = hard_set()
     if args.only:
@@ -343,7 +349,7 @@ def main(argv=None):
                 print(f"{name}: exit {r['exit']} {'good' if r['good'] else 'bad'} "
                       f"{r.get('alpha_fit', '-')} vs {r['alpha_true']} wall {r['wall_s']} s "
                       f"{r['killed'] or ''} {r['last_line'][:80]}", flush=True)
-    md = summarise(rows, label=args.label, load=(load0[0], os.getloadavg()[0]))
+    md = summarise(rows, label=args.label, load=(load0[0], os.getloadavg()[0]), caps=_caps(args))
     (args.results / "hard.md").write_text(md)
     print(md.split("## Per condition")[0])
     return 0
