@@ -94,6 +94,22 @@ def test_fit_that_misses_by_more_than_half_a_filament_width_is_refused():
     assert fit_centreline(Centreline.from_ordered(pts, diameter_px=6.0), 2.0, branch=branch).rms_px < 3.0
 
 
+def test_stray_piece_near_the_clamp_listed_last_does_not_set_the_mirror():
+    """The starts' mirror comes from the direction the data leave the clamp in: the points of
+    the leading run within lead_px of the end, not every point that near. A stray piece beside
+    the clamp listed after the filament (an extraction appends the sleeve's shadow edge after
+    the tip: dev02 of the photo development set, refused with 182 px RMS) must not set it."""
+    spec = SyntheticFilament(n=2.0, alpha=15.3)
+    branch = _branch(2.0)
+    pts, placed = digitised_points(spec, model_solution(spec, branch=branch), noise_px=0.3, seed=4)
+    c = np.asarray(placed.clamp, float)
+    # a straight stray run 30 px below the clamp, leading back past it (away from the filament)
+    stray = c + np.array([5.0, 30.0]) + np.stack([-np.arange(40) * 2.0, np.zeros(40)], axis=1)
+    res = fit_centreline(Centreline.from_ordered(np.vstack([pts, stray])), 2.0, branch=branch)
+    _check(res, spec, 0.02)
+    assert res.placement.clamp_first
+
+
 def test_csv_fit_mirrored_reversed_with_given_scale_and_hidden_stretches():
     """A photo from behind (mirrored), digitised from the tip to the clamp (reversed), 15 % of
     the length hidden, the scale given: the fit must find the clamp at the data's last point.

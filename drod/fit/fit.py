@@ -995,8 +995,12 @@ def _initial_placements(p_up, k0, k_fixed, lead_px, box=None):
     for clamp_first in ends:
         q = p_up if clamp_first else p_up[::-1]
         c = q[0] if box is None else np.asarray(box[0], float)
-        near = np.flatnonzero(np.hypot(*(q - c).T) <= lead_px)
-        j = int(near[-1]) if near.size > 1 else min(1, len(q) - 1)
+        # the leading run of points within lead_px of the end, not every such point: a stray
+        # piece near the clamp listed later (a sleeve's shadow edge appended after the filament,
+        # dev02 of the photo development set) gave the mirror from its own direction
+        beyond = np.flatnonzero(np.hypot(*(q - c).T) > lead_px)
+        j = int(beyond[0]) - 1 if beyond.size else len(q) - 1
+        j = max(j, min(1, len(q) - 1))
         # a data set that leaves its end vertically gives no hint: try both mirrors
         dx = q[j, 0] - c[0]
         sigmas = (1, -1) if abs(dx) < 0.3 * np.hypot(*(q[j] - c)) else ((1,) if dx > 0 else (-1,))
