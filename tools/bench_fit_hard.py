@@ -305,6 +305,10 @@ def main(argv=None):
     ap.add_argument("--rss-cap-gb", type=float, default=6.0,
                     help="kill a fit past this RSS (Done-when limit: 2 GB; the machine is shared)")
     ap.add_argument("--label", default="today's main (PYTHONPATH)")
+    ap.add_argument("--seed-base", type=int, default=1000,
+                    help="photo seeds from this (1000: the benchmark; another: a fresh, held-out set)")
+    ap.add_argument("--shift", type=int, default=0,
+                    help="cycle the condition templates from this index (a fresh set: each state under other conditions)")
     ap.add_argument("--only", nargs="*", help="entry names (prefixes) to run")
     ap.add_argument("--render-only", action="store_true")
     ap.add_argument("--resume", action="store_true",
@@ -322,7 +326,7 @@ def main(argv=None):
         la = os.getloadavg()[0]
         (args.results / "hard.md").write_text(summarise(rows, label=args.label, load=(la, la), caps=_caps(args)))
         return 0
-    specs = hard_set()
+    specs = hard_set(seed_base=args.seed_base, shift=args.shift)
     if args.only:
         specs = [s for s in specs if any(s.name.startswith(o.split(":")[0]) for o in args.only)]
     if args.render_only:

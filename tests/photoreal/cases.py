@@ -89,12 +89,15 @@ CONDITIONS = [
 ]
 
 
-def hard_set() -> list[PhotoSpec]:
+def hard_set(seed_base: int = 1000, shift: int = 0) -> list[PhotoSpec]:
     """The benchmark: every state of HARD_STATES under one condition template, every other
     state under a second one (41 photos, seeds 1000+), format variants of four of them, and one
-    24 Mpx phone-size photo."""
+    24 Mpx phone-size photo. ``seed_base`` and ``shift`` (the templates cycled from another
+    start, so that each state meets other conditions) make a fresh set of the same design: a
+    held-out set for a front end tuned on the default one (photo names then start "fresh")."""
     out = []
-    k = 0
+    k = shift
+    prefix = "hard" if (seed_base, shift) == (1000, 0) else "fresh"
     for i, (n, a, p) in enumerate(HARD_STATES):
         for j in range(2 if i % 2 == 0 else 1):
             name, kw = CONDITIONS[k % len(CONDITIONS)]
@@ -103,14 +106,14 @@ def hard_set() -> list[PhotoSpec]:
             kw.setdefault("width_px", 5.0 + (k * 7) % 8)  # 5..12 px unless the template says
             tags = (name,) + (("snapped",) if p > 0 else ()) + (
                 ("bistable",) if sum(1 for s in HARD_STATES if s[:2] == (n, a)) > 1 else ())
-            out.append(PhotoSpec(f"hard{len(out):02d}-n{n:g}-a{a:g}-p{p}-{name}", 1000 + len(out),
+            out.append(PhotoSpec(f"{prefix}{len(out):02d}-n{n:g}-a{a:g}-p{p}-{name}", seed_base + len(out),
                                  n, a, p, tags=tags, **kw))
     # format variants of four photos (plain twins: the photos themselves)
     for idx, var in [(0, ("exif",)), (9, ("png16",)), (20, ("rgba",)), (33, ("inverted",))]:
         s = out[idx]
         s.variants = var
     # a phone-size photo: 6000 x 4000 (24 Mpx), the filament ~16 px wide as a phone makes it
-    out.append(PhotoSpec("hard-24mpx-n2-a120-p0", 1999, 2.0, 120.0, 0, filament="blue",
+    out.append(PhotoSpec(f"{prefix}-24mpx-n2-a120-p0", seed_base + 999, 2.0, 120.0, 0, filament="blue",
                          background="white-wall", gradient=0.3, shadow_mm=3.0, width_px=16.0,
                          size=(6000, 4000), max_mpx=25.0, tags=("24mpx",)))
     return out
