@@ -630,10 +630,11 @@ def _one_scale(rgb, opacity, prm: ImageParams, polarity: str, *, width_hint=None
                         cov = np.cov(bgv.T.astype(np.float64)) + 1e-6 * np.eye(3)
                         fis = np.linalg.solve(cov, co.astype(np.float64))
                         fis = (fis / np.linalg.norm(fis)).astype(np.float32)
-                        fc_first = _first_mask(_feature(v, fis), prm)
+                        fc = _feature(v, fis)
+                        fc_first = _first_mask(fc, prm)
                         if fc_first is not None:
                             cands = []
-                            f, first, u0 = _feature(v, fis), fc_first, fis
+                            f, first, u0 = fc, fc_first, fis
                             m0, sk0, c0, floor, t_otsu = first
         best_snr = c0 / max(floor, 1e-6)
         for uc in cands:
@@ -788,17 +789,27 @@ def _one_scale(rgb, opacity, prm: ImageParams, polarity: str, *, width_hint=None
                   solid=solid)
 
 
+def _normals(p, smooth=1):
+    """Unit normals (K, 2) of the polyline p (K, 2), either coordinate order: its tangent by
+    central differences (averaged over ``smooth`` points), turned by 90 degrees."""
+    from scipy.ndimage import uniform_filter1d
+
+    t = np.gradient(p, axis=0)
+    if smooth > 1:
+        t = uniform_filter1d(t, size=smooth, axis=0, mode="nearest")
+    t /= np.maximum(np.hypot(t[:, 0], t[:, 1]), 1e-9)[:, None]
+    return np.stack([-t[:, 1], t[:, 0]], axis=1)
+
+
 def _unbroken(raw, path, wid, level):
     """Share of the skeleton path (K, 2 rows, cols) where the feature before the highlight
     closing, at its maximum along the normal within half a width, exceeds ``level``."""
-    from scipy.ndimage import map_coordinates, uniform_filter1d
+    from scipy.ndimage import map_coordinates
 
     if len(path) < 5:
         return 1.0
     p = path.astype(float)
-    t = uniform_filter1d(np.gradient(p, axis=0), size=min(9, len(p)), axis=0, mode="nearest")
-    t /= np.maximum(np.hypot(t[:, 0], t[:, 1]), 1e-9)[:, None]
-    nrm = np.stack([-t[:, 1], t[:, 0]], axis=1)
+    nrm = _normals(p, smooth=min(9, len(p)))
     best = np.zeros(len(p))
     for k in np.arange(-0.5 * wid, 0.5 * wid + 1e-9, 0.5):
         q = p + k * nrm
@@ -817,9 +828,7 @@ def _side_step(logrgb, p, wid, prm):
 
     if len(p) < 3:
         return 0.0
-    t = np.gradient(p, axis=0)
-    t /= np.maximum(np.hypot(t[:, 0], t[:, 1]), 1e-9)[:, None]
-    off = prm.side_widths * wid * np.stack([-t[:, 1], t[:, 0]], axis=1)
+    off = prm.side_widths * wid * _normals(p)
     a, b = p + off, p - off
     diff = np.stack([map_coordinates(logrgb[..., ch], [a[:, 1], a[:, 0]], order=1, mode="nearest")
                      - map_coordinates(logrgb[..., ch], [b[:, 1], b[:, 0]], order=1, mode="nearest")
