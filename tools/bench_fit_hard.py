@@ -320,6 +320,8 @@ def main(argv=None):
     ap.add_argument("--summarise-only", action="store_true",
                     help="write hard.md from hard.jsonl (e.g. after an interrupted run)")
     args = ap.parse_args(argv)
+    if args.seed_base < 0 or args.shift < 0:
+        ap.error(f"--seed-base and --shift must be >= 0, got {args.seed_base} and {args.shift}")
     if args.summarise_only:
         jl = args.results / "hard.jsonl"
         rows = [json.loads(x) for x in jl.read_text().splitlines() if x.strip()]
