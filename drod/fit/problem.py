@@ -166,17 +166,16 @@ class PieceModels:
         if hit is not None:
             return hit
         sol = None
-        ref = self._reference(alpha)
+        guess = self._hermite(alpha)
+        ref = self._reference(alpha, guess)
         if self.cache:
             a0 = min(self.cache, key=lambda a: abs(a - alpha))
             # a warm start is trusted within 2 % of the piece's range (the branch's own points
             # are further apart); beyond that the branch points' interpolant is the safer guess
             if abs(a0 - alpha) <= 0.02 * max(self.hi - self.lo, 1e-9):
                 sol = self._checked(self.warm_start(alpha, self.cache[a0]), ref)
-        if sol is None:
-            guess = self._hermite(alpha)
-            if guess is not None:
-                sol = self._checked(self._newton(alpha, guess), ref)
+        if sol is None and guess is not None:
+            sol = self._checked(self._newton(alpha, guess), ref)
         if sol is None:
             sol = self._checked(self.piece.solution_at(self.branch, alpha), ref)
             if sol is None:
@@ -199,9 +198,10 @@ class PieceModels:
             return None
         return sol
 
-    def _reference(self, alpha):
+    def _reference(self, alpha, guess):
         """(theta (M+1,), tolerance in rad) that a state of this piece at ``alpha`` lies within:
-        the cubic Hermite interpolant of the bracketing branch points, within twice their own
+        ``guess``, the cubic Hermite interpolant of the bracketing branch points (_hermite's,
+        computed once by the caller), within twice their own
         difference (the interpolant's error is O(h^4); another piece's state at the same alpha
         is across a fold and back, at least the fold's loop away: 2.8 rad at the tip for n = 4,
         alpha = 459), at least 0.1 rad. Beyond the piece's interior points: the nearest one,
@@ -211,8 +211,7 @@ class PieceModels:
             return None
         a, th, _ = sd
         k = int(np.searchsorted(a, alpha))
-        if 0 < k < a.size:
-            guess = self._hermite(alpha)
+        if 0 < k < a.size and guess is not None:
             gap = float(np.max(np.abs(th[k] - th[k - 1])))
             return guess, max(2.0 * gap, 0.1)
         j, j2 = (0, 1) if k <= 0 else (a.size - 1, a.size - 2)
