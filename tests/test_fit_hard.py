@@ -1,4 +1,4 @@
-"""Slow test of `drod fit` on seven photos of the hard benchmark (issue 18, item 6).
+"""Slow test of `drod fit` on nine photos of the hard benchmark (issue 18, item 6).
 
 The photos are rendered here by ``tests/photoreal`` (the independent renderer: a shaded 3D tube,
 its cast shadow, textured / coloured backgrounds, clutter, camera pitch, blur, JPEG) from the
@@ -9,7 +9,7 @@ render, ~3-4 min in all on this machine).
 
 Per photo it asserts the Done-when properties of issue 18: either a success with alpha within
 1 % of the truth (2 % with camera pitch), the right stable piece and a 95 % interval covering
-the truth; or a clean refusal: exit 2, one line, naming extraction.png, which exists. The three
+the truth; or a clean refusal: exit 2, one line, naming extraction.png, which exists. The
 MUST_FIT photos must succeed.
 """
 
@@ -31,13 +31,21 @@ from photoreal.photo import render_photo  # noqa: E402
 # here: it fits within the 2 % allowed (-1.5 %) but its interval does not cover the truth
 # (results/fit/hard.md): the interval is the fit driver's, not the front end's
 CASES = ["hard01-n1.5-a12-p0-shadow", "hard10-n2-a168-p0-clutter", "hard07-n2-a20-p0-board-light",
-         "hard03-n1.5-a90-p1-wood-weak"]
+         "hard03-n1.5-a90-p1-wood-weak",
+         # three turns on one another (n = 3 at alpha = 10): the band fit's refusal path (its
+         # model on the filament along 76 % of the visible length) or a fit within 1 %
+         "hard23-n3-a10-p0-painted-weak"]
 # ... and three that must fit (a refusal fails): each was wrong or refused until a fix of its
 # own (results/fit/hard.md): a shiny black tube on a dark board, its highlight brighter than the
 # board (hard08: refused, split in two lines); piece 0 in n = 4's bistable window (hard36:
 # reported as piece 1, another piece's state taken for its own); a red filament on a wood grain
-# darker than it in grey, n = 4 (hard37: refused as cluttered, the grain taken for the filament)
-MUST_FIT = ["hard08-n2-a80-p0-board-weak", "hard36-n4-a459-p0-wood", "hard37-n4-a459-p0-wood-weak"]
+# darker than it in grey, n = 4 (hard37: refused as cluttered, the grain taken for the filament);
+# four turns touching side by side, n = 4 at alpha = 30 (hard34: +1.6 % from a centreline that
+# ran along the strands' rims, until the band fit of drod.fit.band, which must give it)
+MUST_FIT = ["hard08-n2-a80-p0-board-weak", "hard36-n4-a459-p0-wood", "hard37-n4-a459-p0-wood-weak",
+            "hard34-n4-a30-p0-gradient"]
+# fitted on the band itself (fit.json's alpha_source)
+BAND = {"hard34-n4-a30-p0-gradient"}
 
 
 @pytest.mark.slow
@@ -58,6 +66,7 @@ def test_fit_hard_photo(name, tmp_path):
         assert fit["stable_piece"] == meta["stable_piece"]
         lo, hi = fit["alpha_interval"]
         assert lo <= truth <= hi
+        assert (fit["alpha_source"] == "band") == (name in BAND), fit["alpha_source"]
     else:
         assert name not in MUST_FIT, proc.stderr[-2000:]
         # a clean refusal: exit 2, one line naming the diagnostics file, which was written
