@@ -232,7 +232,7 @@ def test_photo_whose_centreline_covers_too_little_of_the_given_length_is_refused
     L / mm-per-px: the seed's photo (600 mm filament, ~90 % of it extracted) with --length-mm
     2000 (a filament 3.3x longer than what is seen: 27 % covered) is refused with exit 2 and one
     line, where with 600 mm it fits (the test above)."""
-    from drod.cli.fit import MIN_PHOTO_COVERAGE
+    from drod.fit.photofit import MIN_PHOTO_COVERAGE
 
     spec = SyntheticFilament(n=2.0, alpha=15.3)
     path, _ = _photo(tmp_path, spec, "seed.jpg")
@@ -603,3 +603,28 @@ def test_profile_threshold_is_the_t_interval_of_the_independent_points():
     assert nu == pytest.approx(18.0) and neff == pytest.approx(22.0)
     assert thr == pytest.approx(stdtrit(18.0, 0.975) ** 2 * 100.0 / 18.0)
     assert thr > 1.35 * CHI2_1_95 * 50.0 * 100.0 / (1100 - 4)
+
+
+def test_perspective_anchored_at_the_clamp_holds_the_scale_there():
+    """(A) of drod.fit.problem: with an anchor, the corrected points keep the anchor in place
+    with a local x-scale of 1 there (the given scale holds at the clamp), and the analytic
+    d p'' / d g matches central differences (step 1e-6: truncation ~1e-12, rounding ~1e-10 px)."""
+    from drod.fit.problem import PlacementProblem
+
+    rng = np.random.default_rng(3)
+    anchor = np.array([130.0, -40.0])
+    pts = np.vstack([anchor, anchor + [1e-3, 0.0], rng.uniform([0, -400], [300, 0], size=(50, 2))])
+    persp = ((150.0, -200.0), 200.0, tuple(anchor))
+    prob = PlacementProblem.__new__(PlacementProblem)
+    object.__setattr__(prob, "p", pts)
+    object.__setattr__(prob, "perspective", persp)
+    x = np.array([0.0, 0.0, 0.0, 0.0, 0.013, -0.021])  # ... g_x, g_y
+    out, dout = prob.corrected(x)
+    assert np.allclose(out[0], anchor, atol=1e-9)
+    sx = (out[1, 0] - out[0, 0]) / 1e-3
+    assert sx == pytest.approx(1.0, abs=1e-5)  # finite difference over 1e-3 px: O(g^2 1e-3 / h)
+    for j in range(2):
+        e = np.zeros_like(x)
+        e[4 + j] = 1e-6
+        num = (prob.corrected(x + e)[0] - prob.corrected(x - e)[0]) / 2e-6
+        assert np.allclose(dout[:, :, j], num, atol=1e-6)

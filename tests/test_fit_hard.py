@@ -1,4 +1,4 @@
-"""Slow test of `drod fit` on nine photos of the hard benchmark (issue 18, item 6).
+"""Slow test of `drod fit` on ten photos of the hard benchmark (issue 18, item 6).
 
 The photos are rendered here by ``tests/photoreal`` (the independent renderer: a shaded 3D tube,
 its cast shadow, textured / coloured backgrounds, clutter, camera pitch, blur, JPEG) from the
@@ -42,8 +42,10 @@ CASES = ["hard01-n1.5-a12-p0-shadow", "hard10-n2-a168-p0-clutter", "hard07-n2-a2
 # darker than it in grey, n = 4 (hard37: refused as cluttered, the grain taken for the filament);
 # four turns touching side by side, n = 4 at alpha = 30 (hard34: +1.6 % from a centreline that
 # ran along the strands' rims, until the band fit of drod.fit.band, which must give it)
+# a camera pitched by 2 % (hard28: -0.9 % with the perspective about the data's middle and the
+# given scale held there; the renderer, like a user, measures the scale at the clamp)
 MUST_FIT = ["hard08-n2-a80-p0-board-weak", "hard36-n4-a459-p0-wood", "hard37-n4-a459-p0-wood-weak",
-            "hard34-n4-a30-p0-gradient"]
+            "hard34-n4-a30-p0-gradient", "hard28-n3-a291-p1-pitch"]
 # fitted on the band itself (fit.json's alpha_source)
 BAND = {"hard34-n4-a30-p0-gradient"}
 
@@ -67,6 +69,13 @@ def test_fit_hard_photo(name, tmp_path):
         lo, hi = fit["alpha_interval"]
         assert lo <= truth <= hi
         assert (fit["alpha_source"] == "band") == (name in BAND), fit["alpha_source"]
+        if meta["pitch"]:
+            # the camera's pitch recovered at the frame's edge: the renderer's local scale
+            # 1 / (1 - pitch) at the top row and (H)'s first-order pitch differ by pitch^2 =
+            # 0.04 points; measured 2.00 for 2 % (hard11, hard28)
+            sysr = fit["systematic_residual"]
+            assert sysr["perspective_fitted"]
+            assert abs(sysr["camera_pitch_percent"] - 100 * meta["pitch"]) < 0.15, sysr
     else:
         assert name not in MUST_FIT, proc.stderr[-2000:]
         # a clean refusal: exit 2, one line naming the diagnostics file, which was written

@@ -36,15 +36,12 @@ from pathlib import Path
 from drod.cli.main import number_arg
 
 _PHOTO = (".jpg", ".jpeg", ".png")
-# with the scale given, a photo's centreline must cover this share of the filament's length:
-# the hard benchmark's good fits cover 51-100 %, the seed's coil with its crossings cut 63-70 %
-MIN_PHOTO_COVERAGE = 0.35
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("input", metavar="INPUT", help="photo (.jpg/.jpeg/.png) or centreline (.csv, header x,y)")
     parser.add_argument("--n", required=True, metavar="N", help="windings of the rest shape (real > 0)")
-    parser.add_argument("--mm-per-px", default=None, metavar="S", help="pixel scale (mm per pixel); with --length-mm it fixes the model's size, else that size is fitted")
+    parser.add_argument("--mm-per-px", default=None, metavar="S", help="pixel scale (mm per pixel) at the clamp (where a pitched camera's scale varies across the photo); with --length-mm it fixes the model's size, else that size is fitted")
     parser.add_argument("--length-mm", default=None, metavar="L", help="filament length L from the clamp to the tip (mm)")
     parser.add_argument("--diameter-mm", default=None, metavar="D", help="filament diameter d (mm)")
     parser.add_argument("--density", default=None, metavar="RHO", help="material density (kg/m^3)")
@@ -160,21 +157,16 @@ def run(args) -> int:
         _write_centreline(centreline_out, centreline)
 
     k_fixed = length_mm / mm_per_px if (length_mm is not None and mm_per_px is not None) else None
-    short = None
-    if extracted is not None and k_fixed is not None:
-        covered = centreline.path_length / k_fixed
-        if covered < MIN_PHOTO_COVERAGE:
-            # turns lying on one another (n = 3 at alpha = 10 is three nearly equal circles, seen
-            # as one), or a filament mostly hidden or lost: the model can be placed on the part
-            # seen in many ways, and the interval would not say so (hard23: 25 % covered, alpha
-            # 3.4 for 10 with [1.7, 5.9]); refused unless the band fit below takes over
-            short = (f"the centreline found covers only {100 * covered:.0f} % of the filament's length "
-                     f"({k_fixed:.0f} px at the given scale; at least {100 * MIN_PHOTO_COVERAGE:.0f} % "
-                     f"needed): turns lying on one another, or a filament mostly hidden (the extraction "
-                     f"is in {out / 'extraction.png'}; --centreline-out, corrected by hand, can be refitted)")
+    band, crowd = None, None
     try:
-        res = fit_centreline(centreline, n, k_px_per_length=k_fixed, log=say, clamp_px=clamp,
-                             uncertainty=short is None)
+        if extracted is None:
+            res = fit_centreline(centreline, n, k_px_per_length=k_fixed, log=say, clamp_px=clamp)
+        else:
+            from drod.fit.photofit import fit_photo
+
+            width = diameter_mm / mm_per_px if (diameter_mm is not None and mm_per_px is not None) else None
+            pf = fit_photo(image, extracted, n, k_px_per_length=k_fixed, width_px=width, clamp_px=clamp, log=say)
+            res, band, crowd = pf.result, pf.band, pf.touching
     except RuntimeError as exc:  # the reference did not converge: a solver failure, not bad input
         import sys
 
@@ -183,15 +175,9 @@ def run(args) -> int:
     except ValueError as exc:  # fits no equilibrium: point a photo's user at what was extracted
         if extracted is None:
             raise
-        if short is not None:
-            raise ValueError(short) from None
-        raise ValueError(f"{exc} (the extraction is in {out / 'extraction.png'})") from None
-    band, crowd = None, None
-    if extracted is not None and k_fixed is not None:
-        w0 = diameter_mm / mm_per_px if diameter_mm is not None else extracted.diameter_px
-        res, band, crowd = _band_if_touching(res, image, extracted, n, k_fixed, w0, out, say)
-    if short is not None and band is None:
-        raise ValueError(short)
+        hint = getattr(exc, "hint", None)
+        raise ValueError(f"{exc} (the extraction is in {out / 'extraction.png'}" + (f"; {hint}" if hint else "")
+                         + ")") from None
 
     k = res.placement.k
     scale = mm_per_px if mm_per_px is not None else (length_mm / k if length_mm is not None else None)
@@ -305,51 +291,6 @@ def run(args) -> int:
     say(f"wrote {out}/fit.json, centreline.csv, fit.png, curvature.png, profile.png"
         + (", extraction.png" if extracted is not None else "") + f" ({total_s:.1f} s in all)")
     return 0
-
-
-def _band_if_touching(res, image, extracted, n, k, w0, out, say):
-    """(result, BandFit or None, touching fraction or None): where the point fit's model touches
-    itself along more than ``BandParams.crowd_fraction`` of its visible length, the band fit's
-    alpha, placement and interval replace the point fit's; a band fit that fails is a refusal
-    (ValueError naming extraction.png: the point fit cannot be trusted there either)."""
-    import dataclasses
-
-    import numpy as np
-
-    from drod.fit.band import BandParams, crowding, refit_result
-
-    bp = BandParams()
-    if w0 is None or not (w0 > 0) or image is None:
-        return res, None, None
-    mdl_m = np.stack([res.solution.x(np.linspace(0.0, 1.0, 2048)), res.solution.y(np.linspace(0.0, 1.0, 2048))],
-                     axis=-1)
-    crowd = crowding(res.placement, mdl_m, w0, sleeve_px=extracted.sleeve_px, shape=image.shape[:2], prm=bp)
-    if crowd < bp.crowd_fraction:
-        return res, None, crowd
-    say(f"turns lie against one another along {100 * crowd:.0f} % of the model: fitting the band itself")
-    box = None
-    if res.clamp_given is not None:
-        box = ((res.clamp_given[0], -res.clamp_given[1]), res.clamp_tol_px)
-    band = refit_result(image, res, n, k, w0, points_px=extracted.centreline.points, sleeve_px=extracted.sleeve_px,
-                      clamp_box=box, prm=bp, say=say)
-    if not band.ok:
-        raise ValueError(f"turns lie against one another along {100 * crowd:.0f} % of the model, where the "
-                         f"centreline found is not the filament's, and {band.message} (the extraction is in "
-                         f"{out / 'extraction.png'})")
-    # every centreline point's misfit to the band's model (for centreline.csv and the figures)
-    pl, mdl = band.placement, band.model
-    q = pl.to_model(np.asarray(res.centreline.points, float))
-    f, _, u, s = mdl.project(q)
-    r = pl.k * np.einsum("ij,ij->i", u, q - f)
-    used = np.abs(r) <= 0.5 * band.width_px
-    rms = float(np.sqrt(np.mean(r[used] ** 2))) if np.any(used) else float("nan")
-    res = dataclasses.replace(res, alpha=band.alpha, alpha_interval=band.alpha_interval,
-                              interval_at_fold=(False, False), profile_interval=band.alpha_interval,
-                              jackknife_sd=band.jackknife_sd, placement=pl, solution=mdl.sol, residual_px=r,
-                              used=used, s_foot=s, rms_px=rms, status="fitted", message=band.message,
-                              interval_profile=(np.array([band.alpha]), np.array([rms])), systematic=None)
-    say(f"  {band.message}")
-    return res, band, crowd
 
 
 def _csv_centreline(centreline, *, clamp, roi):

@@ -210,6 +210,13 @@ class FitParams:
     # spacing on a level camera (n = 1.5, alpha = 400) passes the chi-square with 2.7 % and
     # would move alpha by 2.6 % (pitch and alpha are correlated there)
     perspective_min_explained: float = 0.2
+    # ... and, about a photo's centre, when the camera's pitch or yaw (the scale at the frame's
+    # top / right edge against its centre) is at least this (%): below it, ignoring the camera
+    # moves alpha by < 0.2 % (the hard benchmark's 2 % pitch moved it 1.7 %: hard11's plain
+    # fit), while on unpitched photos a perspective of 0.01-0.1 % passed both tests above,
+    # absorbing the extraction's own misfit into the anisotropy it makes at the clamp, and moved
+    # alpha by up to 0.13 % (hard14, whose interval then missed the truth)
+    perspective_min_percent: float = 0.25
     # ... and an unordered set is put in order only when every point hangs off the tree's
     # longest path by at most order_spur_factor x the tree's median edge (noise of 2 px at 2 px
     # spacing makes spurs of ~1-2 edges; a crossing strand makes spurs of ~100)
@@ -593,7 +600,7 @@ class FitResult:
 def fit_centreline(centreline: Centreline, n, *, k_px_per_length: float | None = None,
                    params: FitParams | None = None, branch=None,
                    log: Callable[[str], None] | None = None, uncertainty: bool = True,
-                   clamp_px=None) -> FitResult:
+                   clamp_px=None, principal_px=None) -> FitResult:
     """Fit the reference model to ``centreline`` for windings ``n``.
 
     ``k_px_per_length``: pixels per filament length L, when known (pixel scale and L both given);
@@ -605,14 +612,18 @@ def fit_centreline(centreline: Centreline, n, *, k_px_per_length: float | None =
     within max(clamp_tol_px, the measured width) of it in every stage (the rotation, i.e. the
     clamp's tangent direction, is fitted there); a fit that wants it farther is refused
     (status "at_bound"). Returns a FitResult with ``success`` True (status "fitted" or
-    "interval_flagged", see :data:`FIT_STATUSES`); raises :class:`FitRefused` (a ValueError) for
+    "interval_flagged", see :data:`FIT_STATUSES`). ``principal_px``: (x, y) image pixels (y down)
+    of the photo's centre, when the points come from a photo: a pitched camera's perspective is
+    then fitted about it, and with the scale fixed, the scale is taken to hold at the clamp
+    (without it, about the data's centre, the scale holding there). Raises :class:`FitRefused` (a ValueError) for
     unusable input or a curve that fits no stable equilibrium, :class:`FitFailed` (a
     RuntimeError) for a numerical failure. ``log(msg)`` receives progress lines.
     """
     # the dense solves here are ~100-300 wide: one BLAS thread is fastest (drod.blas)
     with blas_threads(1):
         return _fit_centreline(centreline, n, k_px_per_length=k_px_per_length, params=params,
-                               branch=branch, log=log, uncertainty=uncertainty, clamp_px=clamp_px)
+                               branch=branch, log=log, uncertainty=uncertainty, clamp_px=clamp_px,
+                               principal_px=principal_px)
 
 
 def _clamp_box(clamp_px, centreline, prm):
@@ -631,7 +642,8 @@ def _clamp_box(clamp_px, centreline, prm):
     return ((cx, -cy), tol)
 
 
-def _fit_centreline(centreline, n, *, k_px_per_length, params, branch, log, uncertainty, clamp_px=None):
+def _fit_centreline(centreline, n, *, k_px_per_length, params, branch, log, uncertainty, clamp_px=None,
+                    principal_px=None):
     t_start = time.perf_counter()
     prm = params if params is not None else FitParams()
     say = log if log is not None else (lambda msg: None)
@@ -664,7 +676,8 @@ def _fit_centreline(centreline, n, *, k_px_per_length, params, branch, log, unce
     prob, x, used, cost, n_used, placement = (final[k] for k in ("prob", "x", "used", "cost", "n_used",
                                                                    "placement"))
     prob, x, cost, systematic = _perspective(prob, x, cost, lambda r, n_par: (
-        float(r @ r) / max(n_used - n_par, 1) * autocorr_tau(r, seg[used], prm.max_lag)), prm, say)
+        float(r @ r) / max(n_used - n_par, 1) * autocorr_tau(r, seg[used], prm.max_lag)), prm, say,
+        centre_px=principal_px)
     # residuals in data order along the centreline (for the autocorrelation)
     r_used, _, s_used, mdl = prob.evaluate(x)
     sigma2 = cost / max(n_used - x.size, 1)
@@ -741,7 +754,7 @@ def _placement(prob, x, best) -> Placement:
                      clamp_first=best.placement.clamp_first)
 
 
-def _perspective(prob, x, cost, noise2, prm, say):
+def _perspective(prob, x, cost, noise2, prm, say, centre_px=None):
     """The final fit refitted with the perspective (H) of a pitched or yawed camera free. Returns
     (problem, x, cost, systematic): the perspective problem and its optimum when it lowers the
     misfit S by more than perspective_chi2 x sigma^2 tau of the perspective fit's residuals
@@ -750,13 +763,27 @@ def _perspective(prob, x, cost, noise2, prm, say):
     tau), else the plain ones;
     ``systematic`` (JSON-able) says how much of the residual is the camera's: pitch_percent /
     yaw_percent the photo's scale at the data's top / right edge relative to its centre, - 1 (%;
-    the bottom / left edge has about minus that), explained_fraction the share of S the perspective explains, significant,
+    the bottom / left edge has about minus that), with ``centre_px`` (the photo's centre, y down:
+    (H) is then about it, and with the scale fixed the scale holds at the clamp) also
+    camera_pitch_percent / camera_yaw_percent, the same at the photo's edges against its centre
+    (a camera's own pitch, kept only from perspective_min_percent up), explained_fraction the share of S the perspective explains, significant,
     alpha_plain / alpha_perspective, and a message."""
     p = prob.p
     lo_b, hi_b = p.min(axis=0), p.max(axis=0)
-    centre = 0.5 * (lo_b + hi_b)
     h = 0.5 * float(np.max(hi_b - lo_b))
-    pprob = prob.with_perspective(((float(centre[0]), float(centre[1])), h))
+    if centre_px is None:  # a camera pitched about the data's centre
+        centre = 0.5 * (lo_b + hi_b)
+        persp = ((float(centre[0]), float(centre[1])), h)
+    else:
+        # about the photo's centre (the principal point), and with the scale fixed, the given
+        # scale held at the clamp ((A) of drod.fit.problem: where it is measured); centred on
+        # the data's middle with the scale held there, a 2 % pitch left alpha 1.5 % off and
+        # its interval missing the truth (hard11 of the hard benchmark)
+        persp = ((float(centre_px[0]), -float(centre_px[1])), h)
+        if prob.k_fixed is not None:
+            _, _, ccx, ccy, _ = prob.unpack(x)
+            persp = persp + ((float(ccx), float(ccy)),)
+    pprob = prob.with_perspective(persp)
     lo, hi = bounds(pprob, prob.models)
     out = {"perspective_fitted": False, "alpha_plain": float(x[0])}
     try:
@@ -777,17 +804,30 @@ def _perspective(prob, x, cost, noise2, prm, say):
     significant = bool(drop > prm.perspective_chi2 * noise2(pprob.fun(res.x), res.x.size))
     explained = drop / cost if cost > 0 else 0.0
     use = significant and explained >= prm.perspective_min_explained
+    camera = None
+    if centre_px is not None:  # the camera's own pitch and yaw: at the frame's edges (%)
+        camera = (-100.0 * gy * (float(centre_px[1]) + 0.5) / h, -100.0 * gx * (float(centre_px[0]) + 0.5) / h)
+        small = max(abs(camera[0]), abs(camera[1])) < prm.perspective_min_percent
+        out.update({"camera_pitch_percent": camera[0], "camera_yaw_percent": camera[1]})
+    else:
+        small = False
+    use = use and not small
     out.update({"pitch_percent": pitch, "yaw_percent": yaw, "explained_fraction": explained,
                 "significant": significant, "alpha_perspective": float(res.x[0]), "perspective_fitted": use})
     if use:
+        where = ("the photo's top / right edge against its centre" if camera is not None
+                 else "the data's top / right edge against their centre")
+        tp, ty = camera if camera is not None else (pitch, yaw)
         out["message"] = (f"{100 * explained:.0f} % of the misfit is a camera not square to the wall (scale "
-                          f"{pitch:+.2g} % at the top, {yaw:+.2g} % at the right, against the centre): fitted and "
+                          f"{tp:+.2g} % / {ty:+.2g} % at {where}): fitted and "
                           f"corrected (alpha {x[0]:.5g} -> {res.x[0]:.5g}); re-take the photo with the camera "
                           "square to the wall for a better one")
         say(out["message"])
         return pprob, res.x, cost_p, out
-    why = (f"below {100 * prm.perspective_min_explained:g} %" if significant
-           else "not significant against the noise")
+    why = ("not significant against the noise" if not significant
+           else f"below {100 * prm.perspective_min_explained:g} %" if explained < prm.perspective_min_explained
+           else f"a camera pitch / yaw of {camera[0]:+.2g} / {camera[1]:+.2g} % at the frame's edges, under the "
+                f"{prm.perspective_min_percent:g} % that would move alpha by 0.2 %")
     out["message"] = (f"no perspective fitted: a scale {pitch:+.2g} % at the top, {yaw:+.2g} % at the right "
                       f"would explain {100 * explained:.2g} % of the misfit ({why}): the plain fit is kept")
     return prob, x, cost, out

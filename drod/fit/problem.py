@@ -328,18 +328,42 @@ class PlacementProblem:
         return (float(x[-2]), float(x[-1])) if self.perspective is not None else (0.0, 0.0)
 
     def corrected(self, x):
-        """The points corrected by (H) at x (N, 2) y-up px, and d p' / d g (N, 2, 2) or None."""
+        """The points corrected by (H) at x (N, 2) y-up px, and d p' / d g (N, 2, 2) or None.
+
+        ``perspective`` is (centre, h) or (centre, h, anchor): with an anchor (a y-up photo
+        point, the clamp), the corrected points are moved and scaled about it so that the
+        anchor stays put and the local x-scale there is 1,
+
+            p'' = a + (p' - p'(a)) / s,   s = d p'_x / d p_x at a,                           (A)
+
+        i.e. a scale given for the photo at the clamp (the length of the horizontal sleeve, a
+        ruler there) holds there, whatever the camera's pitch about the centre."""
         if self.perspective is None:
             return self.p, None
-        (c0, c1), h = self.perspective
+        (c0, c1), h = self.perspective[:2]
+        anchor = self.perspective[2] if len(self.perspective) > 2 else None
         gx, gy = self.perspective_of(x)
-        d = self.p - np.array([c0, c1])
+        cc = np.array([c0, c1])
+        d = self.p - cc
         t = (gx * d[:, 0] + gy * d[:, 1]) / h
         den = 1.0 - t
-        pc = np.array([c0, c1]) + d / den[:, None]
+        pc = cc + d / den[:, None]
         # d p' / d g_j = d (d_j / h) / den^2
         dg = d[:, :, None] * (d[:, None, :] / h) / (den ** 2)[:, None, None]
-        return pc, dg
+        if anchor is None:
+            return pc, dg
+        da = np.asarray(anchor, float) - cc
+        dena = 1.0 - (gx * da[0] + gy * da[1]) / h
+        pa = cc + da / dena
+        dpa = da[:, None] * (da[None, :] / h) / dena ** 2  # (2, 2): d p'(a) / d g_j
+        sc = 1.0 / dena + da[0] * gx / (h * dena ** 2)
+        # d s / d g_j = da_j / (h dena^2) + da_x [j = x] / (h dena^2) + 2 da_x g_x da_j / (h^2 dena^3)
+        dsc = np.array([da[j] / (h * dena ** 2) + (da[0] / (h * dena ** 2) if j == 0 else 0.0)
+                        + 2.0 * da[0] * gx * da[j] / (h ** 2 * dena ** 3) for j in range(2)])
+        rel = pc - pa
+        out = np.asarray(anchor, float) + rel / sc
+        dout = (dg - dpa[None, :, :]) / sc - rel[:, :, None] * dsc[None, None, :] / sc ** 2
+        return out, dout
 
     def evaluate(self, x):
         """(r (N,) px, J (N, P), foot arclength (N,), ModelCurve) at parameters x (P,)."""

@@ -184,28 +184,39 @@ def _fingerprint(photo: SeriesPhoto) -> str:
     return h.hexdigest()
 
 
-def _centreline(photo: SeriesPhoto):
-    from drod.fit import read_centreline_csv
+def _fit_photo(photo: SeriesPhoto, log):
+    """(FitResult, centreline, alpha source): a CSV by fit_centreline, a photo as `drod fit` fits
+    it (drod.fit.photofit: the coverage check, the perspective about the photo's centre, the
+    band fit where turns touch)."""
+    from drod.fit import fit_centreline, read_centreline_csv
 
+    say = lambda m: log(f"  {photo.name}: {m}")  # noqa: E731
+    k = photo.k_px_per_length
     if photo.path.suffix.lower() == ".csv":
-        return read_centreline_csv(photo.path)
+        cl = read_centreline_csv(photo.path)
+        return fit_centreline(cl, photo.n, k_px_per_length=k, log=say), cl, "centreline"
     try:
         from drod.fit.image import extract_centreline, read_photo
+        from drod.fit.photofit import fit_photo
     except ModuleNotFoundError as exc:
         raise ValueError(f"reading photos needs the 'fit' extra ({exc.name} is missing): "
                          "pip install 'drod[fit]'") from None
-    return extract_centreline(read_photo(photo.path)).centreline
+    image = read_photo(photo.path)
+    ext = extract_centreline(image)
+    if not ext.success:
+        raise ValueError(ext.message)
+    width = photo.diameter_mm / photo.mm_per_px if photo.mm_per_px is not None else None
+    pf = fit_photo(image, ext, photo.n, k_px_per_length=k, width_px=width, log=say)
+    return pf.result, ext.centreline, "band" if pf.band is not None else "centreline"
 
 
 def _fit_one(photo: SeriesPhoto, log) -> dict:
     """The fit of one photo as a JSON-able record: status, message, alpha, its interval, the
     stable piece, RMS, pixels per L (E is added by combine_series)."""
-    from drod.fit import FitError, fit_centreline
+    from drod.fit import FitError
 
     try:
-        cl = _centreline(photo)
-        res = fit_centreline(cl, photo.n, k_px_per_length=photo.k_px_per_length,
-                             log=lambda m: log(f"  {photo.name}: {m}"))
+        res, cl, source = _fit_photo(photo, log)
     except FitError as exc:
         return {"status": exc.status, "success": False, "message": exc.message}
     except ValueError as exc:  # the photo front end's refusals (blank, no filament, ...)
@@ -213,7 +224,7 @@ def _fit_one(photo: SeriesPhoto, log) -> dict:
     return {"status": res.status, "success": True, "message": res.message, "alpha": res.alpha,
             "alpha_interval": list(res.alpha_interval), "stable_piece": res.piece, "rms_residual_px": res.rms_px,
             "px_per_length": res.placement.k, "scale_fitted": not res.scale_given, "wall_s": res.wall_s,
-            "centreline_reordered": bool(getattr(cl, "reordered", False))}
+            "centreline_reordered": bool(getattr(cl, "reordered", False)), "alpha_source": source}
 
 
 def _write_atomic(path: Path, text: str) -> None:

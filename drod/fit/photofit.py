@@ -1,0 +1,120 @@
+"""A photo's fit, from its extraction: the one driver `drod fit` and `drod fit-series` share.
+
+After :func:`drod.fit.image.extract_centreline`: the coverage check (with the scale given, a
+centreline covering too little of the filament's length is refused), the point fit
+(:func:`drod.fit.fit_centreline`, its perspective about the photo's centre), and, where the fitted
+model's turns lie against one another, the band fit (:mod:`drod.fit.band`) in its place.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+__all__ = ["MIN_PHOTO_COVERAGE", "PhotoFit", "PhotoFitRefused", "fit_photo"]
+
+# with the scale given, the centreline found must cover at least this share of L / mm-per-px:
+# turns lying on one another (n = 3 at alpha = 10 is three nearly equal circles, seen as one),
+# or a filament mostly hidden or lost, let the model be placed on the part seen in many ways,
+# and the interval would not say so (hard23 of the hard benchmark: 25 % covered, alpha 3.4 for
+# 10 with [1.7, 5.9]); refused unless the band fit takes over. The hard benchmark's good fits
+# cover 51-100 %, the seed's coil with its crossings cut 63-70 %
+MIN_PHOTO_COVERAGE = 0.35
+
+
+class PhotoFitRefused(ValueError):
+    """A photo the fit refuses: ``message`` (one sentence) and a ``hint`` for the user, or None.
+    The caller adds where the extraction's diagnostics are."""
+
+    def __init__(self, message: str, hint: str | None = None):
+        super().__init__(message)
+        self.message, self.hint = message, hint
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class PhotoFit:
+    """:func:`fit_photo`'s outcome: the FitResult (the band fit's alpha, placement and interval
+    where it took over), the BandFit or None, and the share of the model's visible length its
+    turns touch along (None when not measured: no scale given, or no width)."""
+
+    result: object
+    band: object = None
+    touching: float | None = None
+
+
+def fit_photo(image, extracted, n, *, k_px_per_length=None, width_px=None, clamp_px=None, log=None) -> PhotoFit:
+    """Fit the photo ``image`` (read_photo's array) from its successful ``extracted``
+    (ExtractedCentreline). ``k_px_per_length`` the fixed scale (px per L) or None, ``width_px``
+    the filament's width in px when known (diameter / scale; else the extraction's is used),
+    ``clamp_px`` the user's clamp pixel or None. Raises :class:`PhotoFitRefused` (a ValueError)
+    for a refusal of the photo, FitRefused / FitFailed as :func:`drod.fit.fit_centreline` does."""
+    from drod.fit import FitRefused, fit_centreline
+
+    say = log if log is not None else (lambda msg: None)
+    centreline = extracted.centreline
+    short = None
+    if k_px_per_length is not None:
+        covered = centreline.path_length / k_px_per_length
+        if covered < MIN_PHOTO_COVERAGE:
+            short = PhotoFitRefused(
+                f"the centreline found covers only {100 * covered:.0f} % of the filament's length "
+                f"({k_px_per_length:.0f} px at the given scale; at least {100 * MIN_PHOTO_COVERAGE:.0f} % needed): "
+                "turns lying on one another, or a filament mostly hidden",
+                hint="--centreline-out, corrected by hand, can be refitted")
+    principal = ((image.shape[1] - 1) / 2.0, (image.shape[0] - 1) / 2.0)
+    try:
+        res = fit_centreline(centreline, n, k_px_per_length=k_px_per_length, log=say, clamp_px=clamp_px,
+                             uncertainty=short is None, principal_px=principal)
+    except FitRefused:
+        if short is not None:
+            raise short from None
+        raise
+    band, touching = None, None
+    if k_px_per_length is not None:
+        w0 = width_px if width_px is not None else extracted.diameter_px
+        res, band, touching = _band_if_touching(res, image, extracted, n, k_px_per_length, w0, say)
+    if short is not None and band is None:
+        raise short
+    return PhotoFit(res, band, touching)
+
+
+def _band_if_touching(res, image, extracted, n, k, w0, say):
+    """(result, BandFit or None, touching fraction or None): where the point fit's model touches
+    itself along more than ``BandParams.crowd_fraction`` of its visible length, the band fit's
+    alpha, placement and interval replace the point fit's; a band fit that fails is a refusal
+    (the point fit cannot be trusted there either)."""
+    from drod.fit.band import BandParams, crowding, refit_result
+
+    bp = BandParams()
+    if w0 is None or not (w0 > 0) or not math.isfinite(w0):
+        return res, None, None
+    s = np.linspace(0.0, 1.0, 2048)
+    mdl_m = np.stack([res.solution.x(s), res.solution.y(s)], axis=-1)
+    crowd = crowding(res.placement, mdl_m, w0, sleeve_px=extracted.sleeve_px, shape=image.shape[:2], prm=bp)
+    if crowd < bp.crowd_fraction:
+        return res, None, crowd
+    say(f"turns lie against one another along {100 * crowd:.0f} % of the model: fitting the band itself")
+    box = None
+    if res.clamp_given is not None:
+        box = ((res.clamp_given[0], -res.clamp_given[1]), res.clamp_tol_px)
+    band = refit_result(image, res, n, k, w0, points_px=extracted.centreline.points, sleeve_px=extracted.sleeve_px,
+                        clamp_box=box, prm=bp, say=say)
+    if not band.ok:
+        raise PhotoFitRefused(f"turns lie against one another along {100 * crowd:.0f} % of the model, where the "
+                              f"centreline found is not the filament's, and {band.message}")
+    # every centreline point's misfit to the band's model (for centreline.csv and the figures)
+    pl, mdl = band.placement, band.model
+    q = pl.to_model(np.asarray(res.centreline.points, float))
+    f, _, u, sf = mdl.project(q)
+    r = pl.k * np.einsum("ij,ij->i", u, q - f)
+    used = np.abs(r) <= 0.5 * band.width_px
+    rms = float(np.sqrt(np.mean(r[used] ** 2))) if np.any(used) else float("nan")
+    res = dataclasses.replace(res, alpha=band.alpha, alpha_interval=band.alpha_interval,
+                              interval_at_fold=(False, False), profile_interval=band.alpha_interval,
+                              jackknife_sd=band.jackknife_sd, placement=pl, solution=mdl.sol, residual_px=r,
+                              used=used, s_foot=sf, rms_px=rms, status="fitted", message=band.message,
+                              interval_profile=(np.array([band.alpha]), np.array([rms])), systematic=None)
+    say(f"  {band.message}")
+    return res, band, crowd
