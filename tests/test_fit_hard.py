@@ -1,4 +1,4 @@
-"""Slow test of `drod fit` on ten photos of the hard benchmark (issue 18, item 6).
+"""Slow test of `drod fit` on twelve photos of the hard benchmark (issue 18, item 6).
 
 The photos are rendered here by ``tests/photoreal`` (the independent renderer: a shaded 3D tube,
 its cast shadow, textured / coloured backgrounds, clutter, camera pitch, blur, JPEG) from the
@@ -22,7 +22,7 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # photoreal lives beside the tests
 
-from photoreal.cases import hard_set  # noqa: E402
+from photoreal.cases import dev_set, hard_set  # noqa: E402
 from photoreal.photo import render_photo  # noqa: E402
 
 # four conditions of the issue's six failures: a side lamp with a cast shadow, clutter (ruler,
@@ -46,6 +46,11 @@ CASES = ["hard01-n1.5-a12-p0-shadow", "hard10-n2-a168-p0-clutter", "hard07-n2-a2
 # given scale held there; the renderer, like a user, measures the scale at the clamp)
 MUST_FIT = ["hard08-n2-a80-p0-board-weak", "hard36-n4-a459-p0-wood", "hard37-n4-a459-p0-wood-weak",
             "hard34-n4-a30-p0-gradient", "hard28-n3-a291-p1-pitch"]
+# two of the development photos (another seed): a blue tube beside its cast shadow under a side
+# lamp (dev01: +1.4 %, exit 0, until the chroma-only refinement) and a white tube on a pale blue
+# wall whose shadow outscored it (dev08: the shadow and a cable fitted, refused, until the
+# shadow test of the polarity choice)
+MUST_FIT += ["dev01-seed-sidelamp", "dev08-wide-white-cable"]
 # fitted on the band itself (fit.json's alpha_source)
 BAND = {"hard34-n4-a30-p0-gradient"}
 
@@ -53,7 +58,7 @@ BAND = {"hard34-n4-a30-p0-gradient"}
 @pytest.mark.slow
 @pytest.mark.parametrize("name", CASES + MUST_FIT)
 def test_fit_hard_photo(name, tmp_path):
-    spec = next(s for s in hard_set() if s.name == name)
+    spec = next(s for s in hard_set() + dev_set() if s.name == name)
     _, meta = render_photo(spec, tmp_path / name)
     out = tmp_path / "fit"
     proc = subprocess.run(

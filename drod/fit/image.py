@@ -144,6 +144,19 @@ class ImageParams:
     # synthetic photos: 95th percentile of the error 0.17 px dark; light 0.35 -> 0.25 px)
     refine_level_dark: float = 0.5
     refine_level_light: float = 1e-9
+    # a light filament's cast shadow (_casts_shadow): the dark pieces lie 0.6-4 of the light
+    # chain's widths beside it (a 3 mm offset of a 1.75 mm filament is 1.7 widths; its
+    # highlight and a sharpening halo are within half a width) along half of it, their offsets
+    # in one direction (mean unit offset >= 0.8), and the light chain scores at least 0.2 of the
+    # dark one's length x contrast
+    shadow_min_widths: float = 0.6
+    shadow_max_widths: float = 4.0
+    shadow_fraction: float = 0.5
+    shadow_coherence: float = 0.8
+    shadow_light_score: float = 0.2
+    # a filament whose colour's chroma (its contrast vector less its grey part) is at least this
+    # share of it is refined on the chroma alone (0: never)
+    chroma_refine_share: float = 0.35
     # a shiny filament's specular highlight (a light stripe along a dark filament) is filled by
     # a grey closing this many w wide (at least 3 px): wider than a highlight (~0.1-0.4 w; at
     # 0.4 the 24 Mpx photo's blue tube stayed split and merged with its shadow), narrower than
@@ -474,6 +487,7 @@ class _Scale:
     colour: np.ndarray | None = None  # the filament's linear contrast F / B - 1 (None: grey)
     sides: list | None = None  # per piece, _side_step
     solid: list | None = None  # per piece, the share of it that is unbroken before the closing
+    by_shadow: bool = False  # the light polarity, chosen over its own cast shadow (_casts_shadow)
 
 
 def _linear(v, polarity, colour=None):
@@ -726,7 +740,18 @@ def _one_scale(rgb, opacity, prm: ImageParams, polarity: str, *, width_hint=None
         skel = skel & ~(ndi.distance_transform_edt(~cut) <= prm.clear_widths * wid2)
     # the refinement's weights: the coverage-linear contrast (a pixel half covered by the
     # filament weighs half, whichever the polarity)
-    lin_peak = ndi.maximum_filter(lin, size=2 * int(math.ceil(r + 1.0)) + 1) if not rough else None
+    lin_ref = lin
+    if not rough and colour is not None and prm.chroma_refine_share > 0:
+        # a coloured filament is refined on its chroma alone: a cast shadow darkens the wall
+        # by the same factor in every channel, so it has no chroma and cannot pull the centre
+        # (the full colour's centroid sat 0.6 px towards the shadow on dev01, a blue tube)
+        col = np.asarray(colour, np.float64)
+        perp = col - col.mean()
+        if float(np.linalg.norm(perp)) >= prm.chroma_refine_share * float(np.linalg.norm(col)):
+            lin_ref = np.maximum(np.tensordot(np.expm1(np.minimum(v, 5.0)), (perp / float(col @ perp)).astype(np.float32),
+                                              axes=([2], [0])), 0.0).astype(np.float32)
+            lin_ref = _fill_highlight(lin_ref)
+    lin_peak = ndi.maximum_filter(lin_ref, size=2 * int(math.ceil(r + 1.0)) + 1) if not rough else None
     lab = label(skel, connectivity=2)
     pieces, widths, contrasts, solid = [], [], [], []
     if not rough:
@@ -774,10 +799,10 @@ def _one_scale(rgb, opacity, prm: ImageParams, polarity: str, *, width_hint=None
             # sit between a filament and a touching shadow, where the contrast is lower)
             peak = lin_peak[path[:, 0], path[:, 1]]
             level = (prm.refine_level_dark if polarity == "dark" else prm.refine_level_light) * peak
-            sub_rc = _refine(path, lin, r + 1.0, level)
+            sub_rc = _refine(path, lin_ref, r + 1.0, level)
             # once more from the refined pixel: a skeleton pixel off the centre by one leaves
             # the far edge outside the window
-            sub_rc = _refine(np.round(sub_rc).astype(int), lin, r + 1.0, level)
+            sub_rc = _refine(np.round(sub_rc).astype(int), lin_ref, r + 1.0, level)
         pieces.append(np.stack([sub_rc[:, 1], sub_rc[:, 0]], axis=1))
         widths.append(pw)
         contrasts.append(pc)
@@ -1038,6 +1063,44 @@ def _chain_score(sc: _Scale, prm: ImageParams) -> float:
     return best
 
 
+def _best_chain_points(sc: _Scale, prm: ImageParams):
+    """The points (K, 2) of the chain _chain_score scores (its pieces in chain order), or None."""
+    if not sc.pieces:
+        return None
+    lengths = [float(np.hypot(*np.diff(p, axis=0).T).sum()) for p in sc.pieces]
+    best, pts = -1.0, None
+    for ch in _chain(sc.pieces, sc.width, prm):
+        v = sum(lengths[i] * sc.contrasts[i] for i, _ in ch)
+        if v > best:
+            best, pts = v, np.vstack([sc.pieces[i][::-1] if rev else sc.pieces[i] for i, rev in ch])
+    return pts
+
+
+def _casts_shadow(light: _Scale, dark: _Scale, prm: ImageParams) -> bool:
+    """True when the light polarity's best chain has the dark polarity's pieces running beside
+    it, offset in one direction: a light filament's cast shadow (a lamp from one side), which
+    can outscore the filament itself (a white tube on a pale wall: the shadow is the stronger
+    line). A dark filament has no light twin offset in one direction (its highlight lies on it,
+    a sharpening halo within a width). The dark pieces must lie between shadow_min_widths and
+    shadow_max_widths widths (the wider polarity's) from ``shadow_fraction`` of the light chain, with unit
+    offsets whose mean has length >= shadow_coherence."""
+    from scipy.spatial import cKDTree
+
+    pts = _best_chain_points(light, prm)
+    if pts is None or not dark.pieces or len(pts) < 10:
+        return False
+    dp = np.vstack(dark.pieces)
+    # the wider of the two (at the preview a light filament beside its shadow can read 1 px)
+    w = max(light.width, dark.width, 1.0)
+    d, j = cKDTree(dp).query(pts)
+    near = (d >= prm.shadow_min_widths * w) & (d <= prm.shadow_max_widths * w)
+    if near.mean() < prm.shadow_fraction:
+        return False
+    off = dp[j[near]] - pts[near]
+    u = off / np.hypot(off[:, 0], off[:, 1])[:, None]
+    return float(np.hypot(*u.mean(axis=0))) >= prm.shadow_coherence
+
+
 def _equivalent_width(sc: _Scale, kept, polarity):
     """The filament's width (working px) as the integral of its linear contrast across it over
     its peak: w = sum of d over the band around the centreline / (peak d x length), with d the
@@ -1153,8 +1216,18 @@ def _extract(image, *, params, filament, clamp, roi, prefer=None):
     # pass 1: the preview, each polarity asked for
     pols = ("dark", "light") if filament == "auto" else (filament,)
 
-    def first_pass(rgb, opacity, f0, prm=prm):
-        best = None
+    def first_pass(rgb, opacity, f0, prm=prm, only=None):
+        """(polarity, _Scale or a failure tuple) of the preview; ``only``: the one polarity to
+        look at (a light filament already chosen over its shadow: it stays so marked)."""
+        if only is not None:
+            pol1, res1 = first_pass_any(rgb, opacity, f0, prm, (only,))
+            if not isinstance(res1, tuple):
+                res1.by_shadow = True
+            return pol1, res1
+        return first_pass_any(rgb, opacity, f0, prm, pols)
+
+    def first_pass_any(rgb, opacity, f0, prm, pols):
+        best, scored = None, []
         for pol in pols:
             res = _one_scale(rgb, opacity, prm, pol, clamp_w=None if clamp is None else to_work(clamp, f0, box[:2]),
                              rough=True, prefer=prefer)
@@ -1166,8 +1239,16 @@ def _extract(image, *, params, filament, clamp, roi, prefer=None):
             # carries the most length x contrast: one filament, not many short parallel lines
             # (wood grain, a ruler's ticks)
             res.score = _chain_score(res, prm)
+            scored.append((pol, res))
             if best is None or isinstance(best[1], tuple) or res.score > best[1].score:
                 best = (pol, res)
+        if best is not None and best[0] == "dark" and len(scored) == 2:
+            light = scored[1][1]
+            # the dark line may be a light filament's shadow (dev08 of the development photos:
+            # a white tube on a pale blue wall, its shadow chained with a cable)
+            if light.score >= prm.shadow_light_score * best[1].score and _casts_shadow(light, best[1], prm):
+                light.by_shadow = True
+                best = ("light", light)
         return best
 
     def preview_width(pol, sc, f0):
@@ -1198,7 +1279,10 @@ def _extract(image, *, params, filament, clamp, roi, prefer=None):
         if not isinstance(sc, tuple) and wd1 >= prm.preview_min_width_px:
             return pol, sc, kept1, wd1
         _CONTRAST_CACHE.clear()
-        pol2, sc2 = first_pass(rgb, opacity, f0, dataclasses.replace(prm, first_close_px=prm.split_close_px))
+        # a light filament chosen over its own shadow keeps its polarity (the wider closing can
+        # merge the shadow's pieces into the dark line again)
+        keep = pol if (not isinstance(sc, tuple) and sc.by_shadow) else None
+        pol2, sc2 = first_pass(rgb, opacity, f0, dataclasses.replace(prm, first_close_px=prm.split_close_px), only=keep)
         if isinstance(sc2, tuple):
             return pol, sc, kept1, wd1
         kept2, wd2 = preview_width(pol2, sc2, f0)
@@ -1216,7 +1300,8 @@ def _extract(image, *, params, filament, clamp, roi, prefer=None):
         f0 = max(f_fine, (f0 + 1) // 2)
         _CONTRAST_CACHE.clear()
         rgb, opacity = to_float(a, factor=f0, box=box)
-        pol, sc = first_pass(rgb, opacity, f0)
+        keep = pol if (not isinstance(sc, tuple) and sc.by_shadow) else None  # as in split_retry
+        pol, sc = first_pass(rgb, opacity, f0, only=keep)
         kept1, wd1 = preview_width(pol, sc, f0) if not isinstance(sc, tuple) else ([], 0.0)
         pol, sc, kept1, wd1 = split_retry(pol, sc, kept1, wd1, f0)
     if isinstance(sc, tuple):
