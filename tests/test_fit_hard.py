@@ -1,11 +1,10 @@
-"""Slow test of `drod fit` on twelve photos of the hard benchmark (issue 18, item 6).
+"""Slow test of `drod fit` on ten photos of the hard benchmark and two of its development set
+(issue 18, item 6).
 
 The photos are rendered here by ``tests/photoreal`` (the independent renderer: a shaded 3D tube,
 its cast shadow, textured / coloured backgrounds, clutter, camera pitch, blur, JPEG) from the
-benchmark's own specs (tools/bench_fit_hard.py runs all of them; results/fit/hard.md). Until
-this session it lived in tools/hard_test_cases.py, not collected, because the front end failed
-it; all four fit in the benchmark run of results/fit/hard.md (~1 min of CPU each with the
-render, ~3-4 min in all on this machine).
+benchmark's own specs (tools/bench_fit_hard.py runs all of them; results/fit/hard.md), ~10-30 s
+each with the render on this machine.
 
 Per photo it asserts the Done-when properties of issue 18: either a success with alpha within
 1 % of the truth (2 % with camera pitch), the right stable piece and a 95 % interval covering

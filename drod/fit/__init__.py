@@ -4,6 +4,9 @@
     fit.py          centreline -> alpha, stable piece, placement, scale; Young's modulus
     problem.py      the fit's least-squares problem (model curves of a piece, residuals (R))
     uncertainty.py  the profile interval, the block jackknife, the per-piece misfit profiles
+    band.py         turns lying against one another: the model's tube fitted to the photo's band
+    photofit.py     a photo's fit from its extraction (the driver of drod fit and drod fit-series)
+    photo.py        reading a photo (EXIF, 8/16 bit, grey/RGB/RGBA) and its reduced scales
     synthetic.py    synthetic photos and digitised centrelines rendered from the model
 
 The image front end needs the optional ``fit`` extra (scikit-image, scipy); fit.py needs scipy.
