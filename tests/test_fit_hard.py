@@ -7,9 +7,10 @@ benchmark's own specs (tools/bench_fit_hard.py runs all of them; results/fit/har
 each with the render on this machine.
 
 Per photo it asserts the Done-when properties of issue 18: either a success with alpha within
-1 % of the truth (2 % with camera pitch), the right stable piece and a 95 % interval covering
-the truth; or a clean refusal: exit 2, one line, naming extraction.png, which exists. The
-MUST_FIT photos must succeed.
+1 % of the truth (2 % with camera pitch) and the right stable piece, or a clean refusal: exit 2,
+one line, naming extraction.png, which exists. The MUST_FIT photos must succeed. Over the
+successes, the 95 % interval must cover the truth in >= 90 % (the Done-when's rate; it had been
+asserted for each photo, which a 95 % interval cannot promise).
 """
 
 import json
@@ -54,6 +55,10 @@ MUST_FIT += ["dev01-seed-sidelamp", "dev08-wide-white-cable"]
 BAND = {"hard34-n4-a30-p0-gradient"}
 
 
+# name -> whether the 95 % interval of its successful fit held the truth
+COVERS: dict = {}
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("name", CASES + MUST_FIT)
 def test_fit_hard_photo(name, tmp_path):
@@ -71,7 +76,7 @@ def test_fit_hard_photo(name, tmp_path):
         assert abs(fit["alpha"] - truth) <= tol * truth, (fit["alpha"], truth)
         assert fit["stable_piece"] == meta["stable_piece"]
         lo, hi = fit["alpha_interval"]
-        assert lo <= truth <= hi
+        COVERS[name] = bool(lo <= truth <= hi)  # a rate, asserted below
         assert (fit["alpha_source"] == "band") == (name in BAND), fit["alpha_source"]
         if meta["pitch"]:
             # the camera's pitch recovered at the frame's edge: the renderer's local scale
@@ -87,3 +92,14 @@ def test_fit_hard_photo(name, tmp_path):
         lines = (proc.stdout + proc.stderr).strip().splitlines()
         assert len(lines) == 1 and "extraction.png" in lines[0], lines
         assert (out / "extraction.png").exists()
+
+
+@pytest.mark.slow
+def test_fit_hard_intervals_cover_at_the_done_when_rate():
+    """Issue 18's Done-when: the 95 % interval covers the truth in >= 90 % of the photos. A
+    95 % interval misses one photo in twenty by design, so the rate is asserted over the
+    successful fits above, not each one (hard37 misses by 0.002 % of alpha since the chroma
+    refinement: -0.017 % against +-0.016 %). Runs after them (this file's order)."""
+    if len(COVERS) < len(set(MUST_FIT)):
+        pytest.skip("needs the photo tests above run first, in this session")
+    assert sum(COVERS.values()) >= 0.9 * len(COVERS), COVERS

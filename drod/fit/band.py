@@ -142,7 +142,7 @@ def _coverage(image, box, factor, width_px, prm: BandParams, *, points_px=None, 
     colour is the median contrast r = F / B - 1 at ``points_px`` (the extracted centreline: on
     the filament even where it follows a rim), else ``colour`` (a direction: c is then known up
     to a factor, the fit's amplitude A)."""
-    from drod.fit.image import _block_median
+    from drod.fit.image import block_median
     from drod.fit.photo import to_float
 
     x0, y0, _, _ = box
@@ -150,7 +150,7 @@ def _coverage(image, box, factor, width_px, prm: BandParams, *, points_px=None, 
     small, _ = to_float(image, factor=f, box=box)
     hh, ww = small.shape[:2]
     window = prm.background_widths * width_px / f
-    bg = _block_median(small, max(2, int(round(window / 6.0))), 7)
+    bg = block_median(small, max(2, int(round(window / 6.0))), 7)
     lf = np.float32(log_floor)
     r = (small + lf) / (bg + lf) - 1.0
     del bg
@@ -184,10 +184,10 @@ def piece_models(branch, piece_index):
 def refit_result(image, result, n, k, width_px, **kw) -> BandFit:
     """:func:`band_refit` started from a point fit's FitResult ``result`` (its piece, alpha and
     placement, on its reference branch)."""
-    from drod.fit.fit import _branch
+    from drod.fit.fit import cached_branch
     from drod.reference import compute_branch
 
-    branch = _branch(float(n), float(result.alpha_search_max), compute_branch)
+    branch = cached_branch(float(n), float(result.alpha_search_max), compute_branch)
     if not branch.success:
         return BandFit(False, f"the reference branch failed: {branch.message}", alpha_start=float(result.alpha))
     return band_refit(image, piece_models(branch, result.piece), result.alpha, result.placement, k, width_px, **kw)

@@ -915,7 +915,7 @@ def _search(n, branch, p_up, k0, k_fixed, prm, say, box=None):
     while True:
         if branch is None or branch.alpha_max < alpha_max:
             say(f"reference branch n = {n:g} up to alpha = {alpha_max:g}")
-            branch = _branch(n, alpha_max, compute_branch)
+            branch = cached_branch(n, alpha_max, compute_branch)
             if not branch.success:
                 raise FitFailed("reference_failed", f"reference continuation failed for n = {n:g}: {branch.message}")
         best, pieces, models_by_piece, problems = _fit_on_branch(branch, p_up, k0, k_fixed, prm, say, box)
@@ -940,7 +940,9 @@ _BRANCHES: dict = {}
 _BRANCH_CACHE_SIZE = 6
 
 
-def _branch(n, alpha_max, compute_branch):
+def cached_branch(n, alpha_max, compute_branch):
+    """The reference branch of ``n`` up to ``alpha_max`` (``compute_branch(n, alpha_max=...)``),
+    from the cache of the last few when there (a failure is returned, never cached)."""
     key = (float(n), float(alpha_max))
     hit = _BRANCHES.pop(key, None)
     if hit is None:

@@ -427,7 +427,7 @@ def _chain(pieces, d, prm: ImageParams, *, terminal=None):
 # ---------------------------------------------------------------------------------------------
 # one scale
 
-def _block_median(img, q, size):
+def block_median(img, q, size):
     """Median of each channel over ~``size`` x ``q`` pixels: the block means of q x q blocks,
     median-filtered over size x size blocks, interpolated back (bilinear) to img's shape."""
     from scipy import ndimage as ndi
@@ -458,7 +458,7 @@ def _contrast(rgb, window, prm):
     key = (id(rgb), rgb.shape, q)
     if key in _CONTRAST_CACHE:
         return _CONTRAST_CACHE[key]
-    bg = _block_median(rgb, q, 7)
+    bg = block_median(rgb, q, 7)
     lf = np.float32(prm.log_floor)
     v = np.log(rgb + lf)
     v -= np.log(bg + lf)
