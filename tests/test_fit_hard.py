@@ -32,8 +32,8 @@ from photoreal.photo import render_photo  # noqa: E402
 # (results/fit/hard.md): the interval is the fit driver's, not the front end's
 CASES = ["hard01-n1.5-a12-p0-shadow", "hard10-n2-a168-p0-clutter", "hard07-n2-a20-p0-board-light",
          "hard03-n1.5-a90-p1-wood-weak",
-         # three turns on one another (n = 3 at alpha = 10): the band fit's refusal path (its
-         # model on the filament along 76 % of the visible length) or a fit within 1 %
+         # three turns on one another (n = 3 at alpha = 10): the band fit's refusal path (it
+         # fixes alpha only to +-12 %, against the +-5 % it is trusted to) or a fit within 1 %
          "hard23-n3-a10-p0-painted-weak"]
 # ... and three that must fit (a refusal fails): each was wrong or refused until a fix of its
 # own (results/fit/hard.md): a shiny black tube on a dark board, its highlight brighter than the

@@ -134,14 +134,12 @@ def crowding(placement, model_m, width_px, *, sleeve_px=None, shape=None, prm: B
     return float(np.mean(touch[vis]))
 
 
-def _coverage(image, box, factor, width_px, prm: BandParams, *, points_px=None, colour=None,
-              log_floor=1.0 / 64.0):
+def _coverage(image, box, factor, width_px, prm: BandParams, points_px, log_floor=1.0 / 64.0):
     """The coverage c (h', w') along the filament's colour on the crop ``box`` (x0, y0, x1, y1)
     of the photo ``image`` (read_photo's array: any depth and channels; transparent =
     background, as the extraction reads it) reduced by ``factor`` (box means), or None. The
     colour is the median contrast r = F / B - 1 at ``points_px`` (the extracted centreline: on
-    the filament even where it follows a rim), else ``colour`` (a direction: c is then known up
-    to a factor, the fit's amplitude A)."""
+    the filament even where it follows a rim)."""
     from drod.fit.image import block_median
     from drod.fit.photo import to_float
 
@@ -154,17 +152,12 @@ def _coverage(image, box, factor, width_px, prm: BandParams, *, points_px=None, 
     lf = np.float32(log_floor)
     r = (small + lf) / (bg + lf) - 1.0
     del bg
-    col = None
-    if points_px is not None and len(points_px):
-        q = (np.asarray(points_px, float) - [x0, y0] + 0.5) / f - 0.5
-        ij = np.round(q).astype(int)
-        inside = (ij[:, 0] >= 0) & (ij[:, 0] < ww) & (ij[:, 1] >= 0) & (ij[:, 1] < hh)
-        if np.any(inside):
-            col = np.median(r[ij[inside, 1], ij[inside, 0]], axis=0).astype(np.float64)
-    if col is None and colour is not None:
-        col = np.asarray(colour, np.float64)
-    if col is None:
+    q = (np.asarray(points_px, float) - [x0, y0] + 0.5) / f - 0.5
+    ij = np.round(q).astype(int)
+    inside = (ij[:, 0] >= 0) & (ij[:, 0] < ww) & (ij[:, 1] >= 0) & (ij[:, 1] < hh)
+    if not np.any(inside):
         return None
+    col = np.median(r[ij[inside, 1], ij[inside, 0]], axis=0).astype(np.float64)
     nn = float(col @ col)
     if not nn > 1e-8:
         return None
@@ -193,15 +186,15 @@ def refit_result(image, result, n, k, width_px, **kw) -> BandFit:
     return band_refit(image, piece_models(branch, result.piece), result.alpha, result.placement, k, width_px, **kw)
 
 
-def band_refit(image, models, alpha0, placement, k, width_px, *, points_px=None, colour=None, sleeve_px=None,
-               clamp_box=None, width_known=False, prm: BandParams | None = None, say=None) -> BandFit:
+def band_refit(image, models, alpha0, placement, k, width_px, *, points_px, sleeve_px=None, clamp_box=None,
+               prm: BandParams | None = None, say=None) -> BandFit:
     """The band fit on the photo ``image`` (read_photo's array; see the module's docstring) of
     the piece whose PieceModels are ``models``, from ``alpha0`` and ``placement`` (scale fixed at
-    ``k`` px per L). ``width_px`` the tube's width to start from (held when ``width_known``),
-    ``points_px`` the extracted centreline (the filament's colour is measured there) or
-    ``colour`` its direction, ``sleeve_px`` the sleeve's box (its pixels are left out),
+    ``k`` px per L). ``width_px`` the tube's width to start from, ``points_px`` the extracted
+    centreline (the filament's colour is measured there), ``sleeve_px`` the sleeve's box (its pixels are left out),
     ``clamp_box`` ((x, y) y-up, half width) the clamp is held in, or None. Never raises on a
     failed fit: ``ok`` False and ``message`` say why."""
+    from scipy import ndimage as ndi
     from scipy.optimize import least_squares
     from scipy.special import ndtr
     from scipy.stats import t as student_t
@@ -229,7 +222,7 @@ def band_refit(image, models, alpha0, placement, k, width_px, *, points_px=None,
         return BandFit(False, "the model lies outside the photo", alpha_start=alpha0)
     # whole blocks only (to_float drops a partial last block)
     x1, y1 = x0 + (x1 - x0) // f * f, y0 + (y1 - y0) // f * f
-    c = _coverage(image, (x0, y0, x1, y1), f, w0, prm, points_px=points_px, colour=colour)
+    c = _coverage(image, (x0, y0, x1, y1), f, w0, prm, points_px)
     if c is None:
         return BandFit(False, "the filament's colour could not be measured", alpha_start=alpha0)
     hh, ww = c.shape
@@ -238,11 +231,7 @@ def band_refit(image, models, alpha0, placement, k, width_px, *, points_px=None,
     px = x0 + (jj.ravel() + 0.5) * f - 0.5
     py = y0 + (ii.ravel() + 0.5) * f - 0.5
     cv = c.ravel()
-    keep_all = np.ones(px.size, bool)
-    if sleeve_px is not None:
-        sx0, sy0, sx1, sy1 = sleeve_px
-        e = 0.5 * w0
-        keep_all &= ~((px > sx0 - e) & (px < sx1 + e) & (py > sy0 - e) & (py < sy1 + e))
+    keep_all = _visible(np.stack([px, py], axis=1), sleeve_px, (h, w), 0.5 * w0)
     allp = np.stack([px, -py], axis=1)
     sigma = pl.sigma
     # x = [alpha, phi, cx, cy, w, e, A]
@@ -253,8 +242,6 @@ def band_refit(image, models, alpha0, placement, k, width_px, *, points_px=None,
     if clamp_box is not None:
         (bx, by), half = clamp_box
         lo[2:4], hi[2:4] = [bx - half, by - half], [bx + half, by + half]
-    if width_known:  # the diameter and the scale given: the tube's width is held (to 0.1 %)
-        lo[4], hi[4] = 0.999 * w0, 1.001 * w0
     lo, hi = np.array(lo), np.array(hi)
 
     def region(x, margin):
@@ -317,7 +304,7 @@ def band_refit(image, models, alpha0, placement, k, width_px, *, points_px=None,
     if not (lo[0] + 1e-6 * span < alpha < hi[0] - 1e-6 * span):
         return BandFit(False, f"the band fit runs into the end of piece {ipiece} (alpha = {alpha:.4g})",
                        alpha_start=alpha0, factor=f)
-    if not width_known and not (lo[4] * (1 + 1e-6) < wd < hi[4] * (1 - 1e-6)):
+    if not (lo[4] * (1 + 1e-6) < wd < hi[4] * (1 - 1e-6)):
         return BandFit(False, f"the band fit's tube width ({wd:.3g} px) runs into its bound", alpha_start=alpha0,
                        factor=f)
     placement = Placement(phi=phi, c_up=(cx, cy), k=float(k), sigma=sigma, clamp_first=pl.clamp_first)
@@ -326,8 +313,6 @@ def band_refit(image, models, alpha0, placement, k, width_px, *, points_px=None,
     pm = placement.to_image(m_fit.m)
     vis = _visible(pm, sleeve_px, (h, w), 0.5 * wd)
     qm = (pm - [x0, y0] + 0.5) / f - 0.5
-    from scipy import ndimage as ndi
-
     cm = ndi.map_coordinates(c, [qm[:, 1], qm[:, 0]], order=1, mode="constant", cval=0.0)
     support = float(np.mean(cm[vis] > 0.5 * amp)) if np.any(vis) else 0.0
     # the linearised block jackknife along the model's arclength
