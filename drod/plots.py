@@ -489,9 +489,11 @@ def foldmap_figure(fmap, path=None, *, n_samples: int = 1200, alpha_samples: int
 
 
 
-def fit_figure(result, path=None, *, image=None) -> Figure:
+def fit_figure(result, path=None, *, image=None, band=False) -> Figure:
     """The photo (``image`` (H, W[, 3]) array, or a blank canvas for a CSV) with the extracted
-    centreline (used points, rejected points) and the fitted model placed over it."""
+    centreline (used points, rejected points) and the fitted model placed over it. ``band``:
+    alpha is the band fit's (drod.fit.band), the title says so and that the rms is the
+    centreline's misfit to it."""
     pts = result.centreline.points
     s = np.linspace(0.0, 1.0, 1500)
     sol = result.solution
@@ -522,7 +524,8 @@ def fit_figure(result, path=None, *, image=None) -> Figure:
     ax.set_ylabel("y (px)")
     lo, hi = result.alpha_interval
     ax.set_title(f"n = {result.n:g}: alpha = {result.alpha:.4g} [{lo:.4g}, {hi:.4g}], stable piece "
-                 f"{result.piece}, rms {result.rms_px:.2g} px", fontsize=9)
+                 f"{result.piece}, " + (f"fitted on the photo's band (centreline's rms {result.rms_px:.2g} px)"
+                                          if band else f"rms {result.rms_px:.2g} px"), fontsize=9)
     ax.legend(fontsize=7, loc="best", markerscale=2)
     return _finish(fig, path)
 

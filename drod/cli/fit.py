@@ -258,7 +258,7 @@ def run(args) -> int:
 
     from drod import plots
 
-    plots.fit_figure(res, out / "fit.png", image=image)
+    plots.fit_figure(res, out / "fit.png", image=image, band=band is not None)
     plots.curvature_figure(res, out / "curvature.png")
     plots.profile_figure(res, out / "profile.png")
 
