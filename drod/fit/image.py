@@ -490,7 +490,7 @@ class _Scale:
     by_shadow: bool = False  # the light polarity, chosen over its own cast shadow (_casts_shadow)
 
 
-def _linear(v, polarity, colour=None):
+def _linear(v, polarity, colour=None, along=None):
     """Coverage-linear contrast (h, w) >= 0 from the log contrast v (h, w, 3). Grey (``colour``
     None): with m the mean log ratio over the channels (the log ratio of the geometric mean),
     1 - exp(m) for a dark filament (its darkness as a fraction of the background), exp(m) - 1
@@ -501,13 +501,20 @@ def _linear(v, polarity, colour=None):
     wall in its shaded half and lighter in its lit half, but of one hue throughout: the grey
     formula saw only its edges). A pixel half covered by the filament gets half the value of
     a covered one, whichever the polarity (the log contrast itself would weigh a light
-    filament's partial pixels more)."""
+    filament's partial pixels more). ``along``: project on this direction instead, over its
+    product with ``colour`` (still c: the chroma of the refinement, which a grey shadow lacks)."""
     if colour is None:
         m = v.mean(axis=2)
         out = -np.expm1(m) if polarity == "dark" else np.expm1(np.minimum(m, 5.0))
     else:
-        dl = np.asarray(colour, np.float32)
-        out = np.tensordot(np.expm1(np.minimum(v, 5.0)), dl / np.float32(dl @ dl), axes=([2], [0]))
+        # r . d / (colour . d): c for a pixel covered to c by the filament, whatever d
+        if along is None:
+            dl = np.asarray(colour, np.float32)
+            coef = dl / np.float32(dl @ dl)
+        else:
+            d = np.asarray(along, np.float64)
+            coef = (d / float(np.asarray(colour, np.float64) @ d)).astype(np.float32)
+        out = np.tensordot(np.expm1(np.minimum(v, 5.0)), coef, axes=([2], [0]))
     return _fill_highlight(np.maximum(out, 0.0).astype(np.float32))
 
 
@@ -748,9 +755,7 @@ def _one_scale(rgb, opacity, prm: ImageParams, polarity: str, *, width_hint=None
         col = np.asarray(colour, np.float64)
         perp = col - col.mean()
         if float(np.linalg.norm(perp)) >= prm.chroma_refine_share * float(np.linalg.norm(col)):
-            lin_ref = np.maximum(np.tensordot(np.expm1(np.minimum(v, 5.0)), (perp / float(col @ perp)).astype(np.float32),
-                                              axes=([2], [0])), 0.0).astype(np.float32)
-            lin_ref = _fill_highlight(lin_ref)
+            lin_ref = _linear(v, polarity, colour, along=perp)
     lin_peak = ndi.maximum_filter(lin_ref, size=2 * int(math.ceil(r + 1.0)) + 1) if not rough else None
     lab = label(skel, connectivity=2)
     pieces, widths, contrasts, solid = [], [], [], []
@@ -1049,31 +1054,27 @@ def _select(sc: _Scale, prm: ImageParams, shape, clamp_w, factor):
     return kept, meta, rejected, tuple(float(v) for v in clamp_pt), source
 
 
-def _chain_score(sc: _Scale, prm: ImageParams) -> float:
-    """Length x contrast (the feature's, log units along its colour direction) of the best
-    chain of pieces (0 without pieces). (The coverage-linear contrast was tried as a unit
-    common to both polarities: it made a light filament's dark shadow win.)"""
+def _best_chain(sc: _Scale, prm: ImageParams):
+    """(score, points (K, 2) or None) of the chain of pieces (joined straight through their
+    gaps) that carries the most length x contrast (the feature's, log units along its colour
+    direction); (0, None) without pieces."""
     if not sc.pieces:
-        return 0.0
+        return 0.0, None
     lengths = [float(np.hypot(*np.diff(p, axis=0).T).sum()) for p in sc.pieces]
-    cc = sc.contrasts
-    best = 0.0
-    for ch in _chain(sc.pieces, sc.width, prm):
-        best = max(best, sum(lengths[i] * cc[i] for i, _ in ch))
-    return best
-
-
-def _best_chain_points(sc: _Scale, prm: ImageParams):
-    """The points (K, 2) of the chain _chain_score scores (its pieces in chain order), or None."""
-    if not sc.pieces:
-        return None
-    lengths = [float(np.hypot(*np.diff(p, axis=0).T).sum()) for p in sc.pieces]
-    best, pts = -1.0, None
+    best, best_ch = 0.0, None
     for ch in _chain(sc.pieces, sc.width, prm):
         v = sum(lengths[i] * sc.contrasts[i] for i, _ in ch)
-        if v > best:
-            best, pts = v, np.vstack([sc.pieces[i][::-1] if rev else sc.pieces[i] for i, rev in ch])
-    return pts
+        if best_ch is None or v > best:
+            best, best_ch = v, ch
+    pts = np.vstack([sc.pieces[i][::-1] if rev else sc.pieces[i] for i, rev in best_ch])
+    return best, pts
+
+
+def _chain_score(sc: _Scale, prm: ImageParams) -> float:
+    """Length x contrast of the best chain (_best_chain; 0 without pieces). (The
+    coverage-linear contrast was tried as a unit common to both polarities: it made a light
+    filament's dark shadow win.)"""
+    return _best_chain(sc, prm)[0]
 
 
 def _casts_shadow(light: _Scale, dark: _Scale, prm: ImageParams) -> bool:
@@ -1086,7 +1087,7 @@ def _casts_shadow(light: _Scale, dark: _Scale, prm: ImageParams) -> bool:
     offsets whose mean has length >= shadow_coherence."""
     from scipy.spatial import cKDTree
 
-    pts = _best_chain_points(light, prm)
+    _, pts = _best_chain(light, prm)
     if pts is None or not dark.pieces or len(pts) < 10:
         return False
     dp = np.vstack(dark.pieces)
