@@ -29,6 +29,9 @@ __all__ = ["bifurcation_figure", "shapes_figure", "hamiltonian_figure", "pick_so
 # Figures are read in the README at ~800 px wide and in a paper at one or two columns: a width of
 # 8-9 in at this resolution and fonts of 9-11 pt stay legible at both.
 DPI = 130
+# zlib level 3, not PIL's 6: a photo figure (fit.png, extraction.png) encodes in 0.25 s against
+# 0.43 s for an 11 % larger file (measured on a 1172 x 1563 photo at this DPI)
+_PNG = {"pil_kwargs": {"compress_level": 3}}
 _ALPHA_LABEL = r"load $\alpha = \rho g L^3 / K$"
 _TIP_LABEL = r"tip angle $\theta(1)$ (rad)"
 _CLAMP_LABEL = r"clamp curvature $\theta'(0)$ ($1/L$)"
@@ -42,7 +45,8 @@ def _finish(fig: Figure, path, *, tight: bool = True) -> Figure:
     if tight:
         fig.tight_layout()
     if path is not None:
-        fig.savefig(Path(path), dpi=DPI)
+        path = Path(path)
+        fig.savefig(path, dpi=DPI, **(_PNG if path.suffix.lower() == ".png" else {}))
     return fig
 
 
