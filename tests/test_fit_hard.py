@@ -85,6 +85,9 @@ def test_fit_hard_photo(name, tmp_path):
             sysr = fit["systematic_residual"]
             assert sysr["perspective_fitted"]
             assert abs(sysr["camera_pitch_percent"] - 100 * meta["pitch"]) < 0.15, sysr
+        else:  # a square camera is not taken for a pitched one (None: a band fit, no perspective)
+            sysr = fit["systematic_residual"]
+            assert sysr is None or not sysr["perspective_fitted"], sysr
     else:
         assert name not in MUST_FIT, proc.stderr[-2000:]
         # a clean refusal: exit 2, one line naming the diagnostics file, which was written
@@ -92,6 +95,30 @@ def test_fit_hard_photo(name, tmp_path):
         lines = (proc.stdout + proc.stderr).strip().splitlines()
         assert len(lines) == 1 and "extraction.png" in lines[0], lines
         assert (out / "extraction.png").exists()
+
+
+@pytest.mark.slow
+def test_square_camera_is_not_taken_for_a_perspective(tmp_path):
+    """A black tube on a dark board, square camera (fresh14 of the held-out set rendered with
+    seed base 9000, shift 11): a perspective about the photo's centre lowered its misfit
+    significantly and by 22 % (both tests of drod.fit.fit._perspective passed) with a yaw of
+    3 % at the frame's edge, and moved alpha from 593.1 to 579.1 (truth 590: -1.85 %, exit 0).
+    The block jackknife (the third test) must refuse it: the plain fit is kept."""
+    spec = next(s for s in hard_set(9000, 11) if s.name == "fresh14-n2-a590-p1-board-weak")
+    _, meta = render_photo(spec, tmp_path / spec.name)
+    out = tmp_path / "fit"
+    proc = subprocess.run(
+        [str(Path(sys.executable).parent / "drod"), "fit", str(tmp_path / meta["photo"]),
+         *meta["flags"], "--out", str(out), "--quiet"], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    fit = json.loads((out / "fit.json").read_text())
+    sysr = fit["systematic_residual"]
+    assert meta["pitch"] == 0 and not sysr["perspective_fitted"], sysr
+    # the first two tests passed: the third is what refused it (measured T^2 = 3.5 against 41.6)
+    assert sysr["significant"] and sysr["explained_fraction"] >= 0.2, sysr
+    assert sysr["jackknife_t2"] < sysr["jackknife_t2_threshold"], sysr
+    assert abs(fit["alpha"] - meta["alpha"]) <= 0.01 * meta["alpha"], fit["alpha"]  # measured +0.52 %
+    assert fit["stable_piece"] == meta["stable_piece"]
 
 
 @pytest.mark.slow

@@ -217,6 +217,15 @@ class FitParams:
     # absorbing the extraction's own misfit into the anisotropy it makes at the clamp, and moved
     # alpha by up to 0.13 % (hard14, whose interval then missed the truth)
     perspective_min_percent: float = 0.25
+    # ... and when the block jackknife confirms it: the perspective refitted with each of
+    # jackknife_blocks stretches of the centreline left out, its two parameters' Hotelling T^2
+    # against their jackknife covariance above the F(2, K - 2) quantile at this level (K the
+    # blocks refitted). A camera's perspective moves every stretch alike; an extraction's local
+    # misfit absorbed by it moves with the stretch left out. Measured on the hard benchmark's
+    # photos: a 2 % pitch gives T^2 = 2.6e4-8.3e5, while a yaw of 3 % fitted on a square camera
+    # (a held-out photo, alpha 593.1 -> 579.1 for 590) gave 3.5 and one of 0.25 % 30; the
+    # threshold at K = 10 is 41.6
+    perspective_jackknife_level: float = 0.999
     # ... and an unordered set is put in order only when every point hangs off the tree's
     # longest path by at most order_spur_factor x the tree's median edge (noise of 2 px at 2 px
     # spacing makes spurs of ~1-2 edges; a crossing strand makes spurs of ~100)
@@ -812,6 +821,12 @@ def _perspective(prob, x, cost, noise2, prm, say, centre_px=None):
     else:
         small = False
     use = use and not small
+    confirmed = None
+    if use:  # the third test, only where the first two pass (10 more refits)
+        t2, t2_max = _perspective_jackknife(pprob, res.x, lo, hi, prm)
+        confirmed = bool(t2 > t2_max)
+        out.update({"jackknife_t2": t2, "jackknife_t2_threshold": t2_max})
+        use = confirmed
     out.update({"pitch_percent": pitch, "yaw_percent": yaw, "explained_fraction": explained,
                 "significant": significant, "alpha_perspective": float(res.x[0]), "perspective_fitted": use})
     if use:
@@ -826,11 +841,49 @@ def _perspective(prob, x, cost, noise2, prm, say, centre_px=None):
         return pprob, res.x, cost_p, out
     why = ("not significant against the noise" if not significant
            else f"below {100 * prm.perspective_min_explained:g} %" if explained < prm.perspective_min_explained
+           else (f"not confirmed by the block jackknife: T^2 = {out['jackknife_t2']:.3g} against "
+                 f"{out['jackknife_t2_threshold']:.3g}, it moves with the stretch of centreline left out")
+           if confirmed is False
            else f"a camera pitch / yaw of {camera[0]:+.2g} / {camera[1]:+.2g} % at the frame's edges, under the "
                 f"{prm.perspective_min_percent:g} % that would move alpha by 0.2 %")
     out["message"] = (f"no perspective fitted: a scale {pitch:+.2g} % at the top, {yaw:+.2g} % at the right "
                       f"would explain {100 * explained:.2g} % of the misfit ({why}): the plain fit is kept")
     return prob, x, cost, out
+
+
+def _perspective_jackknife(pprob, x, lower, upper, prm) -> tuple[float, float]:
+    """(T^2, its threshold) of the perspective parameters of ``pprob`` at its optimum ``x``:
+    refitted with each of jackknife_blocks stretches of the points (in model arclength order)
+    left out, T^2 = g' C^-1 g with C the jackknife covariance of g over the K refits, the
+    threshold Hotelling's at perspective_jackknife_level for K - 1 degrees of freedom (NaN, inf
+    with fewer than 4 refits: not confirmed)."""
+    from scipy.special import fdtri
+
+    _, _, s_used, _ = pprob.evaluate(x)
+    order = np.argsort(s_used)
+    gs = []
+    for blk in np.array_split(order, prm.jackknife_blocks):
+        keep = np.ones(len(s_used), bool)
+        keep[blk] = False
+        try:
+            rj = solve(pprob.subset(keep), x, lower=lower, upper=upper, loss="linear", f_scale=1.0,
+                       max_nfev=prm.max_nfev, converged=True)
+        except (ModelFailure, SolveFailure):
+            continue
+        gs.append(pprob.perspective_of(rj.x))
+    kb = len(gs)
+    if kb < 4:
+        return math.nan, math.inf
+    gs = np.array(gs)
+    dev = gs - gs.mean(axis=0)
+    cov = (kb - 1) / kb * dev.T @ dev
+    g = np.array(pprob.perspective_of(x))
+    try:
+        t2 = float(g @ np.linalg.solve(cov, g))
+    except np.linalg.LinAlgError:
+        return math.nan, math.inf
+    t2_max = float(fdtri(2, kb - 2, prm.perspective_jackknife_level)) * 2.0 * (kb - 1) / (kb - 2)
+    return t2, t2_max
 
 
 @dataclasses.dataclass(frozen=True)
