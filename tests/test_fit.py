@@ -10,6 +10,9 @@ the truth.
 from __future__ import annotations
 
 import json
+import re
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -505,6 +508,30 @@ def test_pitched_camera_is_fitted_and_reported(n, alpha, piece, g):
     assert abs(sysr["pitch_percent"] - 100 * (1 / (1 - g) - 1)) < 0.3
     assert abs(sysr["yaw_percent"]) < 0.5  # no yaw rendered (measured |yaw| <= 0.44 %)
     assert "re-take the photo" in sysr["message"]
+
+
+def test_printed_time_counts_from_the_process_start(tmp_path):
+    """The time drod fit prints covers the whole command (issue 18: a run of 121 s said
+    10.1 s): as the process (argv from the command line), from the process's start, so a 1.5 s
+    sleep before drod is imported is in it. Against the subprocess's wall time: all of it but
+    the interpreter's exit after the last line (measured ~0.25 s), where counting from the
+    command's own start missed the sleep and the imports before it (~1.8 s here)."""
+    import time
+
+    spec = SyntheticFilament(n=2.0, alpha=60.0)
+    pts, _ = digitised_points(spec, model_solution(spec, branch=_branch(2.0)), noise_px=0.5, seed=1)
+    src = tmp_path / "c.csv"
+    np.savetxt(src, pts, delimiter=",", header="x,y", comments="", fmt="%.3f")
+    code = ("import sys, time; time.sleep(1.5); from drod.cli.main import main; "
+            f"sys.argv = ['drod', 'fit', {str(src)!r}, '--n', '2', '--out', {str(tmp_path / 'o')!r}]; "
+            "sys.exit(main())")
+    t0 = time.perf_counter()
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    assert proc.returncode == 0, proc.stderr
+    total = float(re.search(r"\(([0-9.]+) s in all\)", proc.stdout).group(1))
+    # half the sleep as the margin for the exit (printed with one decimal: +-0.05 s)
+    assert wall - 0.75 <= total <= wall + 0.05, (total, wall)
 
 
 @pytest.mark.slow

@@ -102,7 +102,8 @@ def _write_centreline(path: Path, centreline) -> None:
 
 
 def run(args) -> int:
-    t_command = time.perf_counter()
+    # the whole command's time (drod.cli.main: from the process's start when it is the process)
+    t_command = getattr(args, "_started", None) or time.perf_counter()
     n = number_arg(args.n, "--n")
     mm_per_px = number_arg(args.mm_per_px, "--mm-per-px")
     length_mm = number_arg(args.length_mm, "--length-mm")

@@ -24,6 +24,7 @@ import importlib
 import math
 import os
 import sys
+import time
 
 from drod.status import NumericalFailure
 
@@ -77,9 +78,27 @@ def _build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _process_age() -> float:
+    """Wall seconds since this process started (Linux's /proc: the interpreter's start and the
+    imports before main() included); 0 where that cannot be read."""
+    try:
+        with open("/proc/self/stat") as fh:
+            start_ticks = float(fh.read().rsplit(")", 1)[1].split()[19])  # field 22, starttime
+        with open("/proc/uptime") as fh:
+            uptime = float(fh.read().split()[0])
+        return max(uptime - start_ticks / os.sysconf("SC_CLK_TCK"), 0.0)
+    except (OSError, ValueError, IndexError):
+        return 0.0
+
+
 def main(argv: list[str] | None = None) -> int:
+    # when the command is the process (the console script, python -m drod: argv from sys.argv),
+    # a command's printed time counts from the process's start; called with argv (the tests, a
+    # script), from here
+    started = time.perf_counter() - (_process_age() if argv is None else 0.0)
     parser = _build_parser()
     args = parser.parse_args(argv)
+    args._started = started
     if args.command is None:
         parser.print_help()
         return 2
