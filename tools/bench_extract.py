@@ -5,7 +5,7 @@ phone's sizes (bilinear, JPEG quality 90: the filament is as many times wider).
     python tools/bench_extract.py [--sizes 0.4,4,24] [--repeats 3] [--out results/fit/extract.md]
 
 Each run is a fresh process (imports included, as a user's command pays them), measured for wall
-and CPU time (user + sys) and peak resident memory (ru_maxrss of the child). Prints and writes the
+and CPU time (user + sys) and peak resident memory (the child's own VmHWM). Prints and writes the
 median of the repeats with the machine's load average beside it.
 """
 
@@ -31,7 +31,10 @@ from drod import plots
 a = read_photo(sys.argv[1])
 ex = extract_centreline(a)
 plots.extraction_figure(ex, sys.argv[2], image=a)
-print(ex.success, ex.factor, len(ex.centreline.points) if ex.success else 0, time.perf_counter() - t0)
+# the peak of this process's own memory since exec (VmHWM): wait4's / getrusage's ru_maxrss
+# include the parent's high-water mark, inherited at fork (this tool made the photos in it)
+hwm = next(int(l.split()[1]) for l in open("/proc/self/status") if l.startswith("VmHWM:"))
+print(ex.success, ex.factor, len(ex.centreline.points) if ex.success else 0, time.perf_counter() - t0, hwm)
 """
 
 
@@ -72,7 +75,7 @@ def main(argv=None) -> int:
                 walls.append(time.perf_counter() - t)
                 after = resource.getrusage(resource.RUSAGE_CHILDREN)
                 cpus.append((after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime))
-                rss.append(after.ru_maxrss / 1024.0)  # kB -> MB (Linux); max over children so far
+                rss.append(int(out[4]) / 1024.0)  # the child's own VmHWM, kB -> MB
             ok, factor = out[0] == "True", int(out[1])
             row = (f"| {w} x {h} ({w * h / 1e6:.1f} Mpx) | {'yes' if ok else 'NO'} | 1/{factor} | "
                    f"{statistics.median(walls):.1f} | {statistics.median(cpus):.1f} | {max(rss):.0f} |")
@@ -84,7 +87,8 @@ def main(argv=None) -> int:
         "",
         f"`python tools/bench_extract.py --sizes {a.sizes} --repeats {a.repeats}`: read + extract + "
         "extraction.png in a fresh process (imports included), median of the repeats; peak memory is "
-        "the largest child's ru_maxrss so far (so it is monotone in the list).",
+        "the child's own high-water mark (VmHWM at its end; ru_maxrss would include this tool's, "
+        "inherited at fork), the largest of the repeats.",
         f"Machine: {platform.machine()}, {os.cpu_count()} cores, load average {load[0]:.1f} / {load[1]:.1f} / "
         f"{load[2]:.1f} at the end (a shared machine: compare CPU, not wall).",
         "",

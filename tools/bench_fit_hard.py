@@ -59,9 +59,13 @@ def entries(photos: Path, specs):
 
 
 def _rss_kb(pid):
+    """The child's own peak RSS so far (VmHWM, kB): the high-water mark of its memory since
+    exec. Not wait4's ru_maxrss: a forked child inherits this process's high-water mark, so
+    after the benchmark rendered a 24 Mpx photo itself every fit read ~1.2 GB (measured: a
+    `python -c pass` child of a 1.2 GB parent reports 1170 MB there, 25 MB otherwise)."""
     try:
         for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-            if line.startswith("VmRSS:"):
+            if line.startswith("VmHWM:"):
                 return int(line.split()[1])
     except OSError:
         pass
@@ -120,8 +124,9 @@ def run_fit(photo: Path, flags, out_dir: Path, *, timeout, rss_cap_kb, cpu_cap=N
     return {
         "exit": p.returncode, "killed": killed, "wall_s": round(wall, 2),
         "cpu_s": round(ru.ru_utime + ru.ru_stime, 2),
-        # ru_maxrss (kB on Linux) of this child alone; the /proc poll as a floor
-        "peak_rss_mb": round(max(ru.ru_maxrss, peak) / 1024, 1),
+        # the last VmHWM polled (every 0.1 s; it only grows): a peak in the last 0.1 s of a fit
+        # is missed (the photo's decode and extraction, where the peak is, come first)
+        "peak_rss_mb": round(peak / 1024, 1),
         "last_line": text[-1] if text else "",
         "n_lines": len(text),
     }
