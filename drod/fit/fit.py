@@ -56,8 +56,8 @@ import numpy as np
 from drod.blas import blas_threads
 from drod.fit.problem import (ModelFailure, PieceModels, PlacementProblem, SolveFailure, bounds, coarse_alphas,
                               mad_sigma, sampler, solve)
-from drod.fit.uncertainty import (autocorr_tau, combine_interval, jackknife, piece_profiles, profile_interval,
-                                  profile_threshold)
+from drod.fit.uncertainty import (autocorr_tau, block_refits, combine_interval, jackknife, piece_profiles,
+                                  profile_interval, profile_threshold)
 from drod.quantities import check_real
 
 __all__ = ["FitParams", "Centreline", "Placement", "PieceFit", "FitResult", "fit_centreline",
@@ -823,7 +823,7 @@ def _perspective(prob, x, cost, noise2, prm, say, centre_px=None):
     use = use and not small
     confirmed = None
     if use:  # the third test, only where the first two pass (10 more refits)
-        t2, t2_max = _perspective_jackknife(pprob, res.x, lo, hi, prm)
+        t2, t2_max = _perspective_jackknife(pprob, res.x, prm)
         confirmed = bool(t2 > t2_max)
         out.update({"jackknife_t2": t2, "jackknife_t2_threshold": t2_max})
         use = confirmed
@@ -851,7 +851,7 @@ def _perspective(prob, x, cost, noise2, prm, say, centre_px=None):
     return prob, x, cost, out
 
 
-def _perspective_jackknife(pprob, x, lower, upper, prm) -> tuple[float, float]:
+def _perspective_jackknife(pprob, x, prm) -> tuple[float, float]:
     """(T^2, its threshold) of the perspective parameters of ``pprob`` at its optimum ``x``:
     refitted with each of jackknife_blocks stretches of the points (in model arclength order)
     left out, T^2 = g' C^-1 g with C the jackknife covariance of g over the K refits, the
@@ -860,17 +860,7 @@ def _perspective_jackknife(pprob, x, lower, upper, prm) -> tuple[float, float]:
     from scipy.special import fdtri
 
     _, _, s_used, _ = pprob.evaluate(x)
-    order = np.argsort(s_used)
-    gs = []
-    for blk in np.array_split(order, prm.jackknife_blocks):
-        keep = np.ones(len(s_used), bool)
-        keep[blk] = False
-        try:
-            rj = solve(pprob.subset(keep), x, lower=lower, upper=upper, loss="linear", f_scale=1.0,
-                       max_nfev=prm.max_nfev, converged=True)
-        except (ModelFailure, SolveFailure):
-            continue
-        gs.append(pprob.perspective_of(rj.x))
+    gs = [pprob.perspective_of(xj) for xj in block_refits(pprob, x, s_used, prm) if xj is not None]
     kb = len(gs)
     if kb < 4:
         return math.nan, math.inf

@@ -20,8 +20,8 @@ import numpy as np
 
 from drod.fit.problem import ModelFailure, PlacementProblem, SolveFailure, bounds, coarse_alphas, solve
 
-__all__ = ["CHI2_1_95", "ProfileInterval", "Jackknife", "autocorr_tau", "profile_threshold", "profile_interval",
-           "jackknife", "combine_interval", "piece_profiles"]
+__all__ = ["CHI2_1_95", "ProfileInterval", "Jackknife", "block_refits", "autocorr_tau", "profile_threshold",
+           "profile_interval", "jackknife", "combine_interval", "piece_profiles"]
 
 # chi-square quantile, 1 degree of freedom, 95 %
 CHI2_1_95 = 3.841458820694124
@@ -169,27 +169,35 @@ def profile_interval(prob: PlacementProblem, x_fit, cost, threshold, prm) -> Pro
                            failures=tuple(failures), threshold=float(threshold))
 
 
-def jackknife(prob: PlacementProblem, x_fit, s_used, prm) -> Jackknife:
-    """Refit (alpha free) with each of ``jackknife_blocks`` stretches of the centreline (equal
-    counts of the problem's points in model arclength order ``s_used`` (N,)) left out. Errors
-    correlated along the filament over more than tau points (pixel locking of a centreline, a
-    local misfit of the physics) move whole blocks, so the spread of these refits sees them where
-    the profile, which assumes errors independent beyond tau, does not."""
+def block_refits(prob: PlacementProblem, x_fit, s_used, prm) -> list:
+    """The problem refitted from ``x_fit`` with each of ``jackknife_blocks`` stretches of its
+    points (equal counts in model arclength order ``s_used`` (N,)) left out: the optimum x of
+    each refit, None where it failed (in block order)."""
     lo, hi = bounds(prob, prob.models)
     order = np.argsort(s_used)
-    blocks = np.array_split(order, prm.jackknife_blocks)
-    alphas, failed = [], []
-    for b, blk in enumerate(blocks):
+    out = []
+    for blk in np.array_split(order, prm.jackknife_blocks):
         keep = np.ones(len(s_used), bool)
         keep[blk] = False
         try:
             rj = solve(prob.subset(keep), x_fit, lower=lo, upper=hi, loss="linear", f_scale=1.0,
                        max_nfev=prm.max_nfev, converged=True)
         except (ModelFailure, SolveFailure):
-            alphas.append(math.nan)
-            failed.append(b)
+            out.append(None)
             continue
-        alphas.append(float(rj.x[0]))
+        out.append(rj.x)
+    return out
+
+
+def jackknife(prob: PlacementProblem, x_fit, s_used, prm) -> Jackknife:
+    """Refit (alpha free) with each of ``jackknife_blocks`` stretches of the centreline (equal
+    counts of the problem's points in model arclength order ``s_used`` (N,)) left out. Errors
+    correlated along the filament over more than tau points (pixel locking of a centreline, a
+    local misfit of the physics) move whole blocks, so the spread of these refits sees them where
+    the profile, which assumes errors independent beyond tau, does not."""
+    refits = block_refits(prob, x_fit, s_used, prm)
+    alphas = [math.nan if x is None else float(x[0]) for x in refits]
+    failed = [b for b, x in enumerate(refits) if x is None]
     ok = np.array([a for a in alphas if math.isfinite(a)])
     sd = half = math.nan
     if ok.size >= 3:
