@@ -335,3 +335,35 @@ def test_perturbed_photos_extract_near_the_truth(seed_photo, case):
     # the clamp end: within 4 filament widths of the true clamp (the sleeve's edge ramp is
     # cleared over ~1.5 widths: measured 10-12 px)
     assert np.hypot(*(np.array(ex.clamp_px) - placed.clamp)) < 4 * SPEC.diameter_px
+
+
+class _Serial:
+    """concurrent.futures' executor interface, run in the calling thread (one after the other)."""
+
+    def __init__(self, max_workers=None):
+        pass
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
+
+    def map(self, fn, items):
+        return [fn(x) for x in items]
+
+
+def test_threaded_preview_gives_the_serial_extraction(seed_photo, monkeypatch):
+    # the preview looks at both polarities in two threads that share the contrast cache: the
+    # extraction must be the one the same looks give one after the other, to the bit
+    img, placed, _ = seed_photo
+    made = _blur(_shadow(_gradient(_clutter(img)), placed), 1.5)
+    threaded = extract_centreline(made)
+    import concurrent.futures
+
+    monkeypatch.setattr(concurrent.futures, "ThreadPoolExecutor", _Serial)
+    serial = extract_centreline(made)
+    assert threaded.success and serial.success, (threaded.message, serial.message)
+    assert threaded.message == serial.message
+    assert np.array_equal(threaded.centreline.points, serial.centreline.points)
+    assert threaded.clamp_px == serial.clamp_px and threaded.sleeve_px == serial.sleeve_px

@@ -16,7 +16,8 @@ the factor). Steps (scipy.ndimage and scikit-image throughout):
    over the first mask, or to the colour of the chroma outliers, or to their hue alone, when
    one of these separates better from the background's noise: a red filament on wood grain
    that is darker than it in grey stands out by its hue). ``auto`` tries both polarities at
-   the preview and keeps the one whose chain of pieces carries more length x contrast;
+   the preview (at once, one thread each: the filters release the GIL) and keeps the one whose
+   chain of pieces carries more length x contrast;
 3. **mask**: hysteresis threshold at ``mask_low``/``mask_high`` of the filament's own contrast
    (half height: the mask's width is the blurred profile's FWHM, the filament's width for blur
    sigma well below it), restricted to thin lines by scikit-image's Sato ridge filter at the
@@ -62,6 +63,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import threading
 
 import numpy as np
 
@@ -448,6 +450,9 @@ def block_median(img, q, size):
 
 
 _CONTRAST_CACHE: dict = {}
+# the preview looks at both polarities at once, one thread each (extract_centreline): the cache
+# is shared, so one computes a contrast while the other waits for it
+_CONTRAST_LOCK = threading.Lock()
 
 
 def _contrast(rgb, window, prm):
@@ -456,16 +461,17 @@ def _contrast(rgb, window, prm):
     them). The last few are cached per image (both polarities use the same ones)."""
     q = max(2, int(round(window / 6.0)))
     key = (id(rgb), rgb.shape, q)
-    if key in _CONTRAST_CACHE:
-        return _CONTRAST_CACHE[key]
-    bg = block_median(rgb, q, 7)
-    lf = np.float32(prm.log_floor)
-    v = np.log(rgb + lf)
-    v -= np.log(bg + lf)
-    if len(_CONTRAST_CACHE) >= 4:
-        _CONTRAST_CACHE.pop(next(iter(_CONTRAST_CACHE)))
-    _CONTRAST_CACHE[key] = v
-    return v
+    with _CONTRAST_LOCK:
+        if key in _CONTRAST_CACHE:
+            return _CONTRAST_CACHE[key]
+        bg = block_median(rgb, q, 7)
+        lf = np.float32(prm.log_floor)
+        v = np.log(rgb + lf)
+        v -= np.log(bg + lf)
+        if len(_CONTRAST_CACHE) >= 4:
+            _CONTRAST_CACHE.pop(next(iter(_CONTRAST_CACHE)))
+        _CONTRAST_CACHE[key] = v
+        return v
 
 
 @dataclasses.dataclass
@@ -540,16 +546,22 @@ def _width_of(mask, skel, dt=None):
     return max(2.0 * float(np.median(vals)) - 1.0, 1.0)
 
 
-_CLOSE = {"size": 3}
+class _Close(threading.local):
+    """The highlight closing's width (px) of the extraction running in this thread."""
+
+    size = 3
+
+
+_CLOSE = _Close()
 
 
 def _fill_highlight(x):
-    """Grey closing across ~``_CLOSE['size']`` px: a specular highlight along a shiny filament
+    """Grey closing across ~``_CLOSE.size`` px: a specular highlight along a shiny filament
     (a narrow dip of its contrast, 1-3 px wide at 7 px) is filled, so the filament is one line
     and not two thin ones; strands further apart than that stay apart."""
     from scipy import ndimage as ndi
 
-    k = int(_CLOSE["size"])
+    k = int(_CLOSE.size)
     return ndi.grey_closing(x, size=(k, k)) if k >= 2 else x
 
 
@@ -589,7 +601,7 @@ def _one_scale(rgb, opacity, prm: ImageParams, polarity: str, *, width_hint=None
 
     h, w = rgb.shape[:2]
     # the highlight filter's width: 3 px at the first look, then ~0.4 filament widths (odd)
-    _CLOSE["size"] = prm.first_close_px if width_hint is None else max(3, 2 * int(round(prm.highlight_widths * width_hint / 2)) + 1)
+    _CLOSE.size = prm.first_close_px if width_hint is None else max(3, 2 * int(round(prm.highlight_widths * width_hint / 2)) + 1)
     if width_hint is None:
         # first look: a generic background window (1/25 of the frame) for a width estimate
         window = max(min(h, w) / 25.0, 8.0)
@@ -1229,9 +1241,24 @@ def _extract(image, *, params, filament, clamp, roi, prefer=None):
 
     def first_pass_any(rgb, opacity, f0, prm, pols):
         best, scored = None, []
-        for pol in pols:
-            res = _one_scale(rgb, opacity, prm, pol, clamp_w=None if clamp is None else to_work(clamp, f0, box[:2]),
-                             rough=True, prefer=prefer)
+        look = lambda pol: _one_scale(rgb, opacity, prm, pol,  # noqa: E731
+                                      clamp_w=None if clamp is None else to_work(clamp, f0, box[:2]),
+                                      rough=True, prefer=prefer)
+        if len(pols) > 1:
+            # both polarities at once on the machine's cores: the filters release the GIL, and
+            # each look is independent of the other (results taken in the order of pols)
+            from concurrent.futures import ThreadPoolExecutor
+
+            # the look's libraries imported here first, not by two threads at once
+            from skimage.filters import apply_hysteresis_threshold, sato, threshold_otsu  # noqa: F401
+            from skimage.measure import label  # noqa: F401
+            from skimage.morphology import remove_small_objects, skeletonize  # noqa: F401
+
+            with ThreadPoolExecutor(max_workers=len(pols)) as ex:
+                looks = list(ex.map(look, pols))
+        else:
+            looks = [look(pols[0])]
+        for pol, res in zip(pols, looks):
             if isinstance(res, tuple):
                 if best is None:
                     best = (pol, res)
