@@ -175,9 +175,13 @@ class ImageParams:
     # a line of 1-2 px is an edge, a pen stroke, a crack)
     min_width_px: float = 2.5
     # consistency: width within [1/width_ratio, width_ratio] x the median, contrast above
-    # contrast_ratio x the median (a cable end is ~2x wider; a shadow's contrast is lower)
+    # contrast_ratio x the median (a cable end is ~2x wider; a shadow's contrast is lower):
+    # the skeleton's contrast at the preview, the refined centre's after it (contrast_ratio_refined:
+    # measured on the hard benchmark's photos, pieces on the filament read >= 0.56 x the median
+    # there, shadow rims along the clamp block and grain lines up to 0.48)
     width_ratio: float = 1.6
     contrast_ratio: float = 0.4
+    contrast_ratio_refined: float = 0.5
     # the edge of a wide object: the photo's colour step across a piece, side_widths w each
     # side, over its contrast above side_step_ratio (measured: the frame's dark border in
     # hard10 2.0; filament pieces <= 0.3 on a plain wall and up to 0.96 with a light
@@ -494,6 +498,7 @@ class _Scale:
     sides: list | None = None  # per piece, _side_step
     solid: list | None = None  # per piece, the share of it that is unbroken before the closing
     by_shadow: bool = False  # the light polarity, chosen over its own cast shadow (_casts_shadow)
+    rough: bool = False  # the preview's look: contrasts on the skeleton, not on refined centres
 
 
 def _linear(v, polarity, colour=None, along=None):
@@ -820,6 +825,11 @@ def _one_scale(rgb, opacity, prm: ImageParams, polarity: str, *, width_hint=None
             # once more from the refined pixel: a skeleton pixel off the centre by one leaves
             # the far edge outside the window
             sub_rc = _refine(np.round(sub_rc).astype(int), lin_ref, r + 1.0, level)
+            # the piece's contrast where the filament is, at its refined centre: the skeleton
+            # of a filament merged with its cast shadow runs between the two (a blue tube's
+            # vertical stretch beside its shadow under a side lamp read 0.7 on the skeleton,
+            # 2.1 at its centre, against 2.6 along the rest of it)
+            pc = float(np.median(ndi.map_coordinates(f, sub_rc.T, order=1, mode="nearest")))
         pieces.append(np.stack([sub_rc[:, 1], sub_rc[:, 0]], axis=1))
         widths.append(pw)
         contrasts.append(pc)
@@ -828,7 +838,7 @@ def _one_scale(rgb, opacity, prm: ImageParams, polarity: str, *, width_hint=None
     sides = [_side_step(logrgb, p, wid2, prm) for p in pieces]
     return _Scale(feature=f, linear=lin, mask=mask, skeleton=skel, width=wid2, contrast=c, pieces=pieces, widths=widths,
                   contrasts=contrasts, sleeve_blob=sleeve_blob, u=u, score=score, colour=colour, sides=sides,
-                  solid=solid)
+                  solid=solid, rough=rough)
 
 
 def _normals(p, smooth=1):
@@ -975,7 +985,7 @@ def _select(sc: _Scale, prm: ImageParams, shape, clamp_w, factor):
             reason = f"width {widths[i] * factor:.1f} px, thinner than a filament ({prm.min_width_px:g} px)"
         elif not (wmed / prm.width_ratio <= widths[i] <= wmed * prm.width_ratio):
             reason = f"width {widths[i]:.1f} px against {wmed:.1f}"
-        elif contrasts[i] < prm.contrast_ratio * cmed:
+        elif contrasts[i] < (prm.contrast_ratio if sc.rough else prm.contrast_ratio_refined) * cmed:
             reason = f"contrast {contrasts[i]:.2f} against {cmed:.2f}"
         elif sc.sides is not None and sc.sides[i] > prm.side_step_ratio * contrasts[i]:
             reason = _WIDE_EDGE
