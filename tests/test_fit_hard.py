@@ -122,6 +122,26 @@ def test_square_camera_is_not_taken_for_a_perspective(tmp_path):
 
 
 @pytest.mark.slow
+def test_shadow_merged_with_the_filament_is_kept(tmp_path):
+    """A 24 Mpx photo of a blue tube on a white wall, its shadow 3 mm (1.7 widths) to the left
+    (the held-out set of seed base 13000, shift 17): along the vertical arc from the clamp the
+    mask is the tube and its shadow merged, and the skeleton runs between the two. Read there,
+    the arc's contrast was 0.27 x the rest's and it was rejected; the clamp then went to the
+    loop's highest end ('fits no equilibrium'). At the refined centre it reads 0.8 x: the arc is
+    kept, the clamp found, alpha fitted (measured -0.002 %). At 15 Mpx the old reading passed."""
+    spec = next(s for s in hard_set(13000, 17) if s.name == "fresh-24mpx-n2-a120-p0")
+    _, meta = render_photo(spec, tmp_path / spec.name)
+    out = tmp_path / "fit"
+    proc = subprocess.run(
+        [str(Path(sys.executable).parent / "drod"), "fit", str(tmp_path / meta["photo"]),
+         *meta["flags"], "--out", str(out), "--quiet"], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    fit = json.loads((out / "fit.json").read_text())
+    assert abs(fit["alpha"] - meta["alpha"]) <= 0.01 * meta["alpha"], fit["alpha"]  # issue 18's 1 %
+    assert fit["stable_piece"] == meta["stable_piece"]
+
+
+@pytest.mark.slow
 def test_fit_hard_intervals_cover_at_the_done_when_rate():
     """Issue 18's Done-when: the 95 % interval covers the truth in >= 90 % of the photos. A
     95 % interval misses one photo in twenty by design, so the rate is asserted over the

@@ -36,7 +36,9 @@ the factor). Steps (scipy.ndimage and scikit-image throughout):
    does not pull it). That contrast is the filament's coverage along its own colour (a yellow
    tube is darker than terracotta in its shaded half, lighter in its lit half, of one hue);
 6. **consistency**: pieces whose width or contrast differ from the length-weighted median of all
-   pieces (a cable end, pen strokes, wood grain, a shadow) are rejected, as are those running
+   pieces (a cable end, pen strokes, wood grain, a shadow) are rejected, the contrast read at
+   each piece's refined centre (the skeleton of a filament merged with its shadow runs between
+   the two), as are those running
    along the frame's edge and those with a colour step across them (the edge of a wide object:
    the frame's dark border, a board);
 7. **chain from the clamp**: the clamp is ``clamp`` (given), else the end nearest the sleeve,
