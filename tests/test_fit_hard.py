@@ -121,6 +121,32 @@ def test_square_camera_is_not_taken_for_a_perspective(tmp_path):
     assert fit["stable_piece"] == meta["stable_piece"]
 
 
+# two photos of a held-out set (seed base 17000, shift 23) that failed there, each fixed after:
+# a camera pitched by 2 % whose final fit (with the perspective) ran into the end of the computed
+# branch (504.0 for 520: exit 0, -3.1 %) while the search's best (486.7) sat below it, so the
+# branch was never extended; a blue tube whose cast shadow 3 mm away left a strip of white wall
+# between the two that read as a light filament with the tube for its shadow ('too little
+# filament': the shadow test of the polarity choice now asks a shadow to be the wider line)
+HELD = ["fresh22-n2.5-a520-p1-pitch"]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", HELD)
+def test_fit_held_out_photo(name, tmp_path):
+    spec = next(s for s in hard_set(17000, 23) if s.name == name)
+    _, meta = render_photo(spec, tmp_path / name)
+    out = tmp_path / "fit"
+    proc = subprocess.run(
+        [str(Path(sys.executable).parent / "drod"), "fit", str(tmp_path / meta["photo"]),
+         *meta["flags"], "--out", str(out), "--quiet"], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    fit = json.loads((out / "fit.json").read_text())
+    # issue 18's Done-when: 1 % in alpha, 2 % with camera pitch (measured -0.24 % and -0.04 %)
+    tol = 0.02 if meta["pitch"] else 0.01
+    assert abs(fit["alpha"] - meta["alpha"]) <= tol * meta["alpha"], fit["alpha"]
+    assert fit["stable_piece"] == meta["stable_piece"]
+
+
 @pytest.mark.slow
 def test_shadow_merged_with_the_filament_is_kept(tmp_path):
     """A 24 Mpx photo of a blue tube on a white wall, its shadow 3 mm (1.7 widths) to the left

@@ -678,15 +678,32 @@ def _fit_centreline(centreline, n, *, k_px_per_length, params, branch, log, unce
     k0 = k_px_per_length if k_px_per_length is not None else max(centreline.path_length, span)
     box = _clamp_box(clamp_px, centreline, prm)
 
-    branch, best, pieces, models_by_piece, problems = _search(n, branch, p_up, k0, k_px_per_length, prm, say,
-                                                              box)
-    final = _final_fit(n, best, models_by_piece[best.piece], problems[best.piece], p_up, k0, k_px_per_length,
-                       prm, say, box, width_px=centreline.diameter_px)
-    prob, x, used, cost, n_used, placement = (final[k] for k in ("prob", "x", "used", "cost", "n_used",
-                                                                   "placement"))
-    prob, x, cost, systematic = _perspective(prob, x, cost, lambda r, n_par: (
-        float(r @ r) / max(n_used - n_par, 1) * autocorr_tau(r, seg[used], prm.max_lag)), prm, say,
-        centre_px=principal_px)
+    while True:
+        branch, best, pieces, models_by_piece, problems = _search(n, branch, p_up, k0, k_px_per_length, prm,
+                                                                  say, box)
+        final = _final_fit(n, best, models_by_piece[best.piece], problems[best.piece], p_up, k0,
+                           k_px_per_length, prm, say, box, width_px=centreline.diameter_px)
+        prob, x, used, cost, n_used, placement = (final[k] for k in ("prob", "x", "used", "cost", "n_used",
+                                                                       "placement"))
+        prob, x, cost, systematic = _perspective(prob, x, cost, lambda r, n_par: (
+            float(r @ r) / max(n_used - n_par, 1) * autocorr_tau(r, seg[used], prm.max_lag)), prm, say,
+            centre_px=principal_px)
+        # the search's best sat below the branch's computed end, but the final fit (its inliers, a
+        # camera's perspective) may run into it: the end of the computed branch is no optimum,
+        # so the branch is extended and everything fitted again (held-out fresh22, a pitched
+        # camera: the plain fit at 486.7, the perspective's at the branch's end 504.0, truth 520)
+        top = branch.stable_pieces[-1]
+        if (best.piece == top.index and top.upper_fold is None and branch.alpha_max < prm.alpha_cap
+                and float(x[0]) >= (1 - prm.edge_fraction) * top.alpha_max):
+            from drod.reference import compute_branch
+
+            a_max = min(2.0 * branch.alpha_max, prm.alpha_cap)
+            say(f"the final fit reached the branch's end (alpha = {float(x[0]):.6g}): the branch extended to {a_max:g}")
+            branch = cached_branch(n, a_max, compute_branch)
+            if not branch.success:
+                raise FitFailed("reference_failed", f"reference continuation failed for n = {n:g}: {branch.message}")
+            continue
+        break
     # residuals in data order along the centreline (for the autocorrelation)
     r_used, _, s_used, mdl = prob.evaluate(x)
     sigma2 = cost / max(n_used - x.size, 1)
