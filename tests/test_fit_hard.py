@@ -127,7 +127,7 @@ def test_square_camera_is_not_taken_for_a_perspective(tmp_path):
 # branch was never extended; a blue tube whose cast shadow 3 mm away left a strip of white wall
 # between the two that read as a light filament with the tube for its shadow ('too little
 # filament': the shadow test of the polarity choice now asks a shadow to be the wider line)
-HELD = ["fresh22-n2.5-a520-p1-pitch"]
+HELD = ["fresh22-n2.5-a520-p1-pitch", "fresh21-n2.5-a520-p1-clutter"]
 
 
 @pytest.mark.slow

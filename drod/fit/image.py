@@ -152,7 +152,12 @@ class ImageParams:
     # chain's widths beside it (a 3 mm offset of a 1.75 mm filament is 1.7 widths; its
     # highlight and a sharpening halo are within half a width) along half of it, their offsets
     # in one direction (mean unit offset >= 0.8), and the light chain scores at least 0.2 of the
-    # dark one's length x contrast
+    # dark one's length x contrast; and the dark line is at least shadow_width_ratio times as
+    # wide as the light one (a shadow is wider and softer than its filament: measured 5-7 at the
+    # preview for the white tubes beside their shadows, dev08, hard09 and a held-out one; the
+    # strip of wall between a blue tube and its shadow 3 mm away read as a light line 3.0 px
+    # wide beside the tube's 1.8, held-out fresh21, and took the polarity)
+    shadow_width_ratio: float = 1.0
     shadow_min_widths: float = 0.6
     shadow_max_widths: float = 4.0
     shadow_fraction: float = 0.5
@@ -1108,9 +1113,12 @@ def _casts_shadow(light: _Scale, dark: _Scale, prm: ImageParams) -> bool:
     line). A dark filament has no light twin offset in one direction (its highlight lies on it,
     a sharpening halo within a width). The dark pieces must lie between shadow_min_widths and
     shadow_max_widths widths (the wider polarity's) from ``shadow_fraction`` of the light chain, with unit
-    offsets whose mean has length >= shadow_coherence."""
+    offsets whose mean has length >= shadow_coherence, and be at least shadow_width_ratio times as
+    wide."""
     from scipy.spatial import cKDTree
 
+    if dark.width < prm.shadow_width_ratio * light.width:
+        return False  # a shadow is wider than its filament
     _, pts = _best_chain(light, prm)
     if pts is None or not dark.pieces or len(pts) < 10:
         return False
