@@ -1,5 +1,5 @@
-"""Slow test of `drod fit` on ten photos of the hard benchmark and two of its development set
-(issue 18, item 6).
+"""Slow test of `drod fit` on ten photos of the hard benchmark, two of its development set and
+four of held-out sets that failed there until a fix of their own (issue 18, item 6).
 
 The photos are rendered here by ``tests/photoreal`` (the independent renderer: a shaded 3D tube,
 its cast shadow, textured / coloured backgrounds, clutter, camera pitch, blur, JPEG) from the
@@ -59,15 +59,23 @@ BAND = {"hard34-n4-a30-p0-gradient"}
 COVERS: dict = {}
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("name", CASES + MUST_FIT)
-def test_fit_hard_photo(name, tmp_path):
-    spec = next(s for s in hard_set() + dev_set() if s.name == name)
-    _, meta = render_photo(spec, tmp_path / name)
+def _render_and_fit(spec, tmp_path):
+    """``spec`` rendered by the independent renderer into tmp_path, then fitted by `drod fit`
+    in a fresh process with the photo's own flags: (CompletedProcess, the photo's metadata, the
+    fit's output folder)."""
+    _, meta = render_photo(spec, tmp_path / spec.name)
     out = tmp_path / "fit"
     proc = subprocess.run(
         [str(Path(sys.executable).parent / "drod"), "fit", str(tmp_path / meta["photo"]),
          *meta["flags"], "--out", str(out), "--quiet"], capture_output=True, text=True)
+    return proc, meta, out
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", CASES + MUST_FIT)
+def test_fit_hard_photo(name, tmp_path):
+    spec = next(s for s in hard_set() + dev_set() if s.name == name)
+    proc, meta, out = _render_and_fit(spec, tmp_path)
     if proc.returncode == 0:
         fit = json.loads((out / "fit.json").read_text())
         truth = meta["alpha"]
@@ -105,11 +113,7 @@ def test_square_camera_is_not_taken_for_a_perspective(tmp_path):
     3 % at the frame's edge, and moved alpha from 593.1 to 579.1 (truth 590: -1.85 %, exit 0).
     The block jackknife (the third test) must refuse it: the plain fit is kept."""
     spec = next(s for s in hard_set(9000, 11) if s.name == "fresh14-n2-a590-p1-board-weak")
-    _, meta = render_photo(spec, tmp_path / spec.name)
-    out = tmp_path / "fit"
-    proc = subprocess.run(
-        [str(Path(sys.executable).parent / "drod"), "fit", str(tmp_path / meta["photo"]),
-         *meta["flags"], "--out", str(out), "--quiet"], capture_output=True, text=True)
+    proc, meta, out = _render_and_fit(spec, tmp_path)
     assert proc.returncode == 0, proc.stderr[-2000:]
     fit = json.loads((out / "fit.json").read_text())
     sysr = fit["systematic_residual"]
@@ -121,49 +125,33 @@ def test_square_camera_is_not_taken_for_a_perspective(tmp_path):
     assert fit["stable_piece"] == meta["stable_piece"]
 
 
-# two photos of a held-out set (seed base 17000, shift 23) that failed there, each fixed after:
-# a camera pitched by 2 % whose final fit (with the perspective) ran into the end of the computed
-# branch (504.0 for 520: exit 0, -3.1 %) while the search's best (486.7) sat below it, so the
-# branch was never extended; a blue tube whose cast shadow 3 mm away left a strip of white wall
-# between the two that read as a light filament with the tube for its shadow ('too little
-# filament': the shadow test of the polarity choice now asks a shadow to be the wider line)
-HELD = ["fresh22-n2.5-a520-p1-pitch", "fresh21-n2.5-a520-p1-clutter"]
+# photos of held-out sets that failed there, each fixed after (results/fit/hard-held*.md):
+# - a 24 Mpx photo of a blue tube on a white wall, its shadow 3 mm (1.7 widths) to the left
+#   (seed base 13000, shift 17): along the vertical arc from the clamp the mask is the tube and
+#   its shadow merged, and the skeleton runs between the two. Read there, the arc's contrast was
+#   0.27 x the rest's and it was rejected; the clamp then went to the loop's highest end ('fits
+#   no equilibrium'). At the refined centre it reads 0.8 x: the arc is kept, the clamp found,
+#   alpha fitted (measured -0.002 %). At 15 Mpx the old reading passed, so it is rendered at 24.
+# - a camera pitched by 2 % (seed base 17000, shift 23) whose final fit (with the perspective)
+#   ran into the end of the computed branch (504.0 for 520: exit 0, -3.1 %) while the search's
+#   best (486.7) sat below it, so the branch was never extended (measured -0.24 %);
+# - a blue tube whose cast shadow 3 mm away left a strip of white wall between the two that read
+#   as a light filament with the tube for its shadow ('too little filament': the shadow test of
+#   the polarity choice now asks a shadow to be the wider line; measured -0.04 %)
+HELD = [(13000, 17, "fresh-24mpx-n2-a120-p0"), (17000, 23, "fresh22-n2.5-a520-p1-pitch"),
+        (17000, 23, "fresh21-n2.5-a520-p1-clutter")]
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name", HELD)
-def test_fit_held_out_photo(name, tmp_path):
-    spec = next(s for s in hard_set(17000, 23) if s.name == name)
-    _, meta = render_photo(spec, tmp_path / name)
-    out = tmp_path / "fit"
-    proc = subprocess.run(
-        [str(Path(sys.executable).parent / "drod"), "fit", str(tmp_path / meta["photo"]),
-         *meta["flags"], "--out", str(out), "--quiet"], capture_output=True, text=True)
+@pytest.mark.parametrize("seed_base, shift, name", HELD)
+def test_fit_held_out_photo(seed_base, shift, name, tmp_path):
+    spec = next(s for s in hard_set(seed_base, shift) if s.name == name)
+    proc, meta, out = _render_and_fit(spec, tmp_path)
     assert proc.returncode == 0, proc.stderr[-2000:]
     fit = json.loads((out / "fit.json").read_text())
-    # issue 18's Done-when: 1 % in alpha, 2 % with camera pitch (measured -0.24 % and -0.04 %)
+    # issue 18's Done-when: 1 % in alpha, 2 % with camera pitch
     tol = 0.02 if meta["pitch"] else 0.01
     assert abs(fit["alpha"] - meta["alpha"]) <= tol * meta["alpha"], fit["alpha"]
-    assert fit["stable_piece"] == meta["stable_piece"]
-
-
-@pytest.mark.slow
-def test_shadow_merged_with_the_filament_is_kept(tmp_path):
-    """A 24 Mpx photo of a blue tube on a white wall, its shadow 3 mm (1.7 widths) to the left
-    (the held-out set of seed base 13000, shift 17): along the vertical arc from the clamp the
-    mask is the tube and its shadow merged, and the skeleton runs between the two. Read there,
-    the arc's contrast was 0.27 x the rest's and it was rejected; the clamp then went to the
-    loop's highest end ('fits no equilibrium'). At the refined centre it reads 0.8 x: the arc is
-    kept, the clamp found, alpha fitted (measured -0.002 %). At 15 Mpx the old reading passed."""
-    spec = next(s for s in hard_set(13000, 17) if s.name == "fresh-24mpx-n2-a120-p0")
-    _, meta = render_photo(spec, tmp_path / spec.name)
-    out = tmp_path / "fit"
-    proc = subprocess.run(
-        [str(Path(sys.executable).parent / "drod"), "fit", str(tmp_path / meta["photo"]),
-         *meta["flags"], "--out", str(out), "--quiet"], capture_output=True, text=True)
-    assert proc.returncode == 0, proc.stderr[-2000:]
-    fit = json.loads((out / "fit.json").read_text())
-    assert abs(fit["alpha"] - meta["alpha"]) <= 0.01 * meta["alpha"], fit["alpha"]  # issue 18's 1 %
     assert fit["stable_piece"] == meta["stable_piece"]
 
 
