@@ -1261,9 +1261,10 @@ def _extract(image, *, params, filament, clamp, roi, prefer=None):
 
     def first_pass_any(rgb, opacity, f0, prm, pols):
         best, scored = None, []
-        look = lambda pol: _one_scale(rgb, opacity, prm, pol,  # noqa: E731
-                                      clamp_w=None if clamp is None else to_work(clamp, f0, box[:2]),
-                                      rough=True, prefer=prefer)
+        def look(pol):
+            return _one_scale(rgb, opacity, prm, pol, clamp_w=None if clamp is None else to_work(clamp, f0, box[:2]),
+                              rough=True, prefer=prefer)
+
         if len(pols) > 1:
             # both polarities at once on the machine's cores: the filters release the GIL, and
             # each look is independent of the other (results taken in the order of pols)
