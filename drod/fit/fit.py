@@ -678,9 +678,10 @@ def _fit_centreline(centreline, n, *, k_px_per_length, params, branch, log, unce
     k0 = k_px_per_length if k_px_per_length is not None else max(centreline.path_length, span)
     box = _clamp_box(clamp_px, centreline, prm)
 
+    alpha_window = None  # the search's first window, unless a final fit ran into its end
     while True:
         branch, best, pieces, models_by_piece, problems = _search(n, branch, p_up, k0, k_px_per_length, prm,
-                                                                  say, box)
+                                                                  say, box, alpha_max=alpha_window)
         final = _final_fit(n, best, models_by_piece[best.piece], problems[best.piece], p_up, k0,
                            k_px_per_length, prm, say, box, width_px=centreline.diameter_px)
         prob, x, used, cost, n_used, placement = (final[k] for k in ("prob", "x", "used", "cost", "n_used",
@@ -692,16 +693,11 @@ def _fit_centreline(centreline, n, *, k_px_per_length, params, branch, log, unce
         # camera's perspective) may run into it: the end of the computed branch is no optimum,
         # so the branch is extended and everything fitted again (held-out fresh22, a pitched
         # camera: the plain fit at 486.7, the perspective's at the branch's end 504.0, truth 520)
-        top = branch.stable_pieces[-1]
-        if (best.piece == top.index and top.upper_fold is None and branch.alpha_max < prm.alpha_cap
-                and float(x[0]) >= (1 - prm.edge_fraction) * top.alpha_max):
-            from drod.reference import compute_branch
-
-            a_max = min(2.0 * branch.alpha_max, prm.alpha_cap)
-            say(f"the final fit reached the branch's end (alpha = {float(x[0]):.6g}): the branch extended to {a_max:g}")
-            branch = cached_branch(n, a_max, compute_branch)
-            if not branch.success:
-                raise FitFailed("reference_failed", f"reference continuation failed for n = {n:g}: {branch.message}")
+        if _at_branch_top(branch, best.piece, float(x[0]), prm) and branch.alpha_max < prm.alpha_cap:
+            alpha_window = min(2.0 * branch.alpha_max, prm.alpha_cap)
+            say(f"the final fit reached the branch's end (alpha = {float(x[0]):.6g}): the branch extended to "
+                f"{alpha_window:g}")
+            branch = None
             continue
         break
     # residuals in data order along the centreline (for the autocorrelation)
@@ -963,15 +959,22 @@ def neighbour_n(centreline: Centreline, result: FitResult, *, k_px_per_length: f
                           better_n=None if best is None else best.n, message=msg)
 
 
-def _search(n, branch, p_up, k0, k_fixed, prm, say, box=None):
+def _at_branch_top(branch, piece, alpha, prm) -> bool:
+    """A fit at ``alpha`` on ``piece`` sits at the computed branch's end, not at a fold: within
+    edge_fraction of the top piece's upper end when that piece has no upper fold."""
+    top = branch.stable_pieces[-1]
+    return piece == top.index and top.upper_fold is None and alpha >= (1 - prm.edge_fraction) * top.alpha_max
+
+
+def _search(n, branch, p_up, k0, k_fixed, prm, say, box=None, alpha_max=None):
     """Every stable piece searched on a branch that reaches past the best fit (doubling
     alpha_max while the best fit sits at its top): (branch, best PieceFit, pieces, models by
-    piece, the all-points problem by piece)."""
+    piece, the all-points problem by piece). ``alpha_max``: the first window (None: ``branch``'s,
+    else max(alpha_floor, 1.25 default_alpha_max(n)))."""
     from drod.reference import compute_branch, default_alpha_max
 
-    alpha_max = max(prm.alpha_floor, 1.25 * default_alpha_max(n))
-    if branch is not None:
-        alpha_max = branch.alpha_max
+    if alpha_max is None:
+        alpha_max = branch.alpha_max if branch is not None else max(prm.alpha_floor, 1.25 * default_alpha_max(n))
     while True:
         if branch is None or branch.alpha_max < alpha_max:
             say(f"reference branch n = {n:g} up to alpha = {alpha_max:g}")
@@ -979,9 +982,7 @@ def _search(n, branch, p_up, k0, k_fixed, prm, say, box=None):
             if not branch.success:
                 raise FitFailed("reference_failed", f"reference continuation failed for n = {n:g}: {branch.message}")
         best, pieces, models_by_piece, problems = _fit_on_branch(branch, p_up, k0, k_fixed, prm, say, box)
-        top = branch.stable_pieces[-1]
-        at_top = (best.piece == top.index and top.upper_fold is None
-                  and best.alpha >= (1 - prm.edge_fraction) * top.alpha_max)
+        at_top = _at_branch_top(branch, best.piece, best.alpha, prm)
         if at_top and alpha_max < prm.alpha_cap:
             alpha_max = min(2.0 * alpha_max, prm.alpha_cap)
             branch = None
