@@ -51,8 +51,12 @@ MUST_FIT = ["hard08-n2-a80-p0-board-weak", "hard36-n4-a459-p0-wood", "hard37-n4-
 # wall whose shadow outscored it (dev08: the shadow and a cable fitted, refused, until the
 # shadow test of the polarity choice)
 MUST_FIT += ["dev01-seed-sidelamp", "dev08-wide-white-cable"]
+# four white turns touching on a wood grain under a side lamp (n = 4 at alpha = 30): the dark
+# polarity (grain and shadows) won and 'too little filament' was found, until the coil search
+# of drod.fit.coil (measured +0.10 %)
+MUST_FIT += ["hard33-n4-a30-p0-sidelamp-all"]
 # fitted on the band itself (fit.json's alpha_source)
-BAND = {"hard34-n4-a30-p0-gradient"}
+BAND = {"hard34-n4-a30-p0-gradient", "hard33-n4-a30-p0-sidelamp-all"}
 
 
 # name -> whether the 95 % interval of its successful fit held the truth
@@ -138,8 +142,11 @@ def test_square_camera_is_not_taken_for_a_perspective(tmp_path):
 # - a blue tube whose cast shadow 3 mm away left a strip of white wall between the two that read
 #   as a light filament with the tube for its shadow ('too little filament': the shadow test of
 #   the polarity choice now asks a shadow to be the wider line; measured -0.04 %)
+# - four yellow turns touching on a beige wall (n = 4 at alpha = 30, seed base 17000, shift 23):
+#   the dark lines between the strands were taken for the filament, the clamp for a gap, and
+#   the point fit refused (best 50.2 for 30) until the coil search (measured -0.25 %, band)
 HELD = [(13000, 17, "fresh-24mpx-n2-a120-p0"), (17000, 23, "fresh22-n2.5-a520-p1-pitch"),
-        (17000, 23, "fresh21-n2.5-a520-p1-clutter")]
+        (17000, 23, "fresh21-n2.5-a520-p1-clutter"), (17000, 23, "fresh34-n4-a30-p0-painted-weak")]
 
 
 @pytest.mark.slow
@@ -153,6 +160,8 @@ def test_fit_held_out_photo(seed_base, shift, name, tmp_path):
     tol = 0.02 if meta["pitch"] else 0.01
     assert abs(fit["alpha"] - meta["alpha"]) <= tol * meta["alpha"], fit["alpha"]
     assert fit["stable_piece"] == meta["stable_piece"]
+    if meta["n"] == 4 and meta["alpha"] == 30:  # the coil: its band fit, started by the search
+        assert (fit["alpha_source"], fit["band_start"]) == ("band", "coil search"), fit["band_start"]
 
 
 @pytest.mark.slow

@@ -154,11 +154,11 @@ def run(args) -> int:
         centreline = extracted.centreline
         say(f"{src.name}: {extracted.message}" + (", sleeve found" if extracted.sleeve_px is not None else "")
             + f"; wrote {out}/extraction.png ({extraction_s:.1f} s)")
-    if centreline_out is not None:
+    if centreline_out is not None and centreline is not None:
         _write_centreline(centreline_out, centreline)
 
     k_fixed = length_mm / mm_per_px if (length_mm is not None and mm_per_px is not None) else None
-    band, crowd = None, None
+    band, crowd, band_start = None, None, None
     try:
         if extracted is None:
             res = fit_centreline(centreline, n, k_px_per_length=k_fixed, log=say, clamp_px=clamp)
@@ -167,7 +167,8 @@ def run(args) -> int:
 
             width = diameter_mm / mm_per_px if (diameter_mm is not None and mm_per_px is not None) else None
             pf = fit_photo(image, extracted, n, k_px_per_length=k_fixed, width_px=width, clamp_px=clamp, log=say)
-            res, band, crowd = pf.result, pf.band, pf.touching
+            res, band, crowd, band_start = pf.result, pf.band, pf.touching, pf.start
+            centreline = res.centreline  # the coil search's (drod.fit.photofit.fit_coil) where it took over
     except RuntimeError as exc:  # the reference did not converge: a solver failure, not bad input
         import sys
 
@@ -176,6 +177,8 @@ def run(args) -> int:
     except ValueError as exc:  # fits no equilibrium: point a photo's user at what was extracted
         if extracted is None:
             raise
+        if not extracted.success:  # the extraction's own failure (the coil search found nothing either)
+            raise ValueError(f"{extracted.message} (see {out / 'extraction.png'})") from None
         hint = getattr(exc, "hint", None)
         raise ValueError(f"{exc} (the extraction is in {out / 'extraction.png'}" + (f"; {hint}" if hint else "")
                          + ")") from None
@@ -236,6 +239,9 @@ def run(args) -> int:
     data["touching_fraction"] = crowd
     data["band_fit"] = band.to_json() if band is not None else None
     data["alpha_source"] = "band" if band is not None else "centreline"
+    # where the band fit started: the centreline's fit, or the coil search (its refusal, or the
+    # extraction's failure, taken over: drod.fit.coil)
+    data["band_start"] = band_start
     neighbours = None
     if k_fixed is None:  # with the scale fitted a wrong n still finds a plausible alpha
         from drod.fit import neighbour_n
@@ -279,8 +285,9 @@ def run(args) -> int:
     elif neighbours is not None:
         say(f"  {neighbours.message}")
     if band is not None:
+        start = "on the centreline" if band_start == "centreline" else "found by the coil search"
         print(f"  turns lie against one another along {100 * crowd:.0f} % of the model: alpha is the band fit's "
-              f"(from {band.alpha_start:.5g} on the centreline); rms is the centreline's misfit to it")
+              f"(from {band.alpha_start:.5g} {start}); rms is the centreline's misfit to it")
     if res.status != "fitted":
         print(f"  {res.status}: {res.message}")
     # --- end fitdriver
@@ -317,8 +324,9 @@ def _csv_centreline(centreline, *, clamp, roi):
 
 def _extract_photo(src: Path, out: Path, *, filament, clamp, roi, say):
     """Read and extract the photo; extraction.png is written whatever the outcome. Returns
-    (image, ExtractedCentreline); ValueError (one line naming extraction.png) on failure, or
-    naming the extra to install when an image library is missing."""
+    (image, ExtractedCentreline), successful or not (a failed one may still be fitted by the coil
+    search: drod.fit.photofit.fit_photo); ValueError naming the extra to install when an image
+    library is missing."""
     try:
         # the extra's libraries up front: a missing one is said before any work, whatever the photo
         import PIL  # noqa: F401
@@ -341,6 +349,4 @@ def _extract_photo(src: Path, out: Path, *, filament, clamp, roi, say):
 
     out.mkdir(parents=True, exist_ok=True)
     plots.extraction_figure(extracted, out / "extraction.png", image=image)
-    if not extracted.success:
-        raise ValueError(f"{extracted.message} (see {out / 'extraction.png'})")
     return image, extracted

@@ -3,7 +3,9 @@
 After :func:`drod.fit.image.extract_centreline`: the coverage check (with the scale given, a
 centreline covering too little of the filament's length is refused), the point fit
 (:func:`drod.fit.fit_centreline`, its perspective about the photo's centre), and, where the fitted
-model's turns lie against one another, the band fit (:mod:`drod.fit.band`) in its place.
+model's turns lie against one another, the band fit (:mod:`drod.fit.band`) in its place. Where
+the extraction fails or the centreline's fit is refused and the scale is given, the coil search
+(:mod:`drod.fit.coil`: touching turns found in the photo itself) is tried before the refusal stands.
 """
 
 from __future__ import annotations
@@ -42,14 +44,38 @@ class PhotoFit:
     result: object
     band: object = None
     touching: float | None = None
+    # where the band fit started: "centreline" (the point fit's) or "coil search"; None without one
+    start: str | None = None
 
 
 def fit_photo(image, extracted, n, *, k_px_per_length=None, width_px=None, clamp_px=None, log=None) -> PhotoFit:
-    """Fit the photo ``image`` (read_photo's array) from its successful ``extracted``
-    (ExtractedCentreline). ``k_px_per_length`` the fixed scale (px per L) or None, ``width_px``
-    the filament's width in px when known (diameter / scale; else the extraction's is used),
-    ``clamp_px`` the user's clamp pixel or None. Raises :class:`PhotoFitRefused` (a ValueError)
-    for a refusal of the photo, FitRefused / FitFailed as :func:`drod.fit.fit_centreline` does."""
+    """Fit the photo ``image`` (read_photo's array) from its ``extracted`` (ExtractedCentreline).
+    ``k_px_per_length`` the fixed scale (px per L) or None, ``width_px`` the filament's width in
+    px when known (diameter / scale; else the extraction's is used), ``clamp_px`` the user's
+    clamp pixel or None. Where the extraction failed, or its centreline's fit is refused, and the
+    scale is given, the coil search (:func:`fit_coil`) is tried before the refusal stands.
+    Raises :class:`PhotoFitRefused` (a ValueError) for a refusal of the photo (the extraction's
+    own message where it failed), FitRefused / FitFailed as :func:`drod.fit.fit_centreline` does."""
+    from drod.fit import FitRefused
+
+    kw = dict(k_px_per_length=k_px_per_length, width_px=width_px, clamp_px=clamp_px, log=log)
+    if not extracted.success:
+        pf = fit_coil(image, extracted, n, **kw) if k_px_per_length is not None else None
+        if pf is None:
+            raise PhotoFitRefused(extracted.message)
+        return pf
+    try:
+        return _fit_centreline_photo(image, extracted, n, **kw)
+    except (PhotoFitRefused, FitRefused):
+        pf = fit_coil(image, extracted, n, **kw) if k_px_per_length is not None else None
+        if pf is None:
+            raise
+        return pf
+
+
+def _fit_centreline_photo(image, extracted, n, *, k_px_per_length, width_px, clamp_px, log) -> PhotoFit:
+    """:func:`fit_photo` from the extracted centreline: the coverage check, the point fit and,
+    where the model's turns touch, the band fit started from it."""
     from drod.fit import FitRefused, fit_centreline
 
     say = log if log is not None else (lambda msg: None)
@@ -77,7 +103,7 @@ def fit_photo(image, extracted, n, *, k_px_per_length=None, width_px=None, clamp
         res, band, touching = _band_if_touching(res, image, extracted, n, k_px_per_length, w0, say)
     if short is not None and band is None:
         raise short
-    return PhotoFit(res, band, touching)
+    return PhotoFit(res, band, touching, "centreline" if band is not None else None)
 
 
 def _band_if_touching(res, image, extracted, n, k, w0, say):
@@ -104,17 +130,73 @@ def _band_if_touching(res, image, extracted, n, k, w0, say):
     if not band.ok:
         raise PhotoFitRefused(f"turns lie against one another along {100 * crowd:.0f} % of the model, where the "
                               f"centreline found is not the filament's, and {band.message}")
-    # every centreline point's misfit to the band's model (for centreline.csv and the figures)
+    res = _with_band(res, band)
+    say(f"  {band.message}")
+    return res, band, crowd
+
+
+def _with_band(res, band):
+    """The FitResult ``res`` with the BandFit ``band``'s alpha, placement and interval, every
+    centreline point's misfit measured to the band's model (for centreline.csv and the figures)."""
     pl, mdl = band.placement, band.model
     q = pl.to_model(np.asarray(res.centreline.points, float))
     f, _, u, sf = mdl.project(q)
     r = pl.k * np.einsum("ij,ij->i", u, q - f)
     used = np.abs(r) <= 0.5 * band.width_px
     rms = float(np.sqrt(np.mean(r[used] ** 2))) if np.any(used) else float("nan")
-    res = dataclasses.replace(res, alpha=band.alpha, alpha_interval=band.alpha_interval,
-                              interval_at_fold=(False, False), profile_interval=band.alpha_interval,
-                              jackknife_sd=band.jackknife_sd, placement=pl, solution=mdl.sol, residual_px=r,
-                              used=used, s_foot=sf, rms_px=rms, status="fitted", message=band.message,
-                              interval_profile=(np.array([band.alpha]), np.array([rms])), systematic=None)
+    return dataclasses.replace(res, alpha=band.alpha, alpha_interval=band.alpha_interval,
+                               interval_at_fold=(False, False), profile_interval=band.alpha_interval,
+                               jackknife_sd=band.jackknife_sd, piece=band.piece, placement=pl, solution=mdl.sol,
+                               residual_px=r, used=used, s_foot=sf, rms_px=rms, status="fitted",
+                               message=band.message, interval_profile=(np.array([band.alpha]), np.array([rms])),
+                               systematic=None)
+
+
+def fit_coil(image, extracted, n, *, k_px_per_length, width_px=None, clamp_px=None, log=None) -> PhotoFit | None:
+    """The coil search (:mod:`drod.fit.coil`) for a photo whose extraction or centreline fit was
+    refused: the PhotoFit of its band fit where the search finds a model whose turns lie against
+    one another along at least ``BandParams.crowd_fraction`` of it, on the filament and with a
+    narrow interval; else None (the refusal stands). ``extracted`` (ExtractedCentreline,
+    successful or not) gives the sleeve and the points reported in centreline.csv; the scale
+    ``k_px_per_length`` is required."""
+    import time
+
+    from drod.fit.band import BandParams, crowding
+    from drod.fit.coil import coil_search, search_window
+    from drod.fit.fit import Centreline, FitResult
+
+    say = log if log is not None else (lambda msg: None)
+    t0 = time.perf_counter()
+    w0 = width_px if width_px is not None else extracted.diameter_px
+    if k_px_per_length is None or w0 is None or not (w0 > 0) or not math.isfinite(w0):
+        return None
+    centreline = extracted.centreline
+    if centreline is None:
+        pieces = extracted.kept or extracted.rejected
+        if not pieces:
+            return None
+        centreline = Centreline(np.vstack([p.points for p in pieces]),
+                                np.concatenate([np.full(len(p.points), i) for i, p in enumerate(pieces)]), w0)
+    say("the centreline's fit was refused: searching the photo for a coil whose turns lie against one another")
+    band = coil_search(image, n, k_px_per_length, w0, sleeve_px=extracted.sleeve_px, clamp_px=clamp_px, say=say)
+    if band is None:
+        return None
+    bp = BandParams()
+    crowd = crowding(band.placement, band.model.m, w0, sleeve_px=extracted.sleeve_px, shape=image.shape[:2], prm=bp)
+    if crowd < bp.crowd_fraction:
+        say(f"coil search: its model's turns touch along only {100 * crowd:.0f} % of it: not a coil, not used")
+        return None
+    nan = math.nan
+    base = FitResult(n=float(n), alpha=band.alpha, alpha_interval=band.alpha_interval, interval_at_fold=(False, False),
+                     profile_interval=band.alpha_interval, jackknife_sd=band.jackknife_sd, piece=band.piece,
+                     placement=band.placement, solution=band.model.sol, centreline=centreline,
+                     residual_px=np.zeros(len(centreline.points)), used=np.ones(len(centreline.points), bool),
+                     s_foot=np.zeros(len(centreline.points)), rms_px=nan, sigma_px=nan, tau=nan, pieces=[],
+                     profile={}, interval_profile=(np.array([band.alpha]), np.array([nan])),
+                     profile_threshold_rms_px=nan, alpha_search_max=search_window(n),
+                     scale_given=True, wall_s=nan, message=band.message,
+                     clamp_given=tuple(clamp_px) if clamp_px is not None else None)
+    res = _with_band(base, band)
+    res = dataclasses.replace(res, wall_s=time.perf_counter() - t0)
     say(f"  {band.message}")
-    return res, band, crowd
+    return PhotoFit(res, band, crowd, "coil search")

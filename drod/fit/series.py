@@ -203,11 +203,9 @@ def _fit_photo(photo: SeriesPhoto, log):
                          "pip install 'drod[fit]'") from None
     image = read_photo(photo.path)
     ext = extract_centreline(image)
-    if not ext.success:
-        raise ValueError(ext.message)
     width = photo.diameter_mm / photo.mm_per_px if photo.mm_per_px is not None else None
     pf = fit_photo(image, ext, photo.n, k_px_per_length=k, width_px=width, log=say)
-    return pf.result, ext.centreline, "band" if pf.band is not None else "centreline"
+    return pf.result, pf.result.centreline, "band" if pf.band is not None else "centreline"
 
 
 def _fit_one(photo: SeriesPhoto, log) -> dict:

@@ -1,0 +1,177 @@
+"""A coil whose turns lie on one another, found without a centreline: render, correlate, refit.
+
+Where the turns of a low-alpha state touch or lie on one another (n = 3 at alpha = 10: three
+nearly equal circles; n = 4 at alpha = 30: four side by side), the extraction's skeleton runs
+along rims, gaps and shadows: it may find too little line, the wrong polarity (the dark gaps
+between light strands), or a clamp on the wrong strand, and the point fit that starts from it
+fails. The band fit (:mod:`drod.fit.band`) needs only a start near the truth. This module finds
+that start from the photo itself, with the scale known:
+
+1. the photo's contrast against its local background along a colour direction u, p = r . u
+   (r = F / B - 1 per channel, B a median over ``background_widths`` filament widths), at a
+   reduced scale where the filament is ~``search_width_px`` wide; u is tried light (+grey),
+   dark (-grey) and along the extraction's own colour;
+2. for each stable piece of n and a grid of alpha, the model's tube (width from the diameter
+   and scale), mirrored or not, is rasterised and correlated with p over every translation (one
+   FFT each): the least-squares gain of a tube of constant coverage on p is
+   (sum over the tube of p)^2 / |tube|, so the score is that sum / sqrt |tube| (the matched
+   filter of a binary template);
+3. the best few (piece, alpha, mirror, clamp) are refitted by :func:`drod.fit.band.band_refit`
+   (alpha, rotation, clamp, width, edge, coverage); the refit with the smallest misfit whose
+   model lies on the filament and whose interval is narrow wins.
+
+Only for photos whose model's turns lie against one another (the caller checks the winner's
+crowding): elsewhere the centreline's fit is the better tool and its refusal stands.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+__all__ = ["CoilParams", "coil_search", "search_window"]
+
+
+@dataclasses.dataclass(frozen=True)
+class CoilParams:
+    # the correlation search's filament width (px at its reduced scale): the tube's rim is
+    # resolved and the FFTs stay small (a 650 x 490 photo with an 11 px filament: 1/3)
+    search_width_px: float = 3.5
+    # the reduced photo is at most this many pixels (a 50 Mpx phone photo of a coil)
+    max_search_pixels: int = 400_000
+    # alphas per stable piece (geometric in alpha, from the piece's lowest alpha or 0.5)
+    alphas: int = 16
+    # candidates handed to the band fit, best score first, until one is ok: on the 16 coil photos
+    # of four renders (n = 3 at 10, n = 4 at 30) every fit that passed was the first's, and the
+    # next three never passed where it failed (each refit costs 1-7 s)
+    refits: int = 1
+    # the models searched: those whose turns touch along at least this share of their length
+    # (the photo fit hands a model to the band fit from BandParams.crowd_fraction = 0.6)
+    min_crowding: float = 0.5
+    # the lowest alpha searched (the rest shape's neighbourhood: every piece 0 starts at 0)
+    alpha_min: float = 0.5
+
+
+def _template(points, width):
+    """Binary tube (h, w) of ``width`` around the polyline ``points`` (S, 2) (x, y px of the
+    reduced photo, y down), and the template's origin (x, y) in those pixels."""
+    from scipy import ndimage as ndi
+
+    seg = np.hypot(*np.diff(points, axis=0).T)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    dense = np.stack([np.interp(np.arange(0.0, s[-1], 0.5), s, points[:, i]) for i in (0, 1)], axis=1)
+    pad = int(math.ceil(width)) + 2
+    lo = np.floor(dense.min(axis=0)).astype(int) - pad
+    hi = np.ceil(dense.max(axis=0)).astype(int) + pad
+    shape = (hi[1] - lo[1] + 1, hi[0] - lo[0] + 1)
+    line = np.ones(shape, bool)
+    ij = np.round(dense - lo).astype(int)
+    line[ij[:, 1], ij[:, 0]] = False
+    return ndi.distance_transform_edt(line) <= 0.5 * width, lo
+
+
+def search_window(n) -> float:
+    """The alpha_max of the branch searched: the point fit's first window (drod.fit.fit._search)."""
+    from drod.fit.fit import FitParams
+    from drod.reference import default_alpha_max
+
+    return max(FitParams().alpha_floor, 1.25 * default_alpha_max(float(n)))
+
+
+def coil_search(image, n, k, width_px, *, sleeve_px=None, clamp_px=None, colours=(), prm: CoilParams | None = None,
+                say=None):
+    """The band fit (drod.fit.band.BandFit, ok) of the photo ``image`` (read_photo's array)
+    started from the best correlations of the model's tube with the photo (see the module's
+    docstring), with ``k`` px per L and the filament ``width_px`` wide; None when no refit is
+    ok. ``clamp_px`` (x, y), the user's clamp: every candidate's clamp is held within two widths
+    of it. ``colours``: more colour directions (RGB) to try than light and dark grey."""
+    from scipy import fft as sfft
+
+    from drod.fit.band import BandParams, band_refit, crowding, piece_models
+    from drod.fit.fit import Placement, cached_branch
+    from drod.fit.image import block_median
+    from drod.fit.photo import to_float
+    from drod.reference import compute_branch
+
+    prm = prm if prm is not None else CoilParams()
+    say = say if say is not None else (lambda msg: None)
+    bp = BandParams()
+    h, w = image.shape[:2]
+    f = max(1, int(math.floor(width_px / prm.search_width_px)), int(math.ceil(math.sqrt(h * w / prm.max_search_pixels))))
+    small, _ = to_float(image, factor=f)
+    hh, ww = small.shape[:2]
+    wid = width_px / f
+    # the contrast against the local background, as the band fit computes it (band._coverage)
+    bg = block_median(small, max(2, int(round(bp.background_widths * wid / 6.0))), 7)
+    lf = np.float32(1.0 / 64.0)
+    r = (small + lf) / (bg + lf) - 1.0
+    del bg, small
+    if sleeve_px is not None:
+        x0, y0, x1, y1 = (v / f for v in sleeve_px)
+        r[max(0, int(y0)):int(math.ceil(y1)) + 1, max(0, int(x0)):int(math.ceil(x1)) + 1] = 0.0
+    dirs = [np.ones(3) / math.sqrt(3.0), -np.ones(3) / math.sqrt(3.0)]
+    dirs += [np.asarray(c, float) / np.linalg.norm(c) for c in colours if np.linalg.norm(c) > 0]
+    branch = cached_branch(float(n), search_window(n), compute_branch)
+    if not branch.success:
+        say(f"coil search: the reference branch failed ({branch.message})")
+        return None
+    # the templates: the models whose turns lie against one another (crowding as the photo fit
+    # measures it, on the model placed anywhere: the search is for them only)
+    temps = []
+    for ip in range(len(branch.stable_pieces)):
+        models = piece_models(branch, ip)
+        lo = max(models.lo, prm.alpha_min)
+        alphas = np.geomspace(lo, models.hi, prm.alphas) if models.hi > lo else [models.hi]
+        for a in alphas:
+            mdl = models.get(float(a))
+            if mdl is None:
+                continue
+            for sigma in (1, -1):
+                pl0 = Placement(phi=0.0, c_up=(0.0, 0.0), k=float(k), sigma=sigma, clamp_first=True)
+                if sigma == 1 and crowding(pl0, mdl.m, width_px, prm=bp) < prm.min_crowding:
+                    break
+                pts = (pl0.to_image(mdl.m) + 0.5) / f - 0.5
+                T, org = _template(pts, wid)
+                temps.append((ip, float(a), sigma, T, org))
+    if not temps:
+        say("coil search: no stable state of this n has turns lying against one another")
+        return None
+    fh = sfft.next_fast_len(hh + max(t[3].shape[0] for t in temps))
+    fw = sfft.next_fast_len(ww + max(t[3].shape[1] for t in temps), real=True)
+    P = [sfft.rfft2(np.clip(r @ u.astype(np.float32), -0.5, None), s=(fh, fw), workers=2) for u in dirs]
+    del r
+    near = None
+    if clamp_px is not None:
+        near = 2.0 * width_px
+    cands = []
+    for ip, a, sigma, T, org in temps:
+        TF = sfft.rfft2(T[::-1, ::-1].astype(np.float32), s=(fh, fw), workers=2)
+        norm = 1.0 / math.sqrt(float(T.sum()))
+        for PF in P:
+            corr = sfft.irfft2(PF * TF, s=(fh, fw), workers=2)[:hh + T.shape[0] - 1, :ww + T.shape[1] - 1]
+            # corr[i, j]: the template's pixel (x, y) on the reduced photo's (x, y) + t, t = (j, i) -
+            # (template's size - 1), the model's clamp then at full-resolution f (t - org)
+            if near is not None:
+                jj = np.arange(corr.shape[1]) - (T.shape[1] - 1) - org[0]
+                ii = np.arange(corr.shape[0]) - (T.shape[0] - 1) - org[1]
+                far = (np.abs(f * jj - clamp_px[0])[None, :] > near) | (np.abs(f * ii - clamp_px[1])[:, None] > near)
+                corr[far] = -np.inf
+            i, j = np.unravel_index(int(np.argmax(corr)), corr.shape)
+            t = np.array([j - (T.shape[1] - 1), i - (T.shape[0] - 1)], float)
+            cands.append((float(corr[i, j]) * norm, ip, a, sigma, tuple(f * (t - org))))
+    cands.sort(key=lambda c: -c[0])
+    box = ((clamp_px[0], -clamp_px[1]), near) if clamp_px is not None else None
+    # in order of score, the first refit that is ok (the refits of the best few converge to the
+    # same state, each a few seconds: hard34, fresh34 of two held-out sets)
+    for score, ip, a, sigma, (cx, cy) in cands[:prm.refits]:
+        models = piece_models(branch, ip)
+        pl = Placement(phi=0.0, c_up=(cx, -cy), k=float(k), sigma=sigma, clamp_first=True)
+        bf = band_refit(image, models, a, pl, k, width_px, points_px=pl.to_image(models.get(a).m),
+                        sleeve_px=sleeve_px, clamp_box=box, prm=bp)
+        say(f"coil search: piece {ip}, alpha {a:.4g}, {'mirrored, ' if sigma < 0 else ''}clamp "
+            f"({cx:.0f}, {cy:.0f}), score {score:.3g}: {bf.message}")
+        if bf.ok:
+            return bf
+    return None

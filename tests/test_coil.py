@@ -1,0 +1,59 @@
+"""drod.fit.coil: the coil search on the independent renderer's photos (tests/photoreal), not on
+drod's own drawings. Whole `drod fit` runs through it are in tests/test_fit_hard.py (hard33,
+held-out fresh34)."""
+
+import math
+import sys
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # photoreal lives beside the tests
+
+from photoreal.cases import hard_set  # noqa: E402
+from photoreal.photo import render_photo  # noqa: E402
+
+pytest.importorskip("skimage")
+
+
+def _photo(name, tmp_path, seed_base=1000, shift=0):
+    from drod.fit.photo import read_photo
+
+    spec = next(s for s in hard_set(seed_base, shift) if s.name == name)
+    _, meta = render_photo(spec, tmp_path / spec.name)
+    k = meta["length_mm"] / meta["mm_per_px"]
+    return read_photo(tmp_path / meta["photo"]), meta, k, meta["diameter_mm"] / meta["mm_per_px"]
+
+
+@pytest.mark.slow
+def test_coil_search_finds_touching_turns(tmp_path):
+    """Four turns touching side by side (n = 4 at alpha = 30, a red tube on a green wall: the
+    extraction found no sleeve and took its clamp on the wrong strand). The search alone, with
+    no centreline, must find the state: piece 0, alpha within 1 % (measured -0.48 %), its
+    interval holding the truth, the clamp within two widths of the rendered one (measured 1.3
+    px for 12 px)."""
+    from drod.fit.coil import coil_search
+
+    image, meta, k, w = _photo("fresh33-n4-a30-p0-painted", tmp_path, 17000, 23)
+    bf = coil_search(image, meta["n"], k, w)
+    assert bf is not None and bf.ok
+    assert bf.piece == meta["stable_piece"]
+    assert abs(bf.alpha - meta["alpha"]) <= 0.01 * meta["alpha"], bf.alpha
+    lo, hi = bf.alpha_interval
+    assert lo <= meta["alpha"] <= hi, bf.alpha_interval
+    cx, cy = bf.placement.clamp_px
+    assert math.hypot(cx - meta["clamp_px"][0], cy - meta["clamp_px"][1]) <= 2 * w, (cx, cy, meta["clamp_px"])
+
+
+@pytest.mark.slow
+def test_coil_search_does_not_take_over_a_hanging_filament(tmp_path):
+    """A filament hanging in one loop (n = 2 at alpha = 168, clutter in the frame) is no coil:
+    whatever the search's best coil and its band fit, fit_coil returns None (its model's turns
+    do not lie against one another, or it is not on the filament), so a refusal of such a photo
+    stands."""
+    from drod.fit.image import extract_centreline
+    from drod.fit.photofit import fit_coil
+
+    image, meta, k, w = _photo("hard10-n2-a168-p0-clutter", tmp_path)
+    ext = extract_centreline(image)
+    assert fit_coil(image, ext, meta["n"], k_px_per_length=k, width_px=w) is None
