@@ -57,3 +57,18 @@ def test_coil_search_does_not_take_over_a_hanging_filament(tmp_path):
     image, meta, k, w = _photo("hard10-n2-a168-p0-clutter", tmp_path)
     ext = extract_centreline(image)
     assert fit_coil(image, ext, meta["n"], k_px_per_length=k, width_px=w) is None
+
+
+@pytest.mark.slow
+def test_coil_search_refuses_a_start_off_the_filament(tmp_path):
+    """A black tube hanging on a dark board (n = 2 at alpha = 260, a held-out photo: seed base
+    21000, shift 29), whose extraction found no line: the search's best crowded model lies across
+    the filament, not along it (measured: on the photo's line along 20 % of it), so no band fit is
+    started from it (one that wandered towards the hanging shape over ever more pixels, for
+    26 s, before failing)."""
+    from drod.fit.coil import coil_search
+
+    image, meta, k, w = _photo("fresh13-n2-a260-p1-board-weak", tmp_path, 21000, 29)
+    said = []
+    assert coil_search(image, meta["n"], k, w, say=said.append) is None
+    assert any("no coil" in m for m in said) and not any("band fit" in m for m in said), said

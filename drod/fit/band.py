@@ -187,13 +187,14 @@ def refit_result(image, result, n, k, width_px, **kw) -> BandFit:
 
 
 def band_refit(image, models, alpha0, placement, k, width_px, *, points_px, sleeve_px=None, clamp_box=None,
-               prm: BandParams | None = None, say=None) -> BandFit:
+               alpha_range=None, prm: BandParams | None = None, say=None) -> BandFit:
     """The band fit on the photo ``image`` (read_photo's array; see the module's docstring) of
     the piece whose PieceModels are ``models``, from ``alpha0`` and ``placement`` (scale fixed at
     ``k`` px per L). ``width_px`` the tube's width to start from, ``points_px`` the extracted
     centreline (the filament's colour is measured there), ``sleeve_px`` the sleeve's box (its pixels are left out),
-    ``clamp_box`` ((x, y) y-up, half width) the clamp is held in, or None. Never raises on a
-    failed fit: ``ok`` False and ``message`` say why."""
+    ``clamp_box`` ((x, y) y-up, half width) the clamp is held in, or None; ``alpha_range`` (lo,
+    hi) alpha is held in, within the piece's (None: the piece's). Never raises on a failed fit:
+    ``ok`` False and ``message`` say why."""
     from scipy import ndimage as ndi
     from scipy.optimize import least_squares
     from scipy.special import ndtr
@@ -237,8 +238,10 @@ def band_refit(image, models, alpha0, placement, k, width_px, *, points_px, slee
     # x = [alpha, phi, cx, cy, w, e, A]
     x = np.array([alpha0, pl.phi, pl.c_up[0], pl.c_up[1], w0, max(0.35 * f, 0.7), 1.0])
     rot = math.radians(fprm.max_rotation_deg)
-    lo = [models.lo, -rot, -np.inf, -np.inf, 0.3 * w0, 0.2, 0.2]
-    hi = [models.hi, rot, np.inf, np.inf, 3.0 * w0, 3.0 * w0, 3.0]
+    a_lo, a_hi = (models.lo, models.hi) if alpha_range is None else \
+        (max(models.lo, float(alpha_range[0])), min(models.hi, float(alpha_range[1])))
+    lo = [a_lo, -rot, -np.inf, -np.inf, 0.3 * w0, 0.2, 0.2]
+    hi = [a_hi, rot, np.inf, np.inf, 3.0 * w0, 3.0 * w0, 3.0]
     if clamp_box is not None:
         (bx, by), half = clamp_box
         lo[2:4], hi[2:4] = [bx - half, by - half], [bx + half, by + half]
@@ -302,7 +305,9 @@ def band_refit(image, models, alpha0, placement, k, width_px, *, points_px, slee
     alpha, phi, cx, cy, wd, e, amp = (float(v) for v in x)
     span = hi[0] - lo[0]
     if not (lo[0] + 1e-6 * span < alpha < hi[0] - 1e-6 * span):
-        return BandFit(False, f"the band fit runs into the end of piece {ipiece} (alpha = {alpha:.4g})",
+        return BandFit(False, f"the band fit runs into the end of piece {ipiece}"
+                              + ("" if alpha_range is None else " or of the alpha range searched")
+                              + f" (alpha = {alpha:.4g})",
                        alpha_start=alpha0, factor=f)
     if not (lo[4] * (1 + 1e-6) < wd < hi[4] * (1 - 1e-6)):
         return BandFit(False, f"the band fit's tube width ({wd:.3g} px) runs into its bound", alpha_start=alpha0,

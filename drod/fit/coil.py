@@ -52,6 +52,8 @@ class CoilParams:
     min_crowding: float = 0.5
     # the lowest alpha searched (the rest shape's neighbourhood: every piece 0 starts at 0)
     alpha_min: float = 0.5
+    # the best start's share of the model on the photo's line (see coil_search)
+    min_start_support: float = 0.5
 
 
 def _template(points, width):
@@ -88,6 +90,7 @@ def coil_search(image, n, k, width_px, *, sleeve_px=None, clamp_px=None, colours
     ok. ``clamp_px`` (x, y), the user's clamp: every candidate's clamp is held within two widths
     of it. ``colours``: more colour directions (RGB) to try than light and dark grey."""
     from scipy import fft as sfft
+    from scipy import ndimage as ndi
 
     from drod.fit.band import BandParams, band_refit, crowding, piece_models
     from drod.fit.fit import Placement, cached_branch
@@ -119,20 +122,28 @@ def coil_search(image, n, k, width_px, *, sleeve_px=None, clamp_px=None, colours
         return None
     # the templates: the models whose turns lie against one another (crowding as the photo fit
     # measures it, on the model placed anywhere: the search is for them only)
-    temps = []
+    temps, ranges = [], {}
     for ip in range(len(branch.stable_pieces)):
         models = piece_models(branch, ip)
         lo = max(models.lo, prm.alpha_min)
-        alphas = np.geomspace(lo, models.hi, prm.alphas) if models.hi > lo else [models.hi]
-        for a in alphas:
+        alphas = np.geomspace(lo, models.hi, prm.alphas) if models.hi > lo else np.array([models.hi])
+        for ia, a in enumerate(alphas):
             mdl = models.get(float(a))
             if mdl is None:
                 continue
+            pl0 = Placement(phi=0.0, c_up=(0.0, 0.0), k=float(k), sigma=1, clamp_first=True)
+            if crowding(pl0, mdl.m, width_px, prm=bp) < prm.min_crowding:
+                continue
+            # the band fit started here stays among the crowded states: between the grid's
+            # neighbours of the crowded alphas (a start on a hanging filament would otherwise
+            # wander to its shape, over ever more pixels: 26 s on a held-out photo)
+            r0, r1 = ranges.get(ip, (math.inf, -math.inf))
+            below = float(alphas[ia - 1]) if ia > 0 else models.lo
+            above = float(alphas[ia + 1]) if ia + 1 < len(alphas) else models.hi
+            ranges[ip] = (min(r0, below), max(r1, above))
             for sigma in (1, -1):
-                pl0 = Placement(phi=0.0, c_up=(0.0, 0.0), k=float(k), sigma=sigma, clamp_first=True)
-                if sigma == 1 and crowding(pl0, mdl.m, width_px, prm=bp) < prm.min_crowding:
-                    break
-                pts = (pl0.to_image(mdl.m) + 0.5) / f - 0.5
+                pl = dataclasses.replace(pl0, sigma=sigma)
+                pts = (pl.to_image(mdl.m) + 0.5) / f - 0.5
                 T, org = _template(pts, wid)
                 temps.append((ip, float(a), sigma, T, org))
     if not temps:
@@ -140,7 +151,8 @@ def coil_search(image, n, k, width_px, *, sleeve_px=None, clamp_px=None, colours
         return None
     fh = sfft.next_fast_len(hh + max(t[3].shape[0] for t in temps))
     fw = sfft.next_fast_len(ww + max(t[3].shape[1] for t in temps), real=True)
-    P = [sfft.rfft2(np.clip(r @ u.astype(np.float32), -0.5, None), s=(fh, fw), workers=2) for u in dirs]
+    r_dirs = [r @ u.astype(np.float32) for u in dirs]
+    P = [sfft.rfft2(np.clip(pu, -0.5, None), s=(fh, fw), workers=2) for pu in r_dirs]
     del r
     near = None
     if clamp_px is not None:
@@ -148,8 +160,9 @@ def coil_search(image, n, k, width_px, *, sleeve_px=None, clamp_px=None, colours
     cands = []
     for ip, a, sigma, T, org in temps:
         TF = sfft.rfft2(T[::-1, ::-1].astype(np.float32), s=(fh, fw), workers=2)
-        norm = 1.0 / math.sqrt(float(T.sum()))
-        for PF in P:
+        area = float(T.sum())
+        norm = 1.0 / math.sqrt(area)
+        for iu, PF in enumerate(P):
             corr = sfft.irfft2(PF * TF, s=(fh, fw), workers=2)[:hh + T.shape[0] - 1, :ww + T.shape[1] - 1]
             # corr[i, j]: the template's pixel (x, y) on the reduced photo's (x, y) + t, t = (j, i) -
             # (template's size - 1), the model's clamp then at full-resolution f (t - org)
@@ -160,16 +173,28 @@ def coil_search(image, n, k, width_px, *, sleeve_px=None, clamp_px=None, colours
                 corr[far] = -np.inf
             i, j = np.unravel_index(int(np.argmax(corr)), corr.shape)
             t = np.array([j - (T.shape[1] - 1), i - (T.shape[0] - 1)], float)
-            cands.append((float(corr[i, j]) * norm, ip, a, sigma, tuple(f * (t - org))))
+            # the score, and the tube's mean contrast (the level its start is held to)
+            cands.append((float(corr[i, j]) * norm, ip, a, sigma, tuple(f * (t - org)), iu,
+                          float(corr[i, j]) / area))
     cands.sort(key=lambda c: -c[0])
     box = ((clamp_px[0], -clamp_px[1]), near) if clamp_px is not None else None
     # in order of score, the first refit that is ok (the refits of the best few converge to the
     # same state, each a few seconds: hard34, fresh34 of two held-out sets)
-    for score, ip, a, sigma, (cx, cy) in cands[:prm.refits]:
+    for score, ip, a, sigma, (cx, cy), iu, level in cands[:prm.refits]:
         models = piece_models(branch, ip)
         pl = Placement(phi=0.0, c_up=(cx, -cy), k=float(k), sigma=sigma, clamp_first=True)
+        # the start must lie on the filament: the contrast along the model's centreline above half
+        # the tube's mean along most of it (a touching coil's start: 0.63-0.94 on 16 photos; a
+        # crowded model laid across a hanging filament, a held-out n = 2 at 260: 0.20)
+        q = (pl.to_image(models.get(a).m) + 0.5) / f - 0.5
+        on = ndi.map_coordinates(r_dirs[iu], [q[:, 1], q[:, 0]], order=1, mode="constant", cval=0.0)
+        support = float(np.mean(on > 0.5 * level))
+        if support < prm.min_start_support:
+            say(f"coil search: piece {ip}, alpha {a:.4g}: its best start lies on the photo's line along only "
+                f"{100 * support:.0f} % of it: no coil")
+            continue
         bf = band_refit(image, models, a, pl, k, width_px, points_px=pl.to_image(models.get(a).m),
-                        sleeve_px=sleeve_px, clamp_box=box, prm=bp)
+                        sleeve_px=sleeve_px, clamp_box=box, alpha_range=ranges[ip], prm=bp)
         say(f"coil search: piece {ip}, alpha {a:.4g}, {'mirrored, ' if sigma < 0 else ''}clamp "
             f"({cx:.0f}, {cy:.0f}), score {score:.3g}: {bf.message}")
         if bf.ok:
