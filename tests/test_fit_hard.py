@@ -145,8 +145,13 @@ def test_square_camera_is_not_taken_for_a_perspective(tmp_path):
 # - four yellow turns touching on a beige wall (n = 4 at alpha = 30, seed base 17000, shift 23):
 #   the dark lines between the strands were taken for the filament, the clamp for a gap, and
 #   the point fit refused (best 50.2 for 30) until the coil search (measured -0.25 %, band)
+# - the same four turns under a 2 % camera pitch (seed base 21000, shift 29): 'too little
+#   filament'; the coil search's band fit then determined alpha to +-12 % only (no perspective
+#   in its tube), until the band fit freed the camera's perspective (measured -0.67 %, the
+#   camera's pitch +2.01 % for 2)
 HELD = [(13000, 17, "fresh-24mpx-n2-a120-p0"), (17000, 23, "fresh22-n2.5-a520-p1-pitch"),
-        (17000, 23, "fresh21-n2.5-a520-p1-clutter"), (17000, 23, "fresh34-n4-a30-p0-painted-weak")]
+        (17000, 23, "fresh21-n2.5-a520-p1-clutter"), (17000, 23, "fresh34-n4-a30-p0-painted-weak"),
+        (21000, 29, "fresh33-n4-a30-p0-pitch")]
 
 
 @pytest.mark.slow
@@ -162,6 +167,11 @@ def test_fit_held_out_photo(seed_base, shift, name, tmp_path):
     assert fit["stable_piece"] == meta["stable_piece"]
     if meta["n"] == 4 and meta["alpha"] == 30:  # the coil: its band fit, started by the search
         assert (fit["alpha_source"], fit["band_start"]) == ("band", "coil search"), fit["band_start"]
+        sysr = fit["systematic_residual"]
+        if meta["pitch"]:  # the camera's pitch at the frame's top, as for the point fit's (hard11, hard28)
+            assert sysr["perspective_fitted"] and abs(sysr["camera_pitch_percent"] - 100 * meta["pitch"]) < 0.15, sysr
+        else:
+            assert sysr is None, sysr
 
 
 @pytest.mark.slow

@@ -29,7 +29,7 @@ import math
 
 import numpy as np
 
-__all__ = ["BandParams", "BandFit", "crowding", "band_refit", "refit_result", "piece_models"]
+__all__ = ["BandParams", "BandFit", "crowding", "band_refit", "band_fit", "refit_result", "piece_models", "uncorrected"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -93,13 +93,19 @@ class BandFit:
     alpha_start: float = math.nan
     model: object = None  # the fitted drod.fit.problem.ModelCurve
     piece: int = -1
+    # (g_x, g_y) of the perspective (H) when one was fitted (band_refit's ``perspective``), else None
+    perspective_g: tuple | None = None
+    # ... and the camera's scale at the photo's top / right edge against its centre, - 1 (%)
+    camera_percent: tuple | None = None
 
     def to_json(self) -> dict:
         return {"ok": self.ok, "message": self.message, "alpha": self.alpha,
                 "alpha_interval": list(self.alpha_interval), "alpha_start": self.alpha_start,
                 "width_px": self.width_px, "edge_px": self.edge_px, "amplitude": self.amplitude,
                 "rms_coverage": self.rms, "pixels": self.pixels, "scale_factor": self.factor,
-                "support": self.support, "jackknife_sd": self.jackknife_sd}
+                "support": self.support, "jackknife_sd": self.jackknife_sd,
+                "perspective_g": list(self.perspective_g) if self.perspective_g is not None else None,
+                "camera_percent": list(self.camera_percent) if self.camera_percent is not None else None}
 
 
 def _visible(p, sleeve_px, shape, pad):
@@ -164,6 +170,26 @@ def _coverage(image, box, factor, width_px, prm: BandParams, points_px, log_floo
     return np.tensordot(r, (col / nn).astype(np.float32), axes=([2], [0])).astype(np.float64)
 
 
+def uncorrected(p_up, perspective, g):
+    """The inverse of drod.fit.problem.PlacementProblem.corrected: points ``p_up`` (N, 2) of
+    the corrected (square camera's) frame, y-up px, as the camera of ``perspective`` (centre, h
+    [, anchor]) with (g_x, g_y) = ``g`` saw them. (H) p' = c + d / (1 - g . d / h) has the
+    inverse d = d' / (1 + g . d' / h); (A) p'' = a + (p' - p'(a)) / s is undone first."""
+    (c0, c1), h = perspective[:2]
+    cc = np.array([c0, c1], float)
+    gv = np.asarray(g, float)
+    q = np.asarray(p_up, float)
+    if len(perspective) > 2:
+        a = np.asarray(perspective[2], float)
+        da = a - cc
+        dena = 1.0 - float(gv @ da) / h
+        pa = cc + da / dena
+        sc = 1.0 / dena + da[0] * gv[0] / (h * dena ** 2)
+        q = pa + sc * (q - a)
+    d1 = q - cc
+    return cc + d1 / (1.0 + (d1 @ gv) / h)[:, None]
+
+
 def piece_models(branch, piece_index):
     """drod.fit.problem.PieceModels of ``branch``'s stable piece ``piece_index``, as the point
     fit makes them."""
@@ -183,18 +209,47 @@ def refit_result(image, result, n, k, width_px, **kw) -> BandFit:
     branch = cached_branch(float(n), float(result.alpha_search_max), compute_branch)
     if not branch.success:
         return BandFit(False, f"the reference branch failed: {branch.message}", alpha_start=float(result.alpha))
-    return band_refit(image, piece_models(branch, result.piece), result.alpha, result.placement, k, width_px, **kw)
+    return band_fit(image, piece_models(branch, result.piece), result.alpha, result.placement, k, width_px, **kw)
+
+
+def band_fit(image, models, alpha0, placement, k, width_px, *, prm: BandParams | None = None, say=None,
+             **kw) -> BandFit:
+    """:func:`band_refit` (the keywords are its), and where its model lies on the filament but
+    alpha is determined only loosely (the interval test failed), once more with the camera's
+    perspective (H) free, about the photo's centre with the given scale held at the clamp, as the
+    point fit's perspective refit: (T) carries no perspective, and a pitched camera's misfit is
+    correlated along the filament (the block jackknife's +-12 % on n = 4 at alpha = 30 under a
+    2 % pitch, where the perspective's fit gives -0.5 / -0.7 % on two held-out photos)."""
+    prm = prm if prm is not None else BandParams()
+    say_ = say if say is not None else (lambda msg: None)
+    bf = band_refit(image, models, alpha0, placement, k, width_px, prm=prm, say=say, **kw)
+    if bf.ok or bf.placement is None or not math.isfinite(bf.alpha) or not bf.support >= prm.min_support:
+        return bf
+    h, w = image.shape[:2]
+    pm = bf.placement.to_image(bf.model.m)
+    persp = (((w - 1) / 2.0, -(h - 1) / 2.0), 0.5 * float(np.max(pm.max(axis=0) - pm.min(axis=0))),
+             tuple(bf.placement.c_up))
+    say_(f"{bf.message}: once more with the camera's perspective free")
+    kw["points_px"] = pm
+    bp = band_refit(image, models, bf.alpha, bf.placement, k, width_px, prm=prm, say=say, perspective=persp, **kw)
+    if not bp.ok:
+        say_(f"with the perspective: {bp.message}")
+        return bf
+    return bp
 
 
 def band_refit(image, models, alpha0, placement, k, width_px, *, points_px, sleeve_px=None, clamp_box=None,
-               alpha_range=None, prm: BandParams | None = None, say=None) -> BandFit:
+               alpha_range=None, perspective=None, prm: BandParams | None = None, say=None) -> BandFit:
     """The band fit on the photo ``image`` (read_photo's array; see the module's docstring) of
     the piece whose PieceModels are ``models``, from ``alpha0`` and ``placement`` (scale fixed at
     ``k`` px per L). ``width_px`` the tube's width to start from, ``points_px`` the extracted
     centreline (the filament's colour is measured there), ``sleeve_px`` the sleeve's box (its pixels are left out),
     ``clamp_box`` ((x, y) y-up, half width) the clamp is held in, or None; ``alpha_range`` (lo,
-    hi) alpha is held in, within the piece's (None: the piece's). Never raises on a failed fit:
-    ``ok`` False and ``message`` say why."""
+    hi) alpha is held in, within the piece's (None: the piece's); ``perspective`` (centre y-up
+    px, half extent px, anchor y-up px) frees the pitched camera's homography (H) of
+    drod.fit.problem.PlacementProblem about that centre, its scale held at the anchor (the
+    clamp), as the point fit's perspective refit does (None: a square camera). Never raises on
+    a failed fit: ``ok`` False and ``message`` say why."""
     from scipy import ndimage as ndi
     from scipy.optimize import least_squares
     from scipy.special import ndtr
@@ -235,22 +290,24 @@ def band_refit(image, models, alpha0, placement, k, width_px, *, points_px, slee
     keep_all = _visible(np.stack([px, py], axis=1), sleeve_px, (h, w), 0.5 * w0)
     allp = np.stack([px, -py], axis=1)
     sigma = pl.sigma
-    # x = [alpha, phi, cx, cy, w, e, A]
-    x = np.array([alpha0, pl.phi, pl.c_up[0], pl.c_up[1], w0, max(0.35 * f, 0.7), 1.0])
+    # x = [alpha, phi, cx, cy, (g_x, g_y,) w, e, A]: P geometric parameters, then the tube's
+    P = 4 if perspective is None else 6
+    gmax = fprm.max_perspective
+    x = np.array([alpha0, pl.phi, pl.c_up[0], pl.c_up[1]] + [0.0] * (P - 4) + [w0, max(0.35 * f, 0.7), 1.0])
     rot = math.radians(fprm.max_rotation_deg)
     a_lo, a_hi = (models.lo, models.hi) if alpha_range is None else \
         (max(models.lo, float(alpha_range[0])), min(models.hi, float(alpha_range[1])))
-    lo = [a_lo, -rot, -np.inf, -np.inf, 0.3 * w0, 0.2, 0.2]
-    hi = [a_hi, rot, np.inf, np.inf, 3.0 * w0, 3.0 * w0, 3.0]
+    lo = [a_lo, -rot, -np.inf, -np.inf] + [-gmax] * (P - 4) + [0.3 * w0, 0.2, 0.2]
+    hi = [a_hi, rot, np.inf, np.inf] + [gmax] * (P - 4) + [3.0 * w0, 3.0 * w0, 3.0]
     if clamp_box is not None:
         (bx, by), half = clamp_box
         lo[2:4], hi[2:4] = [bx - half, by - half], [bx + half, by + half]
     lo, hi = np.array(lo), np.array(hi)
 
     def region(x, margin):
-        prob = PlacementProblem(allp[keep_all], sigma, models=models, k_guess=k, k=k)
-        r, _, _, _ = prob.evaluate(x[:4])
-        sel = np.flatnonzero(keep_all)[np.abs(r) <= 0.5 * x[4] + margin * w0]
+        prob = PlacementProblem(allp[keep_all], sigma, models=models, k_guess=k, k=k, perspective=perspective)
+        r, _, _, _ = prob.evaluate(x[:P])
+        sel = np.flatnonzero(keep_all)[np.abs(r) <= 0.5 * x[P] + margin * w0]
         if sel.size > prm.max_pixels:
             sel = sel[:: int(math.ceil(sel.size / prm.max_pixels))]
         return sel
@@ -261,19 +318,19 @@ def band_refit(image, models, alpha0, placement, k, width_px, *, points_px, slee
         key = tuple(x)
         if state.get("key") == key:
             return state["val"]
-        r, J, sfoot, _ = sel_prob.evaluate(x[:4])
+        r, J, sfoot, _ = sel_prob.evaluate(x[:P])
         d = np.abs(r)
-        wd, e, amp = x[4], x[5], x[6]
+        wd, e, amp = x[P], x[P + 1], x[P + 2]
         z = (0.5 * wd - d) / e
         Phi = ndtr(z)
         phi = np.exp(-0.5 * z * z) / math.sqrt(2.0 * math.pi)
         res = amp * Phi - y
         g = amp * phi / e
-        jac = np.empty((d.size, 7))
-        jac[:, :4] = -(g * np.sign(r))[:, None] * J
-        jac[:, 4] = 0.5 * g
-        jac[:, 5] = -g * z
-        jac[:, 6] = Phi
+        jac = np.empty((d.size, P + 3))
+        jac[:, :P] = -(g * np.sign(r))[:, None] * J
+        jac[:, P] = 0.5 * g
+        jac[:, P + 1] = -g * z
+        jac[:, P + 2] = Phi
         state["key"], state["val"] = key, (res, jac, sfoot)
         return res, jac, sfoot
 
@@ -283,7 +340,7 @@ def band_refit(image, models, alpha0, placement, k, width_px, *, points_px, slee
             sel = region(x, prm.margin_widths if k_pass == 0 else prm.margin_widths_final)
             if sel.size < 50:
                 return BandFit(False, "too few pixels around the model", alpha_start=alpha0, factor=f)
-            sp = PlacementProblem(allp[sel], sigma, models=models, k_guess=k, k=k)
+            sp = PlacementProblem(allp[sel], sigma, models=models, k_guess=k, k=k, perspective=perspective)
             # clutter and highlights beyond the tube's own coverage range are not the tube
             y = np.clip(cv[sel], -0.5, 1.5)
             state.clear()
@@ -292,7 +349,7 @@ def band_refit(image, models, alpha0, placement, k, width_px, *, points_px, slee
                                 method="trf", max_nfev=prm.max_nfev)
             moved = abs(sol.x[0] - x[0]) / max(abs(x[0]), 1e-9)
             x = sol.x
-            say(f"band fit pass {k_pass + 1}: {sel.size} px at 1/{f}, alpha = {x[0]:.6g}, width {x[4]:.3g} px, "
+            say(f"band fit pass {k_pass + 1}: {sel.size} px at 1/{f}, alpha = {x[0]:.6g}, width {x[P]:.3g} px, "
                 f"edge {x[5]:.2g} px, rms {math.sqrt(2 * sol.cost / sel.size):.3g}")
             if k_pass > 0 and moved < 1e-5:
                 break
@@ -302,20 +359,25 @@ def band_refit(image, models, alpha0, placement, k, width_px, *, points_px, slee
         return BandFit(False, f"the band fit did not converge ({'' if sol is None else sol.message})",
                        alpha_start=alpha0, factor=f)
     res, jac, sfoot = evaluate(x, sp, y)
-    alpha, phi, cx, cy, wd, e, amp = (float(v) for v in x)
+    alpha, phi, cx, cy = (float(v) for v in x[:4])
+    g = (float(x[4]), float(x[5])) if P == 6 else None
+    wd, e, amp = (float(v) for v in x[P:])
     span = hi[0] - lo[0]
     if not (lo[0] + 1e-6 * span < alpha < hi[0] - 1e-6 * span):
         return BandFit(False, f"the band fit runs into the end of piece {ipiece}"
                               + ("" if alpha_range is None else " or of the alpha range searched")
                               + f" (alpha = {alpha:.4g})",
                        alpha_start=alpha0, factor=f)
-    if not (lo[4] * (1 + 1e-6) < wd < hi[4] * (1 - 1e-6)):
+    if not (lo[P] * (1 + 1e-6) < wd < hi[P] * (1 - 1e-6)):
         return BandFit(False, f"the band fit's tube width ({wd:.3g} px) runs into its bound", alpha_start=alpha0,
                        factor=f)
     placement = Placement(phi=phi, c_up=(cx, cy), k=float(k), sigma=sigma, clamp_first=pl.clamp_first)
     m_fit = models.get(alpha)
     # support: the model lies on the filament along its visible length
     pm = placement.to_image(m_fit.m)
+    if g is not None:  # the model as the pitched camera saw it
+        up = uncorrected(np.stack([pm[:, 0], -pm[:, 1]], axis=1), perspective, g)
+        pm = np.stack([up[:, 0], -up[:, 1]], axis=1)
     vis = _visible(pm, sleeve_px, (h, w), 0.5 * wd)
     qm = (pm - [x0, y0] + 0.5) / f - 0.5
     cm = ndi.map_coordinates(c, [qm[:, 1], qm[:, 0]], order=1, mode="constant", cval=0.0)
@@ -346,14 +408,21 @@ def band_refit(image, models, alpha0, placement, k, width_px, *, points_px, slee
     rms = math.sqrt(float(res @ res) / res.size)
     out = dict(alpha=alpha, alpha_interval=interval, placement=placement, solution=m_fit.sol, width_px=wd,
                edge_px=e, amplitude=amp, rms=rms, pixels=int(res.size), factor=f, support=support,
-               jackknife_sd=sd, alpha_start=alpha0, model=m_fit, piece=ipiece)
+               jackknife_sd=sd, alpha_start=alpha0, model=m_fit, piece=ipiece, perspective_g=g)
     if not math.isfinite(half) or half > prm.max_interval_fraction * alpha:
+        carries = "neither perspective nor shading" if g is None else "no shading"
         return BandFit(False, f"the band determines alpha only to +-{100 * half / alpha:.2g} % (the band fit, "
-                              f"which carries neither perspective nor shading, is trusted to "
+                              f"which carries {carries}, is trusted to "
                               f"+-{100 * prm.max_interval_fraction:g} %)", **out)
     if support < prm.min_support:
         return BandFit(False, f"the band fit's model lies on the filament along only {100 * support:.0f} % of its "
                               f"visible length (at least {100 * prm.min_support:.0f} % needed)", **out)
+    camera = ""
+    if g is not None:  # the camera's own pitch / yaw: its scale at the photo's top / right edge against the centre
+        (c0, c1), hp = perspective[:2]
+        cam = (-100 * g[1] * (-c1 + 0.5) / hp, -100 * g[0] * (c0 + 0.5) / hp)
+        out["camera_percent"] = cam
+        camera = f", the camera's perspective fitted (scale {cam[0]:+.2g} % / {cam[1]:+.2g} % at the photo's top / right edge)"
     return BandFit(True, f"band fit: alpha = {alpha:.6g} [{interval[0]:.5g}, {interval[1]:.5g}] from {res.size} px "
-                         f"(from {alpha0:.6g}), tube {wd:.3g} px wide", **out)
+                         f"(from {alpha0:.6g}), tube {wd:.3g} px wide{camera}", **out)
 

@@ -16,9 +16,10 @@ that start from the photo itself, with the scale known:
    FFT each): the least-squares gain of a tube of constant coverage on p is
    (sum over the tube of p)^2 / |tube|, so the score is that sum / sqrt |tube| (the matched
    filter of a binary template);
-3. the best few (piece, alpha, mirror, clamp) are refitted by :func:`drod.fit.band.band_refit`
-   (alpha, rotation, clamp, width, edge, coverage); the refit with the smallest misfit whose
-   model lies on the filament and whose interval is narrow wins.
+3. the best start (piece, alpha, mirror, clamp) is refitted by :func:`drod.fit.band.band_fit`
+   (alpha, rotation, clamp, width, edge, coverage, and the camera's perspective where the
+   square camera's fit determines alpha only loosely); it must lie on the filament and have a
+   narrow interval.
 
 Only for photos whose model's turns lie against one another (the caller checks the winner's
 crowding): elsewhere the centreline's fit is the better tool and its refusal stands.
@@ -92,7 +93,7 @@ def coil_search(image, n, k, width_px, *, sleeve_px=None, clamp_px=None, colours
     from scipy import fft as sfft
     from scipy import ndimage as ndi
 
-    from drod.fit.band import BandParams, band_refit, crowding, piece_models
+    from drod.fit.band import BandParams, band_fit, crowding, piece_models
     from drod.fit.fit import Placement, cached_branch
     from drod.fit.image import block_median
     from drod.fit.photo import to_float
@@ -193,8 +194,8 @@ def coil_search(image, n, k, width_px, *, sleeve_px=None, clamp_px=None, colours
             say(f"coil search: piece {ip}, alpha {a:.4g}: its best start lies on the photo's line along only "
                 f"{100 * support:.0f} % of it: no coil")
             continue
-        bf = band_refit(image, models, a, pl, k, width_px, points_px=pl.to_image(models.get(a).m),
-                        sleeve_px=sleeve_px, clamp_box=box, alpha_range=ranges[ip], prm=bp)
+        bf = band_fit(image, models, a, pl, k, width_px, points_px=pl.to_image(models.get(a).m),
+                      sleeve_px=sleeve_px, clamp_box=box, alpha_range=ranges[ip], prm=bp, say=say)
         say(f"coil search: piece {ip}, alpha {a:.4g}, {'mirrored, ' if sigma < 0 else ''}clamp "
             f"({cx:.0f}, {cy:.0f}), score {score:.3g}: {bf.message}")
         if bf.ok:

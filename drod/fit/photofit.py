@@ -149,7 +149,20 @@ def _with_band(res, band):
                                jackknife_sd=band.jackknife_sd, piece=band.piece, placement=pl, solution=mdl.sol,
                                residual_px=r, used=used, s_foot=sf, rms_px=rms, status="fitted",
                                message=band.message, interval_profile=(np.array([band.alpha]), np.array([rms])),
-                               systematic=None)
+                               systematic=_band_systematic(band))
+
+
+def _band_systematic(band):
+    """fit.json's systematic_residual of a band fit: None for a square camera's, else the
+    camera's perspective the band fit freed (drod.fit.band.band_fit), in the point fit's keys."""
+    if band.camera_percent is None:
+        return None
+    pitch, yaw = band.camera_percent
+    return {"perspective_fitted": True, "significant": True, "source": "band fit",
+            "camera_pitch_percent": pitch, "camera_yaw_percent": yaw,
+            "message": f"the band fit needed the camera's perspective (scale {pitch:+.2g} % / {yaw:+.2g} % at the "
+                       "photo's top / right edge against its centre) to determine alpha; re-take the photo with "
+                       "the camera square to the wall for a better one"}
 
 
 def fit_coil(image, extracted, n, *, k_px_per_length, width_px=None, clamp_px=None, log=None) -> PhotoFit | None:
