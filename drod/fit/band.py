@@ -235,7 +235,7 @@ def band_fit(image, models, alpha0, placement, k, width_px, *, prm: BandParams |
     if not bp.ok:
         say_(f"with the perspective: {bp.message}")
         return bf
-    return bp
+    return dataclasses.replace(bp, alpha_start=float(alpha0))  # where the search started, not the plain fit
 
 
 def band_refit(image, models, alpha0, placement, k, width_px, *, points_px, sleeve_px=None, clamp_box=None,
