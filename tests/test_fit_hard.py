@@ -151,7 +151,11 @@ def test_square_camera_is_not_taken_for_a_perspective(tmp_path):
 #   camera's pitch +2.01 % for 2)
 HELD = [(13000, 17, "fresh-24mpx-n2-a120-p0"), (17000, 23, "fresh22-n2.5-a520-p1-pitch"),
         (17000, 23, "fresh21-n2.5-a520-p1-clutter"), (17000, 23, "fresh34-n4-a30-p0-painted-weak"),
-        (21000, 29, "fresh33-n4-a30-p0-pitch")]
+        (21000, 29, "fresh33-n4-a30-p0-pitch"),
+        # a black tube on a dark board whose highlight (1 px at every scale) outscored its body:
+        # 'no light line' until the other polarity is taken when the chosen one is thinner than
+        # any filament at twice the preview's scale (measured +0.10 %)
+        (21000, 29, "fresh13-n2-a260-p1-board-weak")]
 
 
 @pytest.mark.slow

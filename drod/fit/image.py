@@ -1279,6 +1279,8 @@ def _extract(image, *, params, filament, clamp, roi, prefer=None):
                 looks = list(ex.map(look, pols))
         else:
             looks = [look(pols[0])]
+        looked.clear()
+        looked.update(zip(pols, looks))
         for pol, res in zip(pols, looks):
             if isinstance(res, tuple):
                 if best is None:
@@ -1339,6 +1341,7 @@ def _extract(image, *, params, filament, clamp, roi, prefer=None):
             return pol2, sc2, kept2, wd2
         return pol, sc, kept1, wd1
 
+    looked: dict = {}  # the last first_pass_any's looks, by polarity
     pol, sc = first_pass(rgb, opacity, f0)
     kept1, wd1 = preview_width(pol, sc, f0) if not isinstance(sc, tuple) else ([], 0.0)
     pol, sc, kept1, wd1 = split_retry(pol, sc, kept1, wd1, f0)
@@ -1352,6 +1355,19 @@ def _extract(image, *, params, filament, clamp, roi, prefer=None):
         keep = pol if (not isinstance(sc, tuple) and sc.by_shadow) else None  # as in split_retry
         pol, sc = first_pass(rgb, opacity, f0, only=keep)
         kept1, wd1 = preview_width(pol, sc, f0) if not isinstance(sc, tuple) else ([], 0.0)
+        other = looked.get("light" if pol == "dark" else "dark")
+        if (filament == "auto" and not isinstance(sc, tuple) and wd1 * f0 < prm.min_width_px
+                and other is not None and not isinstance(other, tuple)):
+            # at twice the scale the chosen lines are still thinner than any filament the fit
+            # accepts (min_width_px at full resolution: every piece would be rejected): a black
+            # tube's highlight on a dark board outscored its body (a held-out photo: 1 px at
+            # every scale, 'no light line'); the other polarity's look, if its line is wide enough
+            saved = list(unconnected)
+            kept_o, wd_o = preview_width("light" if pol == "dark" else "dark", other, f0)
+            if kept_o and wd_o * f0 >= prm.min_width_px:
+                pol, sc, kept1, wd1 = ("light" if pol == "dark" else "dark"), other, kept_o, wd_o
+            else:
+                unconnected[:] = saved
         pol, sc, kept1, wd1 = split_retry(pol, sc, kept1, wd1, f0)
     if isinstance(sc, tuple):
         return fail(sc[0], sc[1] + (" (try --filament dark or light, or --roi)" if filament == "auto" else ""))
