@@ -155,7 +155,11 @@ HELD = [(13000, 17, "fresh-24mpx-n2-a120-p0"), (17000, 23, "fresh22-n2.5-a520-p1
         # a black tube on a dark board whose highlight (1 px at every scale) outscored its body:
         # 'no light line' until the other polarity is taken when the chosen one is thinner than
         # any filament at twice the preview's scale (measured +0.10 %)
-        (21000, 29, "fresh13-n2-a260-p1-board-weak")]
+        (21000, 29, "fresh13-n2-a260-p1-board-weak"),
+        # four red turns on a green wall whose extraction took the clamp on the wrong strand: the
+        # band fit started from the centreline's fit is refused, and the coil search, from
+        # another clamp, must still be tried (it is skipped only from the refused start; -0.42 %)
+        (17000, 23, "fresh33-n4-a30-p0-painted")]
 
 
 @pytest.mark.slow

@@ -66,8 +66,9 @@ def fit_photo(image, extracted, n, *, k_px_per_length=None, width_px=None, clamp
         return pf
     try:
         return _fit_centreline_photo(image, extracted, n, **kw)
-    except (PhotoFitRefused, FitRefused):
-        pf = fit_coil(image, extracted, n, **kw) if k_px_per_length is not None else None
+    except (PhotoFitRefused, FitRefused) as exc:
+        tried = getattr(exc, "band_start", None)
+        pf = fit_coil(image, extracted, n, tried=tried, **kw) if k_px_per_length is not None else None
         if pf is None:
             raise
         return pf
@@ -128,8 +129,10 @@ def _band_if_touching(res, image, extracted, n, k, w0, say):
     band = refit_result(image, res, n, k, w0, points_px=extracted.centreline.points, sleeve_px=extracted.sleeve_px,
                         clamp_box=box, prm=bp, say=say)
     if not band.ok:
-        raise PhotoFitRefused(f"turns lie against one another along {100 * crowd:.0f} % of the model, where the "
-                              f"centreline found is not the filament's, and {band.message}")
+        refused = PhotoFitRefused(f"turns lie against one another along {100 * crowd:.0f} % of the model, where the "
+                                  f"centreline found is not the filament's, and {band.message}")
+        refused.band_start = (res.piece, res.placement)  # where that band fit started (fit_coil)
+        raise refused
     res = _with_band(res, band)
     say(f"  {band.message}")
     return res, band, crowd
@@ -165,13 +168,15 @@ def _band_systematic(band):
                        "the camera square to the wall for a better one"}
 
 
-def fit_coil(image, extracted, n, *, k_px_per_length, width_px=None, clamp_px=None, log=None) -> PhotoFit | None:
+def fit_coil(image, extracted, n, *, k_px_per_length, width_px=None, clamp_px=None, tried=None,
+             log=None) -> PhotoFit | None:
     """The coil search (:mod:`drod.fit.coil`) for a photo whose extraction or centreline fit was
     refused: the PhotoFit of its band fit where the search finds a model whose turns lie against
     one another along at least ``BandParams.crowd_fraction`` of it, on the filament and with a
     narrow interval; else None (the refusal stands). ``extracted`` (ExtractedCentreline,
     successful or not) gives the sleeve and the points reported in centreline.csv; the scale
-    ``k_px_per_length`` is required."""
+    ``k_px_per_length`` is required. ``tried`` (piece, Placement): a band fit already refused from
+    there (the point fit's): a search whose best start is the same is not refitted."""
     import time
 
     from drod.fit.band import BandParams, crowding
@@ -191,7 +196,8 @@ def fit_coil(image, extracted, n, *, k_px_per_length, width_px=None, clamp_px=No
         centreline = Centreline(np.vstack([p.points for p in pieces]),
                                 np.concatenate([np.full(len(p.points), i) for i, p in enumerate(pieces)]), w0)
     say("the centreline's fit was refused: searching the photo for a coil whose turns lie against one another")
-    band = coil_search(image, n, k_px_per_length, w0, sleeve_px=extracted.sleeve_px, clamp_px=clamp_px, say=say)
+    band = coil_search(image, n, k_px_per_length, w0, sleeve_px=extracted.sleeve_px, clamp_px=clamp_px, tried=tried,
+                       say=say)
     if band is None:
         return None
     bp = BandParams()
