@@ -140,24 +140,32 @@ def crowding(placement, model_m, width_px, *, sleeve_px=None, shape=None, prm: B
     return float(np.mean(touch[vis]))
 
 
+def contrast_ratio(image, factor, width_px, prm: BandParams, *, box=None, log_floor=1.0 / 64.0):
+    """r = F / B - 1 (h', w', 3) float32: the photo ``image`` (read_photo's array: any depth and
+    channels; transparent = background, as the extraction reads it), cropped to ``box`` (x0, y0,
+    x1, y1; None: whole) and reduced by ``factor`` (box means), against its local background B
+    (a median over ``background_widths`` filament widths of ``width_px`` full-resolution px)."""
+    from drod.fit.image import block_median
+    from drod.fit.photo import to_float
+
+    f = int(factor)
+    small, _ = to_float(image, factor=f, box=box)
+    window = prm.background_widths * width_px / f
+    bg = block_median(small, max(2, int(round(window / 6.0))), 7)
+    lf = np.float32(log_floor)
+    return (small + lf) / (bg + lf) - 1.0
+
+
 def _coverage(image, box, factor, width_px, prm: BandParams, points_px, log_floor=1.0 / 64.0):
     """The coverage c (h', w') along the filament's colour on the crop ``box`` (x0, y0, x1, y1)
     of the photo ``image`` (read_photo's array: any depth and channels; transparent =
     background, as the extraction reads it) reduced by ``factor`` (box means), or None. The
     colour is the median contrast r = F / B - 1 at ``points_px`` (the extracted centreline: on
     the filament even where it follows a rim)."""
-    from drod.fit.image import block_median
-    from drod.fit.photo import to_float
-
     x0, y0, _, _ = box
     f = int(factor)
-    small, _ = to_float(image, factor=f, box=box)
-    hh, ww = small.shape[:2]
-    window = prm.background_widths * width_px / f
-    bg = block_median(small, max(2, int(round(window / 6.0))), 7)
-    lf = np.float32(log_floor)
-    r = (small + lf) / (bg + lf) - 1.0
-    del bg
+    r = contrast_ratio(image, f, width_px, prm, box=box, log_floor=log_floor)
+    hh, ww = r.shape[:2]
     q = (np.asarray(points_px, float) - [x0, y0] + 0.5) / f - 0.5
     ij = np.round(q).astype(int)
     inside = (ij[:, 0] >= 0) & (ij[:, 0] < ww) & (ij[:, 1] >= 0) & (ij[:, 1] < hh)

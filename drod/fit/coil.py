@@ -96,10 +96,8 @@ def coil_search(image, n, k, width_px, *, sleeve_px=None, clamp_px=None, colours
     from scipy import fft as sfft
     from scipy import ndimage as ndi
 
-    from drod.fit.band import BandParams, band_fit, crowding, piece_models
+    from drod.fit.band import BandParams, band_fit, contrast_ratio, crowding, piece_models
     from drod.fit.fit import Placement, cached_branch
-    from drod.fit.image import block_median
-    from drod.fit.photo import to_float
     from drod.reference import compute_branch
 
     prm = prm if prm is not None else CoilParams()
@@ -107,14 +105,10 @@ def coil_search(image, n, k, width_px, *, sleeve_px=None, clamp_px=None, colours
     bp = BandParams()
     h, w = image.shape[:2]
     f = max(1, int(math.floor(width_px / prm.search_width_px)), int(math.ceil(math.sqrt(h * w / prm.max_search_pixels))))
-    small, _ = to_float(image, factor=f)
-    hh, ww = small.shape[:2]
+    # the contrast against the local background, as the band fit reads it
+    r = contrast_ratio(image, f, width_px, bp)
+    hh, ww = r.shape[:2]
     wid = width_px / f
-    # the contrast against the local background, as the band fit computes it (band._coverage)
-    bg = block_median(small, max(2, int(round(bp.background_widths * wid / 6.0))), 7)
-    lf = np.float32(1.0 / 64.0)
-    r = (small + lf) / (bg + lf) - 1.0
-    del bg, small
     if sleeve_px is not None:
         x0, y0, x1, y1 = (v / f for v in sleeve_px)
         r[max(0, int(y0)):int(math.ceil(y1)) + 1, max(0, int(x0)):int(math.ceil(x1)) + 1] = 0.0
@@ -195,14 +189,15 @@ def coil_search(image, n, k, width_px, *, sleeve_px=None, clamp_px=None, colours
         # the start must lie on the filament: the contrast along the model's centreline above half
         # the tube's mean along most of it (a touching coil's start: 0.63-0.94 on 16 photos; a
         # crowded model laid across a hanging filament, a held-out n = 2 at 260: 0.20)
-        q = (pl.to_image(models.get(a).m) + 0.5) / f - 0.5
+        pm = pl.to_image(models.get(a).m)
+        q = (pm + 0.5) / f - 0.5
         on = ndi.map_coordinates(r_dirs[iu], [q[:, 1], q[:, 0]], order=1, mode="constant", cval=0.0)
         support = float(np.mean(on > 0.5 * level))
         if support < prm.min_start_support:
             say(f"coil search: piece {ip}, alpha {a:.4g}: its best start lies on the photo's line along only "
                 f"{100 * support:.0f} % of it: no coil")
             continue
-        bf = band_fit(image, models, a, pl, k, width_px, points_px=pl.to_image(models.get(a).m),
+        bf = band_fit(image, models, a, pl, k, width_px, points_px=pm,
                       sleeve_px=sleeve_px, clamp_box=box, alpha_range=ranges[ip], prm=bp, say=say)
         say(f"coil search: piece {ip}, alpha {a:.4g}, {'mirrored, ' if sigma < 0 else ''}clamp "
             f"({cx:.0f}, {cy:.0f}), score {score:.3g}: {bf.message}")
