@@ -9,8 +9,8 @@ that start from the photo itself, with the scale known:
 
 1. the photo's contrast against its local background along a colour direction u, p = r . u
    (r = F / B - 1 per channel, B a median over ``background_widths`` filament widths), at a
-   reduced scale where the filament is ~``search_width_px`` wide; u is tried light (+grey),
-   dark (-grey) and along the extraction's own colour;
+   reduced scale where the filament is ~``search_width_px`` wide; u is tried light (+grey)
+   and dark (-grey);
 2. for each stable piece of n and a grid of alpha, the model's tube (width from the diameter
    and scale), mirrored or not, is rasterised and correlated with p over every translation (one
    FFT each): the least-squares gain of a tube of constant coverage on p is
@@ -83,13 +83,13 @@ def search_window(n) -> float:
     return max(FitParams().alpha_floor, 1.25 * default_alpha_max(float(n)))
 
 
-def coil_search(image, n, k, width_px, *, sleeve_px=None, clamp_px=None, colours=(), tried=None,
+def coil_search(image, n, k, width_px, *, sleeve_px=None, clamp_px=None, tried=None,
                 prm: CoilParams | None = None, say=None):
     """The band fit (drod.fit.band.BandFit, ok) of the photo ``image`` (read_photo's array)
     started from the best correlations of the model's tube with the photo (see the module's
     docstring), with ``k`` px per L and the filament ``width_px`` wide; None when no refit is
     ok. ``clamp_px`` (x, y), the user's clamp: every candidate's clamp is held within two widths
-    of it. ``colours``: more colour directions (RGB) to try than light and dark grey. ``tried``
+    of it. ``tried``
     (piece, Placement): where a band fit was already refused; a best start on that piece, with
     its mirror and its clamp within two widths, is not refitted (None is returned: the same fit
     again, 10-20 s, would be refused again)."""
@@ -113,16 +113,15 @@ def coil_search(image, n, k, width_px, *, sleeve_px=None, clamp_px=None, colours
         x0, y0, x1, y1 = (v / f for v in sleeve_px)
         r[max(0, int(y0)):int(math.ceil(y1)) + 1, max(0, int(x0)):int(math.ceil(x1)) + 1] = 0.0
     dirs = [np.ones(3) / math.sqrt(3.0), -np.ones(3) / math.sqrt(3.0)]
-    dirs += [np.asarray(c, float) / np.linalg.norm(c) for c in colours if np.linalg.norm(c) > 0]
     branch = cached_branch(float(n), search_window(n), compute_branch)
     if not branch.success:
         say(f"coil search: the reference branch failed ({branch.message})")
         return None
     # the templates: the models whose turns lie against one another (crowding as the photo fit
     # measures it, on the model placed anywhere: the search is for them only)
-    temps, ranges = [], {}
+    temps, ranges, pieces = [], {}, {}
     for ip in range(len(branch.stable_pieces)):
-        models = piece_models(branch, ip)
+        models = pieces[ip] = piece_models(branch, ip)
         lo = max(models.lo, prm.alpha_min)
         alphas = np.geomspace(lo, models.hi, prm.alphas) if models.hi > lo else np.array([models.hi])
         for ia, a in enumerate(alphas):
@@ -152,9 +151,7 @@ def coil_search(image, n, k, width_px, *, sleeve_px=None, clamp_px=None, colours
     r_dirs = [r @ u.astype(np.float32) for u in dirs]
     P = [sfft.rfft2(np.clip(pu, -0.5, None), s=(fh, fw), workers=2) for pu in r_dirs]
     del r
-    near = None
-    if clamp_px is not None:
-        near = 2.0 * width_px
+    near = 2.0 * width_px if clamp_px is not None else None
     cands = []
     for ip, a, sigma, T, org in temps:
         TF = sfft.rfft2(T[::-1, ::-1].astype(np.float32), s=(fh, fw), workers=2)
@@ -184,7 +181,7 @@ def coil_search(image, n, k, width_px, *, sleeve_px=None, clamp_px=None, colours
             say(f"coil search: its best start (piece {ip}, alpha {a:.4g}, clamp ({cx:.0f}, {cy:.0f})) is where the "
                 "refused band fit started: not refitted")
             continue
-        models = piece_models(branch, ip)
+        models = pieces[ip]
         pl = Placement(phi=0.0, c_up=(cx, -cy), k=float(k), sigma=sigma, clamp_first=True)
         # the start must lie on the filament: the contrast along the model's centreline above half
         # the tube's mean along most of it (a touching coil's start: 0.63-0.94 on 16 photos; a

@@ -1355,7 +1355,8 @@ def _extract(image, *, params, filament, clamp, roi, prefer=None):
         keep = pol if (not isinstance(sc, tuple) and sc.by_shadow) else None  # as in split_retry
         pol, sc = first_pass(rgb, opacity, f0, only=keep)
         kept1, wd1 = preview_width(pol, sc, f0) if not isinstance(sc, tuple) else ([], 0.0)
-        other = looked.get("light" if pol == "dark" else "dark")
+        other_pol = "light" if pol == "dark" else "dark"
+        other = looked.get(other_pol)
         if (filament == "auto" and not isinstance(sc, tuple) and wd1 * f0 < prm.min_width_px
                 and other is not None and not isinstance(other, tuple)):
             # at twice the scale the chosen lines are still thinner than any filament the fit
@@ -1363,9 +1364,9 @@ def _extract(image, *, params, filament, clamp, roi, prefer=None):
             # tube's highlight on a dark board outscored its body (a held-out photo: 1 px at
             # every scale, 'no light line'); the other polarity's look, if its line is wide enough
             saved = list(unconnected)
-            kept_o, wd_o = preview_width("light" if pol == "dark" else "dark", other, f0)
+            kept_o, wd_o = preview_width(other_pol, other, f0)
             if kept_o and wd_o * f0 >= prm.min_width_px:
-                pol, sc, kept1, wd1 = ("light" if pol == "dark" else "dark"), other, kept_o, wd_o
+                pol, sc, kept1, wd1 = other_pol, other, kept_o, wd_o
             else:
                 unconnected[:] = saved
         pol, sc, kept1, wd1 = split_retry(pol, sc, kept1, wd1, f0)

@@ -60,7 +60,7 @@ def fit_photo(image, extracted, n, *, k_px_per_length=None, width_px=None, clamp
 
     kw = dict(k_px_per_length=k_px_per_length, width_px=width_px, clamp_px=clamp_px, log=log)
     if not extracted.success:
-        pf = fit_coil(image, extracted, n, **kw) if k_px_per_length is not None else None
+        pf = fit_coil(image, extracted, n, **kw)
         if pf is None:
             raise PhotoFitRefused(extracted.message)
         return pf
@@ -68,7 +68,7 @@ def fit_photo(image, extracted, n, *, k_px_per_length=None, width_px=None, clamp
         return _fit_centreline_photo(image, extracted, n, **kw)
     except (PhotoFitRefused, FitRefused) as exc:
         tried = getattr(exc, "band_start", None)
-        pf = fit_coil(image, extracted, n, tried=tried, **kw) if k_px_per_length is not None else None
+        pf = fit_coil(image, extracted, n, tried=tried, **kw)
         if pf is None:
             raise
         return pf
@@ -175,7 +175,7 @@ def fit_coil(image, extracted, n, *, k_px_per_length, width_px=None, clamp_px=No
     one another along at least ``BandParams.crowd_fraction`` of it, on the filament and with a
     narrow interval; else None (the refusal stands). ``extracted`` (ExtractedCentreline,
     successful or not) gives the sleeve and the points reported in centreline.csv; the scale
-    ``k_px_per_length`` is required. ``tried`` (piece, Placement): a band fit already refused from
+    ``k_px_per_length`` is required (None: None). ``tried`` (piece, Placement): a band fit already refused from
     there (the point fit's): a search whose best start is the same is not refitted."""
     import time
 
