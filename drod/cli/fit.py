@@ -102,6 +102,16 @@ def _write_centreline(path: Path, centreline) -> None:
 
 
 def run(args) -> int:
+    from drod.blas import blas_threads
+
+    # every dense solve of the command (the extraction's, the fits', the figures') on one BLAS
+    # thread: at these sizes (~100-300 unknowns) two threads are slower, 50x on this machine
+    # under load (drod.blas; drod.fit.photofit.fit_photo)
+    with blas_threads(1):
+        return _run(args)
+
+
+def _run(args) -> int:
     # the whole command's time (drod.cli.main: from the process's start when it is the process)
     t_command = getattr(args, "_started", None) or time.perf_counter()
     n = number_arg(args.n, "--n")

@@ -15,6 +15,8 @@ import math
 
 import numpy as np
 
+from drod.blas import blas_threads
+
 __all__ = ["MIN_PHOTO_COVERAGE", "PhotoFit", "PhotoFitRefused", "fit_photo"]
 
 # with the scale given, the centreline found must cover at least this share of L / mm-per-px:
@@ -56,6 +58,16 @@ def fit_photo(image, extracted, n, *, k_px_per_length=None, width_px=None, clamp
     scale is given, the coil search (:func:`fit_coil`) is tried before the refusal stands.
     Raises :class:`PhotoFitRefused` (a ValueError) for a refusal of the photo (the extraction's
     own message where it failed), FitRefused / FitFailed as :func:`drod.fit.fit_centreline` does."""
+    # the band fit's and the coil search's dense solves (the model's Newton and tangent, ~100-300
+    # wide) on one BLAS thread, as fit_centreline's (drod.blas): two threads took 16 ms a solve
+    # against 0.34 ms at 145 unknowns on this machine under load, a held-out coil's fit 22 s
+    # against 8.7 s
+    with blas_threads(1):
+        return _fit_photo(image, extracted, n, k_px_per_length=k_px_per_length, width_px=width_px,
+                          clamp_px=clamp_px, log=log)
+
+
+def _fit_photo(image, extracted, n, *, k_px_per_length, width_px, clamp_px, log) -> PhotoFit:
     from drod.fit import FitRefused
 
     kw = dict(k_px_per_length=k_px_per_length, width_px=width_px, clamp_px=clamp_px, log=log)
