@@ -159,7 +159,18 @@ HELD = [(13000, 17, "fresh-24mpx-n2-a120-p0"), (17000, 23, "fresh22-n2.5-a520-p1
         # four red turns on a green wall whose extraction took the clamp on the wrong strand: the
         # band fit started from the centreline's fit is refused, and the coil search, from
         # another clamp, must still be tried (it is skipped only from the refused start; -0.42 %)
-        (17000, 23, "fresh33-n4-a30-p0-painted")]
+        (17000, 23, "fresh33-n4-a30-p0-painted"),
+        # four white turns under a side lamp: a crossing of the strands and their shadows was
+        # taken for the sleeve, the clamp in the coil's middle ('fits no equilibrium', best 406.7
+        # for 459) until a sleeve the chain climbs far above is not the clamp's (+0.006 %)
+        (29000, 41, "fresh36-n4-a459-p0-light-on-wall-weak"),
+        # a cable's end beside the filament and the frame's edge below its tip, kept for lying
+        # within 40 widths of the clamp's chain (57 % of the points): 'fits no equilibrium'
+        # until the clamp's chain is fitted alone (-0.17 %)
+        (33000, 47, "fresh14-n2-a590-p1-clutter"),
+        # a white tube on dark wood grain: the grain's dark lines outscored it and the photo was
+        # refused as 'cluttered' until a texture's many chains give way to one line (-0.04 %)
+        (33000, 47, "fresh20-n2.5-a335-p1-sidelamp-all")]
 
 
 @pytest.mark.slow
@@ -173,6 +184,8 @@ def test_fit_held_out_photo(seed_base, shift, name, tmp_path):
     tol = 0.02 if meta["pitch"] else 0.01
     assert abs(fit["alpha"] - meta["alpha"]) <= tol * meta["alpha"], fit["alpha"]
     assert fit["stable_piece"] == meta["stable_piece"]
+    if name == "fresh14-n2-a590-p1-clutter":  # the chain alone, and fit.json says so
+        assert fit["stretches_left_out"] > 0
     if meta["n"] == 4 and meta["alpha"] == 30:  # the coil: its band fit, started by the search
         assert (fit["alpha_source"], fit["band_start"]) == ("band", "coil search"), fit["band_start"]
         sysr = fit["systematic_residual"]

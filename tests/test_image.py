@@ -367,3 +367,24 @@ def test_threaded_preview_gives_the_serial_extraction(seed_photo, monkeypatch):
     assert threaded.message == serial.message
     assert np.array_equal(threaded.centreline.points, serial.centreline.points)
     assert threaded.clamp_px == serial.clamp_px and threaded.sleeve_px == serial.sleeve_px
+
+
+@pytest.mark.parametrize("n", [1.25, 2.0, 3.0, 4.5])
+def test_every_stable_state_hangs_below_its_clamp(n):
+    """The extraction takes the filament's highest point for its clamp (ImageParams.
+    clamp_rise_fraction: a sleeve found below the chain's top is not the clamp's). That rests
+    on the physics, checked here on the reference solver's states, not on the extractor: on
+    every stable piece of the branch, at 25 alphas across it (off its folds), y(s) <= 0 for s in (0, 1] (the
+    rest circle touches y = 0 at its top only, and gravity pulls it down; 1e-9 L is round-off
+    of the spectral interpolant)."""
+    from drod.fit.coil import search_window
+
+    branch = compute_branch(n, alpha_max=search_window(n))
+    assert branch.success, branch.message
+    s = np.linspace(0.0, 1.0, 801)[1:]
+    for piece in branch.stable_pieces:
+        lo, hi = piece.alpha_min, piece.alpha_max
+        for a in lo + (hi - lo) * np.linspace(0.001, 0.999, 25):  # off the folds that bound it
+            sol = piece.solution_at(branch, float(a))
+            assert sol is not None and sol.stable, (n, float(a))
+            assert float(np.max(sol.y(s))) <= 1e-9, (n, float(a))

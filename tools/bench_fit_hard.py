@@ -217,6 +217,12 @@ def summarise(rows, *, label, load, caps="20 s CPU, 150 s wall (40 s CPU, 300 s 
     var_ok = sum(1 for r in var if r["good"] == twins.get(r["twin"], {}).get("good")
                  and (not r["good"] or abs(r["alpha_fit"] - twins[r["twin"]]["alpha_fit"])
                       <= 1e-3 * r["alpha_true"]))
+
+    def inside(a, b):  # a's alpha in b's 95 % interval and b's in a's: no difference the fits can see
+        return b["interval"][0] <= a["alpha_fit"] <= b["interval"][1] and a["interval"][0] <= b["alpha_fit"] <= a["interval"][1]
+
+    var_stat = sum(1 for r in var if r["good"] == twins.get(r["twin"], {}).get("good")
+                   and (not r["good"] or inside(r, twins[r["twin"]])))
     lines += [
         "## Overall against the Done-when targets of issue 18",
         "",
@@ -234,7 +240,8 @@ def summarise(rows, *, label, load, caps="20 s CPU, 150 s wall (40 s CPU, 300 s 
             f"{r['wall_s']:.1f} s, {r['peak_rss_mb']:.0f} MB peak RSS, exit {r['exit']}"
             + (f" ({r['killed']})" if r["killed"] else "") for r in big) or "-") + " |",
         f"| EXIF / 16-bit / RGBA / inverted variants fit like their twins | "
-        f"{var_ok}/{len(var)} (same verdict, alpha within 0.1 %) |",
+        f"{var_ok}/{len(var)} (same verdict, alpha within 0.1 %); {var_stat}/{len(var)} (same verdict, each "
+        "alpha inside the other's 95 % interval) |",
         "",
         f"All {n} fits: exit 0 in {sum(r['exit'] == 0 for r in rows)}, exit 2 in "
         f"{sum(r['exit'] == 2 for r in rows)}, killed in {sum(bool(r['killed']) for r in rows)}; "

@@ -168,7 +168,7 @@ def _run(args) -> int:
         _write_centreline(centreline_out, centreline)
 
     k_fixed = length_mm / mm_per_px if (length_mm is not None and mm_per_px is not None) else None
-    band, crowd, band_start = None, None, None
+    band, crowd, band_start, left_out = None, None, None, 0
     try:
         if extracted is None:
             res = fit_centreline(centreline, n, k_px_per_length=k_fixed, log=say, clamp_px=clamp)
@@ -177,7 +177,7 @@ def _run(args) -> int:
 
             width = diameter_mm / mm_per_px if (diameter_mm is not None and mm_per_px is not None) else None
             pf = fit_photo(image, extracted, n, k_px_per_length=k_fixed, width_px=width, clamp_px=clamp, log=say)
-            res, band, crowd, band_start = pf.result, pf.band, pf.touching, pf.start
+            res, band, crowd, band_start, left_out = pf.result, pf.band, pf.touching, pf.start, pf.left_out
             centreline = res.centreline  # the coil search's (drod.fit.photofit.fit_coil) where it took over
     except RuntimeError as exc:  # the reference did not converge: a solver failure, not bad input
         import sys
@@ -252,6 +252,9 @@ def _run(args) -> int:
     # where the band fit started: the centreline's fit, or the coil search (its refusal, or the
     # extraction's failure, taken over: drod.fit.coil)
     data["band_start"] = band_start
+    # stretches the extraction kept only for lying near the clamp's chain, left out of the fit
+    # where the whole centreline fitted no equilibrium (drod.fit.photofit._fit_clamp_chain)
+    data["stretches_left_out"] = left_out
     neighbours = None
     if k_fixed is None:  # with the scale fitted a wrong n still finds a plausible alpha
         from drod.fit import neighbour_n
@@ -294,6 +297,9 @@ def _run(args) -> int:
         print(f"  warning: {neighbours.message}")
     elif neighbours is not None:
         say(f"  {neighbours.message}")
+    if left_out:
+        print(f"  left out of the fit: {left_out} stretches kept only for lying near the clamp's chain (with "
+              "them the centreline fits no equilibrium; extraction.png shows them)")
     if band is not None:
         start = "on the centreline" if band_start == "centreline" else "found by the coil search"
         print(f"  turns lie against one another along {100 * crowd:.0f} % of the model: alpha is the band fit's "

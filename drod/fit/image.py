@@ -17,7 +17,9 @@ the factor). Steps (scipy.ndimage and scikit-image throughout):
    one of these separates better from the background's noise: a red filament on wood grain
    that is darker than it in grey stands out by its hue). ``auto`` tries both polarities at
    the preview (at once, one thread each: the filters release the GIL) and keeps the one whose
-   chain of pieces carries more length x contrast;
+   chain of pieces carries more length x contrast, unless that one's lines are a texture's
+   (many chains nearly as strong: wood grain) and the other's a single line
+   (``texture_rivals``);
 3. **mask**: hysteresis threshold at ``mask_low``/``mask_high`` of the filament's own contrast
    (half height: the mask's width is the blurred profile's FWHM, the filament's width for blur
    sigma well below it), restricted to thin lines by scikit-image's Sato ridge filter at the
@@ -42,9 +44,13 @@ the factor). Steps (scipy.ndimage and scikit-image throughout):
    along the frame's edge and those with a colour step across them (the edge of a wide object:
    the frame's dark border, a board);
 7. **chain from the clamp**: the clamp is ``clamp`` (given), else the end nearest the sleeve,
-   else the highest end (the filament hangs from it); pieces are chained through the crossings
-   by the straight-through rule (a strand passes a crossing without turning), and pieces not
-   connected to the clamp's chain within ``max_gap_widths`` are rejected.
+   else the highest end (the filament hangs from it: every stable state lies below its clamp,
+   so a sleeve whose chain climbs far above it is not the clamp's, ``clamp_rise_fraction``);
+   pieces are chained through the crossings by the straight-through rule (a strand passes a
+   crossing without turning), and pieces not connected to the clamp's chain within
+   ``max_gap_widths`` are rejected (those kept only for lying that near it are counted apart,
+   ``ExtractedCentreline.chained``: the photo fit leaves them out where with them the
+   centreline fits no equilibrium).
 
 Scales: a preview of at most ``preview_pixels`` finds the filament (its 150 longest pieces);
 when the filament is thinner than ``preview_min_width_px`` there, it is looked at again with a
@@ -131,6 +137,14 @@ class ImageParams:
     sleeve_solidity: float = 0.85
     sleeve_contrast: float = 0.5
     sleeve_reach: float = 6.0
+    # the clamp is the filament's highest point: every stable state of n = 1.25-4.5 lies below
+    # its clamp (max y = 0 to 1e-4 L, the reference's states on 40 alphas per stable piece,
+    # tested in test_image). A sleeve whose mouth lies below the clamp's chain by more than
+    # clamp_rise_fraction of the chain's height (and sleeve_reach w) is not the clamp's: a
+    # crossing of light strands with their shadows seen as a sleeve (a held-out n = 4 at 459,
+    # 56 %), the chain is then started from the highest end. A camera rolled by 5 deg raises a
+    # point one chain height away by ~9 % of it.
+    clamp_rise_fraction: float = 0.25
     # skeleton cut where the mask's half-width exceeds thick_factor x the filament's (a
     # perpendicular crossing's core reaches sqrt 2; straight filament 1.0 +- 0.1) and within
     # clear_widths w of a junction or a thick point
@@ -163,6 +177,15 @@ class ImageParams:
     shadow_fraction: float = 0.5
     shadow_coherence: float = 0.8
     shadow_light_score: float = 0.2
+    # texture: the polarity chosen has texture_rivals or more other chains carrying at least
+    # texture_rival_share of its best chain's length x contrast (a wood grain's dark lines: 59
+    # and 41 at the preview of two held-out photos with a white tube on wood; one filament,
+    # a coil broken at its crossings too, 0-2), the other polarity at most one, and a best chain
+    # of at least texture_other_score of the first's (the white tube's: 0.68): the other is
+    # the filament's (a held-out photo was refused as 'cluttered' with dark grain lines)
+    texture_rivals: int = 5
+    texture_rival_share: float = 0.5
+    texture_other_score: float = 0.25
     # a filament whose colour's chroma (its contrast vector less its grey part) is at least this
     # share of it is refined on the chroma alone (0: never)
     chroma_refine_share: float = 0.35
@@ -248,7 +271,9 @@ class ExtractedCentreline:
     sentence); ``centreline`` (drod.fit.Centreline, full-resolution pixels, ordered from the
     clamp; None on failure); ``diameter_px`` (the filament's width, full-resolution px);
     ``sleeve_px`` [x0, y0, x1, y1] (None if none was found); ``clamp_px`` (x, y) and
-    ``clamp_source`` ("given", "sleeve", "highest end"); ``kept`` (Pieces in chain order) and
+    ``clamp_source`` ("given", "sleeve", "highest end"); ``kept`` (Pieces in chain order; the
+    first ``chained`` of them are the clamp's own chain, joined through crossings and gaps by
+    the straight-through rule, the others were kept as within max_gap_widths of it) and
     ``rejected`` (Pieces with their reasons); ``polarity`` ("dark"/"light"); ``factor`` (the
     reduction the centreline was found at: 1 = full resolution); ``mask`` and ``skeleton``
     ((h, w) bool at that scale) with ``origin`` (x0, y0), the full-resolution pixel of the
@@ -263,6 +288,7 @@ class ExtractedCentreline:
     clamp_px: tuple | None = None
     clamp_source: str | None = None
     kept: list = dataclasses.field(default_factory=list)
+    chained: int = 0
     rejected: list = dataclasses.field(default_factory=list)
     polarity: str | None = None
     factor: int = 1
@@ -505,6 +531,7 @@ class _Scale:
     sides: list | None = None  # per piece, _side_step
     solid: list | None = None  # per piece, the share of it that is unbroken before the closing
     by_shadow: bool = False  # the light polarity, chosen over its own cast shadow (_casts_shadow)
+    rivals: int = 0  # other chains carrying >= texture_rival_share of the best's score (_chain_score)
     rough: bool = False  # the preview's look: contrasts on the skeleton, not on refined centres
 
 
@@ -969,11 +996,12 @@ _WIDE_EDGE = "the edge of a wider object"
 
 def _select(sc: _Scale, prm: ImageParams, shape, clamp_w, factor):
     """Consistency tests, chaining from the clamp. Returns (kept [(K,2)] in order, kept meta,
-    rejected [(points, width, contrast, reason)], clamp (x, y), clamp source)."""
+    rejected [(points, width, contrast, reason)], clamp (x, y), clamp source, the number of kept
+    pieces in the clamp's own chain: the first ones; the others were appended as near it)."""
     pieces, widths, contrasts = sc.pieces, sc.widths, sc.contrasts
     h, w = shape
     if not pieces:
-        return [], [], [], None, None
+        return [], [], [], None, None, 0
     lengths = np.array([np.hypot(*np.diff(p, axis=0).T).sum() for p in pieces])
     wts = lengths / lengths.sum()
 
@@ -1007,7 +1035,7 @@ def _select(sc: _Scale, prm: ImageParams, shape, clamp_w, factor):
         else:
             rejected.append((p, widths[i], contrasts[i], reason))
     if not ok:
-        return [], [], rejected, None, None
+        return [], [], rejected, None, None, 0
     sub = [pieces[i] for i in ok]
     sub_len = lengths[ok]
     # the clamp end, before chaining (it is never joined to anything): nearest the given clamp;
@@ -1036,19 +1064,33 @@ def _select(sc: _Scale, prm: ImageParams, shape, clamp_w, factor):
         key = lambda q: float(q[1])  # noqa: E731
         source = "highest end"
     long_enough = sub_len >= min(0.25 * prm.min_length_widths * sc.width, sub_len.max())
-    cands = [e for e in ends if long_enough[e[0] // 2]] if clamp_w is None else ends
+
+    def from_clamp(key, source):
+        """(terminal end, clamp point, chains, index of the clamp's chain, that chain in order
+        from the clamp) for the clamp end chosen by ``key``."""
+        cands = [e for e in ends if long_enough[e[0] // 2]] if clamp_w is None else ends
+        if source == "sleeve":
+            # any piece that starts at the sleeve's mouth (a short one too: the filament may be
+            # broken up by a textured background right after it)
+            at_mouth = [e for e in ends if key(e[1]) <= prm.sleeve_reach * sc.width]
+            cands = at_mouth or cands
+        term, clamp_pt = min(cands, key=lambda e: key(e[1]))
+        chains = _chain(sub, sc.width, prm, terminal=term)
+        ci = next(k for k, ch in enumerate(chains) if any(i == term // 2 for i, _ in ch))
+        ch = chains[ci]
+        first_i, first_rev = ch[0]
+        start_end = 2 * first_i + (1 if first_rev else 0)
+        return term, clamp_pt, chains, ci, (ch if start_end == term else [(i, not rev) for i, rev in ch[::-1]])
+
+    term, clamp_pt, chains, ci, main = from_clamp(key, source)
     if source == "sleeve":
-        # any piece that starts at the sleeve's mouth (a short one too: the filament may be
-        # broken up by a textured background right after it)
-        at_mouth = [e for e in ends if key(e[1]) <= prm.sleeve_reach * sc.width]
-        cands = at_mouth or cands
-    term, clamp_pt = min(cands, key=lambda e: key(e[1]))
-    chains = _chain(sub, sc.width, prm, terminal=term)
-    ci = next(k for k, ch in enumerate(chains) if any(i == term // 2 for i, _ in ch))
-    ch = chains[ci]
-    first_i, first_rev = ch[0]
-    start_end = 2 * first_i + (1 if first_rev else 0)
-    main = ch if start_end == term else [(i, not rev) for i, rev in ch[::-1]]
+        ys_main = np.concatenate([sub[i][:, 1] for i, _ in main])
+        rise = float(clamp_pt[1] - ys_main.min())  # y down: how far the chain climbs above its clamp
+        if rise > max(prm.clamp_rise_fraction * float(np.ptp(ys_main)), prm.sleeve_reach * sc.width):
+            # not the clamp's sleeve (see clamp_rise_fraction): the highest end, and no sleeve
+            sc.sleeve_blob = None
+            source = "highest end"
+            term, clamp_pt, chains, ci, main = from_clamp(lambda q: float(q[1]), source)
     order = list(main)
     # other chains: kept if they come within max_gap_widths of what is kept (connected to the
     # clamp through gaps the filament could hide in), appended in order of distance from the clamp
@@ -1080,7 +1122,7 @@ def _select(sc: _Scale, prm: ImageParams, shape, clamp_w, factor):
             rejected.append((sub[i], widths[ok[i]], contrasts[ok[i]], _UNCONNECTED))
     kept = [sub[i][::-1] if rev else sub[i] for i, rev in order]
     meta = [(widths[ok[i]], contrasts[ok[i]]) for i, _ in order]
-    return kept, meta, rejected, tuple(float(v) for v in clamp_pt), source
+    return kept, meta, rejected, tuple(float(v) for v in clamp_pt), source, len(main)
 
 
 def _best_chain(sc: _Scale, prm: ImageParams):
@@ -1099,11 +1141,17 @@ def _best_chain(sc: _Scale, prm: ImageParams):
     return best, pts
 
 
-def _chain_score(sc: _Scale, prm: ImageParams) -> float:
-    """Length x contrast of the best chain (_best_chain; 0 without pieces). (The
-    coverage-linear contrast was tried as a unit common to both polarities: it made a light
-    filament's dark shadow win.)"""
-    return _best_chain(sc, prm)[0]
+def _chain_score(sc: _Scale, prm: ImageParams) -> tuple[float, int]:
+    """(length x contrast of the best chain (_best_chain's; 0 without pieces), the number of
+    other chains carrying at least texture_rival_share of it). (The coverage-linear contrast
+    was tried as a unit common to both polarities: it made a light filament's dark shadow
+    win.)"""
+    if not sc.pieces:
+        return 0.0, 0
+    lengths = [float(np.hypot(*np.diff(p, axis=0).T).sum()) for p in sc.pieces]
+    vals = sorted((sum(lengths[i] * sc.contrasts[i] for i, _ in ch) for ch in _chain(sc.pieces, sc.width, prm)),
+                  reverse=True)
+    return vals[0], sum(1 for v in vals[1:] if v >= prm.texture_rival_share * vals[0])
 
 
 def _casts_shadow(light: _Scale, dark: _Scale, prm: ImageParams) -> bool:
@@ -1289,7 +1337,7 @@ def _extract(image, *, params, filament, clamp, roi, prefer=None):
             # the polarity whose longest chain (pieces joined straight through their gaps)
             # carries the most length x contrast: one filament, not many short parallel lines
             # (wood grain, a ruler's ticks)
-            res.score = _chain_score(res, prm)
+            res.score, res.rivals = _chain_score(res, prm)
             scored.append((pol, res))
             if best is None or isinstance(best[1], tuple) or res.score > best[1].score:
                 best = (pol, res)
@@ -1300,12 +1348,18 @@ def _extract(image, *, params, filament, clamp, roi, prefer=None):
             if light.score >= prm.shadow_light_score * best[1].score and _casts_shadow(light, best[1], prm):
                 light.by_shadow = True
                 best = ("light", light)
+        if best is not None and len(scored) == 2 and not isinstance(best[1], tuple) and not best[1].by_shadow:
+            # the chosen polarity's lines are a texture's, the other's one line: that one (texture_rivals)
+            other = next(s for s in scored if s[1] is not best[1])
+            if (best[1].rivals >= prm.texture_rivals and other[1].rivals <= 1
+                    and other[1].score >= prm.texture_other_score * best[1].score):
+                best = other
         return best
 
     def preview_width(pol, sc, f0):
         """pass 1's kept pieces (the second pass's guide to the filament's own contrast) and
         the filament's width there (working px)."""
-        kept1, _, rej1, _, _ = _select(sc, prm, sc.feature.shape, None if clamp is None else to_work(clamp, f0, box[:2]), f0)
+        kept1, _, rej1, _, _, _ = _select(sc, prm, sc.feature.shape, None if clamp is None else to_work(clamp, f0, box[:2]), f0)
         # the work box also holds the pieces the preview rejected (but along the frame's edge)
         # that come within max_gap_widths of what it kept: at the preview's scale a stretch
         # of filament can look thinner or fainter than the rest (a light filament beside its
@@ -1437,7 +1491,7 @@ def _extract(image, *, params, filament, clamp, roi, prefer=None):
     if isinstance(sc, tuple):
         return fail(sc[0], sc[1])
     shape_w = rgb.shape[:2]
-    kept, meta, rej, clamp_pt, source = _select(sc, prm, shape_w, None if clamp is None else to_work(clamp, f, origin), f)
+    kept, meta, rej, clamp_pt, source, chained = _select(sc, prm, shape_w, None if clamp is None else to_work(clamp, f, origin), f)
 
     def full(p):
         p = np.asarray(p, float)
@@ -1452,7 +1506,7 @@ def _extract(image, *, params, filament, clamp, roi, prefer=None):
         hi_ = full(np.array([xs.max() + 0.5, ys.max() + 0.5]))
         sleeve_px = [int(math.floor(lo_[0])), int(math.floor(lo_[1])), int(math.ceil(hi_[0])), int(math.ceil(hi_[1]))]
     diameter = _equivalent_width(sc, kept, pol) * f if kept else sc.width * f
-    common = dict(diameter_px=diameter, sleeve_px=sleeve_px, kept=kept_p, rejected=rej_p, polarity=pol,
+    common = dict(diameter_px=diameter, sleeve_px=sleeve_px, kept=kept_p, chained=chained, rejected=rej_p, polarity=pol,
                   factor=int(f), origin=(int(origin[0]), int(origin[1])), mask=sc.mask, skeleton=sc.skeleton,
                   shape=(H, W))
     if clamp_pt is not None:

@@ -4,7 +4,9 @@ After :func:`drod.fit.image.extract_centreline`: the coverage check (with the sc
 centreline covering too little of the filament's length is refused), the point fit
 (:func:`drod.fit.fit_centreline`, its perspective about the photo's centre), and, where the fitted
 model's turns lie against one another, the band fit (:mod:`drod.fit.band`) in its place. Where
-the extraction fails or the centreline's fit is refused and the scale is given, the coil search
+the centreline fits no equilibrium but the extraction kept stretches only for lying near the
+clamp's chain (a cable's end, the frame's edge), the chain alone is fitted. Where the extraction
+fails or the centreline's fit is still refused and the scale is given, the coil search
 (:mod:`drod.fit.coil`: touching turns found in the photo itself) is tried before the refusal stands.
 """
 
@@ -48,6 +50,8 @@ class PhotoFit:
     touching: float | None = None
     # where the band fit started: "centreline" (the point fit's) or "coil search"; None without one
     start: str | None = None
+    # stretches of the extraction left out of the fit (_fit_clamp_chain): 0 when all were fitted
+    left_out: int = 0
 
 
 def fit_photo(image, extracted, n, *, k_px_per_length=None, width_px=None, clamp_px=None, log=None) -> PhotoFit:
@@ -79,11 +83,51 @@ def _fit_photo(image, extracted, n, *, k_px_per_length, width_px, clamp_px, log)
     try:
         return _fit_centreline_photo(image, extracted, n, **kw)
     except (PhotoFitRefused, FitRefused) as exc:
+        pf = _fit_clamp_chain(image, extracted, n, exc, **kw)
+        if pf is not None:
+            return pf
         tried = getattr(exc, "band_start", None)
         pf = fit_coil(image, extracted, n, tried=tried, **kw)
         if pf is None:
             raise
         return pf
+
+
+def _fit_clamp_chain(image, extracted, n, refused, **kw) -> PhotoFit | None:
+    """The fit of the clamp's own chain (``extracted.chained`` of its stretches) alone, where the
+    point fit of the whole centreline was refused as fitting no equilibrium and the extraction
+    also kept stretches only for lying near that chain (within ImageParams.max_gap_widths: 40
+    widths): a cable's end beside the filament and the frame's edge below its tip, a held-out
+    photo's 57 % of the points, outvote the filament in the fit's robust search. The same fit
+    and tests (coverage of L, inliers, touching turns) on the chain alone; None when there is
+    nothing left out or that fit is refused too (the first refusal then stands)."""
+    from drod.fit import FitRefused
+    from drod.fit.fit import Centreline
+
+    if not (isinstance(refused, FitRefused) and refused.status == "no_equilibrium"):
+        return None
+    m = extracted.chained
+    if not 0 < m < len(extracted.kept):
+        return None
+    say = kw["log"] if kw.get("log") is not None else (lambda msg: None)
+    kept = extracted.kept[:m]
+    pts = np.vstack([p.points for p in kept])
+    seg = np.concatenate([np.full(len(p.points), i) for i, p in enumerate(kept)])
+    left = extracted.kept[m:]
+    away = sum(float(np.hypot(*np.diff(p.points, axis=0).T).sum()) for p in left)
+    say(f"the centreline's fit was refused: once more on the clamp's own chain, without the {len(left)} "
+        f"stretches ({away:.0f} px) kept only for lying near it")
+    sub = dataclasses.replace(extracted, kept=kept, chained=m, centreline=Centreline(pts, seg, extracted.diameter_px),
+                              rejected=list(extracted.rejected) + [dataclasses.replace(p, reason=_LEFT_OUT) for p in left])
+    try:
+        pf = _fit_centreline_photo(image, sub, n, **kw)
+    except (PhotoFitRefused, FitRefused) as exc:
+        say(f"  refused as well: {exc}")
+        return None
+    return dataclasses.replace(pf, left_out=len(left))
+
+
+_LEFT_OUT = "near the clamp's chain, left out of the fit (the whole centreline fits no equilibrium)"
 
 
 def _fit_centreline_photo(image, extracted, n, *, k_px_per_length, width_px, clamp_px, log) -> PhotoFit:
