@@ -170,7 +170,11 @@ HELD = [(13000, 17, "fresh-24mpx-n2-a120-p0"), (17000, 23, "fresh22-n2.5-a520-p1
         (33000, 47, "fresh14-n2-a590-p1-clutter"),
         # a white tube on dark wood grain: the grain's dark lines outscored it and the photo was
         # refused as 'cluttered' until a texture's many chains give way to one line (-0.04 %)
-        (33000, 47, "fresh20-n2.5-a335-p1-sidelamp-all")]
+        (33000, 47, "fresh20-n2.5-a335-p1-sidelamp-all"),
+        # a blue tube with clutter whose frame's edge (no contrast at its refined centre, 1062 px)
+        # set the width median to 3 px: the 7-9 px filament was rejected for its width, 'too
+        # little filament', until the median is taken over pieces with a contrast (-0.02 %)
+        (37000, 53, "fresh08-n2-a80-p0-clutter")]
 
 
 @pytest.mark.slow

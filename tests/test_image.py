@@ -197,6 +197,29 @@ def test_centreline_out_refits_to_the_same_alpha(seed_photo, tmp_path, capsys):
     assert abs(a2 - a1) <= 1e-3 * a1  # the issue's 0.1 %
 
 
+def test_a_figure_that_cannot_be_drawn_is_said(seed_photo, tmp_path, capfd, monkeypatch):
+    """The photo fit draws extraction.png and fit.png in forked children (drod.cli.fit._Figures):
+    a child's failure must reach the command's exit code and its one line, and the other files
+    are still written. fd-level capture: the child's line goes to the process's stderr."""
+    from drod import plots
+
+    def broken(*a, **k):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(plots, "fit_figure", broken)
+    img, _, _ = seed_photo
+    path = _save(img, tmp_path / "p.png")
+    out = tmp_path / "o"
+    rc = main(["fit", str(path), "--n", "2", "--out", str(out), "--quiet"])
+    err = capfd.readouterr().err.strip().splitlines()
+    assert rc == 1, err
+    assert any("writing fit.png failed" in e and "No space left" in e for e in err), err
+    assert err[-1] == "drod: error: could not write fit.png (see the line above)", err
+    for f in ("fit.json", "extraction.png", "curvature.png", "profile.png"):
+        assert (out / f).stat().st_size > 0, f
+    assert not (out / "fit.png").exists()
+
+
 def test_extraction_png_written_on_failure(tmp_path, capsys):
     rng = np.random.default_rng(0)
     wall = np.clip(200 + rng.normal(0, 3, size=(300, 400, 3)), 0, 255).astype(np.uint8)

@@ -101,17 +101,75 @@ def _write_centreline(path: Path, centreline) -> None:
             w.writerow([repr(float(x)), repr(float(y)), int(g)])
 
 
+class _Figures:
+    """Figures drawn by forked children while the command goes on (extraction.png while the fit
+    runs, fit.png beside the other two): the fit runs on one core (one BLAS thread), and the four
+    figures take ~1.4 s of a ~7.5 s photo fit (measured: 0.32-0.40 s each at 130 dpi), so the
+    machine's second core draws them. Inline where os.fork is missing. :meth:`wait` before
+    anything that says the figures were written, and before the command ends however it ends."""
+
+    def __init__(self):
+        self.children: dict[int, str] = {}
+
+    def draw(self, name: str, fn) -> None:
+        import os
+        import sys
+
+        if not hasattr(os, "fork"):
+            fn()
+            return
+        sys.stdout.flush()
+        sys.stderr.flush()
+        pid = os.fork()
+        if pid == 0:  # the child: draw, say what failed in one line, and leave without cleanup
+            code = 1
+            try:
+                fn()
+                code = 0
+            except BaseException as exc:  # noqa: BLE001 - the parent reports it
+                print(f"drod: error: writing {name} failed: {type(exc).__name__}: {exc}", file=sys.stderr)
+            finally:
+                sys.stderr.flush()
+                os._exit(code)
+        self.children[pid] = name
+
+    def wait(self) -> None:
+        """Wait for every child; OSError naming the figures that were not written."""
+        import errno
+        import os
+
+        failed = []
+        for pid, name in list(self.children.items()):
+            _, status = os.waitpid(pid, 0)
+            if os.waitstatus_to_exitcode(status) != 0:
+                failed.append(name)
+        self.children.clear()
+        if failed:
+            raise OSError(errno.EIO, f"could not write {', '.join(failed)} (see the line above)")
+
+
 def run(args) -> int:
     from drod.blas import blas_threads
 
     # every dense solve of the command (the extraction's, the fits', the figures') on one BLAS
     # thread: at these sizes (~100-300 unknowns) two threads are slower, 50x on this machine
     # under load (drod.blas; drod.fit.photofit.fit_photo)
+    figures = _Figures()
     with blas_threads(1):
-        return _run(args)
+        try:
+            return _run(args, figures)
+        finally:
+            # a refusal's line names extraction.png: it exists when the line is read
+            if figures.children:
+                try:
+                    figures.wait()
+                except OSError as exc:
+                    import sys
+
+                    print(f"drod: error: {exc.strerror}", file=sys.stderr)
 
 
-def _run(args) -> int:
+def _run(args, figures: _Figures) -> int:
     # the whole command's time (drod.cli.main: from the process's start when it is the process)
     t_command = getattr(args, "_started", None) or time.perf_counter()
     n = number_arg(args.n, "--n")
@@ -159,11 +217,12 @@ def _run(args) -> int:
     if suffix == ".csv":
         centreline = _csv_centreline(read_centreline_csv(src), clamp=clamp, roi=roi)
     else:
-        image, extracted = _extract_photo(src, out, filament=filament, clamp=clamp, roi=roi, say=say)
+        image, extracted = _extract_photo(src, out, filament=filament, clamp=clamp, roi=roi, say=say,
+                                          figures=figures)
         extraction_s = time.perf_counter() - t_command
         centreline = extracted.centreline
         say(f"{src.name}: {extracted.message}" + (", sleeve found" if extracted.sleeve_px is not None else "")
-            + f"; wrote {out}/extraction.png ({extraction_s:.1f} s)")
+            + f"; drawing {out}/extraction.png ({extraction_s:.1f} s)")
     if centreline_out is not None and centreline is not None:
         _write_centreline(centreline_out, centreline)
 
@@ -278,9 +337,10 @@ def _run(args) -> int:
 
     from drod import plots
 
-    plots.fit_figure(res, out / "fit.png", image=image, band=band is not None)
+    figures.draw("fit.png", lambda: plots.fit_figure(res, out / "fit.png", image=image, band=band is not None))
     plots.curvature_figure(res, out / "curvature.png")
     plots.profile_figure(res, out / "profile.png")
+    figures.wait()
 
     lo, hi = res.alpha_interval
     line = (f"n = {n:g}: alpha = {res.alpha:.5g} (95 % [{lo:.5g}, {hi:.5g}]), stable piece {res.piece}, "
@@ -338,8 +398,9 @@ def _csv_centreline(centreline, *, clamp, roi):
     return Centreline(pts, seg, centreline.diameter_px)
 
 
-def _extract_photo(src: Path, out: Path, *, filament, clamp, roi, say):
-    """Read and extract the photo; extraction.png is written whatever the outcome. Returns
+def _extract_photo(src: Path, out: Path, *, filament, clamp, roi, say, figures=None):
+    """Read and extract the photo; extraction.png is written whatever the outcome (by
+    ``figures``, a _Figures, while the command goes on; else here). Returns
     (image, ExtractedCentreline), successful or not (a failed one may still be fitted by the coil
     search: drod.fit.photofit.fit_photo); ValueError naming the extra to install when an image
     library is missing."""
@@ -364,5 +425,9 @@ def _extract_photo(src: Path, out: Path, *, filament, clamp, roi, say):
     from drod import plots
 
     out.mkdir(parents=True, exist_ok=True)
-    plots.extraction_figure(extracted, out / "extraction.png", image=image)
+    draw = lambda: plots.extraction_figure(extracted, out / "extraction.png", image=image)  # noqa: E731
+    if figures is not None:
+        figures.draw("extraction.png", draw)
+    else:
+        draw()
     return image, extracted

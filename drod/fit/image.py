@@ -211,6 +211,7 @@ class ImageParams:
     # there, shadow rims along the clamp block and grain lines up to 0.48)
     width_ratio: float = 1.6
     contrast_ratio: float = 0.4
+    no_contrast_ratio: float = 0.1
     contrast_ratio_refined: float = 0.5
     # the edge of a wide object: the photo's colour step across a piece, side_widths w each
     # side, over its contrast above side_step_ratio (measured: the frame's dark border in
@@ -1005,13 +1006,23 @@ def _select(sc: _Scale, prm: ImageParams, shape, clamp_w, factor):
     lengths = np.array([np.hypot(*np.diff(p, axis=0).T).sum() for p in pieces])
     wts = lengths / lengths.sum()
 
-    def wmedian(x):
+    def wmedian(x, among=None):
+        x = np.asarray(x)
+        wt = wts if among is None else np.where(among, wts, 0.0)
         o = np.argsort(x)
-        cw = np.cumsum(wts[o])
-        return float(np.asarray(x)[o][np.searchsorted(cw, 0.5)])
+        cw = np.cumsum(wt[o])
+        return float(x[o][min(np.searchsorted(cw, 0.5 * cw[-1]), len(x) - 1)])
 
-    wmed = wmedian(np.array(widths))
     cmed = wmedian(np.array(contrasts))
+    c_min = (prm.contrast_ratio if sc.rough else prm.contrast_ratio_refined) * cmed
+    # the filament's width: the median over the pieces that are lines at all, with a contrast at
+    # their refined centre above no_contrast_ratio of the median (a frame's edge read 0.00 for
+    # 1.41: 1062 px of it against the filament's 2500 set the median to 3 px for a 7-9 px
+    # filament, rejected for its width, a held-out photo; the median over the pieces passing the
+    # contrast test instead lost a clutter photo whose faint thin lines, 0.26 of the median,
+    # had kept it at the filament's)
+    line = np.asarray(contrasts) > prm.no_contrast_ratio * cmed
+    wmed = wmedian(np.array(widths), line if np.any(line) else None)
     rejected, ok = [], []
     edge = prm.edge_widths * sc.width
     for i, p in enumerate(pieces):
@@ -1020,7 +1031,7 @@ def _select(sc: _Scale, prm: ImageParams, shape, clamp_w, factor):
             reason = f"width {widths[i] * factor:.1f} px, thinner than a filament ({prm.min_width_px:g} px)"
         elif not (wmed / prm.width_ratio <= widths[i] <= wmed * prm.width_ratio):
             reason = f"width {widths[i]:.1f} px against {wmed:.1f}"
-        elif contrasts[i] < (prm.contrast_ratio if sc.rough else prm.contrast_ratio_refined) * cmed:
+        elif contrasts[i] < c_min:
             reason = f"contrast {contrasts[i]:.2f} against {cmed:.2f}"
         elif sc.sides is not None and sc.sides[i] > prm.side_step_ratio * contrasts[i]:
             reason = _WIDE_EDGE
