@@ -86,8 +86,12 @@ def _fit_photo(image, extracted, n, *, k_px_per_length, width_px, clamp_px, log)
         pf = _fit_clamp_chain(image, extracted, n, exc, **kw)
         if pf is not None:
             return pf
-        tried = getattr(exc, "band_start", None)
-        pf = fit_coil(image, extracted, n, tried=tried, **kw)
+        # the coil search refits even from where a refused band fit started (``tried`` is not
+        # passed): from its own start (no rotation, alpha on its grid, held among the crowded
+        # alphas) the band fit can land where the point fit's start did not (held5 fresh34 once
+        # its clamp was right: 68 % on the filament from the point fit's start, fitted from the
+        # search's, -0.24 %), and since the fits run on one BLAS thread the repeat costs ~3-5 s
+        pf = fit_coil(image, extracted, n, **kw)
         if pf is None:
             raise
         return pf
