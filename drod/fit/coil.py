@@ -83,16 +83,13 @@ def search_window(n) -> float:
     return max(FitParams().alpha_floor, 1.25 * default_alpha_max(float(n)))
 
 
-def coil_search(image, n, k, width_px, *, sleeve_px=None, clamp_px=None, tried=None,
-                prm: CoilParams | None = None, say=None):
+def coil_search(image, n, k, width_px, *, sleeve_px=None, clamp_px=None, prm: CoilParams | None = None,
+                say=None):
     """The band fit (drod.fit.band.BandFit, ok) of the photo ``image`` (read_photo's array)
     started from the best correlations of the model's tube with the photo (see the module's
     docstring), with ``k`` px per L and the filament ``width_px`` wide; None when no refit is
     ok. ``clamp_px`` (x, y), the user's clamp: every candidate's clamp is held within two widths
-    of it. ``tried``
-    (piece, Placement): where a band fit was already refused; a best start on that piece, with
-    its mirror and its clamp within two widths, is not refitted (None is returned: the same fit
-    again, 10-20 s, would be refused again)."""
+    of it."""
     from scipy import fft as sfft
     from scipy import ndimage as ndi
 
@@ -176,11 +173,6 @@ def coil_search(image, n, k, width_px, *, sleeve_px=None, clamp_px=None, tried=N
     # in order of score, the first refit that is ok (the refits of the best few converge to the
     # same state, each a few seconds: hard34, fresh34 of two held-out sets)
     for score, ip, a, sigma, (cx, cy), iu, level in cands[:prm.refits]:
-        if tried is not None and ip == tried[0] and sigma == tried[1].sigma and \
-                math.hypot(cx - tried[1].clamp_px[0], cy - tried[1].clamp_px[1]) <= 2.0 * width_px:
-            say(f"coil search: its best start (piece {ip}, alpha {a:.4g}, clamp ({cx:.0f}, {cy:.0f})) is where the "
-                "refused band fit started: not refitted")
-            continue
         models = pieces[ip]
         pl = Placement(phi=0.0, c_up=(cx, -cy), k=float(k), sigma=sigma, clamp_first=True)
         # the start must lie on the filament: the contrast along the model's centreline above half

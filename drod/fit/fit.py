@@ -265,6 +265,12 @@ class Centreline:
             raise ValueError("segment must have one entry per point")
 
     @classmethod
+    def from_stretches(cls, stretches, diameter_px=None) -> "Centreline":
+        """Stretches (each (K, 2), in order along the filament) joined, one segment each."""
+        return cls(np.vstack(stretches), np.concatenate([np.full(len(q), i) for i, q in enumerate(stretches)]),
+                   diameter_px)
+
+    @classmethod
     def from_ordered(cls, points, *, gap_factor: float = 4.0, diameter_px=None) -> "Centreline":
         """Points in order along the filament; a jump > ``gap_factor`` x the median spacing
         starts a new segment."""

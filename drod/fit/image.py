@@ -138,8 +138,8 @@ class ImageParams:
     sleeve_contrast: float = 0.5
     sleeve_reach: float = 6.0
     # the clamp is the filament's highest point: every stable state of n = 1.25-4.5 lies below
-    # its clamp (max y = 0 to 1e-4 L, the reference's states on 40 alphas per stable piece,
-    # tested in test_image). A sleeve whose mouth lies below the clamp's chain by more than
+    # its clamp (max y <= 1e-9 L on the reference's states, 25 alphas per stable piece:
+    # test_image). A sleeve whose mouth lies below the clamp's chain by more than
     # clamp_rise_fraction of the chain's height (and sleeve_reach w) is not the clamp's: a
     # crossing of light strands with their shadows seen as a sleeve (a held-out n = 4 at 459,
     # 56 %), the chain is then started from the highest end. A camera rolled by 5 deg raises a
@@ -211,6 +211,8 @@ class ImageParams:
     # there, shadow rims along the clamp block and grain lines up to 0.48)
     width_ratio: float = 1.6
     contrast_ratio: float = 0.4
+    # ... and the width median is over pieces with a contrast above no_contrast_ratio x the
+    # median (a frame's edge reads 0: _select)
     no_contrast_ratio: float = 0.1
     contrast_ratio_refined: float = 0.5
     # the edge of a wide object: the photo's colour step across a piece, side_widths w each
@@ -1136,20 +1138,23 @@ def _select(sc: _Scale, prm: ImageParams, shape, clamp_w, factor):
     return kept, meta, rejected, tuple(float(v) for v in clamp_pt), source, len(main)
 
 
-def _best_chain(sc: _Scale, prm: ImageParams):
-    """(score, points (K, 2) or None) of the chain of pieces (joined straight through their
-    gaps) that carries the most length x contrast (the feature's, log units along its colour
-    direction); (0, None) without pieces."""
-    if not sc.pieces:
-        return 0.0, None
+def _chain_scores(sc: _Scale, prm: ImageParams):
+    """The chains of pieces (joined straight through their gaps) and the length x contrast each
+    carries (the feature's, log units along its colour direction), in _chain's order."""
     lengths = [float(np.hypot(*np.diff(p, axis=0).T).sum()) for p in sc.pieces]
-    best, best_ch = 0.0, None
-    for ch in _chain(sc.pieces, sc.width, prm):
-        v = sum(lengths[i] * sc.contrasts[i] for i, _ in ch)
-        if best_ch is None or v > best:
-            best, best_ch = v, ch
-    pts = np.vstack([sc.pieces[i][::-1] if rev else sc.pieces[i] for i, rev in best_ch])
-    return best, pts
+    chains = _chain(sc.pieces, sc.width, prm) if sc.pieces else []
+    return chains, [sum(lengths[i] * sc.contrasts[i] for i, _ in ch) for ch in chains]
+
+
+def _best_chain(sc: _Scale, prm: ImageParams):
+    """(score, points (K, 2) or None) of the chain that carries the most length x contrast
+    (_chain_scores; the first on a tie); (0, None) without pieces."""
+    chains, scores = _chain_scores(sc, prm)
+    if not chains:
+        return 0.0, None
+    k = int(np.argmax(scores))
+    pts = np.vstack([sc.pieces[i][::-1] if rev else sc.pieces[i] for i, rev in chains[k]])
+    return scores[k], pts
 
 
 def _chain_score(sc: _Scale, prm: ImageParams) -> tuple[float, int]:
@@ -1157,11 +1162,9 @@ def _chain_score(sc: _Scale, prm: ImageParams) -> tuple[float, int]:
     other chains carrying at least texture_rival_share of it). (The coverage-linear contrast
     was tried as a unit common to both polarities: it made a light filament's dark shadow
     win.)"""
-    if not sc.pieces:
+    vals = sorted(_chain_scores(sc, prm)[1], reverse=True)
+    if not vals:
         return 0.0, 0
-    lengths = [float(np.hypot(*np.diff(p, axis=0).T).sum()) for p in sc.pieces]
-    vals = sorted((sum(lengths[i] * sc.contrasts[i] for i, _ in ch) for ch in _chain(sc.pieces, sc.width, prm)),
-                  reverse=True)
     return vals[0], sum(1 for v in vals[1:] if v >= prm.texture_rival_share * vals[0])
 
 
@@ -1534,8 +1537,6 @@ def _extract(image, *, params, filament, clamp, roi, prefer=None):
         return fail("cluttered", f"{len(kept_p)} stretches of {pol} line found (more than {prm.max_stretches}): "
                                  "the background is too busy to tell the filament; try --filament "
                                  f"{'light' if pol == 'dark' else 'dark'}, --roi or --clamp", **common)
-    pts = np.vstack([p.points for p in kept_p])
-    seg = np.concatenate([np.full(len(p.points), i) for i, p in enumerate(kept_p)])
-    cl = Centreline(pts, seg, diameter)
-    return ExtractedCentreline(True, "ok", f"{len(pts)} centreline points in {len(kept_p)} stretches, "
+    cl = Centreline.from_stretches([p.points for p in kept_p], diameter)
+    return ExtractedCentreline(True, "ok", f"{len(cl.points)} centreline points in {len(kept_p)} stretches, "
                                f"{pol} filament {diameter:.2f} px wide", centreline=cl, **common)

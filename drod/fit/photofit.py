@@ -86,11 +86,11 @@ def _fit_photo(image, extracted, n, *, k_px_per_length, width_px, clamp_px, log)
         pf = _fit_clamp_chain(image, extracted, n, exc, **kw)
         if pf is not None:
             return pf
-        # the coil search refits even from where a refused band fit started (``tried`` is not
-        # passed): from its own start (no rotation, alpha on its grid, held among the crowded
-        # alphas) the band fit can land where the point fit's start did not (held5 fresh34 once
-        # its clamp was right: 68 % on the filament from the point fit's start, fitted from the
-        # search's, -0.24 %), and since the fits run on one BLAS thread the repeat costs ~3-5 s
+        # the coil search runs even where a band fit was refused: from its own start (no
+        # rotation, alpha on its grid, held among the crowded alphas) the band fit can land
+        # where the point fit's start did not (held5 fresh34 once its clamp was right: 68 % on
+        # the filament from the point fit's start, fitted from the search's, -0.24 %); the
+        # repeat costs ~3-5 s since the fits run on one BLAS thread
         pf = fit_coil(image, extracted, n, **kw)
         if pf is None:
             raise
@@ -115,13 +115,12 @@ def _fit_clamp_chain(image, extracted, n, refused, **kw) -> PhotoFit | None:
         return None
     say = kw["log"] if kw.get("log") is not None else (lambda msg: None)
     kept = extracted.kept[:m]
-    pts = np.vstack([p.points for p in kept])
-    seg = np.concatenate([np.full(len(p.points), i) for i, p in enumerate(kept)])
     left = extracted.kept[m:]
     away = sum(float(np.hypot(*np.diff(p.points, axis=0).T).sum()) for p in left)
     say(f"the centreline's fit was refused: once more on the clamp's own chain, without the {len(left)} "
         f"stretches ({away:.0f} px) kept only for lying near it")
-    sub = dataclasses.replace(extracted, kept=kept, chained=m, centreline=Centreline(pts, seg, extracted.diameter_px),
+    sub = dataclasses.replace(extracted, kept=kept, chained=m,
+                              centreline=Centreline.from_stretches([p.points for p in kept], extracted.diameter_px),
                               rejected=list(extracted.rejected) + [dataclasses.replace(p, reason=_LEFT_OUT) for p in left])
     try:
         pf = _fit_centreline_photo(image, sub, n, **kw)
@@ -189,10 +188,8 @@ def _band_if_touching(res, image, extracted, n, k, w0, say):
     band = refit_result(image, res, n, k, w0, points_px=extracted.centreline.points, sleeve_px=extracted.sleeve_px,
                         clamp_box=box, prm=bp, say=say)
     if not band.ok:
-        refused = PhotoFitRefused(f"turns lie against one another along {100 * crowd:.0f} % of the model, where the "
-                                  f"centreline found is not the filament's, and {band.message}")
-        refused.band_start = (res.piece, res.placement)  # where that band fit started (fit_coil)
-        raise refused
+        raise PhotoFitRefused(f"turns lie against one another along {100 * crowd:.0f} % of the model, where the "
+                              f"centreline found is not the filament's, and {band.message}")
     res = _with_band(res, band)
     say(f"  {band.message}")
     return res, band, crowd
@@ -228,15 +225,13 @@ def _band_systematic(band):
                        "the camera square to the wall for a better one"}
 
 
-def fit_coil(image, extracted, n, *, k_px_per_length, width_px=None, clamp_px=None, tried=None,
-             log=None) -> PhotoFit | None:
+def fit_coil(image, extracted, n, *, k_px_per_length, width_px=None, clamp_px=None, log=None) -> PhotoFit | None:
     """The coil search (:mod:`drod.fit.coil`) for a photo whose extraction or centreline fit was
     refused: the PhotoFit of its band fit where the search finds a model whose turns lie against
     one another along at least ``BandParams.crowd_fraction`` of it, on the filament and with a
     narrow interval; else None (the refusal stands). ``extracted`` (ExtractedCentreline,
     successful or not) gives the sleeve and the points reported in centreline.csv; the scale
-    ``k_px_per_length`` is required (None: None). ``tried`` (piece, Placement): a band fit already refused from
-    there (the point fit's): a search whose best start is the same is not refitted."""
+    ``k_px_per_length`` is required (None: None)."""
     import time
 
     from drod.fit.band import BandParams, crowding
@@ -253,11 +248,9 @@ def fit_coil(image, extracted, n, *, k_px_per_length, width_px=None, clamp_px=No
         pieces = extracted.kept or extracted.rejected
         if not pieces:
             return None
-        centreline = Centreline(np.vstack([p.points for p in pieces]),
-                                np.concatenate([np.full(len(p.points), i) for i, p in enumerate(pieces)]), w0)
+        centreline = Centreline.from_stretches([p.points for p in pieces], w0)
     say("the centreline's fit was refused: searching the photo for a coil whose turns lie against one another")
-    band = coil_search(image, n, k_px_per_length, w0, sleeve_px=extracted.sleeve_px, clamp_px=clamp_px, tried=tried,
-                       say=say)
+    band = coil_search(image, n, k_px_per_length, w0, sleeve_px=extracted.sleeve_px, clamp_px=clamp_px, say=say)
     if band is None:
         return None
     bp = BandParams()
