@@ -174,7 +174,12 @@ HELD = [(13000, 17, "fresh-24mpx-n2-a120-p0"), (17000, 23, "fresh22-n2.5-a520-p1
         # a blue tube with clutter whose frame's edge (no contrast at its refined centre, 1062 px)
         # set the width median to 3 px: the 7-9 px filament was rejected for its width, 'too
         # little filament', until the median is taken over pieces with a contrast (-0.02 %)
-        (37000, 53, "fresh08-n2-a80-p0-clutter")]
+        (37000, 53, "fresh08-n2-a80-p0-clutter"),
+        # a blue tube with clutter whose sleeve was not found: a cable's end, higher than the
+        # filament's top, was the highest end and took the clamp, the whole filament left
+        # unconnected ('too little filament') until the clamp is the highest end of the group
+        # of chains carrying the most length x contrast (+0.06 %)
+        (41000, 59, "fresh02-n1.5-a45-p0-clutter")]
 
 
 @pytest.mark.slow

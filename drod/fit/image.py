@@ -1077,11 +1077,30 @@ def _select(sc: _Scale, prm: ImageParams, shape, clamp_w, factor):
         key = lambda q: float(q[1])  # noqa: E731
         source = "highest end"
     long_enough = sub_len >= min(0.25 * prm.min_length_widths * sc.width, sub_len.max())
+    groups = None  # _groups of the pieces, once asked for (a highest end)
 
     def from_clamp(key, source):
         """(terminal end, clamp point, chains, index of the clamp's chain, that chain in order
         from the clamp) for the clamp end chosen by ``key``."""
+        nonlocal groups
         cands = [e for e in ends if long_enough[e[0] // 2]] if clamp_w is None else ends
+        if source == "highest end" and clamp_w is None:
+            # the highest end may be a cable's or a wire's that enters the frame from outside: its
+            # group of chains (joined within max_gap_widths, as the chaining below keeps them)
+            # reaches the frame's border and carries less length x contrast than another; the
+            # filament is then that other group, its highest end the clamp (a held-out photo: a
+            # cable's end higher than the unfound sleeve took the clamp and the whole filament
+            # was left unconnected. A filament seen in two groups, its middle too faint at the
+            # preview's scale, keeps its highest end: its upper group does not reach the border)
+            if groups is None:
+                groups = _groups(sub, sub_len * np.asarray(contrasts)[ok], sc.width, prm)
+            group_of, scores_of = groups
+            top = group_of[min(cands, key=lambda e: key(e[1]))[0] // 2]
+            best = max(scores_of, key=lambda g: (scores_of[g], -g))
+            if top != best:
+                pts = np.vstack([sub[i] for i in range(len(sub)) if group_of[i] == top])
+                if np.any((pts[:, 0] < edge) | (pts[:, 0] > w - 1 - edge) | (pts[:, 1] < edge) | (pts[:, 1] > h - 1 - edge)):
+                    cands = [e for e in cands if group_of[e[0] // 2] == best] or cands
         if source == "sleeve":
             # any piece that starts at the sleeve's mouth (a short one too: the filament may be
             # broken up by a textured background right after it)
@@ -1136,6 +1155,40 @@ def _select(sc: _Scale, prm: ImageParams, shape, clamp_w, factor):
     kept = [sub[i][::-1] if rev else sub[i] for i, rev in order]
     meta = [(widths[ok[i]], contrasts[ok[i]]) for i, _ in order]
     return kept, meta, rejected, tuple(float(v) for v in clamp_pt), source, len(main)
+
+
+def _groups(pieces, scores, d, prm: ImageParams):
+    """The groups of chains (_chain's, joined straight through their gaps) that come within
+    max_gap_widths ``d`` of one another, transitively: (the group of each piece (P,) int, the sum
+    of ``scores`` (per piece: length x contrast) of each group {group: score})."""
+    from scipy.spatial import cKDTree
+
+    chains = _chain(pieces, d, prm)
+    label = np.empty(len(pieces), int)
+    for k, ch in enumerate(chains):
+        for i, _ in ch:
+            label[i] = k
+    # points every half width along each piece: a gap is found to within that
+    step = max(1, int(round(0.5 * d)))
+    pts = np.vstack([p[::step] for p in pieces] + [p[-1:] for p in pieces])
+    lab = np.concatenate([np.full(len(p[::step]), label[i]) for i, p in enumerate(pieces)] + [label])
+    parent = list(range(len(chains)))
+
+    def root(k):
+        while parent[k] != k:
+            parent[k] = parent[parent[k]]
+            k = parent[k]
+        return k
+
+    pairs = cKDTree(pts).query_pairs(prm.max_gap_widths * d, output_type="ndarray")
+    for a, b in np.unique(np.sort(np.stack([lab[pairs[:, 0]], lab[pairs[:, 1]]], axis=1), axis=1), axis=0):
+        if a != b:
+            parent[root(a)] = root(b)
+    group = np.array([root(label[i]) for i in range(len(pieces))], int)
+    total: dict = {}
+    for i, sc_ in enumerate(scores):
+        total[int(group[i])] = total.get(int(group[i]), 0.0) + float(sc_)
+    return group, total
 
 
 def _chain_scores(sc: _Scale, prm: ImageParams):
