@@ -18,6 +18,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # photoreal lives beside the tests
@@ -213,3 +214,41 @@ def test_fit_hard_intervals_cover_at_the_done_when_rate():
     if len(COVERS) < len(set(MUST_FIT)):
         pytest.skip("needs the photo tests above run first, in this session")
     assert sum(COVERS.values()) >= 0.9 * len(COVERS), COVERS
+
+
+# RGBA twins (tests/photoreal's background remover keeps a 2 px halo of the wall around what it
+# keeps, as apps do) whose transparent wall was composited over black, against the opaque
+# pixels' median (a grey sleeve outweighed the tube), where a dark tube lost its contrast:
+# 'no light line' (a black tube, held-out) and 'no filament' (a blue tube on paper, held-out)
+RGBA_TWINS = [(41000, 59, "fresh20-n2.5-a335-p1-pitch"), (25000, 35, "fresh20-n2.5-a335-p1-paper")]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed_base, shift, name", RGBA_TWINS)
+def test_rgba_twin_extracts_and_fits_like_its_plain_photo(seed_base, shift, name, tmp_path):
+    from scipy.spatial import cKDTree
+
+    from drod.fit.image import extract_centreline
+    from drod.fit.photo import read_photo
+
+    spec = next(s for s in hard_set(seed_base, shift) if s.name == name)
+    assert "rgba" in spec.variants
+    _, meta = render_photo(spec, tmp_path / spec.name)
+    twin_path = tmp_path / meta["files"]["rgba"]
+    plain = extract_centreline(read_photo(tmp_path / meta["photo"]))
+    twin = extract_centreline(read_photo(twin_path))
+    assert plain.success and twin.success, (plain.message, twin.message)
+    assert twin.polarity == plain.polarity and twin.fill is not None
+    d = cKDTree(plain.centreline.points).query(twin.centreline.points)[0]
+    # the same pixels but for the wall beyond the halo: the centrelines within a tenth of the
+    # filament's width of each other along most of their length (measured: median 0.003 px and
+    # 0.010 px for 5 px wide tubes)
+    assert np.median(d) < 0.1 * meta["width_px"], np.median(d)
+    out = tmp_path / "fit"
+    proc = subprocess.run([str(Path(sys.executable).parent / "drod"), "fit", str(twin_path), *meta["flags"],
+                           "--out", str(out), "--quiet"], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    fit = json.loads((out / "fit.json").read_text())
+    tol = 0.02 if meta["pitch"] else 0.01  # issue 18's Done-when, as for the plain photos
+    assert abs(fit["alpha"] - meta["alpha"]) <= tol * meta["alpha"], fit["alpha"]
+    assert fit["stable_piece"] == meta["stable_piece"]

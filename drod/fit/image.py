@@ -280,7 +280,9 @@ class ExtractedCentreline:
     ``rejected`` (Pieces with their reasons); ``polarity`` ("dark"/"light"); ``factor`` (the
     reduction the centreline was found at: 1 = full resolution); ``mask`` and ``skeleton``
     ((h, w) bool at that scale) with ``origin`` (x0, y0), the full-resolution pixel of the
-    mask's corner (a ``--roi``/crop), so full = origin + (mask index + 0.5) * factor - 0.5."""
+    mask's corner (a ``--roi``/crop), so full = origin + (mask index + 0.5) * factor - 0.5;
+    ``fill``: the colour a photo's transparent pixels were composited over
+    (:func:`drod.fit.photo.background_fills`; None without opacity), for the fit to do the same."""
 
     success: bool
     status: str
@@ -299,6 +301,7 @@ class ExtractedCentreline:
     mask: np.ndarray | None = None
     skeleton: np.ndarray | None = None
     shape: tuple = (0, 0)
+    fill: tuple | None = None
 
 
 # ---------------------------------------------------------------------------------------------
@@ -1306,25 +1309,43 @@ def extract_centreline(image, *, params: ImageParams | None = None, filament: st
     pixel (the centreline starts at the end nearest it). ``roi`` (x0, y0, x1, y1): only this box
     is searched. Returns an :class:`ExtractedCentreline` (``success`` False with a status for a
     blank photo or one without a filament); ValueError only for bad arguments."""
+    from drod.fit.photo import background_fills
+
+    try:
+        fills = background_fills(image)
+    except ValueError:  # not an image: _extract says so
+        fills = [None]
+    first = None
+    for fill in fills:
+        # a transparent background: composited over its halo's colour or against what is kept,
+        # in background_fills' order; the second only when the first finds no filament
+        res = _extract_once(image, params, filament, clamp, roi, fill)
+        if res.success:
+            return res
+        first = first or res
+    return first
+
+
+def _extract_once(image, params, filament, clamp, roi, fill):
     _CONTRAST_CACHE.clear()
     try:
-        res = _extract(image, params=params, filament=filament, clamp=clamp, roi=roi)
+        res = _extract(image, params=params, filament=filament, clamp=clamp, roi=roi, fill=fill)
         if res.status == "cluttered":
             # a textured background's lines outnumbered the filament: once more with the
             # filament's colour taken against the texture's own variation (Fisher), kept if
             # that succeeds
             _CONTRAST_CACHE.clear()
-            again = _extract(image, params=params, filament=filament, clamp=clamp, roi=roi, prefer="fisher")
+            again = _extract(image, params=params, filament=filament, clamp=clamp, roi=roi, prefer="fisher", fill=fill)
             if again.success:
-                return dataclasses.replace(again, message=again.message + " (its colour told from the "
-                                                  "background's texture, after a first look found "
-                                                  "too many lines)")
-        return res
+                res = dataclasses.replace(again, message=again.message + " (its colour told from the "
+                                                 "background's texture, after a first look found "
+                                                 "too many lines)")
+        return dataclasses.replace(res, fill=fill)
     finally:
         _CONTRAST_CACHE.clear()
 
 
-def _extract(image, *, params, filament, clamp, roi, prefer=None):
+def _extract(image, *, params, filament, clamp, roi, prefer=None, fill=None):
     prm = params if params is not None else ImageParams()
     if filament not in FILAMENT_CHOICES:
         raise ValueError(f"--filament must be one of {', '.join(FILAMENT_CHOICES)}, got {filament!r}")
@@ -1343,7 +1364,7 @@ def _extract(image, *, params, filament, clamp, roi, prefer=None):
     f0 = factor_for((bh, bw), prm.preview_pixels)
     fail = lambda status, msg, **kw: ExtractedCentreline(False, status, msg, **{"shape": (H, W), **kw})  # noqa: E731
 
-    rgb, opacity = to_float(a, factor=f0, box=box)
+    rgb, opacity = to_float(a, factor=f0, box=box, fill=fill)
     from scipy.ndimage import gaussian_filter
 
     # blank: the range of the luminance smoothed over ~1 px (sensor noise averages down, a
@@ -1472,7 +1493,7 @@ def _extract(image, *, params, filament, clamp, roi, prefer=None):
         # twice the scale (4x the pixels: a 2 px line becomes 4 px), at most the work budget
         f0 = max(f_fine, (f0 + 1) // 2)
         _CONTRAST_CACHE.clear()
-        rgb, opacity = to_float(a, factor=f0, box=box)
+        rgb, opacity = to_float(a, factor=f0, box=box, fill=fill)
         keep = pol if (not isinstance(sc, tuple) and sc.by_shadow) else None  # as in split_retry
         pol, sc = first_pass(rgb, opacity, f0, only=keep)
         kept1, wd1 = preview_width(pol, sc, f0) if not isinstance(sc, tuple) else ([], 0.0)
@@ -1533,7 +1554,7 @@ def _extract(image, *, params, filament, clamp, roi, prefer=None):
 
     sc1 = sc
     if f != f0 or work_box != box:
-        rgb2, op2 = to_float(a, factor=f, box=work_box)
+        rgb2, op2 = to_float(a, factor=f, box=work_box, fill=fill)
         origin = work_box[:2]
         res = _one_scale(rgb2, op2, prm, pol, width_hint=width_full / f, u=sc.u, colour=sc.colour,
                          clamp_w=None if clamp is None else to_work(clamp, f, origin),

@@ -19,7 +19,7 @@ import math
 
 import numpy as np
 
-__all__ = ["read_photo", "to_float", "MAX_PIXELS"]
+__all__ = ["read_photo", "to_float", "background_fills", "composite", "MAX_PIXELS"]
 
 # Pillow's own decompression-bomb guard warns at 89 Mpx and refuses at 179 Mpx; a phone makes
 # up to ~50 Mpx (issue 18) and 200 Mpx sensors exist: this is the size refused up front
@@ -154,6 +154,64 @@ def to_float(image, *, factor: int = 1, box=None, fill=None):
     if c == 1:
         return np.repeat(out, 3, axis=2), None
     return out, None
+
+
+# a background remover's halo: the opaque pixels along the transparent region's rim differ from
+# those 3-5 px further in by more than this (RGB distance / sqrt 3, full scale 1): the rim is
+# then the wall left around what was kept. tests/photoreal's RGBA twins keep a 2 px halo, as
+# background-removal apps do; measured on those of eight benchmark sets with <= 10 % opaque:
+# 0.18-0.72 for dark or coloured tubes on light walls and a black one on a dark board; 0.04 (a
+# white tube with its shadow on a grey wall) and 0.13 (yellow on terracotta), which keep the
+# contrast fill first, as they were fitted before (-0.87 %, +0.02 %)
+HALO_DISTANCE = 0.15
+
+
+def background_fills(image) -> list:
+    """The colours to composite a photo's transparent pixels over, in the order to try: [None]
+    for a photo without opacity (nothing to composite); [the opaque pixels' median] when more
+    than OPAQUE_BACKGROUND_FRACTION of the frame is opaque (see :func:`to_float`); else two: the
+    colour of the rim of the opaque region (a halo of the wall a background remover left: the
+    wall's own colour, so the filament keeps its contrast and polarity) and white or black
+    against the opaque pixels (a clean cut-out: what is drawn stands out against where nothing
+    is), the halo's first where the rim differs from the pixels 3-5 px inside it by more than
+    HALO_DISTANCE. Judged on the whole frame, once, so that every crop and scale of one photo
+    is composited alike."""
+    from scipy.ndimage import binary_dilation, binary_erosion
+
+    a = _as_hwc(image)
+    if a.shape[2] not in (2, 4):
+        return [None]
+    top = full_scale(a)
+    alpha = a[..., -1].astype(np.float32) / np.float32(top)
+    opaque = alpha > 0.5
+    if not np.any(opaque):
+        return [(1.0, 1.0, 1.0)]
+
+    def colour(where):
+        col = a[..., :-1][where].astype(np.float32) / np.float32(top)
+        return tuple(float(v) for v in np.median(np.repeat(col, 3, axis=1) if col.shape[1] == 1 else col, axis=0))
+
+    if opaque.mean() > OPAQUE_BACKGROUND_FRACTION:
+        return [colour(opaque)]
+    med = colour(opaque)
+    contrast = (1.0, 1.0, 1.0) if float(np.mean(med)) < 0.5 else (0.0, 0.0, 0.0)
+    rim = opaque & binary_dilation(~opaque)
+    inner = binary_erosion(opaque, iterations=3) & ~binary_erosion(opaque, iterations=5)
+    if not np.any(rim):
+        return [contrast]
+    halo = colour(rim)
+    if not np.any(inner):
+        return [contrast, halo]
+    far = float(np.linalg.norm(np.subtract(halo, colour(inner)))) / math.sqrt(3.0)
+    return [halo, contrast] if far > HALO_DISTANCE else [contrast, halo]
+
+
+def composite(image, fill) -> np.ndarray:
+    """The photo as float32 RGB in [0, 1] with its transparent pixels composited over ``fill``
+    (:func:`background_fills`); the photo itself where it has no opacity or ``fill`` is None."""
+    if fill is None:
+        return image
+    return to_float(image, fill=fill)[0]
 
 
 def factor_for(shape, max_pixels: float) -> int:

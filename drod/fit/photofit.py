@@ -66,6 +66,11 @@ def fit_photo(image, extracted, n, *, k_px_per_length=None, width_px=None, clamp
     # wide) on one BLAS thread, as fit_centreline's (drod.blas): two threads took 16 ms a solve
     # against 0.34 ms at 145 unknowns on this machine under load, a held-out coil's fit 22 s
     # against 8.7 s
+    from drod.fit.photo import composite
+
+    # transparent pixels over the colour the extraction composited them over, for every crop
+    # and scale the band fit and the coil search take
+    image = composite(image, getattr(extracted, "fill", None))
     with blas_threads(1):
         return _fit_photo(image, extracted, n, k_px_per_length=k_px_per_length, width_px=width_px,
                           clamp_px=clamp_px, log=log)
