@@ -358,7 +358,7 @@ def band_refit(image, models, alpha0, placement, k, width_px, *, points_px, slee
             moved = abs(sol.x[0] - x[0]) / max(abs(x[0]), 1e-9)
             x = sol.x
             say(f"band fit pass {k_pass + 1}: {sel.size} px at 1/{f}, alpha = {x[0]:.6g}, width {x[P]:.3g} px, "
-                f"edge {x[5]:.2g} px, rms {math.sqrt(2 * sol.cost / sel.size):.3g}")
+                f"edge {x[P + 1]:.2g} px, rms {math.sqrt(2 * sol.cost / sel.size):.3g}")
             if k_pass > 0 and moved < 1e-5:
                 break
     except ModelFailure as exc:
