@@ -180,7 +180,12 @@ HELD = [(13000, 17, "fresh-24mpx-n2-a120-p0"), (17000, 23, "fresh22-n2.5-a520-p1
         # filament's top, was the highest end and took the clamp, the whole filament left
         # unconnected ('too little filament') until the clamp is the highest end of the group
         # of chains carrying the most length x contrast (+0.06 %)
-        (41000, 59, "fresh02-n1.5-a45-p0-clutter")]
+        (41000, 59, "fresh02-n1.5-a45-p0-clutter"),
+        # a black tube on a dark board, faint at the preview's scale below its first stretch:
+        # the box cut around that stretch held 24 % of L ('covers only 24 %') until a centreline
+        # covering too little is looked for once more over the whole photo (-0.01 %; fit.json
+        # says so)
+        (45000, 65, "fresh28-n3-a291-p1-board-weak")]
 
 
 @pytest.mark.slow
@@ -196,6 +201,8 @@ def test_fit_held_out_photo(seed_base, shift, name, tmp_path):
     assert fit["stable_piece"] == meta["stable_piece"]
     if name == "fresh14-n2-a590-p1-clutter":  # the chain alone, and fit.json says so
         assert fit["stretches_left_out"] > 0
+    if name == "fresh28-n3-a291-p1-board-weak":  # the second look, over the whole photo
+        assert fit["extraction"]["whole_photo"] is True
     if meta["n"] == 4 and meta["alpha"] == 30:  # the coil: its band fit, started by the search
         assert (fit["alpha_source"], fit["band_start"]) == ("band", "coil search"), fit["band_start"]
         sysr = fit["systematic_residual"]

@@ -227,7 +227,7 @@ def _run(args, figures: _Figures) -> int:
         _write_centreline(centreline_out, centreline)
 
     k_fixed = length_mm / mm_per_px if (length_mm is not None and mm_per_px is not None) else None
-    band, crowd, band_start, left_out = None, None, None, 0
+    band, crowd, band_start, left_out, second_look = None, None, None, 0, False
     try:
         if extracted is None:
             res = fit_centreline(centreline, n, k_px_per_length=k_fixed, log=say, clamp_px=clamp)
@@ -235,9 +235,21 @@ def _run(args, figures: _Figures) -> int:
             from drod.fit.photofit import fit_photo
 
             width = diameter_mm / mm_per_px if (diameter_mm is not None and mm_per_px is not None) else None
-            pf = fit_photo(image, extracted, n, k_px_per_length=k_fixed, width_px=width, clamp_px=clamp, log=say)
+            from drod.fit.image import extract_centreline
+
+            def reextract():  # the whole photo at the working scale (fit_photo's second look)
+                return extract_centreline(image, filament=filament, clamp=clamp, roi=roi, whole_photo=True)
+
+            pf = fit_photo(image, extracted, n, k_px_per_length=k_fixed, width_px=width, clamp_px=clamp, log=say,
+                           reextract=reextract)
             res, band, crowd, band_start, left_out = pf.result, pf.band, pf.touching, pf.start, pf.left_out
             centreline = res.centreline  # the coil search's (drod.fit.photofit.fit_coil) where it took over
+            if pf.extracted is not None:  # the second look's: extraction.png redrawn from it
+                extracted, second_look = pf.extracted, True
+                figures.wait()  # the first drawing's child, before a second one writes the file
+                _draw_extraction(extracted, out, image, figures)
+                if centreline_out is not None:
+                    _write_centreline(centreline_out, extracted.centreline)
     except RuntimeError as exc:  # the reference did not converge: a solver failure, not bad input
         import sys
 
@@ -298,7 +310,9 @@ def _run(args, figures: _Figures) -> int:
                               "clamp_px": list(extracted.clamp_px) if extracted.clamp_px else None,
                               "clamp_source": extracted.clamp_source, "scale_factor": extracted.factor,
                               "pieces_kept": len(extracted.kept), "pieces_rejected": len(extracted.rejected),
-                              "wall_s": extraction_s}
+                              "wall_s": extraction_s,
+                              # the fit's second look over the whole photo (fit_photo's reextract)
+                              "whole_photo": second_look}
     # --- fitdriver: the fit's status, the systematic residual (perspective) and the neighbouring n
     data["status"], data["message"] = res.status, res.message
     data["systematic_residual"] = res.systematic
@@ -422,12 +436,17 @@ def _extract_photo(src: Path, out: Path, *, filament, clamp, roi, say, figures=N
                          "pip install 'drod[fit]'") from None
     except MemoryError:
         raise ValueError(f"the photo {src.name} does not fit in memory: shrink it (or give --roi)") from None
+    out.mkdir(parents=True, exist_ok=True)
+    _draw_extraction(extracted, out, image, figures)
+    return image, extracted
+
+
+def _draw_extraction(extracted, out: Path, image, figures=None):
+    """extraction.png, by a child of ``figures`` (a _Figures) where given, else here."""
     from drod import plots
 
-    out.mkdir(parents=True, exist_ok=True)
     draw = lambda: plots.extraction_figure(extracted, out / "extraction.png", image=image)  # noqa: E731
     if figures is not None:
         figures.draw("extraction.png", draw)
     else:
         draw()
-    return image, extracted

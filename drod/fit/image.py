@@ -1302,13 +1302,16 @@ def _parse_box(roi, shape):
 
 
 def extract_centreline(image, *, params: ImageParams | None = None, filament: str = "auto",
-                       clamp=None, roi=None) -> ExtractedCentreline:
+                       clamp=None, roi=None, whole_photo: bool = False) -> ExtractedCentreline:
     """The filament's centreline in a photo: ``image`` (H, W[, C]) uint8/uint16/float (C = 1,
     3, or 4 with opacity; :func:`drod.fit.photo.read_photo`'s output). ``filament``: "auto",
     "dark" or "light" (than its background). ``clamp`` (x, y) full-resolution px: the clamp's
     pixel (the centreline starts at the end nearest it). ``roi`` (x0, y0, x1, y1): only this box
-    is searched. Returns an :class:`ExtractedCentreline` (``success`` False with a status for a
-    blank photo or one without a filament); ValueError only for bad arguments."""
+    is searched. ``whole_photo``: the working scale's look covers the whole photo (or ``roi``),
+    not the box cut around what the preview found (drod.fit.photofit.fit_photo's second look
+    where the centreline found covers too little of the filament).
+    Returns an :class:`ExtractedCentreline` (``success`` False with a status for a blank photo
+    or one without a filament); ValueError only for bad arguments."""
     from drod.fit.photo import background_fills
 
     try:
@@ -1319,23 +1322,24 @@ def extract_centreline(image, *, params: ImageParams | None = None, filament: st
     for fill in fills:
         # a transparent background: composited over its halo's colour or against what is kept,
         # in background_fills' order; the second only when the first finds no filament
-        res = _extract_once(image, params, filament, clamp, roi, fill)
+        res = _extract_once(image, params, filament, clamp, roi, fill, whole=whole_photo)
         if res.success:
             return res
         first = first or res
     return first
 
 
-def _extract_once(image, params, filament, clamp, roi, fill):
+def _extract_once(image, params, filament, clamp, roi, fill, whole=False):
     _CONTRAST_CACHE.clear()
     try:
-        res = _extract(image, params=params, filament=filament, clamp=clamp, roi=roi, fill=fill)
+        res = _extract(image, params=params, filament=filament, clamp=clamp, roi=roi, fill=fill, whole=whole)
         if res.status == "cluttered":
             # a textured background's lines outnumbered the filament: once more with the
             # filament's colour taken against the texture's own variation (Fisher), kept if
             # that succeeds
             _CONTRAST_CACHE.clear()
-            again = _extract(image, params=params, filament=filament, clamp=clamp, roi=roi, prefer="fisher", fill=fill)
+            again = _extract(image, params=params, filament=filament, clamp=clamp, roi=roi, prefer="fisher", fill=fill,
+                             whole=whole)
             if again.success:
                 res = dataclasses.replace(again, message=again.message + " (its colour told from the "
                                                  "background's texture, after a first look found "
@@ -1345,7 +1349,7 @@ def _extract_once(image, params, filament, clamp, roi, fill):
         _CONTRAST_CACHE.clear()
 
 
-def _extract(image, *, params, filament, clamp, roi, prefer=None, fill=None):
+def _extract(image, *, params, filament, clamp, roi, prefer=None, fill=None, whole=False):
     prm = params if params is not None else ImageParams()
     if filament not in FILAMENT_CHOICES:
         raise ValueError(f"--filament must be one of {', '.join(FILAMENT_CHOICES)}, got {filament!r}")
@@ -1530,7 +1534,7 @@ def _extract(image, *, params, filament, clamp, roi, prefer=None, fill=None):
         y0 = max(int((allp[:, 1].min() - margin + 0.5) * f0 - 0.5) + box[1], box[1])
         x1 = min(int((allp[:, 0].max() + margin + 0.5) * f0 + 0.5) + box[0], box[2])
         y1 = min(int((allp[:, 1].max() + margin + 0.5) * f0 + 0.5) + box[1], box[3])
-        work_box = (x0, y0, x1, y1)
+        work_box = (x0, y0, x1, y1) if not whole else box
     f = max(f, factor_for((work_box[3] - work_box[1], work_box[2] - work_box[0]), prm.work_pixels))
     def sleeve_at(f2, origin2, shape2):
         """pass 1's sleeve blob sampled at the pixels of a pass at factor f2 from origin2."""

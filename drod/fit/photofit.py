@@ -52,14 +52,22 @@ class PhotoFit:
     start: str | None = None
     # stretches of the extraction left out of the fit (_fit_clamp_chain): 0 when all were fitted
     left_out: int = 0
+    # the extraction fitted where fit_photo's second look (``reextract``) replaced the one given
+    extracted: object = None
 
 
-def fit_photo(image, extracted, n, *, k_px_per_length=None, width_px=None, clamp_px=None, log=None) -> PhotoFit:
+def fit_photo(image, extracted, n, *, k_px_per_length=None, width_px=None, clamp_px=None, log=None,
+              reextract=None) -> PhotoFit:
     """Fit the photo ``image`` (read_photo's array) from its ``extracted`` (ExtractedCentreline).
     ``k_px_per_length`` the fixed scale (px per L) or None, ``width_px`` the filament's width in
     px when known (diameter / scale; else the extraction's is used), ``clamp_px`` the user's
     clamp pixel or None. Where the extraction failed, or its centreline's fit is refused, and the
     scale is given, the coil search (:func:`fit_coil`) is tried before the refusal stands.
+    ``reextract``: a callable giving the photo's extraction over the whole photo
+    (extract_centreline's ``whole_photo``), tried where the centreline found covers too little
+    of the filament and nothing else fits: the first look's box is cut around what the preview
+    found, and a filament faint at the preview's scale can lie mostly outside it; the fit then
+    says so and ``PhotoFit.extracted`` holds that extraction.
     Raises :class:`PhotoFitRefused` (a ValueError) for a refusal of the photo (the extraction's
     own message where it failed), FitRefused / FitFailed as :func:`drod.fit.fit_centreline` does."""
     # the band fit's and the coil search's dense solves (the model's Newton and tangent, ~100-300
@@ -73,10 +81,10 @@ def fit_photo(image, extracted, n, *, k_px_per_length=None, width_px=None, clamp
     image = composite(image, getattr(extracted, "fill", None))
     with blas_threads(1):
         return _fit_photo(image, extracted, n, k_px_per_length=k_px_per_length, width_px=width_px,
-                          clamp_px=clamp_px, log=log)
+                          clamp_px=clamp_px, log=log, reextract=reextract)
 
 
-def _fit_photo(image, extracted, n, *, k_px_per_length, width_px, clamp_px, log) -> PhotoFit:
+def _fit_photo(image, extracted, n, *, k_px_per_length, width_px, clamp_px, log, reextract=None) -> PhotoFit:
     from drod.fit import FitRefused
 
     kw = dict(k_px_per_length=k_px_per_length, width_px=width_px, clamp_px=clamp_px, log=log)
@@ -97,9 +105,19 @@ def _fit_photo(image, extracted, n, *, k_px_per_length, width_px, clamp_px, log)
         # the filament from the point fit's start, fitted from the search's, -0.24 %); the
         # repeat costs ~3-5 s since the fits run on one BLAS thread
         pf = fit_coil(image, extracted, n, **kw)
-        if pf is None:
-            raise
-        return pf
+        if pf is not None:
+            return pf
+        if getattr(exc, "short", False) and reextract is not None:
+            # the first look's box is cut around what the preview found: a filament faint at the
+            # preview's scale (a black tube on a dark board, held-out: 24 % of L in the box, 93 %
+            # over the whole photo) is looked for once more over the whole photo
+            again = reextract()
+            if again is not None and again.success and \
+                    again.centreline.path_length > extracted.centreline.path_length:
+                (log or (lambda msg: None))(f"{exc}: looked for over the whole photo, {again.message}")
+                pf = _fit_photo(image, again, n, **kw)
+                return dataclasses.replace(pf, extracted=again)
+        raise
 
 
 def _fit_clamp_chain(image, extracted, n, refused, **kw) -> PhotoFit | None:
@@ -154,6 +172,7 @@ def _fit_centreline_photo(image, extracted, n, *, k_px_per_length, width_px, cla
                 f"({k_px_per_length:.0f} px at the given scale; at least {100 * MIN_PHOTO_COVERAGE:.0f} % needed): "
                 "turns lying on one another, or a filament mostly hidden",
                 hint="--centreline-out, corrected by hand, can be refitted")
+            short.short = True  # fit_photo's second look, over the whole photo
     principal = ((image.shape[1] - 1) / 2.0, (image.shape[0] - 1) / 2.0)
     try:
         res = fit_centreline(centreline, n, k_px_per_length=k_px_per_length, log=say, clamp_px=clamp_px,

@@ -204,7 +204,8 @@ def _fit_photo(photo: SeriesPhoto, log):
     image = read_photo(photo.path)
     ext = extract_centreline(image)
     width = photo.diameter_mm / photo.mm_per_px if photo.mm_per_px is not None else None
-    pf = fit_photo(image, ext, photo.n, k_px_per_length=k, width_px=width, log=say)
+    pf = fit_photo(image, ext, photo.n, k_px_per_length=k, width_px=width, log=say,
+                   reextract=lambda: extract_centreline(image, whole_photo=True))
     return pf.result, pf.result.centreline, "band" if pf.band is not None else "centreline"
 
 
