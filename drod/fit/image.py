@@ -1164,6 +1164,8 @@ def _groups(pieces, scores, d, prm: ImageParams):
     """The groups of chains (_chain's, joined straight through their gaps) that come within
     max_gap_widths ``d`` of one another, transitively: (the group of each piece (P,) int, the sum
     of ``scores`` (per piece: length x contrast) of each group {group: score})."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
     from scipy.spatial import cKDTree
 
     chains = _chain(pieces, d, prm)
@@ -1171,23 +1173,18 @@ def _groups(pieces, scores, d, prm: ImageParams):
     for k, ch in enumerate(chains):
         for i, _ in ch:
             label[i] = k
-    # points every half width along each piece: a gap is found to within that
-    step = max(1, int(round(0.5 * d)))
+    # points every two widths along each piece, and its ends; the reach grown by that step, so
+    # that no gap within max_gap_widths is missed (a wood grain's 59 stretches, 8480 points at
+    # every half width, gave 10^7 pairs and took 7 s)
+    step = max(1, int(round(2.0 * d)))
     pts = np.vstack([p[::step] for p in pieces] + [p[-1:] for p in pieces])
     lab = np.concatenate([np.full(len(p[::step]), label[i]) for i, p in enumerate(pieces)] + [label])
-    parent = list(range(len(chains)))
-
-    def root(k):
-        while parent[k] != k:
-            parent[k] = parent[parent[k]]
-            k = parent[k]
-        return k
-
-    pairs = cKDTree(pts).query_pairs(prm.max_gap_widths * d, output_type="ndarray")
-    for a, b in np.unique(np.sort(np.stack([lab[pairs[:, 0]], lab[pairs[:, 1]]], axis=1), axis=1), axis=0):
-        if a != b:
-            parent[root(a)] = root(b)
-    group = np.array([root(label[i]) for i in range(len(pieces))], int)
+    pairs = cKDTree(pts).query_pairs(prm.max_gap_widths * d + step, output_type="ndarray")
+    a, b = lab[pairs[:, 0]], lab[pairs[:, 1]]
+    other = a != b
+    graph = coo_matrix((np.ones(int(other.sum())), (a[other], b[other])), shape=(len(chains), len(chains)))
+    _, comp = connected_components(graph, directed=False)
+    group = comp[label]
     total: dict = {}
     for i, sc_ in enumerate(scores):
         total[int(group[i])] = total.get(int(group[i]), 0.0) + float(sc_)
