@@ -1000,12 +1000,18 @@ _FRAME_EDGE = "along the frame's edge"
 _WIDE_EDGE = "the edge of a wider object"
 
 
+def _near_border(p, edge, shape):
+    """(K,) bool: the points p (K, 2 xy) within ``edge`` px of the border of an image of
+    ``shape`` (h, w)."""
+    h, w = shape[:2]
+    return (p[:, 0] < edge) | (p[:, 0] > w - 1 - edge) | (p[:, 1] < edge) | (p[:, 1] > h - 1 - edge)
+
+
 def _select(sc: _Scale, prm: ImageParams, shape, clamp_w, factor):
     """Consistency tests, chaining from the clamp. Returns (kept [(K,2)] in order, kept meta,
     rejected [(points, width, contrast, reason)], clamp (x, y), clamp source, the number of kept
     pieces in the clamp's own chain: the first ones; the others were appended as near it)."""
     pieces, widths, contrasts = sc.pieces, sc.widths, sc.contrasts
-    h, w = shape
     if not pieces:
         return [], [], [], None, None, 0
     lengths = np.array([np.hypot(*np.diff(p, axis=0).T).sum() for p in pieces])
@@ -1043,8 +1049,7 @@ def _select(sc: _Scale, prm: ImageParams, shape, clamp_w, factor):
         elif sc.solid is not None and sc.solid[i] < prm.solid_fraction:
             reason = f"broken along {100 * (1 - sc.solid[i]):.0f} % of it (a ruler's ticks, a dashed line)"
         else:
-            at_edge = (p[:, 0] < edge) | (p[:, 0] > w - 1 - edge) | (p[:, 1] < edge) | (p[:, 1] > h - 1 - edge)
-            if at_edge.mean() > prm.edge_fraction:
+            if _near_border(p, edge, shape).mean() > prm.edge_fraction:
                 reason = _FRAME_EDGE
         if reason is None:
             ok.append(i)
@@ -1102,7 +1107,7 @@ def _select(sc: _Scale, prm: ImageParams, shape, clamp_w, factor):
             best = max(scores_of, key=lambda g: (scores_of[g], -g))
             if top != best:
                 pts = np.vstack([sub[i] for i in range(len(sub)) if group_of[i] == top])
-                if np.any((pts[:, 0] < edge) | (pts[:, 0] > w - 1 - edge) | (pts[:, 1] < edge) | (pts[:, 1] > h - 1 - edge)):
+                if np.any(_near_border(pts, edge, shape)):
                     cands = [e for e in cands if group_of[e[0] // 2] == best] or cands
         if source == "sleeve":
             # any piece that starts at the sleeve's mouth (a short one too: the filament may be
@@ -1174,8 +1179,8 @@ def _groups(pieces, scores, d, prm: ImageParams):
         for i, _ in ch:
             label[i] = k
     # points every two widths along each piece, and its ends; the reach grown by that step, so
-    # that no gap within max_gap_widths is missed (a wood grain's 59 stretches, 8480 points at
-    # every half width, gave 10^7 pairs and took 7 s)
+    # that no gap within max_gap_widths is missed (a wood grain's 59 stretches sampled every half
+    # width took 7 s, most of it sorting their pairs)
     step = max(1, int(round(2.0 * d)))
     pts = np.vstack([p[::step] for p in pieces] + [p[-1:] for p in pieces])
     lab = np.concatenate([np.full(len(p[::step]), label[i]) for i, p in enumerate(pieces)] + [label])
