@@ -411,3 +411,30 @@ def test_every_stable_state_hangs_below_its_clamp(n):
             sol = piece.solution_at(branch, float(a))
             assert sol is not None and sol.stable, (n, float(a))
             assert float(np.max(sol.y(s))) <= 1e-9, (n, float(a))
+
+
+def test_a_blob_cut_by_the_photos_border_is_not_the_sleeve():
+    """_pick_sleeve's border rule: a thick, solid, strongly contrasted blob next to the filament
+    is no sleeve where the photo's border cuts it (its shape beyond is unknown: the frame's edge
+    below a label, a cable's end; held13 fresh07's clamp was taken there); a weaker one inside
+    the frame is then the sleeve. The same blob at the side of a crop that is not the photo's
+    border (the working look's box) stays a candidate."""
+    from drod.fit.image import ImageParams, _pick_sleeve
+
+    h, w, wid = 120, 160, 4.0
+    lab = np.zeros((h, w), int)
+    lab[60:110, 130:160] = 1  # 50 x 30 px, cut by the right border (aspect 1.7, solid)
+    lab[20:50, 40:80] = 2  # 30 x 40 px, inside
+    skel = np.zeros((h, w), bool)
+    skel[85, 60:128] = True  # the filament passes within a width of both
+    skel[52, 45:75] = True
+    vs = np.zeros((h, w, 3), np.float32)
+    vs[lab == 1] = 1.0  # the cut blob has the stronger contrast
+    vs[lab == 2] = 0.5
+    sizes = np.bincount(lab.ravel())
+    sizes[0] = 0
+    prm = ImageParams()
+    inside = _pick_sleeve(lab, sizes, skel, wid, prm, None, vs, None)
+    assert inside is not None and np.array_equal(inside, lab == 2)
+    crop = _pick_sleeve(lab, sizes, skel, wid, prm, None, vs, None, frame=(True, True, False, True))
+    assert crop is not None and np.array_equal(crop, lab == 1)

@@ -637,8 +637,9 @@ def _first_mask(f, prm):
 
 
 def _one_scale(rgb, opacity, prm: ImageParams, polarity: str, *, width_hint=None, u=None, colour=None,
-               clamp_w=None, rough=False, sleeve=False, guide=None, prefer=None):
-    """Extraction at one working scale. Returns _Scale or a (status, message) tuple."""
+               clamp_w=None, rough=False, sleeve=False, guide=None, prefer=None, frame=(True,) * 4):
+    """Extraction at one working scale. Returns _Scale or a (status, message) tuple.
+    ``frame``: (left, top, right, bottom), which of the crop's sides are the photo's border."""
     from scipy import ndimage as ndi
     from skimage.filters import apply_hysteresis_threshold, sato
     from skimage.measure import label
@@ -781,7 +782,7 @@ def _one_scale(rgb, opacity, prm: ImageParams, polarity: str, *, width_hint=None
     wid2 = _width_of(mask, skel, dt)
     r = max(0.5 * (wid2 + 1.0), 1.0)  # EDT at the skeleton of a filament of width wid2
     if sleeve is False:
-        sleeve_blob = _find_sleeve(rgb, transparent, c, wid2, skel, prm, clamp_w, v)
+        sleeve_blob = _find_sleeve(rgb, transparent, c, wid2, skel, prm, clamp_w, v, frame)
     else:
         sleeve_blob = sleeve  # found at the preview (None: there is none)
     if sleeve_blob is not None:
@@ -928,10 +929,11 @@ def _side_step(logrgb, p, wid, prm):
     return float(np.median(np.sqrt(np.sum(diff * diff, axis=1))))
 
 
-def _find_sleeve(rgb, transparent, c, wid, skel, prm, clamp_w, v_narrow):
+def _find_sleeve(rgb, transparent, c, wid, skel, prm, clamp_w, v_narrow, frame=(True,) * 4):
     """The sleeve: strong contrast of any colour over a wide background window, thicker than
     sleeve_widths (an opening by a disk done with two distance transforms), next to the
-    filament's skeleton. (h, w) bool or None."""
+    filament's skeleton, not cut by the photo's border (``frame``: which of the crop's sides,
+    left, top, right, bottom, are that border). (h, w) bool or None."""
     from scipy import ndimage as ndi
     from skimage.measure import label
 
@@ -949,11 +951,13 @@ def _find_sleeve(rgb, transparent, c, wid, skel, prm, clamp_w, v_narrow):
     lab = label(opened)
     sizes = np.bincount(lab.ravel())
     sizes[0] = 0
-    return _pick_sleeve(lab, sizes, skel, wid, prm, clamp_w, vs, v_narrow)
+    return _pick_sleeve(lab, sizes, skel, wid, prm, clamp_w, vs, v_narrow, frame)
 
 
-def _pick_sleeve(lab, sizes, skel, wid, prm, clamp_w, vs, v_narrow):
-    """The sleeve among the thick blobs (the largest few): one that has filament skeleton within
+def _pick_sleeve(lab, sizes, skel, wid, prm, clamp_w, vs, v_narrow, frame=(True,) * 4):
+    """The sleeve among the thick blobs (the largest few): one that the photo's border does not
+    cut (its shape is then unknown: the frame's edge or a cable's end are blobs at the border
+    too; held13 fresh07's sleeve was the frame's edge below a label), that has filament skeleton within
     sleeve_reach widths of it (with a given clamp: that has the clamp within that reach), is
     filled (solidity, area over convex hull, >= sleeve_solidity: a printed sleeve is a solid
     box, a lighting blotch or a blob merged with strands of filament is not), and of the
@@ -969,6 +973,9 @@ def _pick_sleeve(lab, sizes, skel, wid, prm, clamp_w, vs, v_narrow):
             break
         blob = lab == k
         objs = ndi.find_objects(blob.astype(np.int8))[0]
+        cut = (objs[1].start == 0, objs[0].start == 0, objs[1].stop == lab.shape[1], objs[0].stop == lab.shape[0])
+        if any(c_ and f_ for c_, f_ in zip(cut, frame)):
+            continue
         pad = int(math.ceil(reach)) + 1
         sl = tuple(slice(max(s.start - pad, 0), s.stop + pad) for s in objs)
         inside = blob[sl]
@@ -1388,6 +1395,10 @@ def _extract(image, *, params, filament, clamp, roi, prefer=None, fill=None, who
     def to_work(pt, f, origin):
         return ((pt[0] - origin[0] + 0.5) / f - 0.5, (pt[1] - origin[1] + 0.5) / f - 0.5)
 
+    def frame_of(b):
+        """which sides (left, top, right, bottom) of the crop ``b`` are the photo's border"""
+        return (b[0] == 0, b[1] == 0, b[2] == W, b[3] == H)
+
     # pass 1: the preview, each polarity asked for
     pols = ("dark", "light") if filament == "auto" else (filament,)
 
@@ -1405,7 +1416,7 @@ def _extract(image, *, params, filament, clamp, roi, prefer=None, fill=None, who
         best, scored = None, []
         def look(pol):
             return _one_scale(rgb, opacity, prm, pol, clamp_w=None if clamp is None else to_work(clamp, f0, box[:2]),
-                              rough=True, prefer=prefer)
+                              rough=True, prefer=prefer, frame=frame_of(box))
 
         if len(pols) > 1:
             # both polarities at once on the machine's cores: the filters release the GIL, and
@@ -1564,7 +1575,8 @@ def _extract(image, *, params, filament, clamp, roi, prefer=None, fill=None, who
         origin = work_box[:2]
         res = _one_scale(rgb2, op2, prm, pol, width_hint=width_full / f, u=sc.u, colour=sc.colour,
                          clamp_w=None if clamp is None else to_work(clamp, f, origin),
-                         sleeve=sleeve_at(f, origin, rgb2.shape[:2]), guide=guide_at(f, origin))
+                         sleeve=sleeve_at(f, origin, rgb2.shape[:2]), guide=guide_at(f, origin),
+                         frame=frame_of(work_box))
         if isinstance(res, tuple) and res[0] == "cluttered":
             return fail(*res)
         if not isinstance(res, tuple) and res.pieces:
