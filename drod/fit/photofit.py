@@ -32,11 +32,13 @@ MIN_PHOTO_COVERAGE = 0.35
 
 class PhotoFitRefused(ValueError):
     """A photo the fit refuses: ``message`` (one sentence) and a ``hint`` for the user, or None.
-    The caller adds where the extraction's diagnostics are."""
+    ``short``: refused for a centreline covering too little of the filament (fit_photo then
+    looks once more over the whole photo). The caller adds where the extraction's diagnostics
+    are."""
 
-    def __init__(self, message: str, hint: str | None = None):
+    def __init__(self, message: str, hint: str | None = None, *, short: bool = False):
         super().__init__(message)
-        self.message, self.hint = message, hint
+        self.message, self.hint, self.short = message, hint, short
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -107,14 +109,15 @@ def _fit_photo(image, extracted, n, *, k_px_per_length, width_px, clamp_px, log,
         pf = fit_coil(image, extracted, n, **kw)
         if pf is not None:
             return pf
-        if getattr(exc, "short", False) and reextract is not None:
+        if isinstance(exc, PhotoFitRefused) and exc.short and reextract is not None:
             # the first look's box is cut around what the preview found: a filament faint at the
             # preview's scale (a black tube on a dark board, held-out: 24 % of L in the box, 93 %
             # over the whole photo) is looked for once more over the whole photo
             again = reextract()
             if again is not None and again.success and \
                     again.centreline.path_length > extracted.centreline.path_length:
-                (log or (lambda msg: None))(f"{exc}: looked for over the whole photo, {again.message}")
+                if log is not None:
+                    log(f"{exc}: looked for over the whole photo, {again.message}")
                 pf = _fit_photo(image, again, n, **kw)
                 return dataclasses.replace(pf, extracted=again)
         raise
@@ -171,8 +174,7 @@ def _fit_centreline_photo(image, extracted, n, *, k_px_per_length, width_px, cla
                 f"the centreline found covers only {100 * covered:.0f} % of the filament's length "
                 f"({k_px_per_length:.0f} px at the given scale; at least {100 * MIN_PHOTO_COVERAGE:.0f} % needed): "
                 "turns lying on one another, or a filament mostly hidden",
-                hint="--centreline-out, corrected by hand, can be refitted")
-            short.short = True  # fit_photo's second look, over the whole photo
+                hint="--centreline-out, corrected by hand, can be refitted", short=True)
     principal = ((image.shape[1] - 1) / 2.0, (image.shape[0] - 1) / 2.0)
     try:
         res = fit_centreline(centreline, n, k_px_per_length=k_px_per_length, log=say, clamp_px=clamp_px,
