@@ -14,6 +14,7 @@ asserted for each photo, which a 95 % interval cannot promise).
 """
 
 import json
+import math
 import subprocess
 import sys
 from pathlib import Path
@@ -101,6 +102,11 @@ def test_fit_hard_photo(name, tmp_path):
         else:  # a square camera is not taken for a pitched one (None: a band fit, no perspective)
             sysr = fit["systematic_residual"]
             assert sysr is None or not sysr["perspective_fitted"], sysr
+        if name == "dev01-seed-sidelamp":
+            # the blue tube's stretch beside its shadow is not cut as merged strands: the clamp at
+            # the tube's end (2.2 widths measured; 14.3 when it was cut)
+            cx, cy = fit["extraction"]["clamp_px"]
+            assert math.hypot(cx - meta["clamp_px"][0], cy - meta["clamp_px"][1]) <= 3.0 * meta["width_px"]
     else:
         assert name not in MUST_FIT, proc.stderr[-2000:]
         # a clean refusal: exit 2, one line naming the diagnostics file, which was written
@@ -185,7 +191,17 @@ HELD = [(13000, 17, "fresh-24mpx-n2-a120-p0"), (17000, 23, "fresh22-n2.5-a520-p1
         # the box cut around that stretch held 24 % of L ('covers only 24 %') until a centreline
         # covering too little is looked for once more over the whole photo (-0.01 %; fit.json
         # says so)
-        (45000, 65, "fresh28-n3-a291-p1-board-weak")]
+        (45000, 65, "fresh28-n3-a291-p1-board-weak"),
+        # a blue tube with clutter, its sleeve not found: the frame's dark edge, a straight line
+        # from the top of the photo to its bottom (its step too soft to be 'the edge of a wider
+        # object'), outscored the filament, took the clamp and the work box ('fits no
+        # equilibrium') until a straight line running out of the photo is not the filament
+        # (-0.02 %)
+        (45000, 65, "fresh13-n2-a260-p1-clutter"),
+        # a blue tube with clutter whose shadow touches it: the stretch beside the shadow was cut
+        # as merged strands and the clamp was taken 6.8 widths off until a stretch thick in the
+        # mask but not in the filament's chroma is kept (0.7 widths; fitted -0.16 % before, -0.12 %)
+        (9000, 11, "fresh16-n2.5-a40-p0-clutter")]
 
 
 @pytest.mark.slow
@@ -203,6 +219,9 @@ def test_fit_held_out_photo(seed_base, shift, name, tmp_path):
         assert fit["stretches_left_out"] > 0
     if name == "fresh28-n3-a291-p1-board-weak":  # the second look, over the whole photo
         assert fit["extraction"]["whole_photo"] is True
+    if name in ("fresh13-n2-a260-p1-clutter", "fresh16-n2.5-a40-p0-clutter"):  # the clamp at the tube's end (1.0, 0.7 w measured)
+        cx, cy = fit["extraction"]["clamp_px"]
+        assert math.hypot(cx - meta["clamp_px"][0], cy - meta["clamp_px"][1]) <= 2.0 * meta["width_px"]
     if meta["n"] == 4 and meta["alpha"] == 30:  # the coil: its band fit, started by the search
         assert (fit["alpha_source"], fit["band_start"]) == ("band", "coil search"), fit["band_start"]
         sysr = fit["systematic_residual"]

@@ -438,3 +438,23 @@ def test_a_blob_cut_by_the_photos_border_is_not_the_sleeve():
     assert inside is not None and np.array_equal(inside, lab == 2)
     crop = _pick_sleeve(lab, sizes, skel, wid, prm, None, vs, None, frame=(True, True, False, True))
     assert crop is not None and np.array_equal(crop, lab == 1)
+
+
+def test_a_straight_line_running_out_of_the_photo_is_not_the_filament():
+    """_runs_out_straight: the frame's edge a few % inside the photo's border is a straight line
+    with an end at the border; the filament photographed whole ends inside the photo, and a
+    stretch of it that curves, or a line that ends at a crop's side that is not the photo's
+    border, is not such a line."""
+    from drod.fit.image import _runs_out_straight
+
+    shape, wid = (700, 500), 5.0
+    y = np.linspace(20.0, 699.0, 400)
+    line = np.stack([470.0 + 0.01 * y, y], axis=1)  # to the bottom border, 1 px off vertical
+    kw = dict(min_len=50 * wid, max_dev=0.5 * wid)
+    assert _runs_out_straight(line, wid, shape, (True,) * 4, **kw)
+    # ... but not where the bottom side is a crop's, nor ending 3 widths short of the border
+    assert not _runs_out_straight(line, wid, shape, (True, True, True, False), **kw)
+    assert not _runs_out_straight(line[line[:, 1] < 699.0 - 3 * wid], wid, shape, (True,) * 4, **kw)
+    # a curved stretch to the border: a circle's arc of radius 2000 px bows 29 px over 680 px
+    bow = np.stack([470.0 - (np.sqrt(2000.0 ** 2 - (y - 360.0) ** 2) - np.sqrt(2000.0 ** 2 - 340.0 ** 2)), y], axis=1)
+    assert not _runs_out_straight(bow, wid, shape, (True,) * 4, **kw)

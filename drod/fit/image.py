@@ -231,6 +231,15 @@ class ImageParams:
     # the image's border is the frame's edge, not the filament
     edge_widths: float = 1.0
     edge_fraction: float = 0.5
+    # ... and a piece with an end within edge_widths w of the photo's border that is straight
+    # (within straight_dev_widths w of its chord) over at least straight_out_widths w is a line
+    # of the scene running out of the photo (the frame's edge a few % inside the border, its
+    # step too soft for side_step_ratio: held12 fresh13, 184 w long, 0.14 w off its chord), not
+    # the filament: a filament photographed whole ends inside the photo, and its tip curls
+    # (the straightest stretch of the true centrelines of 13 benchmark sets: 147 w within 0.5 w
+    # of its chord, none at the border)
+    straight_out_widths: float = 50.0
+    straight_dev_widths: float = 0.5
     # chaining: gaps up to max_gap_widths (two turns side by side merge over long stretches:
     # 110 px = 16 w in the seed's case); both ends must point across the gap to within
     # acos(min_alignment) (60 degrees); the end direction is read over end_widths
@@ -797,12 +806,6 @@ def _one_scale(rgb, opacity, prm: ImageParams, polarity: str, *, width_hint=None
     # speck touches the filament is shorter
     # (+ half a pixel: a thin filament along the pixel grid is masked a pixel wider than at a
     # slant; hard31's 4 px filament, vertical for 200 px, read 5 px there and was cut away)
-    thick = skel & (dt > prm.thick_factor * r + 0.5)
-    if np.any(thick):
-        thick &= ndi.distance_transform_edt(~(skel & ~thick)) > prm.thick_run_widths * wid2
-    cut = (skel & (_crossing_number(skel) >= 3)) | thick
-    if np.any(cut):
-        skel = skel & ~(ndi.distance_transform_edt(~cut) <= prm.clear_widths * wid2)
     # the refinement's weights: the coverage-linear contrast (a pixel half covered by the
     # filament weighs half, whichever the polarity)
     lin_ref = lin
@@ -814,6 +817,25 @@ def _one_scale(rgb, opacity, prm: ImageParams, polarity: str, *, width_hint=None
         perp = col - col.mean()
         if float(np.linalg.norm(perp)) >= prm.chroma_refine_share * float(np.linalg.norm(col)):
             lin_ref = _linear(v, polarity, colour, along=perp)
+    thick = skel & (dt > prm.thick_factor * r + 0.5)
+    if np.any(thick) and lin_ref is not lin:
+        # ... and for the same reason such a filament's shadow that touches it widens the mask
+        # but not its chroma's: a stretch thick in the mask and not in the chroma's mask (its
+        # widest within a width of the skeleton, which runs between filament and shadow) is the
+        # filament beside its shadow, not merged strands, and is not cut (dev01, a blue tube
+        # under a side lamp: clamp 14.3 -> 2.2 widths from the truth; a held-out clutter photo
+        # 6.8 -> 0.7)
+        sk_ch = lin_ref[skel & ~thick]
+        c_ch = float(np.median(sk_ch)) if sk_ch.size else 0.0
+        if c_ch > 0:
+            mask_ch = apply_hysteresis_threshold(lin_ref, prm.mask_low * c_ch, prm.mask_high * c_ch)
+            dt_ch = ndi.maximum_filter(ndi.distance_transform_edt(mask_ch), size=2 * int(math.ceil(r)) + 1)
+            thick &= dt_ch > prm.thick_factor * r + 0.5
+    if np.any(thick):
+        thick &= ndi.distance_transform_edt(~(skel & ~thick)) > prm.thick_run_widths * wid2
+    cut = (skel & (_crossing_number(skel) >= 3)) | thick
+    if np.any(cut):
+        skel = skel & ~(ndi.distance_transform_edt(~cut) <= prm.clear_widths * wid2)
     lin_peak = ndi.maximum_filter(lin_ref, size=2 * int(math.ceil(r + 1.0)) + 1) if not rough else None
     lab = label(skel, connectivity=2)
     pieces, widths, contrasts, solid = [], [], [], []
@@ -1005,6 +1027,7 @@ def _pick_sleeve(lab, sizes, skel, wid, prm, clamp_w, vs, v_narrow, frame=(True,
 _UNCONNECTED = "not connected to the clamp's chain"
 _FRAME_EDGE = "along the frame's edge"
 _WIDE_EDGE = "the edge of a wider object"
+_STRAIGHT_OUT = "a straight line running out of the photo"
 
 
 def _near_border(p, edge, shape):
@@ -1014,10 +1037,29 @@ def _near_border(p, edge, shape):
     return (p[:, 0] < edge) | (p[:, 0] > w - 1 - edge) | (p[:, 1] < edge) | (p[:, 1] > h - 1 - edge)
 
 
-def _select(sc: _Scale, prm: ImageParams, shape, clamp_w, factor):
+def _runs_out_straight(p, edge, shape, frame, min_len, max_dev):
+    """True where the piece p (K, 2 xy) has an end within ``edge`` px of a side of the crop of
+    ``shape`` that is the photo's border (``frame``: left, top, right, bottom) and its points lie
+    within ``max_dev`` px of its chord, at least ``min_len`` px long."""
+    h, w = shape[:2]
+    ends = p[[0, -1]]
+    at = ((frame[0] & (ends[:, 0] < edge)) | (frame[1] & (ends[:, 1] < edge))
+          | (frame[2] & (ends[:, 0] > w - 1 - edge)) | (frame[3] & (ends[:, 1] > h - 1 - edge)))
+    if not np.any(at):
+        return False
+    chord = p[-1] - p[0]
+    length = float(np.hypot(*chord))
+    if length < min_len:
+        return False
+    nrm = np.array([-chord[1], chord[0]]) / length
+    return float(np.abs((p - p[0]) @ nrm).max()) < max_dev
+
+
+def _select(sc: _Scale, prm: ImageParams, shape, clamp_w, factor, frame=(True,) * 4):
     """Consistency tests, chaining from the clamp. Returns (kept [(K,2)] in order, kept meta,
     rejected [(points, width, contrast, reason)], clamp (x, y), clamp source, the number of kept
-    pieces in the clamp's own chain: the first ones; the others were appended as near it)."""
+    pieces in the clamp's own chain: the first ones; the others were appended as near it).
+    ``frame``: which sides of the crop (left, top, right, bottom) are the photo's border."""
     pieces, widths, contrasts = sc.pieces, sc.widths, sc.contrasts
     if not pieces:
         return [], [], [], None, None, 0
@@ -1055,9 +1097,11 @@ def _select(sc: _Scale, prm: ImageParams, shape, clamp_w, factor):
             reason = _WIDE_EDGE
         elif sc.solid is not None and sc.solid[i] < prm.solid_fraction:
             reason = f"broken along {100 * (1 - sc.solid[i]):.0f} % of it (a ruler's ticks, a dashed line)"
-        else:
-            if _near_border(p, edge, shape).mean() > prm.edge_fraction:
-                reason = _FRAME_EDGE
+        elif _near_border(p, edge, shape).mean() > prm.edge_fraction:
+            reason = _FRAME_EDGE
+        elif _runs_out_straight(p, edge, shape, frame, prm.straight_out_widths * sc.width,
+                                prm.straight_dev_widths * sc.width):
+            reason = _STRAIGHT_OUT
         if reason is None:
             ok.append(i)
         else:
@@ -1464,7 +1508,8 @@ def _extract(image, *, params, filament, clamp, roi, prefer=None, fill=None, who
     def preview_width(pol, sc, f0):
         """pass 1's kept pieces (the second pass's guide to the filament's own contrast) and
         the filament's width there (working px)."""
-        kept1, _, rej1, _, _, _ = _select(sc, prm, sc.feature.shape, None if clamp is None else to_work(clamp, f0, box[:2]), f0)
+        kept1, _, rej1, _, _, _ = _select(sc, prm, sc.feature.shape, None if clamp is None else to_work(clamp, f0, box[:2]), f0,
+                                          frame_of(box))
         # the work box also holds the pieces the preview rejected (but along the frame's edge)
         # that come within max_gap_widths of what it kept: at the preview's scale a stretch
         # of filament can look thinner or fainter than the rest (a light filament beside its
@@ -1475,7 +1520,8 @@ def _extract(image, *, params, filament, clamp, roi, prefer=None, fill=None, who
 
             tree = cKDTree(np.vstack(kept1))
             reach = prm.max_gap_widths * sc.width
-            unconnected[:] = [r[0] for r in rej1 if r[3] != _FRAME_EDGE and float(tree.query(r[0])[0].min()) <= reach]
+            unconnected[:] = [r[0] for r in rej1 if r[3] not in (_FRAME_EDGE, _STRAIGHT_OUT)
+                              and float(tree.query(r[0])[0].min()) <= reach]
         return kept1, sc.width
 
     unconnected: list = []
@@ -1570,6 +1616,7 @@ def _extract(image, *, params, filament, clamp, roi, prefer=None, fill=None, who
                         axis=1)
 
     sc1 = sc
+    crop = box  # the crop the working look ran on
     if f != f0 or work_box != box:
         rgb2, op2 = to_float(a, factor=f, box=work_box, fill=fill)
         origin = work_box[:2]
@@ -1580,7 +1627,7 @@ def _extract(image, *, params, filament, clamp, roi, prefer=None, fill=None, who
         if isinstance(res, tuple) and res[0] == "cluttered":
             return fail(*res)
         if not isinstance(res, tuple) and res.pieces:
-            sc, rgb = res, rgb2
+            sc, rgb, crop = res, rgb2, work_box
         else:
             f, origin = f0, box[:2]
             sc = _one_scale(rgb, opacity, prm, pol, width_hint=max(wd1, 1.0), u=sc.u, colour=sc.colour,
@@ -1597,7 +1644,8 @@ def _extract(image, *, params, filament, clamp, roi, prefer=None, fill=None, who
     if isinstance(sc, tuple):
         return fail(sc[0], sc[1])
     shape_w = rgb.shape[:2]
-    kept, meta, rej, clamp_pt, source, chained = _select(sc, prm, shape_w, None if clamp is None else to_work(clamp, f, origin), f)
+    kept, meta, rej, clamp_pt, source, chained = _select(sc, prm, shape_w, None if clamp is None else to_work(clamp, f, origin), f,
+                                                         frame_of(crop))
 
     def full(p):
         p = np.asarray(p, float)
