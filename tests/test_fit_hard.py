@@ -201,7 +201,11 @@ HELD = [(13000, 17, "fresh-24mpx-n2-a120-p0"), (17000, 23, "fresh22-n2.5-a520-p1
         # a blue tube with clutter whose shadow touches it: the stretch beside the shadow was cut
         # as merged strands and the clamp was taken 6.8 widths off until a stretch thick in the
         # mask but not in the filament's chroma is kept (0.7 widths; fitted -0.16 % before, -0.12 %)
-        (9000, 11, "fresh16-n2.5-a40-p0-clutter")]
+        (9000, 11, "fresh16-n2.5-a40-p0-clutter"),
+        # a 2 % camera pitch on a 5 px tube 700 px tall: the square camera's fit missed by 0.59
+        # widths ('fits no equilibrium', limit 0.5) before the perspective was tried, until a
+        # fit missing by up to a width is refitted with the perspective first (+0.02 %)
+        (53000, 77, "fresh02-n1.5-a45-p0-pitch")]
 
 
 @pytest.mark.slow
@@ -219,6 +223,8 @@ def test_fit_held_out_photo(seed_base, shift, name, tmp_path):
         assert fit["stretches_left_out"] > 0
     if name == "fresh28-n3-a291-p1-board-weak":  # the second look, over the whole photo
         assert fit["extraction"]["whole_photo"] is True
+    if name == "fresh02-n1.5-a45-p0-pitch":
+        assert fit["systematic_residual"]["perspective_fitted"] is True
     if name in ("fresh13-n2-a260-p1-clutter", "fresh16-n2.5-a40-p0-clutter"):  # the clamp at the tube's end (1.0, 0.7 w measured)
         cx, cy = fit["extraction"]["clamp_px"]
         assert math.hypot(cx - meta["clamp_px"][0], cy - meta["clamp_px"][1]) <= 2.0 * meta["width_px"]

@@ -168,6 +168,11 @@ class FitParams:
     # that misses by more than half a width follows something else (hard33's inverted twin,
     # a mirrored n = 4 coil fitted with 14 px RMS at 11 px)
     max_rms_widths: float = 0.5
+    # ... unless the fit misses by at most max_rms_widths_camera widths and the camera's
+    # perspective, fitted, brings it within max_rms_widths (a 2 % pitch displaces the frame's
+    # edges by 1 % of their distance from the centre: 3 px, 0.6 w, on a 5 px filament 700 px
+    # tall); a fit missing by more follows something else (hard33's inverted twin: 1.3 w)
+    max_rms_widths_camera: float = 1.0
     min_inlier_fraction: float = 0.6
     min_points: int = 20
     # interval: profile search starts at this relative step from the optimum, bisection to xtol
@@ -695,6 +700,15 @@ def _fit_centreline(centreline, n, *, k_px_per_length, params, branch, log, unce
         prob, x, cost, systematic = _perspective(prob, x, cost, lambda r, n_par: (
             float(r @ r) / max(n_used - n_par, 1) * autocorr_tau(r, seg[used], prm.max_lag)), prm, say,
             centre_px=principal_px)
+        if final["too_far"] is not None:
+            # the square camera's fit missed by more than max_rms_widths: refused, unless the
+            # camera's perspective was fitted (all of _perspective's tests passed) and the fit
+            # with it is within the limit (held14 fresh02, 2 % pitch: 3.1 px, 0.59 w, square)
+            rms_p = math.sqrt(cost / n_used)
+            if prob.perspective is None or rms_p > prm.max_rms_widths * centreline.diameter_px:
+                raise final["too_far"]
+            say(f"the square camera's fit missed the points by {math.sqrt(final['cost'] / n_used):.3g} px RMS, over "
+                f"{prm.max_rms_widths:g} filament widths; with the camera's perspective {rms_p:.3g} px")
         # the search's best sat below the branch's computed end, but the final fit (its inliers, a
         # camera's perspective) may run into it: the end of the computed branch is no optimum,
         # so the branch is extended and everything fitted again (held-out fresh22, a pitched
@@ -1025,7 +1039,9 @@ def cached_branch(n, alpha_max, compute_branch):
 def _final_fit(n, best, models, prob_all, p_up, k0, k_fixed, prm, say, box=None, width_px=None):
     """Inliers of the best piece's fit, refitted by plain least squares to convergence; the
     refusals of a fit that misses. Returns a dict: prob (inliers, alpha free), x, used (N,),
-    cost (px^2), n_used, placement."""
+    cost (px^2), n_used, placement, and too_far: the refusal of a fit that misses by more than
+    max_rms_widths but less than max_rms_widths_camera (the caller raises it unless the
+    camera's perspective accounts for the misfit), else None."""
     x = _pack(best, k_fixed)
     r, _, _, _ = prob_all.evaluate(x)
     sig = mad_sigma(r)
@@ -1055,11 +1071,14 @@ def _final_fit(n, best, models, prob_all, p_up, k0, k_fixed, prm, say, box=None,
                                            f"{best.piece}, alpha = {best.alpha:.4g}) misses the points by "
                                            f"{rms:.3g} px RMS, {100 * rms / best.placement.k:.2g} % of the filament "
                                            f"length (limit {100 * prm.max_rms_fraction:g} %)")
+    too_far = None
     if width_px is not None and math.isfinite(width_px) and width_px > 0 and rms > prm.max_rms_widths * width_px:
-        raise FitRefused("no_equilibrium", f"the centreline fits no equilibrium of n = {n:g}: the best fit (piece "
-                                           f"{best.piece}, alpha = {best.alpha:.4g}) misses the points by "
-                                           f"{rms:.3g} px RMS, {rms / width_px:.2g} filament widths (limit "
-                                           f"{prm.max_rms_widths:g})")
+        too_far = FitRefused("no_equilibrium", f"the centreline fits no equilibrium of n = {n:g}: the best fit (piece "
+                                               f"{best.piece}, alpha = {best.alpha:.4g}) misses the points by "
+                                               f"{rms:.3g} px RMS, {rms / width_px:.2g} filament widths (limit "
+                                               f"{prm.max_rms_widths:g})")
+        if rms > prm.max_rms_widths_camera * width_px:
+            raise too_far
     alpha_fit, phi, cx, cy, k = prob.unpack(x)
     if abs(phi) >= prob.max_rotation * (1 - 1e-6):
         raise FitRefused("at_bound", f"the centreline fits no equilibrium of n = {n:g}: the best fit (piece "
@@ -1076,7 +1095,8 @@ def _final_fit(n, best, models, prob_all, p_up, k0, k_fixed, prm, say, box=None,
                                      f"{prm.scale_above:g}x above the data's path length")
     placement = Placement(phi=float(phi), c_up=(float(cx), float(cy)), k=float(k),
                           sigma=best.placement.sigma, clamp_first=best.placement.clamp_first)
-    return {"prob": prob, "x": x, "used": used, "cost": cost, "n_used": n_used, "placement": placement}
+    return {"prob": prob, "x": x, "used": used, "cost": cost, "n_used": n_used, "placement": placement,
+            "too_far": too_far}
 
 
 

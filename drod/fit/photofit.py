@@ -114,8 +114,13 @@ def _fit_photo(image, extracted, n, *, k_px_per_length, width_px, clamp_px, log,
             # preview's scale (a black tube on a dark board, held-out: 24 % of L in the box, 93 %
             # over the whole photo) is looked for once more over the whole photo
             again = reextract()
+            # ... and refitted only where it covers enough: a look that is longer but still
+            # short would be refused the same way, after the same fits again (a held-out RGBA
+            # twin whose background remover kept 5 % of the tube: 7 s more, 34 s in all)
+            k = kw["k_px_per_length"]
             if again is not None and again.success and \
-                    again.centreline.path_length > extracted.centreline.path_length:
+                    again.centreline.path_length > extracted.centreline.path_length and \
+                    (k is None or again.centreline.path_length / k >= MIN_PHOTO_COVERAGE):
                 if log is not None:
                     log(f"{exc}: looked for over the whole photo, {again.message}")
                 pf = _fit_photo(image, again, n, **kw)
