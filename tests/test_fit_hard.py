@@ -173,7 +173,8 @@ HELD = [(13000, 17, "fresh-24mpx-n2-a120-p0"), (17000, 23, "fresh22-n2.5-a520-p1
         (29000, 41, "fresh36-n4-a459-p0-light-on-wall-weak"),
         # a cable's end beside the filament and the frame's edge below its tip, kept for lying
         # within 40 widths of the clamp's chain (57 % of the points): 'fits no equilibrium'
-        # until the clamp's chain is fitted alone (-0.17 %)
+        # until the clamp's chain is fitted alone (-0.17 %); since fcb87f6 the frame's edge is
+        # rejected as a straight line running out of the photo, and the whole centreline fits
         (33000, 47, "fresh14-n2-a590-p1-clutter"),
         # a white tube on dark wood grain: the grain's dark lines outscored it and the photo was
         # refused as 'cluttered' until a texture's many chains give way to one line (-0.04 %)
@@ -205,7 +206,13 @@ HELD = [(13000, 17, "fresh-24mpx-n2-a120-p0"), (17000, 23, "fresh22-n2.5-a520-p1
         # a 2 % camera pitch on a 5 px tube 700 px tall: the square camera's fit missed by 0.59
         # widths ('fits no equilibrium', limit 0.5) before the perspective was tried, until a
         # fit missing by up to a width is refitted with the perspective first (+0.02 %)
-        (53000, 77, "fresh02-n1.5-a45-p0-pitch")]
+        (53000, 77, "fresh02-n1.5-a45-p0-pitch"),
+        # a blue tube with clutter, its grey sleeve too faint to be found: the frame's edge below
+        # the label, cut by the photo's border, was taken for the sleeve ('fits no equilibrium')
+        # until such a blob is no sleeve; the clamp is then a stretch of the inner turn and the
+        # label's pen strokes are kept near the chain, so the clamp's chain is fitted alone
+        # (+0.90 %)
+        (49000, 71, "fresh07-n2-a20-p0-clutter")]
 
 
 @pytest.mark.slow
@@ -219,7 +226,7 @@ def test_fit_held_out_photo(seed_base, shift, name, tmp_path):
     tol = 0.02 if meta["pitch"] else 0.01
     assert abs(fit["alpha"] - meta["alpha"]) <= tol * meta["alpha"], fit["alpha"]
     assert fit["stable_piece"] == meta["stable_piece"]
-    if name == "fresh14-n2-a590-p1-clutter":  # the chain alone, and fit.json says so
+    if name == "fresh07-n2-a20-p0-clutter":  # the chain alone, and fit.json says so
         assert fit["stretches_left_out"] > 0
     if name == "fresh28-n3-a291-p1-board-weak":  # the second look, over the whole photo
         assert fit["extraction"]["whole_photo"] is True
