@@ -1030,22 +1030,19 @@ _WIDE_EDGE = "the edge of a wider object"
 _STRAIGHT_OUT = "a straight line running out of the photo"
 
 
-def _near_border(p, edge, shape):
+def _near_border(p, edge, shape, sides=(True,) * 4):
     """(K,) bool: the points p (K, 2 xy) within ``edge`` px of the border of an image of
-    ``shape`` (h, w)."""
+    ``shape`` (h, w), on its ``sides`` (left, top, right, bottom) only."""
     h, w = shape[:2]
-    return (p[:, 0] < edge) | (p[:, 0] > w - 1 - edge) | (p[:, 1] < edge) | (p[:, 1] > h - 1 - edge)
+    return ((sides[0] & (p[:, 0] < edge)) | (sides[1] & (p[:, 1] < edge))
+            | (sides[2] & (p[:, 0] > w - 1 - edge)) | (sides[3] & (p[:, 1] > h - 1 - edge)))
 
 
 def _runs_out_straight(p, edge, shape, frame, min_len, max_dev):
     """True where the piece p (K, 2 xy) has an end within ``edge`` px of a side of the crop of
     ``shape`` that is the photo's border (``frame``: left, top, right, bottom) and its points lie
     within ``max_dev`` px of its chord, at least ``min_len`` px long."""
-    h, w = shape[:2]
-    ends = p[[0, -1]]
-    at = ((frame[0] & (ends[:, 0] < edge)) | (frame[1] & (ends[:, 1] < edge))
-          | (frame[2] & (ends[:, 0] > w - 1 - edge)) | (frame[3] & (ends[:, 1] > h - 1 - edge)))
-    if not np.any(at):
+    if not np.any(_near_border(p[[0, -1]], edge, shape, frame)):
         return False
     chord = p[-1] - p[0]
     length = float(np.hypot(*chord))
