@@ -72,3 +72,28 @@ def test_coil_search_refuses_a_start_off_the_filament(tmp_path):
     said = []
     assert coil_search(image, meta["n"], k, w, say=said.append) is None
     assert any("no coil" in m for m in said) and not any("band fit" in m for m in said), said
+
+
+@pytest.mark.slow
+def test_coil_search_starts_a_yellow_coil_at_its_clamp(tmp_path):
+    """Four yellow turns on a terracotta wall (a held-out photo: seed base 57000, shift 83),
+    whose grey contrast is almost nil: along +-grey alone the dark shading between the strands
+    scored best and the search started at alpha = 1.2 with its clamp 28 px (2.4 widths) below
+    the rendered one. Along the contrast's size, with a template whose sum is zero, the start is
+    the grid's alpha nearest the truth (30.25 for 30) and its clamp within two widths (measured
+    1.1 px for 12 px). The band fit from there may still refuse (it did: +-6.7 %); the start is
+    what is asserted."""
+    import re
+
+    from drod.fit.coil import CoilParams, coil_search
+
+    image, meta, k, w = _photo("fresh34-n4-a30-p0-wide12", tmp_path, 57000, 83)
+    said = []
+    coil_search(image, meta["n"], k, w, prm=CoilParams(refits=1), say=said.append)
+    start = [m for m in said if re.match(r"coil search: piece \d+, alpha", m)]
+    assert start, said
+    got = re.match(r"coil search: piece (\d+), alpha ([\d.]+), (mirrored, )?clamp \((-?\d+), (-?\d+)\)", start[0])
+    assert got, start[0]
+    piece, alpha, cx, cy = int(got[1]), float(got[2]), float(got[4]), float(got[5])
+    assert piece == meta["stable_piece"] and abs(alpha - meta["alpha"]) <= 0.05 * meta["alpha"], start[0]
+    assert math.hypot(cx - meta["clamp_px"][0], cy - meta["clamp_px"][1]) <= 2 * w, (start[0], meta["clamp_px"])

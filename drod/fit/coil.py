@@ -10,12 +10,12 @@ that start from the photo itself, with the scale known:
 1. the photo's contrast against its local background along a colour direction u, p = r . u
    (r = F / B - 1 per channel, B a median over ``background_widths`` filament widths), at a
    reduced scale where the filament is ~``search_width_px`` wide; u is tried light (+grey)
-   and dark (-grey);
+   and dark (-grey), and p is also taken as |r| (a coloured tube's contrast, whatever its hue);
 2. for each stable piece of n and a grid of alpha, the model's tube (width from the diameter
    and scale), mirrored or not, is rasterised and correlated with p over every translation (one
-   FFT each): the least-squares gain of a tube of constant coverage on p is
-   (sum over the tube of p)^2 / |tube|, so the score is that sum / sqrt |tube| (the matched
-   filter of a binary template);
+   FFT each). The template is 1 on the tube and a negative weight on a band a width wide around
+   it that makes its sum zero, so a uniform patch (the clamp's block where the sleeve was not
+   found) scores nothing; the score is the matched filter's, T . p / |T|;
 3. the best start (piece, alpha, mirror, clamp) is refitted by :func:`drod.fit.band.band_fit`
    (alpha, rotation, clamp, width, edge, coverage, and the camera's perspective where the
    square camera's fit determines alpha only loosely); it must lie on the filament and have a
@@ -55,24 +55,47 @@ class CoilParams:
     alpha_min: float = 0.5
     # the best start's share of the model on the photo's line (see coil_search)
     min_start_support: float = 0.5
+    # the template's negative band around the tube, in widths (0: a binary tube)
+    ring_widths: float = 1.0
+    # the contrast's size is clipped here (1.5: the band fit's top of the tube's coverage)
+    max_contrast: float = 1.5
 
 
-def _template(points, width):
-    """Binary tube (h, w) of ``width`` around the polyline ``points`` (S, 2) (x, y px of the
-    reduced photo, y down), and the template's origin (x, y) in those pixels."""
+def _template(points, width, ring=0.0):
+    """Tube (h, w) float32 of ``width`` around the polyline ``points`` (S, 2) (x, y px of the
+    reduced photo, y down): 1 on the tube and, with ``ring`` > 0, a negative weight on the band
+    ``ring`` widths wide around it that makes the template's sum zero (a uniform patch, such as
+    the clamp's block where the sleeve was not found, then scores nothing); the tube's own mask;
+    and the template's origin (x, y) in those pixels."""
     from scipy import ndimage as ndi
 
     seg = np.hypot(*np.diff(points, axis=0).T)
     s = np.concatenate([[0.0], np.cumsum(seg)])
     dense = np.stack([np.interp(np.arange(0.0, s[-1], 0.5), s, points[:, i]) for i in (0, 1)], axis=1)
-    pad = int(math.ceil(width)) + 2
+    pad = int(math.ceil(width * (1.0 + ring))) + 2
     lo = np.floor(dense.min(axis=0)).astype(int) - pad
     hi = np.ceil(dense.max(axis=0)).astype(int) + pad
     shape = (hi[1] - lo[1] + 1, hi[0] - lo[0] + 1)
     line = np.ones(shape, bool)
     ij = np.round(dense - lo).astype(int)
     line[ij[:, 1], ij[:, 0]] = False
-    return ndi.distance_transform_edt(line) <= 0.5 * width, lo
+    d = ndi.distance_transform_edt(line)
+    tube = d <= 0.5 * width
+    T = tube.astype(np.float32)
+    if ring > 0:
+        band = ~tube & (d <= (0.5 + ring) * width)
+        T[band] = -float(tube.sum()) / max(float(band.sum()), 1.0)
+    return T, tube, lo
+
+
+def _tube_mean(p, tube, t):
+    """The mean of ``p`` (h, w) over the pixels of the mask ``tube`` placed with its pixel (0, 0)
+    on p's (x, y) = ``t`` (pixels off p count 0): the tube's mean contrast, the level its start
+    is held to."""
+    ii, jj = np.nonzero(tube)
+    y, x = ii + int(t[1]), jj + int(t[0])
+    ok = (y >= 0) & (y < p.shape[0]) & (x >= 0) & (x < p.shape[1])
+    return float(np.sum(p[y[ok], x[ok]])) / max(len(ii), 1)
 
 
 def search_window(n) -> float:
@@ -138,22 +161,26 @@ def coil_search(image, n, k, width_px, *, sleeve_px=None, clamp_px=None, prm: Co
             for sigma in (1, -1):
                 pl = dataclasses.replace(pl0, sigma=sigma)
                 pts = (pl.to_image(mdl.m) + 0.5) / f - 0.5
-                T, org = _template(pts, wid)
-                temps.append((ip, float(a), sigma, T, org))
+                T, tube, org = _template(pts, wid, prm.ring_widths)
+                temps.append((ip, float(a), sigma, T, tube, org))
     if not temps:
         say("coil search: no stable state of this n has turns lying against one another")
         return None
     fh = sfft.next_fast_len(hh + max(t[3].shape[0] for t in temps))
     fw = sfft.next_fast_len(ww + max(t[3].shape[1] for t in temps), real=True)
-    r_dirs = [r @ u.astype(np.float32) for u in dirs]
-    P = [sfft.rfft2(np.clip(pu, -0.5, None), s=(fh, fw), workers=2) for pu in r_dirs]
+    r_dirs = [np.clip(r @ u.astype(np.float32), -0.5, None) for u in dirs]
+    # ... and the contrast's size, whatever its colour: a yellow tube on a terracotta wall has
+    # hardly any grey contrast (+0.08 against 0.8 in size on a held-out photo), and the dark one
+    # of its shading and gaps took the search to alpha = 1.2 for 30
+    r_dirs.append(np.minimum(np.sqrt(np.sum(r * r, axis=2)), prm.max_contrast))
+    P = [sfft.rfft2(pu, s=(fh, fw), workers=2) for pu in r_dirs]
     del r
     near = 2.0 * width_px if clamp_px is not None else None
     cands = []
-    for ip, a, sigma, T, org in temps:
-        TF = sfft.rfft2(T[::-1, ::-1].astype(np.float32), s=(fh, fw), workers=2)
-        area = float(T.sum())
-        norm = 1.0 / math.sqrt(area)
+    for ip, a, sigma, T, tube, org in temps:
+        TF = sfft.rfft2(T[::-1, ::-1], s=(fh, fw), workers=2)
+        # the matched filter's gain (T . p)^2 / |T|^2: the score is T . p / |T|
+        norm = 1.0 / math.sqrt(float(np.sum(T.astype(np.float64) ** 2)))
         for iu, PF in enumerate(P):
             corr = sfft.irfft2(PF * TF, s=(fh, fw), workers=2)[:hh + T.shape[0] - 1, :ww + T.shape[1] - 1]
             # corr[i, j]: the template's pixel (x, y) on the reduced photo's (x, y) + t, t = (j, i) -
@@ -165,9 +192,8 @@ def coil_search(image, n, k, width_px, *, sleeve_px=None, clamp_px=None, prm: Co
                 corr[far] = -np.inf
             i, j = np.unravel_index(int(np.argmax(corr)), corr.shape)
             t = np.array([j - (T.shape[1] - 1), i - (T.shape[0] - 1)], float)
-            # the score, and the tube's mean contrast (the level its start is held to)
             cands.append((float(corr[i, j]) * norm, ip, a, sigma, tuple(f * (t - org)), iu,
-                          float(corr[i, j]) / area))
+                          _tube_mean(r_dirs[iu], tube, t.astype(int))))
     cands.sort(key=lambda c: -c[0])
     box = ((clamp_px[0], -clamp_px[1]), near) if clamp_px is not None else None
     # in order of score, the first refit that is ok (the refits of the best few converge to the
