@@ -291,3 +291,32 @@ def test_rgba_twin_extracts_and_fits_like_its_plain_photo(seed_base, shift, name
     tol = 0.02 if meta["pitch"] else 0.01  # issue 18's Done-when, as for the plain photos
     assert abs(fit["alpha"] - meta["alpha"]) <= tol * meta["alpha"], fit["alpha"]
     assert fit["stable_piece"] == meta["stable_piece"]
+
+
+# held-out photos that must fit within the Done-when's tolerance or be refused cleanly (exit 2,
+# one line naming extraction.png), never fail otherwise
+FITS_OR_REFUSES = [
+    # three turns on one another with clutter (n = 3 at alpha = 10, held16): the whole
+    # centreline fits nothing, and the clamp's chain alone (one stretch, 20 % of L) ran past the
+    # search window, extended the branch twice and did not converge: exit 1 after 20.8 s, until
+    # the chain is fitted within the first window and a failure of that fallback leaves the
+    # first refusal standing (exit 2 after 13 s)
+    (61000, 89, "fresh23-n3-a10-p0-clutter"),
+]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed_base, shift, name", FITS_OR_REFUSES)
+def test_held_out_photo_fits_or_is_refused_cleanly(seed_base, shift, name, tmp_path):
+    spec = next(s for s in hard_set(seed_base, shift) if s.name == name)
+    proc, meta, out = _render_and_fit(spec, tmp_path)
+    if proc.returncode == 0:
+        fit = json.loads((out / "fit.json").read_text())
+        tol = 0.02 if meta["pitch"] else 0.01  # issue 18's Done-when
+        assert abs(fit["alpha"] - meta["alpha"]) <= tol * meta["alpha"], fit["alpha"]
+        assert fit["stable_piece"] == meta["stable_piece"]
+    else:
+        assert proc.returncode == 2, proc.stderr[-2000:]
+        lines = (proc.stdout + proc.stderr).strip().splitlines()
+        assert len(lines) == 1 and "extraction.png" in lines[0], lines
+        assert (out / "extraction.png").exists()

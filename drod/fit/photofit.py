@@ -135,8 +135,11 @@ def _fit_clamp_chain(image, extracted, n, refused, **kw) -> PhotoFit | None:
     widths): a cable's end beside the filament and the frame's edge below its tip, a held-out
     photo's 57 % of the points, outvote the filament in the fit's robust search. The same fit
     and tests (coverage of L, inliers, touching turns) on the chain alone; None when there is
-    nothing left out or that fit is refused too (the first refusal then stands)."""
-    from drod.fit import FitRefused
+    nothing left out or that fit is refused too, or fails to converge (the first refusal then
+    stands: a held-out n = 3 coil's chain alone, one stretch, ran past the search window to
+    alpha = 1918 on piece 2 and did not converge, which made a clean refusal a failed fit). The
+    chain is fitted within the whole centreline's first search window."""
+    from drod.fit import FitFailed, FitRefused
     from drod.fit.fit import Centreline
 
     if not (isinstance(refused, FitRefused) and refused.status == "no_equilibrium"):
@@ -153,10 +156,19 @@ def _fit_clamp_chain(image, extracted, n, refused, **kw) -> PhotoFit | None:
     sub = dataclasses.replace(extracted, kept=kept, chained=m,
                               centreline=Centreline.from_stretches([p.points for p in kept], extracted.diameter_px),
                               rejected=list(extracted.rejected) + [dataclasses.replace(p, reason=_LEFT_OUT) for p in left])
+    # ... over the whole centreline's first window, not beyond: the chain is asked what the whole
+    # centreline was (that coil's chain ran on to extend the branch twice, 15 s)
+    from drod.fit.coil import search_window
+    from drod.fit.fit import FitParams
+
+    within = dataclasses.replace(FitParams(), alpha_cap=search_window(n))
     try:
-        pf = _fit_centreline_photo(image, sub, n, **kw)
+        pf = _fit_centreline_photo(image, sub, n, params=within, **kw)
     except (PhotoFitRefused, FitRefused) as exc:
         say(f"  refused as well: {exc}")
+        return None
+    except FitFailed as exc:
+        say(f"  failed: {exc}")
         return None
     return dataclasses.replace(pf, left_out=len(left))
 
@@ -164,9 +176,10 @@ def _fit_clamp_chain(image, extracted, n, refused, **kw) -> PhotoFit | None:
 _LEFT_OUT = "near the clamp's chain, left out of the fit (the whole centreline fits no equilibrium)"
 
 
-def _fit_centreline_photo(image, extracted, n, *, k_px_per_length, width_px, clamp_px, log) -> PhotoFit:
-    """:func:`fit_photo` from the extracted centreline: the coverage check, the point fit and,
-    where the model's turns touch, the band fit started from it."""
+def _fit_centreline_photo(image, extracted, n, *, k_px_per_length, width_px, clamp_px, log, params=None) -> PhotoFit:
+    """:func:`fit_photo` from the extracted centreline: the coverage check, the point fit (with
+    FitParams ``params``; None: the defaults) and, where the model's turns touch, the band fit
+    started from it."""
     from drod.fit import FitRefused, fit_centreline
 
     say = log if log is not None else (lambda msg: None)
@@ -183,7 +196,7 @@ def _fit_centreline_photo(image, extracted, n, *, k_px_per_length, width_px, cla
     principal = ((image.shape[1] - 1) / 2.0, (image.shape[0] - 1) / 2.0)
     try:
         res = fit_centreline(centreline, n, k_px_per_length=k_px_per_length, log=say, clamp_px=clamp_px,
-                             uncertainty=short is None, principal_px=principal)
+                             uncertainty=short is None, principal_px=principal, params=params)
     except FitRefused:
         if short is not None:
             raise short from None
