@@ -97,3 +97,30 @@ def test_coil_search_starts_a_yellow_coil_at_its_clamp(tmp_path):
     piece, alpha, cx, cy = int(got[1]), float(got[2]), float(got[4]), float(got[5])
     assert piece == meta["stable_piece"] and abs(alpha - meta["alpha"]) <= 0.05 * meta["alpha"], start[0]
     assert math.hypot(cx - meta["clamp_px"][0], cy - meta["clamp_px"][1]) <= 2 * w, (start[0], meta["clamp_px"])
+
+
+def test_the_search_template_scores_a_uniform_patch_nothing():
+    """The coil search's template (drod.fit.coil._template) is 1 on the tube and negative on a
+    band a width wide around it, its sum zero: laid on a uniform patch (the clamp's block, where
+    the sleeve was not found) it scores nothing, laid on the tube itself it scores the tube's
+    area, and laid a band's width off the tube it scores less than nothing."""
+    import numpy as np
+
+    from drod.fit.coil import _template
+
+    t = np.linspace(0.0, 2.0 * np.pi, 400)
+    pts = np.stack([40 + 25 * np.cos(t), 40 + 25 * np.sin(t)], axis=1)
+    T, tube, org = _template(pts, 4.0, ring=1.0)
+    assert abs(float(T.sum())) < 1e-3 * tube.sum()  # float32 sums of ~1e3 terms
+    assert float(np.sum(T * 0.7)) == pytest.approx(0.0, abs=1e-3 * tube.sum())
+    assert float(np.sum(T * tube)) == pytest.approx(float(tube.sum()))
+    # the same tube drawn 4 px (a width) outwards: on the template's negative band
+    out = np.stack([40 + 29 * np.cos(t), 40 + 29 * np.sin(t)], axis=1)
+    _, shifted, org2 = _template(out, 4.0, ring=0.0)
+    # each template starts at its own origin (its points' minimum less a pad): aligned by them
+    T2 = np.zeros((200, 200), np.float32)
+    S2 = np.zeros((200, 200), np.float32)
+    o1, o2 = np.asarray(org) + 50, np.asarray(org2) + 50
+    T2[o1[1]:o1[1] + T.shape[0], o1[0]:o1[0] + T.shape[1]] = T
+    S2[o2[1]:o2[1] + shifted.shape[0], o2[0]:o2[0] + shifted.shape[1]] = shifted
+    assert float(np.sum(T2 * S2)) < 0.0
