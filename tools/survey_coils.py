@@ -79,6 +79,11 @@ def main(argv=None):
     args = ap.parse_args(argv)
     if args.jobs < 1:
         ap.error("--jobs must be at least 1")
+    unknown = sorted(set(args.sets or ()) - {label for label, _, _ in SETS})
+    if unknown:
+        ap.error(f"unknown set(s) {', '.join(unknown)}: the sets are {', '.join(label for label, _, _ in SETS)}")
+    if args.against is not None and not args.against.is_file():
+        ap.error(f"--against: no such file: {args.against}")
     done = []
     if args.out.exists():
         done = [json.loads(line) for line in args.out.read_text().splitlines() if line.strip()]
