@@ -99,11 +99,11 @@ def _tube_mean(p, tube, t):
 
 
 def search_window(n) -> float:
-    """The alpha_max of the branch searched: the point fit's first window (drod.fit.fit._search)."""
-    from drod.fit.fit import FitParams
-    from drod.reference import default_alpha_max
+    """The alpha_max of the branch searched: the point fit's first window
+    (drod.fit.fit.first_window, with the default FitParams)."""
+    from drod.fit.fit import first_window
 
-    return max(FitParams().alpha_floor, 1.25 * default_alpha_max(float(n)))
+    return first_window(n)
 
 
 def coil_search(image, n, k, width_px, *, sleeve_px=None, clamp_px=None, prm: CoilParams | None = None,

@@ -986,15 +986,24 @@ def _at_branch_top(branch, piece, alpha, prm) -> bool:
     return piece == top.index and top.upper_fold is None and alpha >= (1 - prm.edge_fraction) * top.alpha_max
 
 
+def first_window(n, prm: FitParams | None = None) -> float:
+    """The point fit's first search window (its branch's alpha_max):
+    max(alpha_floor, 1.25 default_alpha_max(n))."""
+    from drod.reference import default_alpha_max
+
+    prm = prm if prm is not None else FitParams()
+    return max(prm.alpha_floor, 1.25 * default_alpha_max(float(n)))
+
+
 def _search(n, branch, p_up, k0, k_fixed, prm, say, box=None, alpha_max=None):
     """Every stable piece searched on a branch that reaches past the best fit (doubling
     alpha_max while the best fit sits at its top): (branch, best PieceFit, pieces, models by
     piece, the all-points problem by piece). ``alpha_max``: the first window (None: ``branch``'s,
-    else max(alpha_floor, 1.25 default_alpha_max(n)))."""
-    from drod.reference import compute_branch, default_alpha_max
+    else :func:`first_window`)."""
+    from drod.reference import compute_branch
 
     if alpha_max is None:
-        alpha_max = branch.alpha_max if branch is not None else max(prm.alpha_floor, 1.25 * default_alpha_max(n))
+        alpha_max = branch.alpha_max if branch is not None else first_window(n, prm)
     while True:
         if branch is None or branch.alpha_max < alpha_max:
             say(f"reference branch n = {n:g} up to alpha = {alpha_max:g}")

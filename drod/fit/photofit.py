@@ -158,10 +158,9 @@ def _fit_clamp_chain(image, extracted, n, refused, **kw) -> PhotoFit | None:
                               rejected=list(extracted.rejected) + [dataclasses.replace(p, reason=_LEFT_OUT) for p in left])
     # ... over the whole centreline's first window, not beyond: the chain is asked what the whole
     # centreline was (that coil's chain ran on to extend the branch twice, 15 s)
-    from drod.fit.coil import search_window
-    from drod.fit.fit import FitParams
+    from drod.fit.fit import FitParams, first_window
 
-    within = dataclasses.replace(FitParams(), alpha_cap=search_window(n))
+    within = dataclasses.replace(FitParams(), alpha_cap=first_window(n))
     try:
         pf = _fit_centreline_photo(image, sub, n, params=within, **kw)
     except (PhotoFitRefused, FitRefused) as exc:
