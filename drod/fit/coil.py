@@ -192,13 +192,14 @@ def coil_search(image, n, k, width_px, *, sleeve_px=None, clamp_px=None, prm: Co
                 corr[far] = -np.inf
             i, j = np.unravel_index(int(np.argmax(corr)), corr.shape)
             t = np.array([j - (T.shape[1] - 1), i - (T.shape[0] - 1)], float)
-            cands.append((float(corr[i, j]) * norm, ip, a, sigma, tuple(f * (t - org)), iu,
-                          _tube_mean(r_dirs[iu], tube, t.astype(int))))
+            # ... with the tube and its shift, for the level a refitted start is held to
+            cands.append((float(corr[i, j]) * norm, ip, a, sigma, tuple(f * (t - org)), iu, tube, t.astype(int)))
     cands.sort(key=lambda c: -c[0])
     box = ((clamp_px[0], -clamp_px[1]), near) if clamp_px is not None else None
     # in order of score, the first refit that is ok (the refits of the best few converge to the
     # same state, each a few seconds: hard34, fresh34 of two held-out sets)
-    for score, ip, a, sigma, (cx, cy), iu, level in cands[:prm.refits]:
+    for score, ip, a, sigma, (cx, cy), iu, tube, t in cands[:prm.refits]:
+        level = _tube_mean(r_dirs[iu], tube, t)
         models = pieces[ip]
         pl = Placement(phi=0.0, c_up=(cx, -cy), k=float(k), sigma=sigma, clamp_first=True)
         # the start must lie on the filament: the contrast along the model's centreline above half
